@@ -1,0 +1,355 @@
+"""The scene model: what one NAVSIM-style scene holds, as validated numpy dataclasses.
+
+Frame: everything geometric is in the **ego frame at t0** (origin at the ego rear axle, x forward,
+y left, heading counter-clockwise, metres, radians, seconds, m/s). ``Scene.ego_pose_global`` keeps the
+map-frame pose of that origin so scenes can be placed back on a map (rendering, import checks).
+
+Time grids (NAVSIM's, see ``spec/epdms_navsim.md`` §1, §3, §6.2):
+- trajectories: 8 poses at t = 0.5, 1.0, ..., 4.0 s (``TRAJ_STEPS`` x 3);
+- agents and traffic lights: 41 steps at 10 Hz, t = 0.0 .. 4.0 s (``SIM_STEPS``);
+- ego history: logged states at t = -1.5, -1.0, -0.5, 0.0 s (any >= 2 increasing times <= 0).
+
+Every constructor validates shapes, finiteness and units and raises :class:`SceneValidationError`
+naming the scene token and the field. The ROS messages in ``msg_defs/`` mirror these classes field by
+field; ``navscore_ros.ros.convert`` and ``navscore_ros.core.data.bags`` convert between the two.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+TRAJ_STEPS = 8  # poses per trajectory
+TRAJ_DT = 0.5  # s between trajectory poses
+SIM_STEPS = 41  # 10 Hz states over 4 s, t0 included
+SIM_DT = 0.1  # s
+MAX_SPEED = 70.0  # m/s: anything faster is a unit error (km/h, mph) rather than driving
+MAX_COORD = 2000.0  # m from the ego: ego-frame coordinates beyond this are a frame error
+
+
+class SceneValidationError(ValueError):
+    """A scene, pool or trajectory failed validation; the message names the scene token and the field."""
+
+    def __init__(self, token: str, field_name: str, problem: str):
+        self.token = token
+        self.field = field_name
+        self.problem = problem
+        super().__init__(f"scene {token!r}: field {field_name!r}: {problem}")
+
+
+class AgentType(IntEnum):
+    """Object classes, as in OpenScene's ``gt_names``. The first three are NAVSIM's AGENT_TYPES."""
+
+    VEHICLE = 0
+    PEDESTRIAN = 1
+    BICYCLE = 2
+    TRAFFIC_CONE = 3
+    BARRIER = 4
+    CZONE_SIGN = 5
+    GENERIC_OBJECT = 6
+
+    @property
+    def is_agent(self) -> bool:
+        """Vehicles, pedestrians and bicycles are nuPlan Agents; the rest are static objects."""
+        return self <= AgentType.BICYCLE
+
+
+class MapType(IntEnum):
+    """Map polygon layers (nuPlan). ROADBLOCK_CONNECTOR is accepted and dropped by the metric, as in NAVSIM."""
+
+    ROADBLOCK = 0
+    LANE = 1
+    LANE_CONNECTOR = 2
+    INTERSECTION = 3
+    CARPARK_AREA = 4
+    ROADBLOCK_CONNECTOR = 5
+
+    @property
+    def is_drivable(self) -> bool:
+        """Layers whose polygons count as drivable for DAC (lanes and lane connectors do not)."""
+        return self in (MapType.ROADBLOCK, MapType.INTERSECTION, MapType.CARPARK_AREA)
+
+
+class DrivingCommand(IntEnum):
+    """NAVSIM's one-hot driving command, as an index."""
+
+    LEFT = 0
+    STRAIGHT = 1
+    RIGHT = 2
+    UNKNOWN = 3
+
+
+def _array(token: str, name: str, value, shape: tuple, dtype=np.float64, finite: bool = True) -> np.ndarray:
+    """Coerce ``value`` to an array of ``shape`` (-1 = any length) and check it, or raise."""
+    try:
+        arr = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise SceneValidationError(token, name, f"cannot be read as {np.dtype(dtype).name}: {exc}") from None
+    if arr.ndim != len(shape) or any(want not in (-1, got) for want, got in zip(shape, arr.shape)):
+        want = "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
+        raise SceneValidationError(token, name, f"shape {arr.shape}, expected {want}")
+    if finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise SceneValidationError(token, name, f"non-finite value at index {tuple(int(i) for i in bad)}")
+    return arr
+
+
+def _check_coords(token: str, name: str, arr: np.ndarray) -> None:
+    if arr.size and np.abs(arr[..., :2]).max() > MAX_COORD:
+        raise SceneValidationError(
+            token, name, f"coordinate {np.abs(arr[..., :2]).max():.1f} m from the ego: not in the ego frame?"
+        )
+
+
+@dataclass(frozen=True)
+class EgoStatus:
+    """The ego at t0 (its pose is the frame origin) and its logged past.
+
+    velocity, acceleration: (vx, vy), (ax, ay) in the ego frame [m/s, m/s^2].
+    history_times: (H,) seconds, increasing, the last one 0.0 (NAVSIM: -1.5, -1.0, -0.5, 0.0).
+    history_poses: (H, 3) rear-axle poses in the ego frame at t0; the last row is (0, 0, 0).
+    history_velocities, history_accelerations: (H, 2) in each state's own ego frame.
+    """
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    driving_command: DrivingCommand = DrivingCommand.STRAIGHT
+    history_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    history_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    history_velocities: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    history_accelerations: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    def validated(self, token: str) -> EgoStatus:
+        vel = _array(token, "ego.velocity", self.velocity, (2,))
+        acc = _array(token, "ego.acceleration", self.acceleration, (2,))
+        if np.hypot(*vel) > MAX_SPEED:
+            raise SceneValidationError(token, "ego.velocity", f"speed {np.hypot(*vel):.1f} m/s exceeds {MAX_SPEED}")
+        times = _array(token, "ego.history_times", self.history_times, (-1,))
+        h = len(times)
+        poses = _array(token, "ego.history_poses", self.history_poses, (h, 3))
+        hvel = _array(token, "ego.history_velocities", self.history_velocities, (h, 2))
+        hacc = _array(token, "ego.history_accelerations", self.history_accelerations, (h, 2))
+        if h:
+            if np.any(np.diff(times) <= 0) or times[-1] > 1e-9:
+                raise SceneValidationError(token, "ego.history_times", f"must increase and end at <= 0, got {times}")
+            _check_coords(token, "ego.history_poses", poses)
+        try:
+            cmd = DrivingCommand(int(self.driving_command))
+        except ValueError:
+            raise SceneValidationError(token, "ego.driving_command", f"unknown command {self.driving_command!r}") from None
+        return EgoStatus(vel, acc, cmd, times, poses, hvel, hacc)
+
+
+@dataclass(frozen=True)
+class AgentTracks:
+    """All other objects, batched over A tracks.
+
+    ids: (A,) track tokens; types: (A,) AgentType values; length, width, height: (A,) box size [m].
+    states: (A, 41, 5) box centre x, y, heading and velocity vx, vy in the ego frame at t0 (the
+        velocity vector is expressed in that frame, not the agent's own), at t = 0.0 .. 4.0 s.
+    valid: (A, 41) whether the object exists at the step. Invalid states are zeroed on validation.
+    """
+
+    ids: tuple[str, ...]
+    types: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    states: np.ndarray
+    valid: np.ndarray
+
+    @staticmethod
+    def empty() -> AgentTracks:
+        return AgentTracks((), np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0),
+                           np.zeros((0, SIM_STEPS, 5)), np.zeros((0, SIM_STEPS), bool))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def validated(self, token: str) -> AgentTracks:
+        ids = tuple(str(i) for i in self.ids)
+        a = len(ids)
+        if len(set(ids)) != a:
+            raise SceneValidationError(token, "agents.ids", "duplicate track ids")
+        types = _array(token, "agents.types", self.types, (a,), np.int64)
+        if a and (types.min() < 0 or types.max() > max(AgentType)):
+            raise SceneValidationError(token, "agents.types", f"unknown type value in {sorted(set(types.tolist()))}")
+        sizes = {}
+        for name in ("length", "width", "height"):
+            arr = _array(token, f"agents.{name}", getattr(self, name), (a,))
+            if a and (arr.min() <= 0 or arr.max() > 30):
+                raise SceneValidationError(token, f"agents.{name}", f"box sizes must be in (0, 30] m, got {arr.min():.3g}..{arr.max():.3g}")
+            sizes[name] = arr
+        valid = _array(token, "agents.valid", self.valid, (a, SIM_STEPS), bool)
+        states = _array(token, "agents.states", self.states, (a, SIM_STEPS, 5), finite=False)
+        bad = valid & ~np.all(np.isfinite(states), axis=-1)
+        if bad.any():
+            i, t = np.argwhere(bad)[0]
+            raise SceneValidationError(token, "agents.states", f"non-finite state of track {ids[i]!r} at step {t}")
+        states = np.where(valid[..., None], states, 0.0)
+        _check_coords(token, "agents.states", states)
+        speed = np.hypot(states[..., 3], states[..., 4])
+        if a and speed.max() > MAX_SPEED:
+            i = int(np.argmax(speed.max(axis=1)))
+            raise SceneValidationError(token, "agents.states", f"track {ids[i]!r} speed {speed.max():.1f} m/s exceeds {MAX_SPEED}")
+        return AgentTracks(ids, types, sizes["length"], sizes["width"], sizes["height"], states, valid)
+
+
+@dataclass(frozen=True)
+class MapPolygon:
+    """One map polygon: id, layer type, exterior ring (N, 2) and holes, in the ego frame [m].
+
+    speed_limit: the lane's speed limit [m/s] (NaN when unknown; PDM-Closed falls back to 15 m/s).
+    """
+
+    id: str
+    type: MapType
+    exterior: np.ndarray
+    holes: tuple[np.ndarray, ...] = ()
+    speed_limit: float = float("nan")
+
+    def validated(self, token: str) -> MapPolygon:
+        name = f"map.polygons[{self.id}]"
+        try:
+            kind = MapType(int(self.type))
+        except ValueError:
+            raise SceneValidationError(token, f"{name}.type", f"unknown map type {self.type!r}") from None
+        ext = _array(token, f"{name}.exterior", self.exterior, (-1, 2))
+        if len(ext) < 3:
+            raise SceneValidationError(token, f"{name}.exterior", f"a polygon needs >= 3 points, got {len(ext)}")
+        _check_coords(token, f"{name}.exterior", ext)
+        holes = tuple(_array(token, f"{name}.holes", h, (-1, 2)) for h in self.holes)
+        return MapPolygon(str(self.id), kind, ext, holes, float(self.speed_limit))
+
+
+@dataclass(frozen=True)
+class TrafficLight:
+    """A traffic light on a lane connector: red[t] at the 41 steps (not red = green, as in NAVSIM)."""
+
+    lane_connector_id: str
+    red: np.ndarray
+
+    def validated(self, token: str) -> TrafficLight:
+        red = _array(token, f"map.traffic_lights[{self.lane_connector_id}].red", self.red, (SIM_STEPS,), bool)
+        return TrafficLight(str(self.lane_connector_id), red)
+
+
+@dataclass(frozen=True)
+class MapLayers:
+    """The map around the ego: typed polygons, the route, its centerline and traffic lights.
+
+    route_lane_ids: ids of the LANE / LANE_CONNECTOR polygons on the route.
+    centerline: (M, 2) route centerline polyline in the ego frame, in driving order [m].
+    """
+
+    polygons: tuple[MapPolygon, ...]
+    route_lane_ids: frozenset[str]
+    centerline: np.ndarray
+    traffic_lights: tuple[TrafficLight, ...] = ()
+
+    def validated(self, token: str) -> MapLayers:
+        polys = tuple(p.validated(token) for p in self.polygons)
+        ids = [p.id for p in polys]
+        if len(set(ids)) != len(ids):
+            raise SceneValidationError(token, "map.polygons", "duplicate polygon ids")
+        centerline = _array(token, "map.centerline", self.centerline, (-1, 2))
+        if len(centerline) < 2:
+            raise SceneValidationError(token, "map.centerline", f"needs >= 2 points, got {len(centerline)}")
+        _check_coords(token, "map.centerline", centerline)
+        lights = tuple(t.validated(token) for t in self.traffic_lights)
+        return MapLayers(polys, frozenset(str(i) for i in self.route_lane_ids), centerline, lights)
+
+    def of_type(self, *types: MapType) -> list[MapPolygon]:
+        return [p for p in self.polygons if p.type in types]
+
+
+def validate_trajectories(token: str, trajectories, name: str = "trajectories") -> np.ndarray:
+    """Check a pool (N, 8, 3) of ego-frame trajectories; errors name the candidate index."""
+    try:
+        arr = np.asarray(trajectories, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise SceneValidationError(token, name, f"cannot be read as float64: {exc}") from None
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[1:] != (TRAJ_STEPS, 3):
+        raise SceneValidationError(token, name, f"shape {arr.shape}, expected (N, {TRAJ_STEPS}, 3)")
+    finite = np.all(np.isfinite(arr), axis=(1, 2))
+    if not finite.all():
+        raise SceneValidationError(token, f"{name}[{int(np.argmin(finite))}]", "non-finite pose (NaN or inf)")
+    far = np.abs(arr[..., :2]).max(axis=(1, 2)) > MAX_COORD
+    if far.any():
+        raise SceneValidationError(token, f"{name}[{int(np.argmax(far))}]", "pose beyond 2 km: not in the ego frame?")
+    return arr
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One scene: the unit of everything (labeling, planning, rungs, training, evaluation).
+
+    token: unique scene id; log_name: the log it was cut from; previous_token: the scene 0.5 s earlier
+    in the same log ('' when none; EC needs it); split: 'train' | 'val' | 'test' | '' (whole logs).
+    timestamp_us: t0 [microseconds]; ego_pose_global: (x, y, heading) of the ego frame in the map frame.
+    human_trajectory: (8, 3) the logged future in the ego frame, or None (then no human filter).
+    """
+
+    token: str
+    log_name: str
+    ego: EgoStatus
+    agents: AgentTracks
+    map: MapLayers
+    human_trajectory: np.ndarray | None
+    previous_token: str = ""
+    split: str = ""
+    timestamp_us: int = 0
+    ego_pose_global: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    map_name: str = ""
+
+    def __post_init__(self):
+        token = str(self.token)
+        if not token:
+            raise SceneValidationError("<empty>", "token", "must be a non-empty string")
+        if self.split not in ("", "train", "val", "test"):
+            raise SceneValidationError(token, "split", f"must be train, val, test or empty, got {self.split!r}")
+        if int(self.timestamp_us) < 0:
+            raise SceneValidationError(token, "timestamp_us", "must be >= 0")
+        set_ = object.__setattr__
+        set_(self, "token", token)
+        set_(self, "ego", self.ego.validated(token))
+        set_(self, "agents", self.agents.validated(token))
+        set_(self, "map", self.map.validated(token))
+        set_(self, "timestamp_us", int(self.timestamp_us))
+        set_(self, "ego_pose_global", _array(token, "ego_pose_global", self.ego_pose_global, (3,)))
+        if self.human_trajectory is not None:
+            set_(self, "human_trajectory", validate_trajectories(token, self.human_trajectory, "human_trajectory")[0])
+
+
+@dataclass(frozen=True)
+class CandidatePool:
+    """A frozen planner's proposals for one scene.
+
+    trajectories: (N, 8, 3) ego-frame poses; planner_scores: (N,) the planner's own confidence
+    (higher is better; its own pick is the argmax); context: (T, D) float32 scene-context tokens that
+    the scorer reads (D = 256 for dd20, 128 for mf8).
+    """
+
+    scene_token: str
+    planner: str
+    trajectories: np.ndarray
+    planner_scores: np.ndarray
+    context: np.ndarray
+
+    def __post_init__(self):
+        token = str(self.scene_token)
+        trajs = validate_trajectories(token, self.trajectories, "pool.trajectories")
+        if len(trajs) == 0:
+            raise SceneValidationError(token, "pool.trajectories", "empty pool")
+        scores = _array(token, "pool.planner_scores", self.planner_scores, (len(trajs),))
+        context = _array(token, "pool.context", self.context, (-1, -1), np.float32)
+        object.__setattr__(self, "trajectories", trajs)
+        object.__setattr__(self, "planner_scores", scores)
+        object.__setattr__(self, "context", context)
+
+    def __len__(self) -> int:
+        return len(self.trajectories)
