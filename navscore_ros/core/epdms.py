@@ -1,0 +1,768 @@
+"""NAVSIM v2.2 EPDMS (and v1 PDMS) sub-metrics, batched over candidates x steps x agents.
+
+This module scores *simulated ego states* ``(N, 41, 11)`` (NAVSIM ``StateIndex`` columns, ego frame at
+t0) against one :class:`~navscore_ros.core.scene.Scene`. It follows ``spec/epdms_navsim.md`` §3-5 and
+the quirks of §9; every deliberate deviation is a named option of :class:`EPDMSConfig`, documented
+there and in ``docs/METRIC.md``. ``navscore_ros.core.labeling.label`` is the public entry point
+(simulate + score); this module is the scoring half, usable on its own with states simulated elsewhere
+(the golden tests feed it NAVSIM's own simulated states).
+
+How the work is split:
+
+- :class:`SceneMaps` holds everything that depends on the scene only (prepared shapely polygons by
+  role, the centerline, red-light polygons, agent boxes at every step, first-seen agent speed, the
+  t0-overlap mask, the HC history states). It is built once per scene and cached (:func:`scene_maps`).
+- :func:`proposal_metrics` computes every per-proposal metric that does not depend on other proposals
+  (NC, DAC, DDC, TLC, TTC, LK, raw progress). Proposals in one call never interact, so the reference,
+  the human and a whole candidate pool can be stacked into one vectorised call.
+- EP normalisation is the only cross-proposal step. :func:`ego_progress` normalises each candidate
+  against {reference, that candidate} only (NAVSIM scores one agent trajectory in a batch with the
+  reference), never against the rest of the pool; :func:`pdm_closed_scores` is the batch-wide variant
+  that PDM-Closed uses to pick its proposal.
+- :func:`score_states` assembles the :class:`Labels` (human filter, EC, EPDMS, PDMS).
+
+Geometry: ego and agent boxes are oriented rectangles, tested against each other with the separating
+axis theorem in numpy (touching counts as intersecting, like shapely ``intersects``), after a
+bounding-circle prefilter. Map tests use shapely 2's vectorised predicates on prepared polygons
+(``contains_xy`` is strict: a point on a boundary is outside, like NAVSIM's ``contains``).
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from scipy.signal import savgol_filter
+
+from navscore_ros.core import sim
+from navscore_ros.core.scene import SIM_DT, SIM_STEPS, MapType, Scene, SceneValidationError
+
+SUBSCORES = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
+MULTIPLIERS = ("NC", "DAC", "DDC", "TLC")
+HUMAN_FILTERED = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC")  # EC is never filtered
+
+# NAVSIM StateIndex columns
+X, Y, HEADING, VX, VY, AX, AY, STEER, STEER_RATE, YAW_RATE, YAW_ACC = range(11)
+N_STATE = 11
+
+# nuPlan Chrysler Pacifica (spec §2.3), from the simulator
+_REAR_AXLE_TO_CENTER = sim.PACIFICA.rear_axle_to_center
+_EGO_RADIUS = float(np.hypot(sim.PACIFICA.half_length, sim.PACIFICA.half_width)) + 1e-9
+
+_AHEAD = np.deg2rad(30.0)
+_BEHIND = np.deg2rad(150.0)
+
+
+@dataclass(frozen=True)
+class EPDMSConfig:
+    """Scoring options. The defaults reproduce NAVSIM v2.2 (post-#151) one-stage scoring.
+
+    Every field that differs from its default is a deliberate deviation and shows in
+    :attr:`metric_version`, so numbers from different settings are never compared by accident.
+
+    human_filter: apply NAVSIM's human filter (spec §5.2) when the scene has a human trajectory.
+    filter_recomputes_score: True = post-#151 (v2.2): EPDMS is recomputed from the filtered columns.
+        False = pre-fix: the displayed columns are filtered but EPDMS uses the unfiltered ones.
+    ep_variant: "v2" (raw progress over the masked best of {reference, candidate}) or "v1"
+        (masked numerator with NC*DAC; spec §4 EP).
+    remove_initial_overlap: v2 log replay drops every track whose box intersects the ego box at t0.
+        False = v1 behaviour (those tracks count).
+    ttc_last_step: last evaluated TTC step (v2: 31, so that t + 9 <= 40).
+    ec_frame_interval: seconds between the previous frame and this one (EC overlap offset).
+    """
+
+    human_filter: bool = True
+    filter_recomputes_score: bool = True
+    ep_variant: str = "v2"
+    remove_initial_overlap: bool = True
+    ttc_last_step: int = 31
+    ec_frame_interval: float = 0.5
+    # constants of NAVSIM's PDMScorerConfig (spec §10); not meant to be changed
+    stopped_speed: float = 5e-2
+    ttc_stopped_speed: float = 5e-3
+    ttc_offsets: tuple[int, ...] = (0, 3, 6, 9)
+    ddc_horizon_steps: int = 10
+    ddc_compliance: float = 2.0
+    ddc_violation: float = 6.0
+    progress_threshold: float = 5.0
+    lk_max_deviation: float = 0.5
+    lk_steps: int = 20
+
+    def __post_init__(self):
+        if self.ep_variant not in ("v1", "v2"):
+            raise ValueError(f"EPDMSConfig.ep_variant must be 'v1' or 'v2', got {self.ep_variant!r}")
+        if not 0.0 < self.ec_frame_interval < 0.55:
+            raise ValueError(f"EPDMSConfig.ec_frame_interval must be in (0, 0.55) s, got {self.ec_frame_interval}")
+        if not 0 <= self.ttc_last_step <= SIM_STEPS - 1 - max(self.ttc_offsets):
+            raise ValueError(f"EPDMSConfig.ttc_last_step {self.ttc_last_step} leaves the 41-step observation")
+
+    @property
+    def metric_version(self) -> str:
+        """E.g. ``epdms-navsim-v2.2-postfix``; non-default options are appended (``+ep-v1``)."""
+        version = "epdms-navsim-v2.2-" + ("postfix" if self.filter_recomputes_score else "prefix")
+        if not self.human_filter:
+            version += "+no-human-filter"
+        if self.ep_variant != "v2":
+            version += "+ep-" + self.ep_variant
+        if not self.remove_initial_overlap:
+            version += "+keep-t0-overlap"
+        if self.ttc_last_step != 31:
+            version += f"+ttc-steps-0-{self.ttc_last_step}"
+        return version
+
+
+# ----------------------------------------------------------------------------------------------------
+# Footprints
+# ----------------------------------------------------------------------------------------------------
+
+
+def ego_corners(states: np.ndarray) -> np.ndarray:
+    """Ego box corners (..., 4, 2) in NAVSIM's ring order FL, RL, RR, FR (``sim.footprint_corners``)."""
+    return sim.footprint_corners(states)
+
+
+def ego_centers(states: np.ndarray) -> np.ndarray:
+    """Ego box centres (..., 2): rear axle + 1.461 m along the heading (``sim.center_of``)."""
+    return sim.center_of(states)
+
+
+def box_corners(cx, cy, c, s, half_length, half_width) -> np.ndarray:
+    """Corners (..., 4, 2) FL, RL, RR, FR of boxes centred at (cx, cy) with heading (cos, sin) = (c, s)."""
+    fx, fy = half_length * c, half_length * s  # forward half-extent
+    lx, ly = -half_width * s, half_width * c  # left half-extent
+    xs = np.stack([cx + fx + lx, cx - fx + lx, cx - fx - lx, cx + fx - lx], -1)
+    ys = np.stack([cy + fy + ly, cy - fy + ly, cy - fy - ly, cy + fy - ly], -1)
+    return np.stack([xs, ys], -1)
+
+
+def _box_axes(corners: np.ndarray) -> np.ndarray:
+    """The two edge directions (..., 2, 2) of rectangles given as corners FL, RL, RR, FR."""
+    return np.stack([corners[..., 0, :] - corners[..., 1, :], corners[..., 0, :] - corners[..., 3, :]], -2)
+
+
+def _separated(axes: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether point sets a (K, Pa, 2) and b (K, Pb, 2) are strictly separated along any axis (K, M, 2)."""
+    pa = np.einsum("kmd,kpd->kmp", axes, a)
+    pb = np.einsum("kmd,kpd->kmp", axes, b)
+    return np.any((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1)), axis=-1)
+
+
+def boxes_intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Closed oriented rectangles a, b (K, 4, 2) intersect (touching counts), by the separating axis test."""
+    if len(a) == 0:
+        return np.zeros(0, bool)
+    axes = np.concatenate([_box_axes(a), _box_axes(b)], axis=1)
+    return ~_separated(axes, a, b)
+
+
+def segment_intersects_box(p: np.ndarray, q: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """Closed segments p-q (K, 2) intersect closed rectangles (K, 4, 2) (separating axis test)."""
+    if len(p) == 0:
+        return np.zeros(0, bool)
+    d = q - p
+    normal = np.stack([-d[:, 1], d[:, 0]], -1)[:, None, :]
+    axes = np.concatenate([_box_axes(box), normal], axis=1)
+    return ~_separated(axes, np.stack([p, q], 1), box)
+
+
+def relative_angle(origin_xy: np.ndarray, heading: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
+    """nuPlan's angle between the heading vector and the vector origin -> target (NaN when they coincide)."""
+    v = target_xy - origin_xy
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dot = (np.cos(heading) * v[..., 0] + np.sin(heading) * v[..., 1]) / np.hypot(v[..., 0], v[..., 1])
+        return np.arccos(dot)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Per-scene structures (built once, cached)
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class PolygonSet:
+    """Prepared shapely polygons of one role, with their bounds for a cheap numpy prefilter."""
+
+    ids: tuple[str, ...]
+    geoms: np.ndarray
+    bounds: np.ndarray  # (P, 4) xmin, ymin, xmax, ymax
+
+    @staticmethod
+    def build(polygons) -> PolygonSet:
+        geoms = np.array([shapely.Polygon(p.exterior, [h for h in p.holes]) for p in polygons], dtype=object)
+        if len(geoms):
+            shapely.prepare(geoms)
+        bounds = shapely.bounds(geoms) if len(geoms) else np.zeros((0, 4))
+        return PolygonSet(tuple(p.id for p in polygons), geoms, np.asarray(bounds, dtype=np.float64).reshape(-1, 4))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """(P, M) strict containment of points xy (M, 2) in each polygon (boundary points are outside)."""
+        x, y = xy[:, 0], xy[:, 1]
+        out = np.zeros((len(self), len(x)), bool)
+        for i, (geom, (x0, y0, x1, y1)) in enumerate(zip(self.geoms, self.bounds)):
+            idx = np.flatnonzero((x > x0) & (x < x1) & (y > y0) & (y < y1))
+            if len(idx):
+                out[i, idx] = shapely.contains_xy(geom, x[idx], y[idx])
+        return out
+
+    def contains_any(self, xy: np.ndarray) -> np.ndarray:
+        """(M,) whether each point is strictly inside at least one polygon."""
+        return self.contains(xy).any(axis=0) if len(self) else np.zeros(len(xy), bool)
+
+
+@dataclass
+class SceneMaps:
+    """Everything the metric needs from one scene, in array / prepared-geometry form.
+
+    Agents: ``corners`` (A, 41, 4, 2), ``centers`` (A, 41, 2), ``valid`` (A, 41); ``stopped`` (A,) is
+    NAVSIM's first-seen test (static objects always; agents whose first-seen speed <= 0.05 m/s);
+    ``at_fault_score`` (A,) is 0 for vehicles/pedestrians/bicycles and 0.5 for static objects;
+    ``t0_overlap`` (A,) marks tracks whose box intersects the ego box at t0 (v2 log replay drops them).
+    ``red_lights``: (prepared polygon, bounds (4,), red (41,) bool) for each on-route lane connector
+    with a polygon and a light. ``history`` (14, 11): HC's history states, or None without history.
+    """
+
+    token: str
+    lanes: PolygonSet
+    route_lanes: PolygonSet
+    drivable: PolygonSet
+    intersections: PolygonSet
+    centerline: shapely.LineString
+    red_lights: list[tuple[object, np.ndarray, np.ndarray]]
+    corners: np.ndarray
+    centers: np.ndarray
+    valid: np.ndarray
+    radius: np.ndarray
+    stopped: np.ndarray
+    at_fault_score: np.ndarray
+    t0_overlap: np.ndarray
+    history: np.ndarray | None
+    notes: dict = field(default_factory=dict)
+
+    def agent_valid(self, config: EPDMSConfig) -> np.ndarray:
+        if config.remove_initial_overlap:
+            return self.valid & ~self.t0_overlap[:, None]
+        return self.valid
+
+
+def build_scene_maps(scene: Scene) -> SceneMaps:
+    """Build the per-scene structures (no caching; see :func:`scene_maps`)."""
+    m = scene.map
+    kept = [p for p in m.polygons if p.type != MapType.ROADBLOCK_CONNECTOR]  # dropped, as NAVSIM does
+    lanes = [p for p in kept if p.type in (MapType.LANE, MapType.LANE_CONNECTOR)]
+    lanes_set = PolygonSet.build(lanes)
+    route = PolygonSet.build([p for p in lanes if p.id in m.route_lane_ids])
+    drivable = PolygonSet.build([p for p in kept if p.type.is_drivable])
+    isec = PolygonSet.build([p for p in kept if p.type == MapType.INTERSECTION])
+    centerline = shapely.LineString(m.centerline)
+    shapely.prepare(centerline)
+
+    connectors = {p.id: p for p in kept if p.type == MapType.LANE_CONNECTOR}
+    red_lights, not_on_route = [], []
+    for light in m.traffic_lights:
+        poly = connectors.get(light.lane_connector_id)
+        if poly is None or light.lane_connector_id not in m.route_lane_ids:
+            not_on_route.append(light.lane_connector_id)
+            continue
+        if not light.red.any():
+            continue
+        geom = shapely.Polygon(poly.exterior, list(poly.holes))
+        shapely.prepare(geom)
+        red_lights.append((geom, np.asarray(shapely.bounds(geom), float), np.asarray(light.red, bool)))
+
+    ag = scene.agents
+    st = ag.states
+    corners = box_corners(st[..., 0], st[..., 1], np.cos(st[..., 2]), np.sin(st[..., 2]),
+                          ag.length[:, None] / 2.0, ag.width[:, None] / 2.0)
+    centers = st[..., :2].copy()
+    valid = ag.valid.copy()
+    a = len(ag)
+    first = np.argmax(valid, axis=1) if a else np.zeros(0, np.int64)
+    first_speed = np.hypot(st[np.arange(a), first, 3], st[np.arange(a), first, 4]) if a else np.zeros(0)
+    is_agent = np.isin(ag.types, [0, 1, 2])  # AgentType VEHICLE, PEDESTRIAN, BICYCLE
+    stopped = ~is_agent | (first_speed <= 5e-2)
+    at_fault_score = np.where(is_agent, 0.0, 0.5)
+    radius = np.hypot(ag.length / 2.0, ag.width / 2.0)
+    ego0 = ego_corners(np.zeros(3))
+    t0 = np.flatnonzero(valid[:, 0]) if a else np.zeros(0, np.int64)
+    t0_overlap = np.zeros(a, bool)
+    if len(t0):
+        t0_overlap[t0] = boxes_intersect(np.broadcast_to(ego0, (len(t0), 4, 2)), corners[t0, 0])
+    return SceneMaps(
+        token=scene.token, lanes=lanes_set, route_lanes=route, drivable=drivable, intersections=isec,
+        centerline=centerline, red_lights=red_lights, corners=corners, centers=centers, valid=valid,
+        radius=radius, stopped=stopped, at_fault_score=at_fault_score, t0_overlap=t0_overlap,
+        history=history_states(scene),
+        notes={"red_lights_not_on_route": not_on_route,
+               "dropped_polygons": [p.id for p in m.polygons if p.type == MapType.ROADBLOCK_CONNECTOR]},
+    )
+
+
+_CACHE: OrderedDict[str, tuple[weakref.ref, SceneMaps]] = OrderedDict()
+_CACHE_SIZE = 64
+
+
+def scene_maps(scene: Scene) -> SceneMaps:
+    """The cached :class:`SceneMaps` of ``scene``, keyed on its token (rebuilt if the token now names
+    a different Scene object, so two scenes sharing a token never share structures)."""
+    hit = _CACHE.get(scene.token)
+    if hit is not None and hit[0]() is scene:
+        _CACHE.move_to_end(scene.token)
+        return hit[1]
+    maps = build_scene_maps(scene)
+    _CACHE[scene.token] = (weakref.ref(scene), maps)
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return maps
+
+
+def history_states(scene: Scene) -> np.ndarray | None:
+    """HC's history (spec §4 HC): the logged past interpolated at 0.1 s from its first time up to but
+    excluding 0, with the last sample (-0.1 s) dropped as well: (14, 11) for NAVSIM's -1.5..0 history.
+    Yaw rate, yaw acceleration and steering are 0 (interpolated EgoStates lose them). None without history."""
+    ego = scene.ego
+    times = ego.history_times
+    if len(times) < 2:
+        return None
+    n = int(round(-times[0] / SIM_DT))
+    query = times[0] + SIM_DT * np.arange(n)  # -1.5 .. -0.1
+    query = query[:-1]  # drop -0.1 s as NAVSIM does
+    if len(query) == 0:
+        return None
+    out = np.zeros((len(query), N_STATE))
+    out[:, X] = np.interp(query, times, ego.history_poses[:, 0])
+    out[:, Y] = np.interp(query, times, ego.history_poses[:, 1])
+    out[:, HEADING] = np.interp(query, times, np.unwrap(ego.history_poses[:, 2]))
+    out[:, HEADING] = (out[:, HEADING] + np.pi) % (2 * np.pi) - np.pi
+    for col, src, k in ((VX, ego.history_velocities, 0), (VY, ego.history_velocities, 1),
+                        (AX, ego.history_accelerations, 0), (AY, ego.history_accelerations, 1)):
+        out[:, col] = np.interp(query, times, src[:, k])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------
+# Per-proposal metrics
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ProposalMetrics:
+    """Per-proposal results (arrays (B,)) that do not depend on other proposals."""
+
+    NC: np.ndarray
+    DAC: np.ndarray
+    DDC: np.ndarray
+    TLC: np.ndarray
+    TTC: np.ndarray
+    LK: np.ndarray
+    progress: np.ndarray  # raw progress along the centerline [m], >= 0
+
+    @property
+    def multiplier(self) -> np.ndarray:
+        return self.NC * self.DAC * self.DDC * self.TLC
+
+    def take(self, idx) -> ProposalMetrics:
+        return ProposalMetrics(*(getattr(self, f)[idx] for f in ("NC", "DAC", "DDC", "TLC", "TTC", "LK", "progress")))
+
+
+def _first_true(mask: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the first True along ``axis`` and whether there is one."""
+    return np.argmax(mask, axis=axis), mask.any(axis=axis)
+
+
+def proposal_metrics(maps: SceneMaps, states: np.ndarray, config: EPDMSConfig = EPDMSConfig()) -> ProposalMetrics:
+    """NC, DAC, DDC, TLC, TTC, LK and raw progress of every proposal in ``states`` (B, 41, 11).
+
+    Proposals never interact here, so any set of proposals (reference, human, a pool) can be stacked.
+    """
+    b, t_steps = states.shape[:2]
+    corners = ego_corners(states)  # (B, T, 4, 2)
+    centers = ego_centers(states)  # (B, T, 2)
+    rear = states[..., :2]
+    speed = np.hypot(states[..., VX], states[..., VY])
+    heading = states[..., HEADING]
+
+    # --- ego areas (spec §3.1)
+    flat_corners = corners.reshape(-1, 2)
+    if len(maps.lanes):
+        cnt = maps.lanes.contains(flat_corners).reshape(len(maps.lanes), b, t_steps, 4).sum(-1)
+        multiple_lanes = ((cnt > 0).sum(0) > 1) & ~(cnt == 4).any(0)
+    else:
+        multiple_lanes = np.zeros((b, t_steps), bool)
+    covered = maps.drivable.contains_any(flat_corners).reshape(b, t_steps, 4)
+    non_drivable = ~covered.all(-1)
+    flat_centers = centers.reshape(-1, 2)
+    oncoming = ~maps.route_lanes.contains_any(flat_centers).reshape(b, t_steps)
+    center_in_isec = maps.intersections.contains_any(flat_centers).reshape(b, t_steps)
+    rear_in_isec = maps.intersections.contains_any(rear.reshape(-1, 2)).reshape(b, t_steps)
+    lateral_at_fault = multiple_lanes | non_drivable
+
+    # --- DAC
+    dac = (~non_drivable.any(1)).astype(float)
+
+    # --- DDC: oncoming progress over a 1 s window (11 samples), intersections excluded
+    step = np.zeros((b, t_steps))
+    step[:, 1:] = np.hypot(*(np.diff(centers, axis=1)).transpose(2, 0, 1))
+    step = np.where(oncoming & ~center_in_isec, step, 0.0)
+    csum = np.cumsum(step, axis=1)
+    h = config.ddc_horizon_steps
+    window = csum.copy()
+    window[:, h + 1:] -= csum[:, : t_steps - h - 1]
+    worst = window.max(1)
+    ddc = np.where(worst < config.ddc_compliance, 1.0, np.where(worst < config.ddc_violation, 0.5, 0.0))
+
+    # --- TLC: the ego box intersects a red on-route lane connector at any step
+    tlc = np.ones(b)
+    if maps.red_lights:
+        lo, hi = corners.min(-2), corners.max(-2)  # (B, T, 2)
+        for geom, (x0, y0, x1, y1), red in maps.red_lights:
+            cand = red[None, :t_steps] & (hi[..., 0] >= x0) & (lo[..., 0] <= x1) & (hi[..., 1] >= y0) & (lo[..., 1] <= y1)
+            bi, ti = np.nonzero(cand & (tlc[:, None] > 0))
+            if len(bi):
+                ring = corners[bi, ti]
+                hit = shapely.intersects(shapely.polygons(np.concatenate([ring, ring[:, :1]], 1)), geom)
+                tlc[np.unique(bi[hit])] = 0.0
+
+    # --- agents
+    valid = maps.agent_valid(config)
+    a = valid.shape[0]
+    nc = np.ones(b)
+    ttc = np.ones(b)
+    if a:
+        # NC: the first contact with each track decides (at fault: 0 / 0.5; otherwise ignored afterwards)
+        d2 = ((centers[:, :, None, :] - maps.centers.transpose(1, 0, 2)[None, :t_steps]) ** 2).sum(-1)  # (B, T, A)
+        near = valid.T[None, :t_steps] & (d2 <= (_EGO_RADIUS + maps.radius) ** 2)
+        bi, ti, ai = np.nonzero(near)
+        hit = boxes_intersect(corners[bi, ti], maps.corners[ai, ti])
+        collide = np.zeros((b, t_steps, a), bool)
+        collide[bi[hit], ti[hit], ai[hit]] = True
+        t_first, has = _first_true(collide, axis=1)  # (B, A)
+        pb, pa = np.nonzero(has)
+        if len(pb):
+            pt = t_first[pb, pa]
+            ego_stopped = speed[pb, pt] <= config.stopped_speed
+            track_stopped = maps.stopped[pa]
+            behind = relative_angle(rear[pb, pt], heading[pb, pt], maps.centers[pa, pt]) > _BEHIND
+            ec = corners[pb, pt]
+            front = segment_intersects_box(ec[:, 0], ec[:, 3], maps.corners[pa, pt])
+            at_fault = ~ego_stopped & (track_stopped | (~behind & (front | lateral_at_fault[pb, pt])))
+            score = np.where(at_fault, maps.at_fault_score[pa], 1.0)
+            np.minimum.at(nc, pb, score)
+
+        # TTC: ego box translated by speed * dt along its heading vs the objects dt later
+        offs = np.asarray(config.ttc_offsets)
+        t_eval = np.arange(config.ttc_last_step + 1)
+        shift = (speed[:, t_eval, None] * offs[None, None, :] * SIM_DT)  # (B, Te, K)
+        dxy = np.stack([np.cos(heading[:, t_eval]), np.sin(heading[:, t_eval])], -1)[:, :, None, :] * shift[..., None]
+        moving = speed[:, t_eval] >= config.ttc_stopped_speed  # (B, Te)
+        tk = t_eval[:, None] + offs[None, :]  # (Te, K) observation step
+        pc = centers[:, t_eval, None, :] + dxy  # (B, Te, K, 2)
+        d2 = ((pc[:, :, :, None, :] - maps.centers[:, tk].transpose(1, 2, 0, 3)[None]) ** 2).sum(-1)  # (B,Te,K,A)
+        vk = valid[:, tk].transpose(1, 2, 0)[None]  # (1, Te, K, A)
+        near = vk & moving[:, :, None, None] & (d2 <= (_EGO_RADIUS + maps.radius) ** 2)
+        bi, ti, ki, ai = np.nonzero(near)
+        box = corners[bi, ti] + dxy[bi, ti, ki][:, None, :]
+        obs_t = tk[ti, ki]
+        hit = boxes_intersect(box, maps.corners[ai, obs_t])
+        bi, ti, ki, ai, obs_t = bi[hit], ti[hit], ki[hit], ai[hit], obs_t[hit]
+        if len(bi):
+            obj = maps.centers[ai, obs_t]
+            ang = relative_angle(rear[bi, ti], heading[bi, ti], obj)
+            fail = (ang < _AHEAD) | ((lateral_at_fault[bi, ti] | rear_in_isec[bi, ti]) & ~(ang > _BEHIND))
+            # first hit per (proposal, track) in loop order (t, offset) decides: fail -> TTC 0, else ignored
+            order = ti * len(offs) + ki
+            key = bi * a + ai
+            sort = np.lexsort((order, key))
+            key_s = key[sort]
+            first = np.ones(len(sort), bool)
+            first[1:] = key_s[1:] != key_s[:-1]
+            decisive = sort[first]
+            ttc[np.unique(bi[decisive][fail[decisive]])] = 0.0
+
+    # --- LK: > 0.5 m from the centerline for 20 consecutive counted steps (intersection steps skipped)
+    dist = shapely.distance(shapely.points(flat_centers), maps.centerline).reshape(b, t_steps)
+    counted = ~center_in_isec
+    off = counted & (dist > config.lk_max_deviation)
+    reset = counted & ~off
+    cum = np.cumsum(off, axis=1)
+    last_reset = np.maximum.accumulate(np.where(reset, cum, 0), axis=1)
+    lk = np.where((cum - last_reset).max(1) >= config.lk_steps, 0.0, 1.0)
+
+    # --- raw progress along the centerline (center projections)
+    proj = shapely.line_locate_point(maps.centerline, shapely.points(centers[:, [0, -1]].reshape(-1, 2))).reshape(b, 2)
+    progress = np.maximum(0.0, proj[:, 1] - proj[:, 0])
+
+    return ProposalMetrics(NC=nc, DAC=dac, DDC=ddc, TLC=tlc, TTC=ttc, LK=lk, progress=progress)
+
+
+# ----------------------------------------------------------------------------------------------------
+# EP normalisation
+# ----------------------------------------------------------------------------------------------------
+
+
+def ego_progress(progress: np.ndarray, mask: np.ndarray, reference_masked: float | None,
+                 config: EPDMSConfig = EPDMSConfig()) -> np.ndarray:
+    """EP of each candidate normalised against {reference, that candidate} only (spec §4 EP).
+
+    progress, mask: (N,) raw progress and the candidate's masking product (v2: NC*DAC*DDC*TLC;
+    v1: NC*DAC). reference_masked: the reference's masked progress (None: no reference, i.e. the
+    candidate is scored alone, as NAVSIM scores the human). D_i = max(reference_masked, own masked).
+    """
+    own = progress * mask
+    denom = own if reference_masked is None else np.maximum(own, reference_masked)
+    numer = progress if config.ep_variant == "v2" else own
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ep = np.clip(numer / denom, 0.0, 1.0)
+    big = denom > config.progress_threshold
+    fallback = np.ones_like(progress) if config.ep_variant == "v2" else np.where(mask == 0, 0.0, 1.0)
+    return np.where(big, ep, fallback)
+
+
+def batch_ego_progress(progress: np.ndarray, mask: np.ndarray, config: EPDMSConfig = EPDMSConfig()) -> np.ndarray:
+    """NAVSIM's batch-wide EP (every proposal normalised by the batch's best masked progress)."""
+    own = progress * mask
+    denom = own.max() if len(own) else 0.0
+    numer = progress if config.ep_variant == "v2" else own
+    if denom > config.progress_threshold:
+        return np.clip(numer / denom, 0.0, 1.0)
+    return np.ones_like(progress) if config.ep_variant == "v2" else np.where(mask == 0, 0.0, 1.0)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Comfort (HC, v1 C, EC)
+# ----------------------------------------------------------------------------------------------------
+
+_COMFORT_BOUNDS = {  # (min, max), strict
+    "lon_acc": (-4.05, 2.40), "lat_acc": (-4.89, 4.89), "jerk": (-8.37, 8.37),
+    "lon_jerk": (-4.13, 4.13), "yaw_acc": (-1.93, 1.93), "yaw_rate": (-0.95, 0.95),
+}
+_EC_BOUNDS = {"acc": 0.7, "jerk": 0.5, "yaw_rate": 0.1, "yaw_acc": 0.1}
+
+
+def _smooth(x: np.ndarray, window: int, poly: int, deriv: int = 0, dt: float = SIM_DT) -> np.ndarray:
+    window = min(window, x.shape[-1])
+    return np.round(savgol_filter(x, window, poly, deriv=deriv, delta=dt, mode="interp", axis=-1), 8)
+
+
+def _phase_unwrap(h: np.ndarray) -> np.ndarray:
+    adj = np.zeros_like(h)
+    adj[..., 1:] = np.cumsum(np.round(np.diff(h, axis=-1) / (2 * np.pi)), axis=-1)
+    return h - 2 * np.pi * adj
+
+
+def _yaw_series(states: np.ndarray, poly_acc: int) -> tuple[np.ndarray, np.ndarray]:
+    yaw = _phase_unwrap(states[..., HEADING])
+    return _smooth(yaw, 5, 2, 1), _smooth(yaw, 5, poly_acc, 2)
+
+
+def comfortable(states: np.ndarray, center_shift: bool = True) -> np.ndarray:
+    """NAVSIM's comfort test (B,) over a uniform 0.1 s series (B, T, 11) (spec §4 C / HC).
+
+    center_shift: v2 shifts the longitudinal acceleration to the vehicle centre with nuPlan's formula
+    a_x + d*w^2 + d*alpha (d = 1.461 m); v1 (C) uses the rear-axle value.
+    """
+    ax, ay = states[..., AX], states[..., AY]
+    ax_c = ax + _REAR_AXLE_TO_CENTER * (states[..., YAW_RATE] ** 2 + states[..., YAW_ACC]) if center_shift else ax
+    lon_acc = _smooth(ax_c, 8, 2)
+    lat_acc = _smooth(ay, 8, 2)
+    mag = _smooth(np.hypot(ax, ay), 8, 2)
+    series = {
+        "lon_acc": lon_acc, "lat_acc": lat_acc,
+        "jerk": _smooth(mag, 15, 2, 1), "lon_jerk": _smooth(lon_acc, 15, 2, 1),
+    }
+    series["yaw_rate"], series["yaw_acc"] = _yaw_series(states, 3)
+    ok = np.ones(states.shape[0], bool)
+    for name, (lo, hi) in _COMFORT_BOUNDS.items():
+        v = series[name]
+        ok &= np.all((v > lo) & (v < hi), axis=-1)
+    return ok
+
+
+def history_comfort(maps: SceneMaps, states: np.ndarray) -> np.ndarray:
+    """HC (B,): comfort over [history (14) || simulated (41)], treated as uniform 0.1 s; 1 without history."""
+    if maps.history is None:
+        return np.ones(states.shape[0])
+    hist = np.broadcast_to(maps.history, (states.shape[0],) + maps.history.shape)
+    return comfortable(np.concatenate([hist, states], axis=1)).astype(float)
+
+
+def extended_comfort(states: np.ndarray, previous: np.ndarray, config: EPDMSConfig = EPDMSConfig()) -> np.ndarray:
+    """EC (N,): RMS differences of acceleration, jerk, yaw rate and yaw acceleration between this
+    frame's states 0..35 and the previous frame's states 5..40 (same absolute times) within bounds.
+    The features are computed on the 36-sample overlaps, as NAVSIM's scene aggregator does."""
+    o = int(round(config.ec_frame_interval / SIM_DT))
+    cur, prev = states[:, : states.shape[1] - o], previous[:, o:]
+    feats = []
+    for s in (cur, prev):
+        acc = _smooth(np.hypot(s[..., AX], s[..., AY]), 8, 2)
+        jerk = _smooth(acc, 15, 2, 1)
+        yaw_rate, yaw_acc = _yaw_series(s, 2)
+        feats.append({"acc": acc, "jerk": jerk, "yaw_rate": yaw_rate, "yaw_acc": yaw_acc})
+    ok = np.ones(states.shape[0], bool)
+    for name, bound in _EC_BOUNDS.items():
+        rms = np.sqrt(np.mean((feats[0][name] - feats[1][name]) ** 2, axis=-1))
+        ok &= rms <= bound
+    return ok.astype(float)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Aggregation
+# ----------------------------------------------------------------------------------------------------
+
+
+def epdms_score(cols: dict[str, np.ndarray]) -> np.ndarray:
+    """NC*DAC*DDC*TLC*(5EP+5TTC+2LK+2HC+2EC)/16, or /14 where EC is NaN."""
+    mult = cols["NC"] * cols["DAC"] * cols["DDC"] * cols["TLC"]
+    base = 5 * cols["EP"] + 5 * cols["TTC"] + 2 * cols["LK"] + 2 * cols["HC"]
+    ec = cols["EC"]
+    return mult * np.where(np.isnan(ec), base / 14.0, (base + 2 * np.nan_to_num(ec)) / 16.0)
+
+
+def pdm_score(cols: dict[str, np.ndarray]) -> np.ndarray:
+    """The scorer's internal column NC*DAC*DDC*TLC*(5EP+5TTC+2LK+2HC)/14 (EC excluded)."""
+    mult = cols["NC"] * cols["DAC"] * cols["DDC"] * cols["TLC"]
+    return mult * (5 * cols["EP"] + 5 * cols["TTC"] + 2 * cols["LK"] + 2 * cols["HC"]) / 14.0
+
+
+def pdm_closed_scores(scene: Scene, states: np.ndarray, config: EPDMSConfig = EPDMSConfig()) -> np.ndarray:
+    """NAVSIM's internal ``pdm_score`` of a batch (B, 41, 11) scored *together*: batch-wide EP, no
+    history (HC = 1), no human filter. This is what PDM-Closed maximises to pick its proposal."""
+    states = _check_states(scene.token, states, "states")
+    m = proposal_metrics(scene_maps(scene), states, config)
+    cols = {"NC": m.NC, "DAC": m.DAC, "DDC": m.DDC, "TLC": m.TLC, "TTC": m.TTC, "LK": m.LK,
+            "HC": np.ones(len(states)), "EP": batch_ego_progress(m.progress, m.multiplier, config)}
+    return pdm_score(cols)
+
+
+@dataclass(frozen=True)
+class Labels:
+    """EPDMS labels of a candidate pool (arrays (N,); NaN where undefined).
+
+    NC..EC: the nine sub-scores after the human filter (EC is never filtered; NaN without a previous
+    frame). epdms: NAVSIM v2.2's final score (post- or pre-#151 per the config). pdms: v1 PDMS
+    NC*DAC*(5TTC+5EP_v1+2C)/12 from the unfiltered NC, DAC, TTC, v1 EP and v1 comfort C on the 41
+    states. pdm_score: the scorer's internal column (unfiltered, EC excluded). unfiltered: the nine
+    sub-scores and "EPDMS" with the human filter off. filtered_by_human: (N, 8) which of
+    HUMAN_FILTERED the filter changed. human: the human trajectory's own scores (or None).
+    states: (N, 41, 11) the simulated states that were scored. metric_version: see EPDMSConfig.
+    """
+
+    NC: np.ndarray
+    DAC: np.ndarray
+    DDC: np.ndarray
+    TLC: np.ndarray
+    EP: np.ndarray
+    TTC: np.ndarray
+    LK: np.ndarray
+    HC: np.ndarray
+    EC: np.ndarray
+    epdms: np.ndarray
+    pdms: np.ndarray
+    pdm_score: np.ndarray
+    states: np.ndarray
+    unfiltered: dict[str, np.ndarray]
+    filtered_by_human: np.ndarray
+    human: dict[str, float] | None
+    metric_version: str
+
+    def __len__(self) -> int:
+        return len(self.epdms)
+
+    def subscores(self) -> np.ndarray:
+        """(N, 9) sub-scores in SUBSCORES order."""
+        return np.stack([getattr(self, k) for k in SUBSCORES], axis=1)
+
+
+def _check_states(token: str, states, name: str, n: int | None = None) -> np.ndarray:
+    arr = np.asarray(states, dtype=np.float64)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[1:] != (SIM_STEPS, N_STATE) or (n is not None and len(arr) not in (1, n)):
+        want = f"({n if n is not None else 'N'}, {SIM_STEPS}, {N_STATE})"
+        raise SceneValidationError(token, name, f"shape {arr.shape}, expected {want}")
+    finite = np.all(np.isfinite(arr), axis=(1, 2))
+    if not finite.all():
+        raise SceneValidationError(token, f"{name}[{int(np.argmin(finite))}]", "non-finite simulated state")
+    return arr
+
+
+def score_states(scene: Scene, states: np.ndarray, *, reference_states: np.ndarray | None,
+                 human_states: np.ndarray | None = None, previous_states: np.ndarray | None = None,
+                 config: EPDMSConfig = EPDMSConfig()) -> Labels:
+    """Score candidates' simulated states (N, 41, 11) with NAVSIM v2.2 semantics.
+
+    reference_states: (41, 11) the simulated PDM-Closed reference (EP normaliser), or None to
+        normalise each candidate against itself alone.
+    human_states: (41, 11) the simulated human trajectory for the human filter (None: no filter).
+    previous_states: the previous frame's simulated states, (N, 41, 11) paired by index or (41, 11)
+        for all; None -> EC NaN and the /14 form.
+    """
+    token = scene.token
+    states = _check_states(token, states, "states")
+    n = len(states)
+    if n == 0:
+        raise SceneValidationError(token, "states", "empty pool")
+    maps = scene_maps(scene)
+    stack = [states]
+    ref_i = hum_i = None
+    if reference_states is not None:
+        stack.append(_check_states(token, reference_states, "reference_states", 1))
+        ref_i = n
+    if human_states is not None and config.human_filter:
+        stack.append(_check_states(token, human_states, "human_states", 1))
+        hum_i = n + (ref_i is not None)
+    m_all = proposal_metrics(maps, np.concatenate(stack, axis=0), config)
+    m = m_all.take(slice(0, n))
+
+    ref_masked_v2 = ref_masked_v1 = None
+    if ref_i is not None:
+        r = m_all.take([ref_i])
+        ref_masked_v2 = float((r.progress * r.multiplier)[0])
+        ref_masked_v1 = float((r.progress * r.NC * r.DAC)[0])
+    mask = m.multiplier if config.ep_variant == "v2" else m.NC * m.DAC
+    ref_masked = ref_masked_v2 if config.ep_variant == "v2" else ref_masked_v1
+    ep = ego_progress(m.progress, mask, ref_masked, config)
+
+    if previous_states is not None:
+        prev = _check_states(token, previous_states, "previous", n)
+        ec = extended_comfort(states, np.broadcast_to(prev, states.shape), config)
+    else:
+        ec = np.full(n, np.nan)
+    raw = {"NC": m.NC, "DAC": m.DAC, "DDC": m.DDC, "TLC": m.TLC, "EP": ep, "TTC": m.TTC, "LK": m.LK,
+           "HC": history_comfort(maps, states), "EC": ec}
+
+    human = None
+    filtered = {k: v.copy() for k, v in raw.items()}
+    changed = np.zeros((n, len(HUMAN_FILTERED)), bool)
+    if hum_i is not None:
+        h = m_all.take([hum_i])
+        human = {"NC": h.NC[0], "DAC": h.DAC[0], "DDC": h.DDC[0], "TLC": h.TLC[0],
+                 "EP": float(ego_progress(h.progress, h.multiplier if config.ep_variant == "v2" else h.NC * h.DAC,
+                                          None, config)[0]),
+                 "TTC": h.TTC[0], "LK": h.LK[0], "HC": 1.0}
+        human = {k: float(v) for k, v in human.items()}
+        human["pdm_score"] = float(pdm_score({k: np.array([v]) for k, v in human.items()})[0])
+        for j, k in enumerate(HUMAN_FILTERED):
+            if human[k] == 0.0:
+                changed[:, j] = filtered[k] != 1.0
+                filtered[k] = np.ones(n)
+
+    unfiltered_epdms = epdms_score(raw)
+    final = epdms_score(filtered) if config.filter_recomputes_score else unfiltered_epdms
+
+    # v1 PDMS on the same simulation: NC*DAC*(5TTC + 5EP_v1 + 2C)/12 (no human filter in v1)
+    v1 = EPDMSConfig(ep_variant="v1", progress_threshold=config.progress_threshold)
+    ep_v1 = ego_progress(m.progress, m.NC * m.DAC, ref_masked_v1, v1)
+    c_v1 = comfortable(states, center_shift=False).astype(float)
+    pdms = m.NC * m.DAC * (5 * m.TTC + 5 * ep_v1 + 2 * c_v1) / 12.0
+
+    unfiltered = dict(raw)
+    unfiltered["EPDMS"] = unfiltered_epdms
+    return Labels(**filtered, epdms=final, pdms=pdms, pdm_score=pdm_score(raw), states=states,
+                  unfiltered=unfiltered, filtered_by_human=changed, human=human,
+                  metric_version=config.metric_version)
