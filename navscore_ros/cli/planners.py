@@ -1,0 +1,260 @@
+"""`navscore train-planner`, `navscore planners ...` and `navscore bench planner`.
+
+- ``train-planner --profile dd20|mf8 --scenes DIR``: imitation-train a built-in planner on a scene bag
+  (the procedural train split) and write ``checkpoints/planners/<profile>.pt`` + a JSON sidecar with the
+  exact command, seed, data hash, metric version and training statistics.
+- ``planners stats --planner dd20|mf8|logged --scenes DIR``: pool realism (NC/DAC failure rates, own pick
+  vs best-of-N EPDMS, spread); last line JSON.
+- ``planners propose --planner P --scenes DIR --out BAG``: write the scenes with their pools to a bag.
+- ``planners import-pools --npz DUMP --scenes DIR --out BAG``: attach a real planner's NumPy dump (see
+  docs/PLANNERS.md) to its scenes, giving a bag that LoggedPoolPlanner and the rest of the pipeline read.
+- ``bench planner``: pools/s per profile on one CPU core (batched); last line JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_CONFIG = REPO / "config" / "planners.yaml"
+PROFILE_CHOICES = ("dd20", "mf8")
+
+
+def register(subparsers, bench) -> None:
+    p = subparsers.add_parser("train-planner", help="imitation-train a built-in planner (dd20 | mf8) on a scene bag")
+    p.add_argument("--profile", required=True, choices=PROFILE_CHOICES)
+    p.add_argument("--scenes", required=True, help="scene bag of the train split (navscore scenes generate ...)")
+    p.add_argument("--out", default=None, help="checkpoint path (default checkpoints/planners/<profile>.pt)")
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="YAML with profiles.<profile> overrides ('' = none)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--max-scenes", type=int, default=None, help="use only the first N scenes")
+    p.add_argument("--device", default="cpu", help="cpu | cuda | auto")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
+    p.set_defaults(func=cmd_train)
+
+    grp = subparsers.add_parser("planners", help="frozen planners: pool statistics, proposing, importing dumps")
+    sub = grp.add_subparsers(dest="planners_command", metavar="COMMAND")
+    grp.set_defaults(func=lambda args: grp.print_help() or 2)
+
+    s = sub.add_parser("stats", help="pool realism on a scene bag: NC/DAC fail rates, own pick vs best-of-N")
+    _planner_args(s)
+    s.add_argument("--max-scenes", type=int, default=None)
+    s.add_argument("--json", default=None, help="also write the summary to this file")
+    s.set_defaults(func=cmd_stats)
+
+    pr = sub.add_parser("propose", help="write scenes + the planner's pools to a bag")
+    _planner_args(pr)
+    pr.add_argument("--out", required=True, help="output bag directory")
+    pr.add_argument("--max-scenes", type=int, default=None)
+    pr.set_defaults(func=cmd_propose)
+
+    im = sub.add_parser("import-pools", help="attach a real planner's .npz pool dump to its scenes (docs/PLANNERS.md)")
+    im.add_argument("--npz", required=True)
+    im.add_argument("--scenes", required=True, help="scene bag holding the dump's scene tokens")
+    im.add_argument("--out", required=True)
+    im.add_argument("--name", default=None, help="planner name stored in the pools (default: the dump's)")
+    im.set_defaults(func=cmd_import)
+
+    b = bench.add_parser("planner", help="pools/s per built-in profile on one CPU core (batched inference)")
+    b.add_argument("--scenes", default=None, help="scene bag (default: bags/procedural_test)")
+    b.add_argument("--batch-size", type=int, default=256)
+    b.add_argument("--seconds", type=float, default=3.0, help="minimum measuring time per profile")
+    b.add_argument("--profiles", default="dd20,mf8")
+    b.set_defaults(func=cmd_bench)
+
+
+def _planner_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner", required=True, help="dd20 | mf8 | logged")
+    p.add_argument("--scenes", required=True, help="scene bag")
+    p.add_argument("--checkpoint", default=None, help="built-in planners: checkpoint (default: the shipped one)")
+    p.add_argument("--pools", default=None, help="logged: bag or .npz with recorded pools (default: --scenes)")
+    p.add_argument("--pool-planner", default=None, help="logged: which planner's pools, when several are recorded")
+    p.add_argument("--device", default="cpu")
+
+
+def make_planner(args):
+    """A FrozenPlanner from --planner / --checkpoint / --pools."""
+    from navscore_ros.core.planners import LoggedPoolPlanner, load_planner
+
+    if args.planner == "logged":
+        src = args.pools or args.scenes
+        if str(src).endswith(".npz"):
+            return LoggedPoolPlanner.from_npz(src, args.pool_planner)
+        return LoggedPoolPlanner.from_bag(src, args.pool_planner)
+    if args.planner not in PROFILE_CHOICES:
+        raise ValueError(f"--planner must be dd20, mf8 or logged, got {args.planner!r}")
+    return load_planner(args.checkpoint, args.planner, args.device)
+
+
+def _scenes(path: str, max_scenes: int | None):
+    import itertools
+
+    from navscore_ros.core.data.bags import read_scenes
+
+    it = read_scenes(path)
+    return itertools.islice(it, max_scenes) if max_scenes else it
+
+
+def _load_overrides(config: str, profile: str) -> dict:
+    if not config:
+        return {}
+    import yaml
+
+    path = Path(config)
+    if not path.is_file():
+        raise FileNotFoundError(f"planner config {config!r} not found")
+    data = yaml.safe_load(path.read_text()) or {}
+    return dict((data.get("profiles") or {}).get(profile) or {})
+
+
+def cmd_train(args) -> int:
+    import torch
+
+    from navscore_ros.core.planners.config import profile_config
+    from navscore_ros.core.planners.learned import default_checkpoint, save_checkpoint
+    from navscore_ros.core.planners.train import train_planner
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    overrides = _load_overrides(args.config, args.profile)
+    if args.epochs is not None:
+        overrides["epochs"] = args.epochs
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    cfg = profile_config(args.profile, overrides)
+    scenes = list(_scenes(args.scenes, args.max_scenes))
+    from navscore_ros.core.planners.learned import pick_device
+
+    planner, stats = train_planner(scenes, cfg, pick_device(args.device))
+    out = Path(args.out) if args.out else default_checkpoint(args.profile)
+    meta = {
+        "profile": args.profile,
+        "command": "navscore " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "",
+        "scenes": str(args.scenes),
+        "seed": cfg.seed,
+        "metric_version": _metric_version(),
+        "config": cfg.to_dict(),
+        **stats,
+    }
+    planner.model.cpu()
+    save_checkpoint(out, planner.model, cfg, meta)
+    out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+    size_mb = out.stat().st_size / 1e6
+    print(f"wrote {out} ({size_mb:.2f} MB) and {out.with_suffix('.json')}")
+    print(json.dumps({"checkpoint": str(out), "size_mb": round(size_mb, 2), "data_hash": stats["data_hash"],
+                      **stats["train_pool_quality"]}))
+    return 0
+
+
+def _metric_version() -> str:
+    try:
+        from navscore_ros.core import epdms
+
+        return str(getattr(epdms, "METRIC_VERSION", "unknown"))
+    except ImportError:
+        return "unavailable"
+
+
+def cmd_stats(args) -> int:
+    from navscore_ros.core.planners.stats import pool_statistics
+
+    planner = make_planner(args)
+    t0 = time.perf_counter()
+    summary = pool_statistics(_scenes(args.scenes, args.max_scenes), planner.propose_batch)
+    summary = {"planner": planner.name, "num_proposals": planner.num_proposals, "context_dim": planner.context_dim,
+               **summary, "seconds": round(time.perf_counter() - t0, 1)}
+    for key, value in summary.items():
+        print(f"{key:>24}: {value:.4f}" if isinstance(value, float) else f"{key:>24}: {value}")
+    line = json.dumps(summary)
+    if args.json:
+        Path(args.json).write_text(line + "\n")
+    print(line)
+    return 0
+
+
+def cmd_propose(args) -> int:
+    from navscore_ros.core.data.bags import BagWriter
+
+    planner = make_planner(args)
+    n = 0
+    batch = []
+    with BagWriter(args.out) as writer:
+        def flush():
+            for scene, pool in zip(batch, planner.propose_batch(batch), strict=False):
+                writer.write_scene(scene)
+                writer.write_pool(pool)
+
+        for scene in _scenes(args.scenes, args.max_scenes):
+            batch.append(scene)
+            n += 1
+            if len(batch) >= 256:
+                flush()
+                batch = []
+        if batch:
+            flush()
+    print(json.dumps({"bag": args.out, "scenes": n, "planner": planner.name}))
+    return 0
+
+
+def cmd_import(args) -> int:
+    from navscore_ros.core.data.bags import BagWriter
+    from navscore_ros.core.planners.logged import LoggedPoolPlanner
+
+    logged = LoggedPoolPlanner.from_npz(args.npz, args.name)
+    n = missing = 0
+    with BagWriter(args.out) as writer:
+        for scene in _scenes(args.scenes, None):
+            if scene.token not in logged:
+                missing += 1
+                continue
+            writer.write_scene(scene)
+            writer.write_pool(logged.propose(scene))
+            n += 1
+    if n == 0:
+        raise ValueError(f"import-pools: no scene of {args.scenes!r} has a pool in {args.npz!r}")
+    print(json.dumps({"bag": args.out, "scenes": n, "scenes_without_pool": missing,
+                      "pools_without_scene": len(logged) - n, "planner": logged.name}))
+    return 0
+
+
+def _bench_scenes(path: str | None) -> list:
+    from navscore_ros.core.data.bags import read_scenes
+
+    default = REPO / "bags" / "procedural_test"
+    if path is None and default.is_dir():
+        path = str(default)
+    if path is None:
+        raise FileNotFoundError("bench planner: give --scenes (no bags/procedural_test in this checkout)")
+    return list(read_scenes(path))
+
+
+def cmd_bench(args) -> int:
+    import torch
+
+    from navscore_ros.core.planners import load_planner
+
+    torch.set_num_threads(1)
+    scenes = _bench_scenes(args.scenes)
+    results = {}
+    for profile in [p.strip() for p in args.profiles.split(",") if p.strip()]:
+        planner = load_planner(None, profile, "cpu")
+        planner.propose_batch(scenes[: args.batch_size], batch_size=args.batch_size)  # warm-up
+        done, t0 = 0, time.perf_counter()
+        while True:
+            planner.propose_batch(scenes, batch_size=args.batch_size)
+            done += len(scenes)
+            elapsed = time.perf_counter() - t0
+            if elapsed >= args.seconds:
+                break
+        rate = done / elapsed
+        print(f"{profile}: {done} pools in {elapsed:.2f}s = {rate:.1f} pools/s "
+              f"(1 thread, batch {args.batch_size}, featurise + infer + CandidatePool, {len(scenes)} scenes)")
+        results[f"{profile}_pools_per_s"] = round(rate, 1)
+    print(json.dumps(results))
+    return 0

@@ -1,0 +1,89 @@
+"""Planner profiles: every size and hyperparameter of the two built-in planners, stored in checkpoints.
+
+``PROFILES`` holds the defaults; ``config/planners.yaml`` mirrors them (``navscore train-planner`` reads
+that file when given ``--config``), and a checkpoint stores the exact config it was trained with, so a
+loaded planner never depends on the current defaults.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+
+from navscore_ros.core.planners.features import FeatureSpec
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """One planner profile.
+
+    profile: "dd20" (DiffusionDrive-like anchors + refinement decoder) or "mf8" (MeanFuser-like one-step
+        generation from noise around mixture anchors).
+    num_proposals: N, the pool size; d_model: D, the context-token width.
+    noise_scale: generation noise. dd20: the std [m] of the noise added to each anchor at its last pose
+        (growing linearly from 0 at t0; headings get noise_scale * heading_noise [rad]); mf8: a
+        temperature multiplying each mixture component's own per-pose std.
+    denoise_steps: dd20 only, refinement passes of the decoder (DiffusionDrive uses 2 truncated steps).
+    noise_seed: mixed with the scene token to seed a scene's generation noise (deterministic pools).
+    Training: seed, epochs, batch_size, lr, weight_decay, cls_weight (confidence loss weight).
+    """
+
+    profile: str
+    num_proposals: int
+    d_model: int
+    encoder_layers: int = 2
+    heads: int = 4
+    ffn: int = 512
+    decoder_layers: int = 2
+    noise_scale: float = 0.5
+    heading_noise: float = 0.05
+    denoise_steps: int = 1
+    noise_seed: int = 0
+    features: FeatureSpec = field(default_factory=FeatureSpec)
+    seed: int = 0
+    epochs: int = 8
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    cls_weight: float = 0.5
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(data: dict) -> PlannerConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error (a checkpoint from another version)."""
+        data = dict(data)
+        known = {f.name for f in fields(PlannerConfig)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown planner config keys {sorted(unknown)}")
+        feats = data.pop("features", {})
+        if isinstance(feats, dict):
+            fknown = {f.name for f in fields(FeatureSpec)}
+            if set(feats) - fknown:
+                raise ValueError(f"unknown feature config keys {sorted(set(feats) - fknown)}")
+            feats = FeatureSpec(**feats)
+        return PlannerConfig(features=feats, **data)
+
+    def with_overrides(self, overrides: dict) -> PlannerConfig:
+        merged = self.to_dict()
+        feats = {**merged.pop("features"), **overrides.get("features", {})}
+        merged.update({k: v for k, v in overrides.items() if k != "features"})
+        merged["features"] = feats
+        return PlannerConfig.from_dict(merged)
+
+
+PROFILES: dict[str, PlannerConfig] = {
+    "dd20": PlannerConfig(profile="dd20", num_proposals=20, d_model=256, encoder_layers=2, heads=8, ffn=512,
+                          decoder_layers=1, noise_scale=0.5, denoise_steps=2),
+    "mf8": PlannerConfig(profile="mf8", num_proposals=8, d_model=128, encoder_layers=2, heads=4, ffn=256,
+                         decoder_layers=2, noise_scale=1.0),
+}
+
+
+def profile_config(profile: str, overrides: dict | None = None) -> PlannerConfig:
+    """The default config of ``profile`` with optional overrides (e.g. from config/planners.yaml)."""
+    if profile not in PROFILES:
+        raise ValueError(f"unknown planner profile {profile!r}; known: {sorted(PROFILES)}")
+    cfg = PROFILES[profile]
+    return cfg.with_overrides(overrides) if overrides else replace(cfg)

@@ -1,0 +1,55 @@
+"""The shared scene encoder: featurised scene -> context tokens (B, T, D) float32.
+
+One small MLP per token type (ego, route, agent, polygon) lifts each token's features to D, a learned
+token-type embedding is added, and a pre-norm transformer encoder mixes all tokens (padding masked).
+Padded token slots come out as exact zeros, so a pool's context is always T x D with T fixed by the
+:class:`~navscore_ros.core.planners.features.FeatureSpec`. These output tokens are what a scorer reads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from navscore_ros.core.planners.features import FeatureSpec, SceneFeatures
+
+
+def mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
+    """Two-layer MLP with a GELU."""
+    return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
+
+
+def features_to_tensors(feats: SceneFeatures, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    return {name: torch.from_numpy(np.ascontiguousarray(arr)).to(device) for name, arr in feats.arrays().items()}
+
+
+class SceneEncoder(nn.Module):
+    def __init__(self, spec: FeatureSpec, d_model: int, layers: int, heads: int, ffn: int):
+        super().__init__()
+        self.spec = spec
+        self.ego = mlp(spec.ego_dim, d_model, d_model)
+        self.route = mlp(spec.route_dim, d_model, d_model)
+        self.agent = mlp(spec.agent_dim, d_model, d_model)
+        self.polygon = mlp(spec.polygon_dim, d_model, d_model)
+        self.token_type = nn.Parameter(torch.zeros(4, d_model))
+        layer = nn.TransformerEncoderLayer(d_model, heads, ffn, dropout=0.0, activation="gelu",
+                                           batch_first=True, norm_first=True)
+        self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d_model)
+
+    def forward(self, f: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Returns tokens (B, T, D) with padded slots zeroed, and the mask (B, T) True where real."""
+        b = f["ego"].shape[0]
+        tt = self.token_type
+        tokens = torch.cat([
+            (self.ego(f["ego"]) + tt[0])[:, None],
+            (self.route(f["route"]) + tt[1])[:, None],
+            self.agent(f["agents"]) + tt[2],
+            self.polygon(f["polygons"]) + tt[3],
+        ], dim=1)
+        ones = torch.ones(b, 2, dtype=torch.bool, device=tokens.device)
+        mask = torch.cat([ones, f["agents_mask"], f["polygons_mask"]], dim=1)
+        tokens = self.transformer(tokens, src_key_padding_mask=~mask)
+        tokens = self.norm(tokens) * mask[..., None]
+        return tokens, mask

@@ -1,0 +1,166 @@
+"""The built-in learned planners as FrozenPlanners: model construction, checkpoints, batched inference.
+
+A checkpoint (``checkpoints/planners/<profile>.pt``) is a ``torch.save`` dict::
+
+    {"format": CHECKPOINT_FORMAT, "profile": "dd20", "config": PlannerConfig.to_dict(),
+     "anchors": (N, 8, 3) float32, "anchor_std": (N, 8, 3) float32 (mf8 only),
+     "state_dict": the model's weights, "meta": the JSON sidecar's content}
+
+next to a JSON sidecar (``<profile>.json``) with the exact training command, seed, data hash, metric
+version and training statistics. :func:`load_planner` turns every way a checkpoint can be wrong (missing,
+corrupt, other profile, other shapes) into a :class:`PlannerCheckpointError` naming the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from navscore_ros.core.planners.base import PlannerCheckpointError, PlannerInputError
+from navscore_ros.core.planners.config import PlannerConfig
+from navscore_ros.core.planners.dd20 import DD20
+from navscore_ros.core.planners.encoder import features_to_tensors
+from navscore_ros.core.planners.features import SceneFeatures, featurize
+from navscore_ros.core.planners.mf8 import MF8
+from navscore_ros.core.scene import CandidatePool, Scene
+
+CHECKPOINT_FORMAT = "navscore-planner-v1"
+DEFAULT_CHECKPOINT_DIR = Path(__file__).resolve().parents[3] / "checkpoints" / "planners"
+
+
+def default_checkpoint(profile: str) -> Path:
+    return DEFAULT_CHECKPOINT_DIR / f"{profile}.pt"
+
+
+def pick_device(device: str | None = None) -> torch.device:
+    """"cpu", "cuda", "cuda:1", or None/"auto" = CUDA when present, else CPU."""
+    if device in (None, "", "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def build_model(cfg: PlannerConfig, anchors: np.ndarray, anchor_std: np.ndarray | None = None) -> torch.nn.Module:
+    a = torch.as_tensor(np.asarray(anchors, np.float32))
+    if cfg.profile == "dd20":
+        return DD20(cfg, a)
+    if cfg.profile == "mf8":
+        if anchor_std is None:
+            raise ValueError("mf8 needs anchor_std (the mixture components' per-pose std)")
+        return MF8(cfg, a, torch.as_tensor(np.asarray(anchor_std, np.float32)))
+    raise ValueError(f"unknown planner profile {cfg.profile!r}")
+
+
+def scene_noise(tokens: Sequence[str], shape: tuple[int, ...], salt: str) -> np.ndarray:
+    """Standard-normal noise (B, *shape) whose row b depends only on (salt, tokens[b]): deterministic pools."""
+    out = np.empty((len(tokens), *shape), np.float32)
+    for b, token in enumerate(tokens):
+        seed = int.from_bytes(hashlib.sha256(f"{salt}:{token}".encode()).digest()[:8], "little")
+        out[b] = np.random.default_rng(seed).standard_normal(shape)
+    return out
+
+
+class LearnedPlanner:
+    """A frozen built-in planner (dd20 or mf8) behind the FrozenPlanner protocol."""
+
+    def __init__(self, model: torch.nn.Module, cfg: PlannerConfig, device: torch.device | str = "cpu",
+                 name: str | None = None, meta: dict | None = None):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.name = name or cfg.profile
+        self.num_proposals = cfg.num_proposals
+        self.context_dim = cfg.d_model
+        self.meta = meta or {}
+
+    @property
+    def noise_salt(self) -> str:
+        return f"{self.cfg.profile}:{self.cfg.noise_seed}"
+
+    def propose(self, scene: Scene) -> CandidatePool:
+        return self.propose_batch([scene])[0]
+
+    def propose_batch(self, scenes: Sequence[Scene], batch_size: int = 256) -> list[CandidatePool]:
+        """Pools for many scenes, ``batch_size`` scenes per forward pass."""
+        pools: list[CandidatePool] = []
+        for start in range(0, len(scenes), batch_size):
+            chunk = list(scenes[start:start + batch_size])
+            for scene in chunk:
+                if not isinstance(scene, Scene):
+                    raise PlannerInputError(f"{self.name}: expected a Scene, got {type(scene).__name__}")
+            try:
+                feats = featurize(chunk, self.cfg.features)
+            except ValueError as exc:
+                raise PlannerInputError(f"{self.name}: {exc}") from None
+            traj, scores, context = self.infer(feats, [s.token for s in chunk])
+            for i, scene in enumerate(chunk):
+                pools.append(CandidatePool(scene.token, self.name, traj[i], scores[i], context[i]))
+        return pools
+
+    @torch.no_grad()
+    def infer(self, feats: SceneFeatures, tokens: Sequence[str]):
+        """Featurised batch -> trajectories (B, N, 8, 3) float64, scores (B, N), context (B, T, D) float32.
+
+        Scores are the softmax of the confidence logits (higher = the planner's preferred mode).
+        """
+        noise = torch.from_numpy(scene_noise(tokens, self.model.noise_shape(1)[1:], self.noise_salt)).to(self.device)
+        traj, logits, context = self.model(features_to_tensors(feats, self.device), noise)
+        scores = torch.softmax(logits, dim=-1)
+        return (traj.double().cpu().numpy(), scores.double().cpu().numpy(), context.float().cpu().numpy())
+
+
+def save_checkpoint(path: Path, model: torch.nn.Module, cfg: PlannerConfig, meta: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "profile": cfg.profile,
+        "config": cfg.to_dict(),
+        "anchors": model.anchors.detach().cpu().clone(),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "meta": meta,
+    }
+    if hasattr(model, "anchor_std"):
+        payload["anchor_std"] = model.anchor_std.detach().cpu().clone()
+    torch.save(payload, path)
+
+
+def load_planner(path: str | Path | None = None, profile: str | None = None, device: str | None = "cpu",
+                 name: str | None = None) -> LearnedPlanner:
+    """Load a built-in planner checkpoint; ``profile`` (when given) must match the checkpoint's.
+
+    ``path`` None = the shipped ``checkpoints/planners/<profile>.pt``. Raises PlannerCheckpointError.
+    """
+    if path in (None, ""):
+        if not profile:
+            raise PlannerCheckpointError("load_planner: give a checkpoint path or a profile")
+        path = default_checkpoint(profile)
+    path = Path(path)
+    if not path.is_file():
+        raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} not found"
+                                     + (f" (train it with: navscore train-planner --profile {profile})" if profile else ""))
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a corrupt file (pickle, zip, runtime)
+        raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} is corrupt or not a torch file: "
+                                     f"{type(exc).__name__}: {exc}") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise PlannerCheckpointError(f"planner checkpoint {str(path)!r}: format {got!r}, expected {CHECKPOINT_FORMAT!r}")
+    if profile and payload.get("profile") != profile:
+        raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} holds profile {payload.get('profile')!r}, "
+                                     f"not the requested {profile!r}")
+    try:
+        cfg = PlannerConfig.from_dict(payload["config"])
+        model = build_model(cfg, payload["anchors"].numpy(),
+                            payload["anchor_std"].numpy() if "anchor_std" in payload else None)
+        model.load_state_dict(payload["state_dict"], strict=True)
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} does not fit its profile "
+                                     f"{payload.get('profile')!r}: {type(exc).__name__}: {exc}") from None
+    return LearnedPlanner(model, cfg, pick_device(device), name=name, meta=payload.get("meta", {}))

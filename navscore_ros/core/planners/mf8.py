@@ -1,0 +1,75 @@
+"""mf8: a MeanFuser-shaped planner (8 proposals, 128-wide scene tokens, one-step generation).
+
+MeanFuser (CVPR 2026) replaces a diffusion schedule by a *mean-flow* model: it learns the average
+velocity u(z, r, t) of the flow from noise to data, so one network evaluation moves a noise sample
+straight to a trajectory (x0 = z - u(z, 0, 1)); its noise is drawn from a Gaussian mixture whose
+components are trajectory anchors, so each of the 8 samples lands in a different driving mode.
+
+This model keeps that structure, simplified:
+- the mixture: k-means (K = 8) of the training split's human trajectories; each component keeps its
+  mean and its per-pose std (both stored in the checkpoint);
+- generation: z_k = mean_k + noise_scale * std_k * eps_k, one sample per component, eps_k from a
+  seed derived from the scene token; a transformer decoder (queries = the embedded samples, cross-
+  attending to the scene tokens) predicts the average velocity u over the whole interval [0, 1],
+  and x0 = z - u: one step, no ODE solve. With straight conditional paths between z and the data,
+  u's target is z - human, so the loss is an L1 on the one-step sample;
+- as in DiffusionDrive-style mode matching, only the component nearest the human trajectory gets
+  the regression target (winner-takes-all) and a confidence head classifies it. MeanFuser's adaptive
+  reconstruction module (which may re-regress a fused trajectory) is left out: the pool is the 8 samples.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from navscore_ros.core.planners.config import PlannerConfig
+from navscore_ros.core.planners.dd20 import nearest_anchor
+from navscore_ros.core.planners.encoder import SceneEncoder, mlp
+from navscore_ros.core.scene import TRAJ_STEPS
+
+
+class MF8(nn.Module):
+    def __init__(self, cfg: PlannerConfig, anchors: torch.Tensor, anchor_std: torch.Tensor):
+        super().__init__()
+        n, d = cfg.num_proposals, cfg.d_model
+        for name, arr in (("anchors", anchors), ("anchor_std", anchor_std)):
+            if arr.shape != (n, TRAJ_STEPS, 3):
+                raise ValueError(f"mf8: {name} shape {tuple(arr.shape)}, expected ({n}, {TRAJ_STEPS}, 3)")
+        self.cfg = cfg
+        self.encoder = SceneEncoder(cfg.features, d, cfg.encoder_layers, cfg.heads, cfg.ffn)
+        s = cfg.features.pos_scale
+        self.register_buffer("anchors", anchors.float().clone())
+        self.register_buffer("anchor_std", anchor_std.float().clone())
+        self.register_buffer("scale", torch.tensor([s, s, 1.0]))
+        self.sample = mlp(TRAJ_STEPS * 3, d, d)
+        self.component = nn.Parameter(torch.zeros(n, d))
+        layer = nn.TransformerDecoderLayer(d, cfg.heads, cfg.ffn, dropout=0.0, activation="gelu",
+                                           batch_first=True, norm_first=True)
+        self.decoder = nn.TransformerDecoder(layer, cfg.decoder_layers)
+        self.velocity = mlp(d, d, TRAJ_STEPS * 3)
+        self.confidence = mlp(d, d, 1)
+        nn.init.zeros_(self.velocity[-1].weight)
+        nn.init.zeros_(self.velocity[-1].bias)
+
+    def noise_shape(self, batch: int) -> tuple[int, ...]:
+        return (batch, self.cfg.num_proposals, TRAJ_STEPS, 3)
+
+    def forward(self, f: dict[str, torch.Tensor], noise: torch.Tensor):
+        """noise (B, N, 8, 3) standard normal -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
+        tokens, mask = self.encoder(f)
+        b, n = noise.shape[:2]
+        z = self.anchors + self.cfg.noise_scale * self.anchor_std * noise
+        q = self.sample((z / self.scale).reshape(b, n, -1)) + self.component + tokens[:, :1]
+        h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
+        u = self.velocity(h).reshape(b, n, TRAJ_STEPS, 3) * self.scale  # average velocity over t in [0, 1]
+        return z - u, self.confidence(h).squeeze(-1), tokens
+
+    def loss(self, f: dict[str, torch.Tensor], noise: torch.Tensor, human: torch.Tensor):
+        traj, logits, _ = self(f, noise)
+        target = nearest_anchor(self.anchors, human)
+        rows = torch.arange(len(human), device=human.device)
+        reg = F.l1_loss(traj[rows, target] / self.scale, human / self.scale)
+        cls = F.cross_entropy(logits, target)
+        return reg + self.cfg.cls_weight * cls, {"reg": reg.item(), "cls": cls.item()}, traj, logits

@@ -1,0 +1,281 @@
+"""Tests of the planners package core: featurisation, models, training, checkpoints, logged pools.
+
+Scenes are built here in code (a straight or gently curved two-lane road with a lead vehicle and the
+human driving along it), so these tests do not depend on the procedural generator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from navscore_ros.core.planners import PlannerCheckpointError, PlannerInputError
+from navscore_ros.core.planners.config import PROFILES, PlannerConfig, profile_config
+from navscore_ros.core.planners.features import FeatureSpec, featurize
+from navscore_ros.core.planners.learned import LearnedPlanner, build_model, load_planner, save_checkpoint
+from navscore_ros.core.planners.logged import LoggedPoolPlanner, read_npz_pools, write_npz_pools
+from navscore_ros.core.planners.train import fit_anchors, train_planner
+from navscore_ros.core.scene import (
+    SIM_STEPS,
+    AgentTracks,
+    CandidatePool,
+    DrivingCommand,
+    EgoStatus,
+    MapLayers,
+    MapPolygon,
+    MapType,
+    Scene,
+    TrafficLight,
+)
+
+
+def arc(speed: float, curvature: float, times: np.ndarray) -> np.ndarray:
+    """Poses (len(times), 3) of constant speed and curvature from the origin heading +x."""
+    s = speed * times
+    if abs(curvature) < 1e-9:
+        return np.stack([s, np.zeros_like(s), np.zeros_like(s)], axis=1)
+    h = curvature * s
+    return np.stack([np.sin(h) / curvature, (1 - np.cos(h)) / curvature, h], axis=1)
+
+
+def make_scene(seed: int, n_agents: int = 2, token: str | None = None, red: bool = False) -> Scene:
+    """A two-lane road following an arc of random curvature, the human driving it at a random speed."""
+    rng = np.random.default_rng(seed)
+    speed = float(rng.uniform(0.0, 15.0))
+    curvature = float(rng.choice([0.0, rng.uniform(-0.02, 0.02)]))
+    s = np.linspace(-30.0, 120.0, 76)
+    center = arc(1.0, curvature, s)
+    normal = np.stack([-np.sin(center[:, 2]), np.cos(center[:, 2])], axis=1)
+    left, right = center[:, :2] + 5.0 * normal, center[:, :2] - 2.0 * normal
+    road = MapPolygon("road", MapType.ROADBLOCK, np.vstack([right, left[::-1]]), speed_limit=15.0)
+    lane = MapPolygon("lane", MapType.LANE, np.vstack([center[:, :2] - 1.7 * normal, (center[:, :2] + 1.7 * normal)[::-1]]))
+    conn = MapPolygon("conn", MapType.LANE_CONNECTOR, np.array([[60, -2.0], [70, -2.0], [70, 2.0], [60, 2.0]]))
+    times = np.arange(1, 9) * 0.5
+    human = arc(speed, curvature, times)
+    t41 = np.arange(SIM_STEPS) * 0.1
+    ids, states = [], []
+    for a in range(n_agents):
+        gap = float(rng.uniform(8.0, 60.0))
+        v = float(rng.uniform(0.0, 12.0))
+        poses = arc(1.0, curvature, gap + v * t41)
+        vel = v * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+        states.append(np.concatenate([poses, vel], axis=1))
+        ids.append(f"car{a}")
+    agents = AgentTracks(tuple(ids), np.zeros(n_agents, np.int64), np.full(n_agents, 4.5), np.full(n_agents, 1.9),
+                         np.full(n_agents, 1.6), np.array(states).reshape(n_agents, SIM_STEPS, 5),
+                         np.ones((n_agents, SIM_STEPS), bool)) if n_agents else AgentTracks.empty()
+    hist_t = np.array([-1.5, -1.0, -0.5, 0.0])
+    ego = EgoStatus(np.array([speed, 0.0]), np.zeros(2), DrivingCommand.STRAIGHT, hist_t, arc(speed, curvature, hist_t),
+                    np.tile([speed, 0.0], (4, 1)), np.zeros((4, 2)))
+    lights = (TrafficLight("conn", np.full(SIM_STEPS, red)),)
+    layers = MapLayers((road, lane, conn), frozenset({"lane", "conn"}), center[:, :2], lights)
+    return Scene(token or f"scene{seed}", f"log{seed // 10}", ego, agents, layers, human, split="train")
+
+
+SMALL = FeatureSpec(max_agents=4, max_polygons=4, polygon_points=8, centerline_points=8)
+
+
+def small_config(profile: str, **kw) -> PlannerConfig:
+    n = PROFILES[profile].num_proposals
+    base = dict(d_model=32, encoder_layers=1, heads=2, ffn=64, decoder_layers=1, epochs=2, batch_size=16,
+                num_proposals=min(n, 6), features=SMALL.__dict__)
+    base.update(kw)
+    return profile_config(profile, base)
+
+
+@pytest.fixture(scope="module")
+def scenes() -> list[Scene]:
+    return [make_scene(i) for i in range(48)]
+
+
+# --- featurisation ---------------------------------------------------------------------------------
+
+def test_featurize_shapes_masks_and_nearest_first(scenes):
+    spec = FeatureSpec(max_agents=2, max_polygons=2)
+    many = make_scene(3, n_agents=5)
+    f = featurize([many, make_scene(4, n_agents=0)], spec)
+    assert f.ego.shape == (2, spec.ego_dim) and f.route.shape == (2, spec.route_dim)
+    assert f.agents.shape == (2, 2, spec.agent_dim) and f.polygons.shape == (2, 2, spec.polygon_dim)
+    assert f.agents_mask.tolist() == [[True, True], [False, False]]
+    assert not f.agents[1].any()  # padded slots are zeros
+    dist = np.hypot(*many.agents.states[:, 0, :2].T)
+    kept = f.agents[0, :, 8] * spec.pos_scale  # the distance column
+    np.testing.assert_allclose(kept, np.sort(dist)[:2], rtol=1e-5)
+    # the two nearest polygons are the ones containing the ego (road, lane), not the connector 60 m ahead
+    types = f.polygons[0, :, 2 * spec.polygon_points:2 * spec.polygon_points + len(MapType)].argmax(1)
+    assert sorted(types.tolist()) == [int(MapType.ROADBLOCK), int(MapType.LANE)]
+
+
+def test_featurize_red_light_route_flags_and_centerline():
+    spec = FeatureSpec()
+    red, green = featurize([make_scene(5, red=True), make_scene(5, red=False)], spec).polygons
+    base = 2 * spec.polygon_points + len(MapType)
+    conn_row = int(np.flatnonzero(red[:, 2 * spec.polygon_points + int(MapType.LANE_CONNECTOR)])[0])
+    assert red[conn_row, base] == 1.0 and red[conn_row, base + 1] == 1.0  # on route, red at t0
+    assert green[conn_row, base + 1] == 0.0
+    scene = make_scene(6)
+    route = featurize([scene], spec).route[0].reshape(-1, 2) * spec.pos_scale
+    # the route token starts centerline_back m behind the ego's projection and goes ahead along the route
+    assert route[0, 0] == pytest.approx(-spec.centerline_back, abs=0.5)
+    assert np.all(np.diff(route[:, 0]) > 0)
+
+
+def test_featurize_rejects_empty_batch():
+    with pytest.raises(ValueError, match="empty batch"):
+        featurize([])
+
+
+# --- models, determinism -------------------------------------------------------------------------
+
+def untrained(profile: str, scenes, **kw) -> LearnedPlanner:
+    cfg = small_config(profile, **kw)
+    humans = np.stack([s.human_trajectory for s in scenes])
+    anchors, std = fit_anchors(humans, cfg.num_proposals, cfg.seed)
+    torch.manual_seed(0)
+    return LearnedPlanner(build_model(cfg, anchors, std), cfg)
+
+
+@pytest.mark.parametrize("profile", ["dd20", "mf8"])
+def test_pool_shapes_and_deterministic_noise(profile, scenes):
+    planner = untrained(profile, scenes, num_proposals=5, d_model=24)
+    pools = planner.propose_batch(scenes[:6], batch_size=4)
+    assert [p.scene_token for p in pools] == [s.token for s in scenes[:6]]
+    for pool in pools:
+        assert isinstance(pool, CandidatePool) and pool.planner == profile
+        assert pool.trajectories.shape == (5, 8, 3)
+        assert pool.context.shape == (SMALL.num_tokens, 24) and pool.context.dtype == np.float32
+        np.testing.assert_allclose(pool.planner_scores.sum(), 1.0, rtol=1e-5)
+    again = planner.propose(scenes[2])
+    np.testing.assert_allclose(again.trajectories, pools[2].trajectories, atol=1e-4)
+    np.testing.assert_allclose(again.context, pools[2].context, atol=1e-4)
+    # the same scene content under another token draws other noise -> another pool
+    renamed = make_scene(2, token="another-token")
+    assert not np.allclose(planner.propose(renamed).trajectories, again.trajectories, atol=1e-4)
+    # padded context slots are exact zeros (the scene has 2 agents of 4 slots)
+    assert not pools[0].context[2 + 2:2 + 4].any()
+
+
+def test_fit_anchors_orders_clusters_and_floors_std(scenes):
+    humans = np.stack([s.human_trajectory for s in scenes])
+    anchors, std = fit_anchors(humans, 6, seed=1)
+    assert anchors.shape == std.shape == (6, 8, 3)
+    assert np.all(np.diff(anchors[:, -1, 0]) >= 0)  # slow -> fast
+    assert std.min() >= 0.05 - 1e-7
+    again, _ = fit_anchors(humans, 6, seed=1)
+    np.testing.assert_array_equal(anchors, again)
+    with pytest.raises(ValueError, match="cannot make 60 anchors"):
+        fit_anchors(humans, 60, seed=1)
+
+
+@pytest.mark.parametrize("profile", ["dd20", "mf8"])
+def test_training_lowers_loss_and_pulls_pools_to_the_human(profile, scenes):
+    cfg = small_config(profile, epochs=12, lr=3e-3)
+    planner, stats = train_planner(scenes, cfg, log=lambda _msg: None)
+    losses = [e["loss"] for e in stats["epochs"]]
+    assert losses[-1] < 0.85 * losses[0]
+    before = untrained(profile, scenes).propose_batch(scenes)
+    humans = np.stack([s.human_trajectory for s in scenes])
+
+    def min_ade(pools):
+        return np.mean([np.linalg.norm(p.trajectories[..., :2] - h[None, :, :2], axis=-1).mean(1).min()
+                        for p, h in zip(pools, humans, strict=False)])
+
+    assert stats["train_pool_quality"]["min_ade_m"] < min_ade(before)
+    assert len(stats["data_hash"]) == 64 and stats["num_scenes"] == len(scenes)
+
+
+# --- checkpoints ---------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory, scenes):
+    planner = untrained("mf8", scenes)
+    path = tmp_path_factory.mktemp("ckpt") / "mf8.pt"
+    save_checkpoint(path, planner.model, planner.cfg, {"note": "test"})
+    return path, planner
+
+
+def test_checkpoint_roundtrip_gives_the_same_pools(saved, scenes):
+    path, planner = saved
+    loaded = load_planner(path, "mf8")
+    assert loaded.meta == {"note": "test"} and loaded.cfg == planner.cfg
+    a, b = planner.propose(scenes[0]), loaded.propose(scenes[0])
+    np.testing.assert_allclose(a.trajectories, b.trajectories, atol=1e-6)
+
+
+def test_checkpoint_errors_are_clear(saved, tmp_path):
+    path, _ = saved
+    with pytest.raises(PlannerCheckpointError, match="not found"):
+        load_planner(tmp_path / "missing.pt", "dd20")
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(PlannerCheckpointError, match="corrupt"):
+        load_planner(corrupt, "mf8")
+    with pytest.raises(PlannerCheckpointError, match="holds profile 'mf8', not the requested 'dd20'"):
+        load_planner(path, "dd20")
+    payload = torch.load(path, weights_only=True)
+    payload["config"]["d_model"] = 40  # weights no longer fit the config
+    bad_shapes = tmp_path / "shapes.pt"
+    torch.save(payload, bad_shapes)
+    with pytest.raises(PlannerCheckpointError, match="does not fit"):
+        load_planner(bad_shapes, "mf8")
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(PlannerCheckpointError, match="format"):
+        load_planner(tmp_path / "other.pt")
+    assert issubclass(PlannerCheckpointError, ValueError)
+
+
+def test_bad_scene_input_names_the_problem(saved):
+    _, planner = saved
+    with pytest.raises(PlannerInputError, match="expected a Scene"):
+        planner.propose_batch(["not a scene"])
+
+
+def test_profile_config_rejects_unknown_keys():
+    with pytest.raises(ValueError, match="unknown planner config keys"):
+        profile_config("dd20", {"no_such_key": 1})
+    with pytest.raises(ValueError, match="unknown planner profile"):
+        profile_config("dd21")
+
+
+# --- logged pools --------------------------------------------------------------------------------
+
+def fake_real_pools(scenes, planner="diffusiondrive", n=20, d=256) -> list[CandidatePool]:
+    rng = np.random.default_rng(0)
+    return [CandidatePool(s.token, planner, s.human_trajectory[None] + rng.normal(0, 0.3, (n, 8, 3)),
+                          rng.random(n), rng.normal(size=(10, d)).astype(np.float32)) for s in scenes]
+
+
+def test_logged_pool_planner_from_npz(tmp_path, scenes):
+    pools = fake_real_pools(scenes[:5])
+    dump = tmp_path / "dd.npz"
+    write_npz_pools(dump, pools)
+    logged = LoggedPoolPlanner.from_npz(dump)
+    assert logged.name == "diffusiondrive" and logged.num_proposals == 20 and logged.context_dim == 256
+    got = logged.propose(scenes[3])
+    np.testing.assert_array_equal(got.trajectories, pools[3].trajectories)
+    np.testing.assert_array_equal(got.context, pools[3].context)
+    with pytest.raises(PlannerInputError, match=f"no recorded pool .* for scene '{scenes[9].token}'"):
+        logged.propose(scenes[9])
+
+
+def test_logged_pool_planner_rejects_bad_dumps(tmp_path, scenes):
+    pools = fake_real_pools(scenes[:3])
+    with pytest.raises(PlannerInputError, match="several planners"):
+        LoggedPoolPlanner(pools + fake_real_pools(scenes[:3], planner="meanfuser", n=8, d=128))
+    assert LoggedPoolPlanner(pools + fake_real_pools(scenes[:3], "meanfuser", 8, 128), "meanfuser").num_proposals == 8
+    with pytest.raises(PlannerInputError, match="two pools"):
+        LoggedPoolPlanner(pools + pools[:1])
+    dump = tmp_path / "bad.npz"
+    trajs = np.stack([p.trajectories for p in pools])
+    trajs[1, 4, 2, 0] = np.nan
+    np.savez(dump, scene_tokens=np.array([p.scene_token for p in pools]), trajectories=trajs,
+             planner_scores=np.ones((3, 20)), context=np.zeros((3, 10, 256), np.float32))
+    with pytest.raises(PlannerInputError, match=rf"{scenes[1].token}.*pool.trajectories\[4\].*non-finite"):
+        read_npz_pools(dump)
+    np.savez(dump, scene_tokens=np.array(["a"]), trajectories=trajs[:1])
+    with pytest.raises(PlannerInputError, match="missing arrays"):
+        read_npz_pools(dump)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(PlannerCheckpointError, match="cannot be read"):
+        read_npz_pools(tmp_path / "junk.npz")
