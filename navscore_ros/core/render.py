@@ -25,7 +25,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch, PathPatch, Polygon as MplPolygon  # noqa: E402
+from matplotlib.patches import Patch, PathPatch  # noqa: E402
+from matplotlib.patches import Polygon as MplPolygon
 from matplotlib.path import Path as MplPath  # noqa: E402
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar  # noqa: E402
 
@@ -165,12 +166,12 @@ def render_scene(scene: Scene, out_png: str | Path, *, pool: CandidatePool | Non
             sel_a = ag.valid[:, step]
             corners = box_corners(ag.states[sel_a, step, 0], ag.states[sel_a, step, 1], ag.states[sel_a, step, 2],
                                   ag.length[sel_a], ag.width[sel_a])
-            for c, t in zip(corners, ag.types[sel_a]):
+            for c, t in zip(corners, ag.types[sel_a], strict=True):
                 ax.add_patch(MplPolygon(c, closed=True, facecolor="none", edgecolor=AGENT_COLORS[AgentType(int(t))],
                                         lw=0.6, alpha=alpha, zorder=5))
         now = ag.valid[:, 0]
         corners = box_corners(ag.states[now, 0, 0], ag.states[now, 0, 1], ag.states[now, 0, 2], ag.length[now], ag.width[now])
-        for c, t in zip(corners, ag.types[now]):
+        for c, t in zip(corners, ag.types[now], strict=True):
             ax.add_patch(MplPolygon(c, closed=True, facecolor=AGENT_COLORS[AgentType(int(t))], edgecolor="black",
                                     lw=0.5, alpha=0.85, zorder=6))
         present = sorted({int(t) for t in ag.types[ag.valid.any(axis=1)]})
@@ -201,7 +202,7 @@ def render_scene(scene: Scene, out_png: str | Path, *, pool: CandidatePool | Non
         indices = np.array([float(getattr(r, "index", k)) for k, r in enumerate(rungs)])
         span = max(np.ptp(indices), 1.0)
         kinds = set()
-        for r, idx in zip(rungs, indices):
+        for r, idx in zip(rungs, indices, strict=True):
             p = _with_origin(_trajectory_of(r))
             design = str(getattr(r, "design", ""))
             masked = bool(getattr(r, "masked", False))

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 from scipy.signal import savgol_filter
-from shapely.geometry import LineString, MultiPolygon, Polygon, box
+from shapely.geometry import LineString, MultiPolygon, Polygon
 
 from navscore_ros.core.data.safe_pickle import CorruptPickleError, UnsafePickleError, load_restricted
 from navscore_ros.core.geometry import global_to_local, rotate_vectors, wrap_angle
@@ -305,7 +305,7 @@ def match_lanes(smap: _ScenarioMap, centers: np.ndarray, headings: np.ndarray, m
     points = shapely.points(centers)
     pairs = smap.tree.query(points, predicate="dwithin", distance=1.0)
     best = np.full(len(centers), np.inf)
-    for pi, li in zip(*pairs):
+    for pi, li in zip(*pairs, strict=True):
         lane = smap.lanes[li]
         d, _, k = _nearest_on_polyline(lane.centerline, centers[pi])
         herr = abs(float(wrap_angle(headings[pi] - lane.headings[k])))
@@ -500,11 +500,12 @@ def convert_scenario(scenario: dict, source: str, options: ImportOptions = Impor
 
 
 def _smoothed_derivatives(xy: np.ndarray, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity and acceleration (global, (len(at), 2)) at log steps ``at`` by a Savitzky-Golay fit
-    (window 11 = 1 s, cubic) of the rear-axle positions: finite differences, smoothed."""
-    win = min(11, len(xy) - (1 - len(xy) % 2))
-    vel = savgol_filter(xy, win, 3, deriv=1, delta=0.1, axis=0, mode="interp")
-    acc = savgol_filter(xy, win, 3, deriv=2, delta=0.1, axis=0, mode="interp")
+    """Velocity and acceleration (global, (len(at), 2)) at log steps ``at`` by Savitzky-Golay fits of the
+    rear-axle positions (finite differences, smoothed). nuScenes' 10 Hz ego poses carry timing jitter (a
+    single 0.1 s step can read 20 % fast), so the fits are quadratic over 1.5 s (velocity) and 2.1 s
+    (acceleration)."""
+    vel = savgol_filter(xy, min(15, len(xy) // 2 * 2 - 1), 2, deriv=1, delta=0.1, axis=0, mode="interp")
+    acc = savgol_filter(xy, min(21, len(xy) // 2 * 2 - 1), 2, deriv=2, delta=0.1, axis=0, mode="interp")
     return vel[at], acc[at]
 
 
@@ -516,13 +517,13 @@ def _window_scene(scenario: dict, source: str, item: str, token: str, sid: str, 
         bad = int(steps[np.argmax(~finite[steps])])
         raise ScenarioNetError(source, item, "tracks[sdc].state", f"SDC pose invalid or non-finite at log step {bad}")
     origin = rear[t0].copy()
-    lo, hi = max(0, t0 - HISTORY_STEPS - 10), min(len(rear), t0 + FUTURE_STEPS + 11)
+    lo, hi = steps[0], steps[-1] + 1  # only the window's own (checked) poses
     vel_g, acc_g = _smoothed_derivatives(rear[lo:hi, :2], np.r_[t0 + HISTORY_OFFSETS] - lo)
     hist_steps = t0 + HISTORY_OFFSETS
     hist_poses = global_to_local(rear[hist_steps], origin)
     hist_poses[-1] = 0.0
-    hist_vel = np.stack([rotate_vectors(v, -h) for v, h in zip(vel_g, rear[hist_steps, 2])])
-    hist_acc = np.stack([rotate_vectors(a, -h) for a, h in zip(acc_g, rear[hist_steps, 2])])
+    hist_vel = np.stack([rotate_vectors(v, -h) for v, h in zip(vel_g, rear[hist_steps, 2], strict=True)])
+    hist_acc = np.stack([rotate_vectors(a, -h) for a, h in zip(acc_g, rear[hist_steps, 2], strict=True)])
     human = global_to_local(rear[t0 + FUTURE_OFFSETS], origin)
 
     # route from the first history pose to the log end

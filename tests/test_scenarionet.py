@@ -1,0 +1,227 @@
+"""ScenarioNet importer on the 10 real nuScenes files: windows, frames, map, route, bad input, determinism."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import shapely
+
+from navscore_ros.core.data.scenarionet import (
+    PACIFICA_REAR_AXLE_FRACTION,
+    ImportOptions,
+    ScenarioNetError,
+    convert_scenario,
+    import_scenarionet,
+    load_scenario,
+    scenario_to_scenes,
+    sdc_box_size,
+)
+from navscore_ros.core.geometry import local_to_global, wrap_angle
+from navscore_ros.core.scene import AgentType, MapType
+
+# nuPlan Pacifica about the rear axle (the metric's ego footprint)
+FRONT, REAR, HALF_W = 4.049, 1.127, 2.297 / 2
+
+
+@pytest.fixture(scope="module")
+def raw(scenarionet_dir):
+    return {p.stem.split("_")[-1]: load_scenario(p) for p in sorted(scenarionet_dir.glob("*.pkl"))}
+
+
+@pytest.fixture(scope="module")
+def converted(raw):
+    out = {}
+    for name, scenario in raw.items():
+        scenes, skipped = convert_scenario(scenario, name)
+        out[name] = (scenes, skipped)
+    return out
+
+
+def _t0_step(scene) -> int:
+    return int(round(scene.timestamp_us / 1e5))
+
+
+def _rear_offset(scenario) -> float:
+    return PACIFICA_REAR_AXLE_FRACTION * sdc_box_size(scenario)[0]
+
+
+def test_every_file_gives_valid_windows(converted, raw):
+    tokens = []
+    for name, (scenes, skipped) in converted.items():
+        n = raw[name]["length"]
+        expected = len(range(15, n - 40, 10))
+        assert not skipped, (name, skipped[:2])
+        assert len(scenes) == expected >= 13
+        for s in scenes:
+            assert s.log_name == raw[name]["id"] == name
+            assert s.split == "test" and len(s.token) == 16
+            assert s.previous_token == ""  # stride 1 s: no scene 0.5 s earlier
+            np.testing.assert_allclose(s.ego.history_times, [-1.5, -1.0, -0.5, 0.0])
+            np.testing.assert_array_equal(s.ego.history_poses[-1], 0.0)
+            assert s.map.traffic_lights == ()  # dynamic_map_states is empty in these files
+            assert s.map.of_type(MapType.ROADBLOCK) and s.map.of_type(MapType.LANE)
+        tokens += [s.token for s in scenes]
+    assert len(set(tokens)) == len(tokens)
+
+
+def test_ego_inside_drivable_area_at_t0(converted):
+    inside = []
+    corners = [shapely.Point(x, y) for x, y in ((FRONT, HALF_W), (FRONT, -HALF_W), (-REAR, -HALF_W), (-REAR, HALF_W))]
+    for scenes, _ in converted.values():
+        for s in scenes:
+            area = shapely.union_all([shapely.Polygon(p.exterior, p.holes) for p in s.map.of_type(MapType.ROADBLOCK)])
+            inside.append(all(area.contains(c) for c in corners))
+    assert np.mean(inside) >= 0.98, np.mean(inside)
+
+
+def test_human_and_history_are_the_logged_sdc_track(converted, raw):
+    for name, (scenes, _) in converted.items():
+        st = raw[name]["tracks"]["ego"]["state"]
+        off = _rear_offset(raw[name])
+        for s in scenes[::4]:
+            t0 = _t0_step(s)
+            for local, steps in ((s.human_trajectory, t0 + 5 * np.arange(1, 9)), (s.ego.history_poses, t0 + np.array([-15, -10, -5, 0]))):
+                glob = local_to_global(local, s.ego_pose_global)
+                centre = glob[:, :2] + off * np.c_[np.cos(glob[:, 2]), np.sin(glob[:, 2])]
+                np.testing.assert_allclose(centre, st["position"][steps, :2], atol=1e-6)
+                np.testing.assert_allclose(wrap_angle(glob[:, 2] - st["heading"][steps]), 0.0, atol=1e-9)
+            # ego velocity at t0: the logged mean speed over +-0.5 s (the raw 10 Hz speed jitters), forward
+            logged = np.hypot(*(st["position"][t0 + 5, :2] - st["position"][t0 - 5, :2])) / 1.0
+            assert abs(np.hypot(*s.ego.velocity) - logged) < 0.3
+            assert abs(s.ego.velocity[1]) < 0.3 + 0.05 * logged
+
+
+def test_length_width_swap_of_the_sdc(raw):
+    st = raw["scene-0061"]["tracks"]["ego"]["state"]
+    assert st["length"][0, 0] < st["width"][0, 0]  # the quirk is in the source
+    length, width, _ = sdc_box_size(raw["scene-0061"])
+    assert (length, width) == (pytest.approx(4.08), pytest.approx(1.73))
+    assert _rear_offset(raw["scene-0061"]) == pytest.approx(4.08 * 1.461 / 5.176)
+
+
+def test_agent_boxes_are_the_logged_tracks(converted, raw):
+    name = "scene-0061"
+    scenes, _ = converted[name]
+    s = scenes[3]
+    t0 = _t0_step(s)
+    ag = s.agents
+    assert len(ag) > 20
+    assert ag.valid.any(axis=1).all()
+    vehicles = ag.types == AgentType.VEHICLE
+    assert vehicles.sum() >= 3 and np.mean(ag.length[vehicles] > ag.width[vehicles]) > 0.9
+    assert ag.length.max() < 20 and ag.width.min() > 0.05
+    assert set(ag.types.tolist()) <= {int(t) for t in AgentType}
+    assert {AgentType.PEDESTRIAN, AgentType.TRAFFIC_CONE, AgentType.BARRIER} <= set(AgentType(t) for t in ag.types)
+    for i in np.flatnonzero(ag.valid[:, 0])[:10]:
+        track = raw[name]["tracks"][ag.ids[i]]["state"]
+        glob = local_to_global(ag.states[i, 0, :3], s.ego_pose_global)
+        np.testing.assert_allclose(glob[:2], track["position"][t0, :2], atol=1e-6)
+        np.testing.assert_allclose(np.hypot(*ag.states[i, 0, 3:]), np.hypot(*track["velocity"][t0]), atol=1e-9)
+        assert ag.length[i] == pytest.approx(track["length"][t0, 0])
+
+
+def test_route_covers_the_logged_path(converted):
+    inside = []
+    for scenes, _ in converted.values():
+        for s in scenes:
+            assert s.map.route_lane_ids and len(s.map.centerline) >= 2
+            ids = {p.id for p in s.map.polygons}
+            assert s.map.route_lane_ids <= ids
+            route = shapely.union_all([shapely.Polygon(p.exterior, p.holes) for p in s.map.polygons
+                                       if p.id in s.map.route_lane_ids])
+            h = s.human_trajectory
+            centres = h[:, :2] + 1.461 * np.c_[np.cos(h[:, 2]), np.sin(h[:, 2])]
+            inside += [route.contains(shapely.Point(c)) for c in centres]
+            line = shapely.LineString(s.map.centerline)
+            assert max(line.distance(shapely.Point(c)) for c in centres) < 2.5
+    assert np.mean(inside) > 0.95
+
+
+def test_half_second_stride_links_previous_tokens(raw):
+    scenes = scenario_to_scenes(raw["scene-0103"], "scene-0103", stride_s=0.5)
+    assert len(scenes) == len(range(15, raw["scene-0103"]["length"] - 40, 5))
+    assert scenes[0].previous_token == ""
+    for prev, cur in zip(scenes[:-1], scenes[1:], strict=True):
+        assert cur.previous_token == prev.token
+        assert cur.timestamp_us - prev.timestamp_us == 500_000
+
+
+def test_deterministic(raw, converted):
+    again, _ = convert_scenario(raw["scene-0916"], "scene-0916")
+    first, _ = converted["scene-0916"]
+    assert [s.token for s in again] == [s.token for s in first]
+    for a, b in zip(again, first, strict=True):
+        np.testing.assert_array_equal(a.agents.states, b.agents.states)
+        np.testing.assert_array_equal(a.map.centerline, b.map.centerline)
+        assert [p.id for p in a.map.polygons] == [p.id for p in b.map.polygons]
+
+
+# ----------------------------------------------------------------------------------------- bad input
+
+
+def test_missing_sdc_track(raw):
+    bad = copy.deepcopy(raw["scene-0757"])
+    del bad["tracks"]["ego"]
+    with pytest.raises(ScenarioNetError, match="no SDC track") as err:
+        scenario_to_scenes(bad, "bad.pkl")
+    assert "bad.pkl" in str(err.value) and "scene-0757" in str(err.value)
+
+
+def test_nan_sdc_state_skips_only_the_windows_that_use_it(raw):
+    bad = copy.deepcopy(raw["scene-0757"])
+    bad["tracks"]["ego"]["state"]["position"][100, 0] = np.nan
+    scenes, skipped = convert_scenario(bad, "nan.pkl")
+    good, _ = convert_scenario(raw["scene-0757"], "ok.pkl")
+    assert skipped and len(scenes) + len(skipped) == len(good)
+    for s in skipped:
+        assert "log step 100" in s.reason and "tracks[sdc].state" in s.reason and "scene-0757" in s.item
+    for s in scenes:  # survivors do not cover step 100
+        t0 = _t0_step(s)
+        assert not (t0 - 15 <= 100 <= t0 + 40)
+    with pytest.raises(ScenarioNetError, match="log step 100"):
+        scenario_to_scenes(bad, "nan.pkl")
+
+
+def test_nan_agent_state_names_the_track(raw):
+    bad = copy.deepcopy(raw["scene-0757"])
+    tid = next(k for k, t in bad["tracks"].items() if k != "ego" and t["state"]["valid"][20:60].all())
+    bad["tracks"][tid]["state"]["position"][30, 1] = np.inf
+    _, skipped = convert_scenario(bad, "nan_agent.pkl")
+    assert skipped and all(tid in s.reason for s in skipped)
+
+
+def test_window_without_route(raw):
+    bad = copy.deepcopy(raw["scene-0757"])
+    bad["tracks"]["ego"]["state"]["heading"] = bad["tracks"]["ego"]["state"]["heading"] + np.pi  # faces every lane backwards
+    scenes, skipped = convert_scenario(bad, "wrongway.pkl")
+    assert not scenes and skipped
+    assert all("without a route" in s.reason and "map.route" in s.reason for s in skipped)
+
+
+def test_batch_import_skips_and_counts_bad_files(tmp_path, scenarionet_dir):
+    src = tmp_path / "src"
+    src.mkdir()
+    good = scenarionet_dir / "sd_nuscenes_v1.0-mini_scene-0757.pkl"
+    (src / "a_good.pkl").write_bytes(good.read_bytes())
+    (src / "b_truncated.pkl").write_bytes(good.read_bytes()[:5000])
+    (src / "c_notpickle.pkl").write_bytes(b"hello world, not a pickle at all")
+    report = import_scenarionet([src], tmp_path / "bag", stride_s=1.0)
+    assert report.files == 3 and report.files_read == 1
+    assert report.skipped_count == 2
+    reasons = {s.source.rsplit("/", 1)[-1]: s.reason for s in report.skipped}
+    assert "truncated" in reasons["b_truncated.pkl"] and "corrupt" in reasons["c_notpickle.pkl"]
+    assert "2 item(s) skipped" in report.summary()
+    from navscore_ros.core.data.bags import read_scenes
+
+    back = list(read_scenes(tmp_path / "bag"))
+    assert len(back) == report.scenes_written == len(scenario_to_scenes(load_scenario(good), str(good)))
+    first = scenario_to_scenes(load_scenario(good), str(good))[0]
+    assert back[0].token == first.token
+    np.testing.assert_allclose(back[0].human_trajectory, first.human_trajectory)
+
+
+def test_bad_stride(raw):
+    with pytest.raises(ScenarioNetError, match="stride_s"):
+        convert_scenario(raw["scene-0757"], "x.pkl", ImportOptions(stride_s=0.25))
