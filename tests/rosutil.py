@@ -1,0 +1,144 @@
+"""Helpers for ROS integration tests and message/bag round-trip tests.
+
+ROS environment (no ``source`` needed)::
+
+    env = ros_env()                      # os.environ + install/ (AMENT_PREFIX_PATH, PYTHONPATH, LD_LIBRARY_PATH)
+                                         # + a private ROS_DOMAIN_ID + ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+    proc = start_node("scene_replay_node", "--ros-args", "-p", "bag:=...", env=env)
+    out = stop(proc)                     # SIGINT, wait <= 5 s, resend SIGINT, then SIGKILL; returns output
+    run_python(code, env=env, timeout=30)  # a helper process (e.g. a subscriber) running a code string
+
+``ROS_DOMAIN_ID`` is derived from the pytest process id (1..101, the Linux-safe range) and is the same for
+the whole session, so a node left over from another run on another domain cannot answer; a test that
+needs its own domain passes ``domain_id=`` to :func:`ros_env`.
+
+``require_workspace()`` skips nothing: it fails with the command to run when ``install/`` is missing
+(``make test`` always builds it first).
+
+Comparison: :func:`assert_same` compares dataclasses (Scene, CandidatePool, ...) field by field,
+recursively, with exact numpy equality (NaN == NaN), naming the first differing field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+INSTALL = REPO / "install"
+PYTHON = REPO / ".venv" / "bin" / "python"
+PY_VER = f"python{sys.version_info.major}.{sys.version_info.minor}"
+PACKAGES = ("navscore_msgs", "navscore_ros")
+
+
+def session_domain_id() -> int:
+    """A ROS_DOMAIN_ID in 1..101 private to this pytest session (from its pid)."""
+    return 1 + os.getpid() % 101
+
+
+def require_workspace() -> None:
+    """Fail (not skip) with a clear message when the colcon workspace is not built."""
+    missing = [p for p in PACKAGES if not (INSTALL / p).is_dir()]
+    if missing:
+        pytest.fail(f"colcon workspace not built ({', '.join(missing)} missing under {INSTALL}): run `make setup`")
+
+
+def ros_env(domain_id: int | None = None, extra: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment ``source install/setup.bash`` would give, built as a dict, plus DDS isolation."""
+    require_workspace()
+    env = dict(os.environ)
+
+    def prepend(key: str, values: list[Path]) -> None:
+        old = [v for v in env.get(key, "").split(os.pathsep) if v]
+        env[key] = os.pathsep.join([str(v) for v in values] + [v for v in old if v not in map(str, values)])
+
+    prefixes = [INSTALL / p for p in reversed(PACKAGES)]  # overlay order: navscore_ros first
+    prepend("AMENT_PREFIX_PATH", prefixes)
+    prepend("CMAKE_PREFIX_PATH", [INSTALL / "navscore_msgs"])
+    prepend("PYTHONPATH", [p / "lib" / PY_VER / "site-packages" for p in prefixes])
+    prepend("LD_LIBRARY_PATH", [INSTALL / "navscore_msgs" / "lib"])
+    prepend("PATH", [REPO / ".venv" / "bin"])
+    env["ROS_DOMAIN_ID"] = str(session_domain_id() if domain_id is None else domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_LOCALHOST_ONLY", None)  # ignored by Kilted anyway; avoid confusion
+    env["PYTHONUNBUFFERED"] = "1"
+    env["RCUTILS_COLORIZED_OUTPUT"] = "0"
+    if extra:
+        env.update(extra)
+    return env
+
+
+def executable(name: str) -> Path:
+    """``install/navscore_ros/lib/navscore_ros/<name>`` (where ``ros2 run navscore_ros <name>`` looks)."""
+    path = INSTALL / "navscore_ros" / "lib" / "navscore_ros" / name
+    if not os.access(path, os.X_OK):
+        pytest.fail(f"executable {path} not found: is the node declared (navscore_ros/ros/nodes/{name}.py) "
+                    "and the workspace rebuilt (`make setup`)?")
+    return path
+
+
+def start_node(name: str, *args: str, env: dict[str, str]) -> subprocess.Popen:
+    """Start an installed executable as a subprocess (stdout+stderr captured as text)."""
+    return subprocess.Popen([str(executable(name)), *args], env=env, cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def start_python(code: str, *args: str, env: dict[str, str]) -> subprocess.Popen:
+    """Start the venv's python on a code string (a helper subscriber/client process)."""
+    return subprocess.Popen([str(PYTHON), "-c", code, *args], env=env, cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def stop(proc: subprocess.Popen, grace_s: float = 5.0) -> str:
+    """Stop a process: SIGINT, wait up to ``grace_s``, resend SIGINT (a first one can be lost), then
+    SIGKILL. Returns its captured output. Never waits without a timeout."""
+    for sig in (signal.SIGINT, signal.SIGINT, signal.SIGKILL):
+        if proc.poll() is not None:
+            break
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            continue
+    out, _ = proc.communicate(timeout=grace_s)
+    return out or ""
+
+
+def wait_output(proc: subprocess.Popen, timeout: float) -> tuple[int | None, str]:
+    """Wait for a process to exit by itself within ``timeout`` (else stop it); returns (rc, output)."""
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+        return proc.returncode, out or ""
+    except subprocess.TimeoutExpired:
+        return None, stop(proc)
+
+
+def assert_same(a, b, path: str = "") -> None:
+    """Assert two values (dataclasses, tuples, arrays, scalars) are equal, recursively; NaN == NaN."""
+    where = path or "<root>"
+    if dataclasses.is_dataclass(a):
+        assert type(a) is type(b), f"{where}: {type(a).__name__} != {type(b).__name__}"
+        for f in dataclasses.fields(a):
+            assert_same(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}" if path else f.name)
+    elif isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a_arr, b_arr = np.asarray(a), np.asarray(b)
+        assert a_arr.shape == b_arr.shape, f"{where}: shape {a_arr.shape} != {b_arr.shape}"
+        assert a_arr.dtype == b_arr.dtype, f"{where}: dtype {a_arr.dtype} != {b_arr.dtype}"
+        nan_ok = a_arr.dtype.kind in "fc"
+        assert np.array_equal(a_arr, b_arr, equal_nan=nan_ok), f"{where}: arrays differ"
+    elif isinstance(a, (tuple, list)):
+        assert isinstance(b, (tuple, list)) and len(a) == len(b), f"{where}: {a!r} != {b!r}"
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
+        return
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+        assert type(a) is type(b), f"{where}: type {type(a).__name__} != {type(b).__name__}"
