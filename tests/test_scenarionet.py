@@ -225,3 +225,42 @@ def test_batch_import_skips_and_counts_bad_files(tmp_path, scenarionet_dir):
 def test_bad_stride(raw):
     with pytest.raises(ScenarioNetError, match="stride_s"):
         convert_scenario(raw["scene-0757"], "x.pkl", ImportOptions(stride_s=0.25))
+
+
+# ----------------------------------------------------------------------------------------- shipped sample, metric
+
+
+def test_shipped_bag_is_the_current_import(repo, converted):
+    from navscore_ros.core.data.bags import read_scenes
+
+    bag = repo / "bags" / "nuscenes_mini"
+    size = sum(f.stat().st_size for f in bag.iterdir())
+    assert size < 10 * 2**20
+    assert (bag / "NOTICE").is_file() and "non-commercial" in (bag / "NOTICE").read_text().lower()
+    shipped = list(read_scenes(bag))
+    fresh = [s for name in sorted(converted) for s in converted[name][0]]
+    assert len({s.log_name for s in shipped}) == 10
+    assert [s.token for s in shipped] == [s.token for s in fresh], "regenerate: see bags/nuscenes_mini/README.md"
+    for a, b in zip(shipped[::17], fresh[::17], strict=True):
+        np.testing.assert_allclose(a.human_trajectory, b.human_trajectory, atol=1e-9)
+        np.testing.assert_allclose(a.map.centerline, b.map.centerline, atol=1e-9)
+
+
+def test_logged_human_passes_the_metric(converted):
+    """METRIC's labeler on the logged human: inside the drivable area, on route, no at-fault collision.
+
+    The PDM-Closed reference only normalises EP; the human's own resampled poses stand in for it here.
+    """
+    from navscore_ros.core.labeling import label
+    from navscore_ros.core.sim import reference_poses
+
+    dac, nc, ddc = [], [], []
+    for scenes, _ in converted.values():
+        for s in scenes[::3]:
+            lab = label(s, s.human_trajectory[None], reference=reference_poses(s.human_trajectory[None])[0])
+            dac.append(lab.DAC[0])
+            nc.append(lab.NC[0])
+            ddc.append(lab.DDC[0])
+    assert np.mean(np.asarray(dac) == 1) >= 0.95
+    assert np.mean(np.asarray(nc) == 1) >= 0.9
+    assert np.mean(np.asarray(ddc) == 1) >= 0.9

@@ -681,3 +681,49 @@ def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | 
             writer.write_scene(scene)
             report.scenes_written += 1
     return report
+
+
+# --------------------------------------------------------------------------------------------- command line
+
+
+def regenerate_bag(paths: Sequence[str | Path], out_dir: str | Path, stride_s: float = 1.0, **options) -> ImportReport:
+    """Import into ``out_dir``, replacing only its bag files (``metadata.yaml``, ``*.mcap``): other files
+    there (README.md, NOTICE) are kept. The bag is first written beside it, then moved in."""
+    import shutil
+    import tempfile
+
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}_build_", dir=out.parent) as tmp:
+        staged = Path(tmp) / out.name
+        report = import_scenarionet(paths, staged, stride_s, **options)
+        out.mkdir(exist_ok=True)
+        for old in [out / "metadata.yaml", *out.glob("*.mcap")]:
+            old.unlink(missing_ok=True)
+        for new in staged.iterdir():
+            shutil.move(str(new), out / new.name)
+    report.out_dir = out
+    return report
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m navscore_ros.core.data.scenarionet FILE_OR_DIR... --out DIR [--stride S]``.
+
+    The same conversion as ``navscore scenes import-scenarionet``; prints the report, exit code 0 when
+    at least one scene was written, 1 otherwise.
+    """
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m navscore_ros.core.data.scenarionet", description=main.__doc__)
+    parser.add_argument("paths", nargs="+", help="ScenarioNet .pkl files or directories of them")
+    parser.add_argument("--out", required=True, help="output bag directory (its bag files are replaced)")
+    parser.add_argument("--stride", type=float, default=1.0, help="seconds between windows (0.5 = NAVSIM)")
+    parser.add_argument("--split", default="test", choices=("train", "val", "test", ""))
+    args = parser.parse_args(argv)
+    report = regenerate_bag(args.paths, args.out, args.stride, split=args.split)
+    print(report.summary())
+    return 0 if report.scenes_written else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
