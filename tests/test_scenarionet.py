@@ -264,3 +264,18 @@ def test_logged_human_passes_the_metric(converted):
     assert np.mean(np.asarray(dac) == 1) >= 0.95
     assert np.mean(np.asarray(nc) == 1) >= 0.9
     assert np.mean(np.asarray(ddc) == 1) >= 0.9
+
+
+def test_traffic_lights_from_dynamic_map_states(raw):
+    """ScenarioNet layout: dynamic_map_states[id] = {'lane': lane id, 'state': {'object_state': [per step]}}."""
+    sc = copy.deepcopy(raw["scene-0061"])
+    first, _ = convert_scenario(sc, "tl.pkl")
+    conn = next(p.id for p in first[0].map.polygons if p.type == MapType.LANE_CONNECTOR)
+    n = sc["length"]
+    states = ["LANE_STATE_STOP"] * 30 + ["LANE_STATE_GO"] * (n - 30)
+    sc["dynamic_map_states"] = {"tl_1": {"type": "TRAFFIC_LIGHT", "lane": conn, "state": {"object_state": states}},
+                                "tl_2": {"type": "TRAFFIC_LIGHT", "lane": "no-such-lane", "state": {"object_state": states}}}
+    scenes, _ = convert_scenario(sc, "tl.pkl")
+    lights = scenes[0].map.traffic_lights  # t0 = step 15: red for steps 15..29
+    assert [tl.lane_connector_id for tl in lights] == [conn]
+    np.testing.assert_array_equal(lights[0].red, np.arange(15, 15 + 41) < 30)
