@@ -154,11 +154,10 @@ def cmd_train(args) -> int:
 
 def _metric_version() -> str:
     try:
-        from navscore_ros.core import epdms
-
-        return str(getattr(epdms, "METRIC_VERSION", "unknown"))
+        from navscore_ros.core.epdms import EPDMSConfig
     except ImportError:
         return "unavailable"
+    return EPDMSConfig().metric_version
 
 
 def cmd_stats(args) -> int:

@@ -1,0 +1,89 @@
+"""planner_node: a frozen planner on ROS: ``/navscore/scene`` in, ``/navscore/candidates`` out.
+
+Parameters (``--ros-args -p name:=value`` or ``--params-file config/planners.yaml``):
+
+    profile       (str)  dd20 | mf8 (built-in learned planners) | logged (replay recorded pools)
+    checkpoint    (str)  built-in planners: checkpoint path ('' = the shipped checkpoints/planners/<profile>.pt)
+    device        (str)  cpu | cuda | auto (CUDA when present)
+    pools         (str)  logged: bag (with /navscore/candidates) or .npz dump with the recorded pools
+    pool_planner  (str)  logged: which planner's pools, when the source holds several ('' = the only one)
+    input_topic   (str)  default /navscore/scene; output_topic (str) default /navscore/candidates
+
+Behaviour: each Scene message is converted, planned on, and answered with one CandidatePool message
+(same header stamp as the scene). A missing, corrupt or incompatible checkpoint (or pool source) is a
+clear startup error (exit status 2). A scene that fails conversion/validation, or that the planner
+cannot plan on (e.g. no recorded pool for its token), is logged as one warning and skipped; the node
+keeps serving.
+
+Run: ``make run NODE=planner_node ARGS="--ros-args -p profile:=dd20"``.
+"""
+
+from __future__ import annotations
+
+from rclpy.node import Node
+
+from navscore_ros.ros import common, convert
+
+
+class PlannerNode(Node):
+    def __init__(self):
+        super().__init__("planner_node")
+        self.profile = str(common.declare(self, "profile", "dd20", "dd20 | mf8 | logged"))
+        self.checkpoint = str(common.declare(self, "checkpoint", "", "checkpoint path ('' = shipped)"))
+        self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto"))
+        self.pools = str(common.declare(self, "pools", "", "logged: bag or .npz with recorded pools"))
+        self.pool_planner = str(common.declare(self, "pool_planner", "", "logged: planner name to replay"))
+        in_topic = str(common.declare(self, "input_topic", common.TOPIC_SCENE, "scene topic"))
+        out_topic = str(common.declare(self, "output_topic", common.TOPIC_CANDIDATES, "candidate pool topic"))
+        self.planner = self._load_planner()
+        from navscore_msgs.msg import CandidatePool, Scene
+
+        self.publisher = self.create_publisher(CandidatePool, out_topic, common.reliable_qos(10))
+        self.subscription = self.create_subscription(Scene, in_topic, self._on_scene, common.reliable_qos(10))
+        self.planned = 0
+        self.skipped = 0
+        self.get_logger().info(f"planner {self.planner.name!r} ({self.planner.num_proposals} proposals, "
+                               f"{self.planner.context_dim}-wide context): {in_topic} -> {out_topic}")
+
+    def _load_planner(self):
+        from navscore_ros.core.planners import LoggedPoolPlanner, PlannerCheckpointError, PlannerInputError
+
+        try:
+            if self.profile == "logged":
+                if not self.pools:
+                    raise common.NodeStartupError("profile 'logged' needs parameter 'pools' (a bag or .npz)")
+                planner_name = self.pool_planner or None
+                if self.pools.endswith(".npz"):
+                    return LoggedPoolPlanner.from_npz(self.pools, planner_name)
+                return LoggedPoolPlanner.from_bag(self.pools, planner_name)
+            if self.profile not in ("dd20", "mf8"):
+                raise common.NodeStartupError(f"parameter 'profile' must be dd20, mf8 or logged, got {self.profile!r}")
+            from navscore_ros.core.planners.learned import load_planner
+
+            return load_planner(self.checkpoint or None, self.profile, self.device)
+        except (PlannerCheckpointError, PlannerInputError, ValueError, RuntimeError) as exc:
+            if isinstance(exc, common.NodeStartupError):
+                raise
+            raise common.NodeStartupError(str(exc)) from None
+
+    def _on_scene(self, msg) -> None:
+        try:
+            scene = convert.msg_to_scene(msg)
+            pool = self.planner.propose(scene)
+            out = convert.pool_to_msg(pool, timestamp_us=scene.timestamp_us)
+        except Exception as exc:  # a bad scene must not stop the node: log it and keep serving
+            self.skipped += 1
+            token = getattr(msg, "token", "?")
+            common.log_bad_request(self, f"skipping scene {token!r}", exc)
+            return
+        self.publisher.publish(out)
+        self.planned += 1
+        self.get_logger().debug(f"planned scene {scene.token}")
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run_node(PlannerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
