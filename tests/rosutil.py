@@ -2,7 +2,7 @@
 
 ROS environment (no ``source`` needed)::
 
-    env = ros_env()                      # os.environ + install/ (AMENT_PREFIX_PATH, PYTHONPATH, LD_LIBRARY_PATH)
+    env = ros_env()                      # what `source install/setup.bash` gives (AMENT_PREFIX_PATH, PYTHONPATH, ...)
                                          # + a private ROS_DOMAIN_ID + ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
     proc = start_node("scene_replay_node", "--ros-args", "-p", "bag:=...", env=env)
     out = stop(proc)                     # SIGINT, wait <= 5 s, resend SIGINT, then SIGKILL; returns output
@@ -22,10 +22,10 @@ recursively, with exact numpy equality (NaN == NaN), naming the first differing 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +34,6 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "install"
 PYTHON = REPO / ".venv" / "bin" / "python"
-PY_VER = f"python{sys.version_info.major}.{sys.version_info.minor}"
 PACKAGES = ("navscore_msgs", "navscore_ros")
 
 
@@ -50,21 +49,25 @@ def require_workspace() -> None:
         pytest.fail(f"colcon workspace not built ({', '.join(missing)} missing under {INSTALL}): run `make setup`")
 
 
+@functools.cache
+def _sourced_env() -> tuple[tuple[str, str], ...]:
+    """The environment after ``source .venv/bin/activate && source install/setup.bash`` (colcon's own
+    scripts, so symlink-install develop paths and hooks are exactly what a user's shell gets)."""
+    script = f"set +u; source {REPO / '.venv' / 'bin' / 'activate'} && source {INSTALL / 'setup.bash'} && env -0"
+    proc = subprocess.run(["bash", "-c", script], cwd=REPO, capture_output=True, timeout=60, env=dict(os.environ))
+    if proc.returncode != 0:
+        pytest.fail(f"sourcing {INSTALL / 'setup.bash'} failed: {proc.stderr.decode(errors='replace')}")
+    pairs = [item.split("=", 1) for item in proc.stdout.decode().split("\0") if "=" in item]
+    return tuple((k, v) for k, v in pairs)
+
+
 def ros_env(domain_id: int | None = None, extra: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment ``source install/setup.bash`` would give, built as a dict, plus DDS isolation."""
+    """The environment ``source install/setup.bash`` gives (AMENT_PREFIX_PATH, PYTHONPATH, LD_LIBRARY_PATH,
+    ...), as a dict, plus a private ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST."""
     require_workspace()
-    env = dict(os.environ)
-
-    def prepend(key: str, values: list[Path]) -> None:
-        old = [v for v in env.get(key, "").split(os.pathsep) if v]
-        env[key] = os.pathsep.join([str(v) for v in values] + [v for v in old if v not in map(str, values)])
-
-    prefixes = [INSTALL / p for p in reversed(PACKAGES)]  # overlay order: navscore_ros first
-    prepend("AMENT_PREFIX_PATH", prefixes)
-    prepend("CMAKE_PREFIX_PATH", [INSTALL / "navscore_msgs"])
-    prepend("PYTHONPATH", [p / "lib" / PY_VER / "site-packages" for p in prefixes])
-    prepend("LD_LIBRARY_PATH", [INSTALL / "navscore_msgs" / "lib"])
-    prepend("PATH", [REPO / ".venv" / "bin"])
+    env = dict(_sourced_env())
+    for key in ("AMENT_PREFIX_PATH", "PYTHONPATH"):
+        assert str(INSTALL / "navscore_ros") in env.get(key, ""), f"{key} lacks install/navscore_ros after sourcing"
     env["ROS_DOMAIN_ID"] = str(session_domain_id() if domain_id is None else domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)  # ignored by Kilted anyway; avoid confusion

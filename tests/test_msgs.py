@@ -1,0 +1,99 @@
+"""navscore_msgs: the colcon-built interface package imports, and Scene / CandidatePool round-trip through
+rclpy serialization and through rosbags, equal after decoding (raw CDR bytes may differ: rclpy leaves
+padding bytes uninitialised, see docs/ros2_setup.md)."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import subprocess
+import textwrap
+
+import pytest
+
+from navscore_ros.core.data import bags
+from navscore_ros.core.data.make_sample_tiny import sample_scenes
+from tests.rosutil import INSTALL, PYTHON, REPO, assert_same, ros_env
+
+pytestmark = pytest.mark.ros
+
+MSGS = ("Trajectory", "EgoStatus", "AgentTrack", "MapPolygon", "TrafficLight", "Scene", "CandidatePool",
+        "SubScores", "Rung", "Selection")
+SRVS = ("GenerateRungs", "LabelCandidates")
+
+# Runs in a process with the workspace environment: rclpy side of the round trips.
+RCLPY_SIDE = textwrap.dedent("""
+    import pickle, sys
+    import numpy as np
+    from rclpy.serialization import serialize_message, deserialize_message
+    import navscore_msgs.msg as M, navscore_msgs.srv as S
+    from navscore_ros.core.data.make_sample_tiny import sample_scenes
+    from navscore_ros.ros import convert
+    scenes, pools = sample_scenes()
+    out = {"scene_bytes": [], "pool_bytes": [], "scenes": [], "pools": [], "from_rosbags": [], "srv": []}
+    for s in scenes:
+        raw = serialize_message(convert.scene_to_msg(s, M))
+        out["scene_bytes"].append(raw)
+        out["scenes"].append(convert.msg_to_scene(deserialize_message(raw, M.Scene)))
+    for s, p in zip(scenes, pools):
+        raw = serialize_message(convert.pool_to_msg(p, M, s.timestamp_us))
+        out["pool_bytes"].append(raw)
+        out["pools"].append(convert.msg_to_pool(deserialize_message(raw, M.CandidatePool)))
+    for raw in pickle.load(open(sys.argv[1], "rb")):   # rosbags-serialized scenes -> rclpy
+        out["from_rosbags"].append(convert.msg_to_scene(deserialize_message(raw, M.Scene)))
+    req = S.LabelCandidates.Request(scene=convert.scene_to_msg(scenes[0]),
+                                    trajectories=convert.trajectories_to_msgs(pools[0].trajectories))
+    sub = convert.subscores_to_msg({"NC": 1.0, "DAC": 0.0, "EP": 0.5, "epdms": 0.0}, "v-test")
+    out["srv"] = [len(req.trajectories), convert.msg_to_subscores(sub), S.GenerateRungs.Request().designs]
+    pickle.dump(out, open(sys.argv[2], "wb"))
+""")
+
+
+def test_interface_package_built():
+    share = INSTALL / "navscore_msgs" / "share" / "navscore_msgs"
+    for name in MSGS:
+        assert (share / "msg" / f"{name}.msg").is_file(), name
+    for name in SRVS:
+        assert (share / "srv" / f"{name}.srv").is_file(), name
+    # rosidl's RIHS01 hashes equal the ones rosbags computes from msg_defs/ (what bags embed)
+    for name in MSGS:
+        desc = json.loads((share / "msg" / f"{name}.json").read_text())
+        want = next(h["hash_string"] for h in desc["type_hashes"] if h["type_name"] == f"navscore_msgs/msg/{name}")
+        assert bags.typestore().hash_rihs01(f"navscore_msgs/msg/{name}") == want, name
+
+
+def test_imports_in_workspace_env():
+    code = ("import navscore_msgs.msg as M, navscore_msgs.srv as S; "
+            f"print(all(hasattr(M, n) for n in {MSGS!r}), all(hasattr(S, n) for n in {SRVS!r}), "
+            "M.AgentTrack.TYPE_PEDESTRIAN, M.Trajectory.STEPS)")
+    proc = subprocess.run([str(PYTHON), "-c", code], env=ros_env(), cwd=REPO, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["True", "True", "1", "8"]
+
+
+def test_round_trip_rclpy_and_rosbags(tmp_path):
+    scenes, pools = sample_scenes()
+    store = bags.typestore()
+    make = bags.rosbags_factory()
+    rosbags_bytes = [bytes(store.serialize_cdr(bags.scene_to_msg(s, make), bags.SCENE_TYPE)) for s in scenes]
+    (tmp_path / "in.pkl").write_bytes(pickle.dumps(rosbags_bytes))
+    proc = subprocess.run([str(PYTHON), "-c", RCLPY_SIDE, str(tmp_path / "in.pkl"), str(tmp_path / "out.pkl")],
+                          env=ros_env(), cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = pickle.loads((tmp_path / "out.pkl").read_bytes())
+    for i, scene in enumerate(scenes):
+        assert_same(scene, out["scenes"][i])                      # dataclass -> rclpy -> bytes -> rclpy -> dataclass
+        assert_same(scene, out["from_rosbags"][i])                # rosbags bytes decoded by rclpy
+        from_rclpy = bags.msg_to_scene(bags.deserialize(out["scene_bytes"][i], bags.SCENE_TYPE))
+        assert_same(scene, from_rclpy)                            # rclpy bytes decoded by rosbags
+        # compare after decoding: re-encoding rclpy's bytes with rosbags gives rosbags' canonical bytes
+        canon = bytes(store.serialize_cdr(bags.deserialize(out["scene_bytes"][i], bags.SCENE_TYPE), bags.SCENE_TYPE))
+        assert canon == rosbags_bytes[i]
+    for i, pool in enumerate(pools):
+        assert_same(pool, out["pools"][i])
+        assert_same(pool, bags.msg_to_pool(bags.deserialize(out["pool_bytes"][i], bags.POOL_TYPE)))
+    n_traj, subscores, designs = out["srv"]
+    assert n_traj == len(pools[0])
+    assert subscores["NC"] == 1.0 and subscores["EP"] == 0.5 and subscores["TTC"] != subscores["TTC"]  # NaN
+    assert list(designs) == []
