@@ -217,13 +217,16 @@ def reference_poses(trajectories: np.ndarray, interval: float = 0.5, *, token: s
     """
     if not (np.isfinite(interval) and interval > 0):
         raise SimulationInputError("interval", f"must be a positive number of seconds, got {interval!r}", token)
-    traj = _check_pose_batch(trajectories, "trajectories", None, token)
+    return _reference_poses_unchecked(_check_pose_batch(trajectories, "trajectories", None, token), float(interval))
+
+
+def _reference_poses_unchecked(traj: np.ndarray, interval: float) -> np.ndarray:
     b, n, _ = traj.shape
     knots = np.empty((b, n + 1, 3))
     knots[:, 0] = 0.0
     knots[:, 1:] = traj
     knots[:, :, HEADING] = np.unwrap(knots[:, :, HEADING], axis=1)
-    left, frac = _resample_weights(n, float(interval))
+    left, frac = _resample_weights(n, interval)
     p0 = knots[:, left]
     out = p0 + frac[None, :, None] * (knots[:, left + 1] - p0)
     out[:, :, HEADING] = (out[:, :, HEADING] + np.pi) % (2.0 * np.pi) - np.pi
@@ -255,14 +258,12 @@ def _fit_constants(n_disp: int, dt: float, penalty: str = "navsim") -> dict:
     velocity_normal = f.T @ f + JERK_PENALTY * (r.T @ r)
     weight = np.full(n_disp, dt * dt)
     weight[0] = dt
-    idx = np.arange(n_disp)
     curvature_prior = np.full(n_disp, CURVATURE_RATE_PENALTY)
     curvature_prior[0] = INITIAL_CURVATURE_PENALTY
     out = {
         "F": f,
         "velocity_normal": velocity_normal,
         "outer_weight": np.outer(weight, weight),
-        "max_index": np.maximum(idx[:, None], idx[None, :]),
         "curvature_prior": np.diag(curvature_prior),
     }
     for value in out.values():
@@ -303,8 +304,12 @@ def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT,
 
     dtheta = np.diff(ref_poses[:, :, HEADING], axis=1)
     dtheta = (dtheta + np.pi) % (2.0 * np.pi) - np.pi
-    tail_v2 = _reverse_cumsum(velocity * velocity)  # Σ_{k>=m} v_k²
-    normal = const["outer_weight"] * tail_v2[:, const["max_index"]] + const["curvature_prior"]
+    # AᵀA[c, d] = w_c w_d T[max(c, d)] with T_m = Σ_{k>=m} v_k². T is non-increasing (a reverse cumulative
+    # sum of squares, also in floating point), so T[max(c, d)] = min(T_c, T_d): one broadcast, no gather.
+    tail_v2 = _reverse_cumsum(velocity * velocity)
+    normal = np.minimum(tail_v2[:, :, None], tail_v2[:, None, :])
+    normal *= const["outer_weight"]
+    normal += const["curvature_prior"]
     rhs = (velocity * dtheta) @ f  # Aᵀy with A = diag(v) F
     curv_solution = np.linalg.solve(normal, rhs[..., None])[..., 0]
     curvature = _profile_from_rates(curv_solution[:, 0], curv_solution[:, 1:], dt)
@@ -350,40 +355,141 @@ def _curvature_features(curvature: np.ndarray, horizon: int = TRACKING_HORIZON) 
     return curvature[:, window] @ _lateral_constants(horizon)["curvature_weights"]
 
 
-def _lateral_command(lateral_error, heading_error, steering, velocity, accel, kappa,
-                     dt: float = SIM_DT, horizon: int = TRACKING_HORIZON, wheel_base: float = PACIFICA.wheel_base):
-    """Steering-rate command u* of nuPlan's one-step lateral LQR, in closed form.
+def _quadratic_in_v(p, q, r, a1: float, b0: np.ndarray, b1: float):
+    """Coefficients (c2, c1, c0) in v of p α² + q αβ + r β², with α = a1 v and β = b0 + b1 v."""
+    c2 = p * (a1 * a1) + q * (a1 * b1) + r * (b1 * b1)
+    c1 = q * a1 * b0 + r * (2.0 * b1) * b0
+    c0 = r * b0 * b0
+    return c2, c1, c0
 
-    Per step k of the horizon (speed v_k = v + k dt a, w_k = v_k dt): e += w_k h; h += (w_k / L) δ - w_k κ_k;
-    δ += dt u. Composed over the horizon: x_N = A x_0 + B u + g. With α = v dt and β = a dt², w_k = α + β k:
-    - heading row: s_h = h0 + (δ0/L) Σ w_k - Σ w_k κ_k,    B_h = (dt/L) Σ k w_k
-    - lateral row: s_e = e0 + h0 Σ w_k + (δ0/L) Σ_{j<k} w_k w_j - Σ_{j<k} w_k w_j κ_j,  B_e = (dt/L) Σ_{j<k} w_k w_j j
-    u* = -(q_e B_e s_e + q_h B_h wrap(s_h)) / (q_e B_e² + q_h B_h² + r).  ``kappa`` is (B, 5) from
-    ``_curvature_features``.
+
+def _lateral_polynomials(v_ref: np.ndarray, kappa: np.ndarray, dt: float, horizon: int, wheel_base: float,
+                         lon_gain: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-step coefficients (3 x (M, 8, B): v², v, 1) of the lateral LQR terms as polynomials in the speed v.
+
+    nuPlan's lateral LQR composes, over the horizon k = 0..9 with speeds v_k = v + k dt a, the Euler steps
+    e += w_k h;  h += (w_k / L) δ - w_k κ_k;  δ += dt u   (w_k = v_k dt)
+    into x_N = A x_0 + B u + g and takes u* = -BᵀQ(A x_0 + g) / (BᵀQB + R) (heading entry wrapped).
+    With α = v dt and β = a dt², w_k = α + β k, so every entry is a sum over step indices:
+    - heading row: s_h = h0 + (δ0 / L) Σ w_k - Σ w_k κ_k,                       B_h = (dt / L) Σ k w_k
+    - lateral row: s_e = e0 + h0 Σ w_k + (δ0 / L) Σ_{j<k} w_k w_j - Σ_{j<k} w_k w_j κ_j,  B_e = (dt / L) Σ_{j<k} w_k w_j j
+    The acceleration is the longitudinal LQR command a = g (v_ref - v), so β = dt² g v_ref - dt² g v and each
+    term is a polynomial of degree <= 2 in the current speed v whose coefficients depend only on the
+    reference (v_ref and the curvature window): they are computed here for all steps at once, and the loop
+    evaluates them (Horner) at the simulated speed. Rows: 0 Σw/L, 1 Σw, 2 Σ_{j<k}w_k w_j / L, 3 Σ w κ,
+    4 Σ_{j<k} w_k w_j κ_j, 5 B_h, 6 q_h B_h, 7 B_e.
     """
     c = _lateral_constants(horizon)
-    alpha = velocity * dt
-    beta = accel * (dt * dt)
-    ab = alpha * beta
-    aa = alpha * alpha
-    bb = beta * beta
-    sum_w = horizon * alpha + c["S1"] * beta
-    sum_kw = c["S1"] * alpha + c["S2"] * beta
-    pair_ww = c["P00"] * aa + c["P01"] * ab + c["P11"] * bb
-    pair_wwj = c["Q0"] * aa + c["Q1"] * ab + c["Q2"] * bb
-    sum_wk = alpha * kappa[:, 0] + beta * kappa[:, 1]
-    pair_wwk = aa * kappa[:, 2] + ab * kappa[:, 3] + bb * kappa[:, 4]
+    a1 = dt
+    b1 = -dt * dt * lon_gain
+    b0 = dt * dt * lon_gain * v_ref  # (M, B)
+    zeros = np.zeros_like(b0)
+    k0, k1, kc0, kc1, kc2 = (kappa[..., j] for j in range(5))  # (M, B) each
+    sum_w = (zeros + (horizon * a1 + c["S1"] * b1), c["S1"] * b0)
+    sum_kw = (zeros + (c["S1"] * a1 + c["S2"] * b1), c["S2"] * b0)
+    pair_ww = _quadratic_in_v(c["P00"], c["P01"], c["P11"], a1, b0, b1)
+    pair_wwj = _quadratic_in_v(c["Q0"], c["Q1"], c["Q2"], a1, b0, b1)
+    sum_wk = (k0 * a1 + k1 * b1, k1 * b0)
+    pair_wwk = _quadratic_in_v(kc0, kc1, kc2, a1, b0, b1)
     inv_l = 1.0 / wheel_base
-    s_h = heading_error + steering * inv_l * sum_w - sum_wk
-    s_h = (s_h + np.pi) % (2.0 * np.pi) - np.pi
-    s_e = lateral_error + heading_error * sum_w + steering * inv_l * pair_ww - pair_wwk
-    b_h = (dt * inv_l) * sum_kw
-    b_e = (dt * inv_l) * pair_wwj
-    q_e, q_h, _ = Q_LATERAL
-    return -(q_e * b_e * s_e + q_h * b_h * s_h) / (q_e * b_e * b_e + q_h * b_h * b_h + R_LATERAL)
+    q_h = Q_LATERAL[1]
+    linear = [  # (c1, c0) of the linear rows, (c2, c1, c0) of the quadratic ones, scaled
+        (0, sum_w, inv_l), (0, sum_w, 1.0), (1, pair_ww, inv_l), (0, sum_wk, 1.0), (1, pair_wwk, 1.0),
+        (0, sum_kw, dt * inv_l), (0, sum_kw, q_h * dt * inv_l), (1, pair_wwj, dt * inv_l),
+    ]
+    m, b = b0.shape
+    c2 = np.zeros((m, len(linear), b))
+    c1 = np.zeros((m, len(linear), b))
+    c0 = np.zeros((m, len(linear), b))
+    for row, (quadratic, coeffs, scale) in enumerate(linear):
+        if quadratic:
+            c2[:, row], c1[:, row], c0[:, row] = (scale * coeffs[0], scale * coeffs[1], scale * coeffs[2])
+        else:
+            c1[:, row], c0[:, row] = scale * coeffs[0], scale * coeffs[1]
+    return c2, c1, c0
 
 
 # ------------------------------------------------------------------------------------------ simulation
+def _simulate_unchecked(ref: np.ndarray, vel0: np.ndarray, acc0: np.ndarray, vehicle: VehicleParameters,
+                        velocity_penalty: str) -> np.ndarray:
+    """The simulation loop on checked inputs: ref (B, 41, 3), vel0 and acc0 (B, 2)."""
+    b = ref.shape[0]
+    dt = SIM_DT
+    inv_l = 1.0 / vehicle.wheel_base
+    lon_b = TRACKING_HORIZON * dt
+    lon_gain = Q_LONGITUDINAL * lon_b / (Q_LONGITUDINAL * lon_b * lon_b + R_LONGITUDINAL)
+    accel_blend = dt / (dt + ACCEL_TIME_CONSTANT)
+    steer_blend = dt / (dt + STEERING_TIME_CONSTANT)
+    two_pi = 2.0 * np.pi
+
+    v_profile, k_profile = fit_profiles(ref, dt, velocity_penalty)  # (B, 40) each
+    m = v_profile.shape[1]
+    v_ref = np.ascontiguousarray(v_profile[:, np.minimum(np.arange(m) + TRACKING_HORIZON, m - 1)].T)  # (40, B)
+    kappa = _curvature_features(k_profile).transpose(1, 0, 2)  # (40, B, 5)
+    poly2, poly1, poly0 = _lateral_polynomials(v_ref, kappa, dt, TRACKING_HORIZON, vehicle.wheel_base, lon_gain)
+    # Fold constants into the per-step coefficient rows so that the loop only multiplies arrays:
+    # row 3 carries -pi (the wrap shift of s_h), rows 5-7 are as documented, row 8 is the LQR's R.
+    poly0[:, 3] -= np.pi
+    poly2 = np.concatenate([poly2, np.zeros((m, 1, b))], axis=1)
+    poly1 = np.concatenate([poly1, np.zeros((m, 1, b))], axis=1)
+    poly0 = np.concatenate([poly0, np.full((m, 1, b), R_LATERAL)], axis=1)
+    if Q_LATERAL[0] != 1.0:
+        poly2[:, 7] *= Q_LATERAL[0] ** 0.5
+        poly1[:, 7] *= Q_LATERAL[0] ** 0.5
+        poly0[:, 7] *= Q_LATERAL[0] ** 0.5
+    ref_t = np.ascontiguousarray(ref.transpose(1, 2, 0))  # (41, 3, B)
+    ref_x, ref_y = ref_t[:, X], ref_t[:, Y]
+    ref_h_shifted = ref_t[:, HEADING] - np.pi
+    ref_sin, ref_cos = np.sin(ref_t[:, HEADING]), np.cos(ref_t[:, HEADING])
+    slow_ref = v_ref <= STOPPING_VELOCITY
+    any_slow_ref = slow_ref.any(axis=1).tolist()
+    gain_v_ref = lon_gain * v_ref
+    full = lambda value: np.full(b, value)  # noqa: E731  (array-array ufuncs are cheaper than array-scalar)
+    lon_gain_b, blend_b, dt_b, dt_over_l_b, inv_l_b, inv_dt_b = (
+        full(lon_gain), full(accel_blend), full(dt), full(dt * inv_l), full(inv_l), full(1.0 / dt))
+    neg_rate_gain_b = full(-steer_blend)  # (δ + sb (δ + dt u - δ) - δ) / dt = sb u: the filtered steering rate
+    max_steer, min_steer = full(MAX_STEERING_ANGLE), full(-MAX_STEERING_ANGLE)
+
+    out = np.zeros((SIM_STEPS, N_STATE, b))  # time-major buffer; every step writes into its rows
+    out[0, VX], out[0, VY] = vel0[:, 0], vel0[:, 1]
+    out[0, AX], out[0, AY] = acc0[:, 0], acc0[:, 1]
+    # The heading is integrated unwrapped (it only enters through cos, sin and wrapped differences) and
+    # wrapped once at the end: equal to NAVSIM's per-step wrap up to rounding (~1e-15 rad).
+    x, y, h, v, a, delta, omega = (out[0, c] for c in (X, Y, HEADING, VX, AX, STEERING_ANGLE, YAW_RATE))
+    for i in range(N_STEPS):
+        nxt = out[i + 1]
+        # --- tracker: command from state i and reference pose i
+        dx = x - ref_x[i]
+        dy = y - ref_y[i]
+        lateral_error = dy * ref_cos[i] - dx * ref_sin[i]
+        heading_error = (h - ref_h_shifted[i]) % two_pi - np.pi
+        a_cmd = gain_v_ref[i] - lon_gain_b * v
+        q = (poly2[i] * v + poly1[i]) * v + poly0[i]  # (9, B) lateral LQR terms at the current speed
+        s_h = (heading_error + delta * q[0] - q[3]) % two_pi - np.pi
+        s_e = lateral_error + heading_error * q[1] + delta * q[2] - q[4]
+        gain = (q[7] * s_e + q[6] * s_h) / (q[7] * q[7] + q[6] * q[5] + q[8])  # = -u*
+        if any_slow_ref[i]:
+            stop = slow_ref[i] & (v <= STOPPING_VELOCITY)
+            if stop.any():
+                a_cmd = np.where(stop, -STOPPING_PROPORTIONAL_GAIN * (v - v_ref[i]), a_cmd)
+                gain = np.where(stop, 0.0, gain)
+        # --- kinematic bicycle: state i -> i + 1 (pose from the old speed and steering)
+        a_new = np.add(a, blend_b * (a_cmd - a), out=nxt[AX])
+        rate = np.multiply(neg_rate_gain_b, gain, out=nxt[STEERING_RATE])
+        vdt = v * dt_b
+        x = np.add(x, vdt * np.cos(h), out=nxt[X])
+        y = np.add(y, vdt * np.sin(h), out=nxt[Y])
+        h = np.add(h, v * dt_over_l_b * np.tan(delta), out=nxt[HEADING])
+        v = np.add(v, a_new * dt_b, out=nxt[VX])
+        delta = np.minimum(np.maximum(delta + rate * dt_b, min_steer), max_steer, out=nxt[STEERING_ANGLE])
+        omega_new = np.multiply(v * inv_l_b, np.tan(delta), out=nxt[YAW_RATE])
+        np.multiply(omega_new - omega, inv_dt_b, out=nxt[YAW_ACCELERATION])
+        a, omega = a_new, omega_new
+    states = out.transpose(2, 0, 1).copy()
+    states[:, :, HEADING] = (states[:, :, HEADING] + np.pi) % two_pi - np.pi
+    return states
+
+
 def simulate_poses(ref_poses: np.ndarray, velocity, acceleration, *, token: str = "<sim>",
                    vehicle: VehicleParameters = PACIFICA, velocity_penalty: str = VELOCITY_PENALTY) -> np.ndarray:
     """Track 41 reference poses (B, 41, 3) at 0.1 s from the logged ego state -> states (B, 41, 11).
@@ -396,72 +502,7 @@ def simulate_poses(ref_poses: np.ndarray, velocity, acceleration, *, token: str 
     b = ref.shape[0]
     vel0 = _check_vector(velocity, "velocity", b, token)
     acc0 = _check_vector(acceleration, "acceleration", b, token)
-    dt = SIM_DT
-    wheel_base = vehicle.wheel_base
-    inv_l = 1.0 / wheel_base
-
-    v_profile, k_profile = fit_profiles(ref, dt, velocity_penalty)  # (B, 40) each
-    m = v_profile.shape[1]
-    v_ref_all = v_profile[:, np.minimum(np.arange(m) + TRACKING_HORIZON, m - 1)]  # (B, 40)
-    kappa_all = _curvature_features(k_profile)  # (B, 40, 5)
-    ref_x, ref_y, ref_h = ref[:, :, X], ref[:, :, Y], ref[:, :, HEADING]
-    ref_sin, ref_cos = np.sin(ref_h), np.cos(ref_h)
-
-    lon_gain = Q_LONGITUDINAL * (TRACKING_HORIZON * dt) / (Q_LONGITUDINAL * (TRACKING_HORIZON * dt) ** 2 + R_LONGITUDINAL)
-    accel_blend = dt / (dt + ACCEL_TIME_CONSTANT)
-    steer_blend = dt / (dt + STEERING_TIME_CONSTANT)
-    two_pi = 2.0 * np.pi
-
-    x = np.zeros(b)
-    y = np.zeros(b)
-    h = np.zeros(b)
-    v = vel0[:, 0].copy()
-    a = acc0[:, 0].copy()
-    delta = np.zeros(b)
-    omega = np.zeros(b)
-    cols = {name: [] for name in ("x", "y", "h", "v", "a", "delta", "rate", "omega", "alpha")}
-
-    for i in range(N_STEPS):
-        # --- tracker (command from state i and reference i)
-        v_ref = v_ref_all[:, i]
-        dx = x - ref_x[:, i]
-        dy = y - ref_y[:, i]
-        lateral_error = dy * ref_cos[:, i] - dx * ref_sin[:, i]
-        heading_error = (h - ref_h[:, i] + np.pi) % two_pi - np.pi
-        stop = (v_ref <= STOPPING_VELOCITY) & (v <= STOPPING_VELOCITY)
-        a_lqr = lon_gain * (v_ref - v)
-        rate_cmd = _lateral_command(lateral_error, heading_error, delta, v, a_lqr, kappa_all[:, i],
-                                    dt, TRACKING_HORIZON, wheel_base)
-        if stop.any():
-            a_cmd = np.where(stop, -STOPPING_PROPORTIONAL_GAIN * (v - v_ref), a_lqr)
-            rate_cmd = np.where(stop, 0.0, rate_cmd)
-        else:
-            a_cmd = a_lqr
-        # --- kinematic bicycle (state i -> i + 1)
-        a = a + accel_blend * (a_cmd - a)
-        ideal_delta = delta + dt * rate_cmd
-        filtered_delta = delta + steer_blend * (ideal_delta - delta)
-        rate = (filtered_delta - delta) / dt
-        vdt = v * dt
-        x = x + vdt * np.cos(h)
-        y = y + vdt * np.sin(h)
-        h = (h + vdt * np.tan(delta) * inv_l + np.pi) % two_pi - np.pi
-        v = v + a * dt
-        delta = np.clip(delta + rate * dt, -MAX_STEERING_ANGLE, MAX_STEERING_ANGLE)
-        omega_new = v * np.tan(delta) * inv_l
-        alpha = (omega_new - omega) / dt
-        omega = omega_new
-        for name, value in (("x", x), ("y", y), ("h", h), ("v", v), ("a", a), ("delta", delta),
-                            ("rate", rate), ("omega", omega), ("alpha", alpha)):
-            cols[name].append(value)
-
-    states = np.zeros((b, SIM_STEPS, N_STATE))
-    states[:, 0, VX:VY + 1] = vel0
-    states[:, 0, AX:AY + 1] = acc0
-    for name, col in (("x", X), ("y", Y), ("h", HEADING), ("v", VX), ("a", AX), ("delta", STEERING_ANGLE),
-                      ("rate", STEERING_RATE), ("omega", YAW_RATE), ("alpha", YAW_ACCELERATION)):
-        states[:, 1:, col] = np.stack(cols[name], axis=1)
-    return states
+    return _simulate_unchecked(ref, vel0, acc0, vehicle, velocity_penalty)
 
 
 def simulate(trajectories: np.ndarray, velocity, acceleration, interval: float = 0.5, *,
@@ -474,8 +515,13 @@ def simulate(trajectories: np.ndarray, velocity, acceleration, interval: float =
     trajs = validate_trajectories(token, trajectories)
     if len(trajs) == 0:
         raise SimulationInputError("trajectories", "empty batch (B = 0)", token)
-    return simulate_poses(reference_poses(trajs, interval, token=token), velocity, acceleration,
-                          token=token, vehicle=vehicle, velocity_penalty=velocity_penalty)
+    if not (np.isfinite(interval) and interval > 0):
+        raise SimulationInputError("interval", f"must be a positive number of seconds, got {interval!r}", token)
+    b = len(trajs)
+    vel0 = _check_vector(velocity, "velocity", b, token)
+    acc0 = _check_vector(acceleration, "acceleration", b, token)
+    return _simulate_unchecked(_reference_poses_unchecked(trajs, float(interval)), vel0, acc0, vehicle,
+                               velocity_penalty)
 
 
 # ------------------------------------------------------------------------------------------- benchmark
@@ -496,20 +542,27 @@ def random_trajectories(n: int, seed: int = 0, speed: float = 10.0) -> np.ndarra
 
 
 def bench_simulate(n_candidates: int = 28, repeats: int = 200, seed: int = 0) -> dict:
-    """Time ``simulate`` on a pool of ``n_candidates`` (one core); returns ms per call and sims/s."""
+    """Time ``simulate`` on one pool of ``n_candidates`` (random plausible plans), single thread.
+
+    Returns the median and best wall-clock ms per pool, the best CPU ms per pool (``time.thread_time``,
+    less sensitive to other processes on a shared machine) and simulated candidates per second from the
+    median wall time. For ``navscore bench labeling``.
+    """
     trajs = random_trajectories(n_candidates, seed)
     vel, acc = np.array([10.0, 0.0]), np.array([0.5, 0.0])
-    simulate(trajs, vel, acc)  # warm caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
+    simulate(trajs, vel, acc)  # warm the constant caches
+    wall, cpu = [], []
+    for _ in range(max(1, repeats)):
+        start_wall, start_cpu = time.perf_counter(), time.thread_time()
         simulate(trajs, vel, acc)
-        times.append(time.perf_counter() - start)
-    median = float(np.median(times))
+        cpu.append(time.thread_time() - start_cpu)
+        wall.append(time.perf_counter() - start_wall)
+    median = float(np.median(wall))
     return {
         "n_candidates": n_candidates,
-        "repeats": repeats,
+        "repeats": len(wall),
         "ms_per_pool_median": median * 1e3,
-        "ms_per_pool_min": float(np.min(times)) * 1e3,
+        "ms_per_pool_min": float(np.min(wall)) * 1e3,
+        "cpu_ms_per_pool_min": float(np.min(cpu)) * 1e3,
         "sims_per_s": n_candidates / median,
     }
