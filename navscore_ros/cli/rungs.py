@@ -1,0 +1,342 @@
+"""`navscore rungs stats|figure` and `navscore bench rungs`: the rung generator (paper §4) from the shell.
+
+- ``rungs stats SCENES --planner P``: generate both designs' rungs for every scene of a bag, label them
+  (one ``labeling.label`` call per scene) and report, per design and rung index: emitted / masked rates
+  and mask reasons; for the near-miss rung (index 0) the fraction that *passes* its rule, for the
+  violation rungs the fraction that *fails* it (DAC for lateral, NC for longitudinal; TTC reported for
+  both); the achieved-minus-target margin distribution (percentiles). ``--random`` adds the random
+  baseline's rule rates. Last line JSON.
+- ``rungs figure SCENES --planner P --out docs/figures``: paper Fig. 3-like PNGs (scene, pool, all rungs)
+  for the first scene whose four lateral rungs are all emitted and the first whose four longitudinal
+  rungs are (or ``--lateral-token`` / ``--longitudinal-token``), drawn by ``render.render_scene``.
+- ``bench rungs``: ms per scene and simulations per scene for both designs (8 rungs, E = sim, labels
+  excluded) on one CPU core (thread variables set to 1, process pinned to one CPU). Last line JSON
+  ``{"ms_per_scene": ..., "sims_per_scene": ...}``.
+
+Pools (``--planner``): ``dd20`` / ``mf8`` (the built-in frozen planners' checkpoints), ``logged`` (pools
+recorded in the bag ``--pools``, default the scene bag itself), or ``fallback``: the documented stand-in
+``rungs.fallback_pool`` (tau_h re-timed along its own path at 0.8, 0.9, 1.0, 1.1, 1.2 x its stations, so
+R = 0.2 len(tau_h)) for when no planner is at hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_BENCH_SCENES = REPO / "bags" / "nuscenes_mini"
+PLANNER_CHOICES = ("dd20", "mf8", "logged", "fallback")
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS")
+
+
+def register(subparsers, bench) -> None:
+    grp = subparsers.add_parser("rungs", help="designed rungs (paper §4): statistics and figures")
+    sub = grp.add_subparsers(dest="rungs_command", metavar="SUBCOMMAND")
+    grp.set_defaults(func=lambda args: grp.print_help() or 2)
+
+    s = sub.add_parser("stats", help="per design and rung: emitted/masked rates, rule pass/fail, margin error")
+    _common_args(s)
+    s.add_argument("--random", action="store_true", help="also generate and label the random baseline")
+    s.add_argument("--no-labels", action="store_true", help="skip labeling (rates and margins only)")
+    s.add_argument("--json", default=None, help="also write the summary to this file")
+    s.set_defaults(func=cmd_stats)
+
+    f = sub.add_parser("figure", help="Fig. 3-like PNGs: one lateral and one longitudinal scene with all rungs")
+    _common_args(f)
+    f.add_argument("--out", default=str(REPO / "docs" / "figures"), help="output directory")
+    f.add_argument("--lateral-token", default=None)
+    f.add_argument("--longitudinal-token", default=None)
+    f.set_defaults(func=cmd_figure)
+
+    b = bench.add_parser("rungs", help="ms and simulations per scene, both designs (8 rungs), one CPU core")
+    b.add_argument("--scenes", default=str(DEFAULT_BENCH_SCENES),
+                   help="scene bag (default bags/nuscenes_mini), or 'builtin': straight roads with a curb and a "
+                        "slow lead car where all 8 rungs are solved (the worst case: every bisection runs)")
+    b.add_argument("--planner", default="fallback", choices=PLANNER_CHOICES)
+    b.add_argument("--pools", default=None)
+    b.add_argument("--checkpoint", default=None)
+    b.add_argument("--max-scenes", type=int, default=100)
+    b.add_argument("--repeats", type=int, default=3, help="passes over the scenes (best pass reported)")
+    b.add_argument("--evaluator", default="sim", choices=("sim", "identity"))
+    b.add_argument("--config", default=None, help="rung config YAML (default config/rungs.yaml)")
+    b.set_defaults(func=cmd_bench)
+
+
+def _common_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenes", help="scene bag (rosbag2 directory with /navscore/scene)")
+    p.add_argument("--planner", default="fallback", choices=PLANNER_CHOICES,
+                   help="where the proposals (envelope cap R) come from (default: fallback pool)")
+    p.add_argument("--pools", default=None, help="logged: bag with /navscore/candidates (default: the scene bag)")
+    p.add_argument("--checkpoint", default=None, help="dd20 / mf8 checkpoint (default: the shipped one)")
+    p.add_argument("--config", default=None, help="rung config YAML (default config/rungs.yaml)")
+    p.add_argument("--evaluator", default=None, choices=("sim", "identity"), help="override the config's")
+    p.add_argument("--max-scenes", type=int, default=None)
+
+
+# ------------------------------------------------------------------------------------------ inputs
+def _config(args):
+    from dataclasses import replace
+
+    from navscore_ros.core import rungs
+
+    cfg = rungs.load_config(args.config)
+    if getattr(args, "evaluator", None):
+        cfg = replace(cfg, evaluator=args.evaluator)
+    return cfg
+
+
+def builtin_scenes(n: int = 20):
+    """Straight roads (curb 1.8..2.75 m left, 1.8 m right), a human at 4 m/s and a same-speed lead car
+    1.0..1.95 m ahead of the bumper: scenes where both designs solve all four rungs under E = sim."""
+    import numpy as np
+
+    from navscore_ros.core.scene import (
+        SIM_STEPS,
+        AgentTracks,
+        AgentType,
+        EgoStatus,
+        MapLayers,
+        MapPolygon,
+        MapType,
+        Scene,
+    )
+
+    out = []
+    for i in range(n):
+        left, gap, speed = 1.8 + 0.05 * i, 1.0 + 0.05 * i, 4.0
+        road = MapPolygon("rb", MapType.ROADBLOCK, np.array([[-30, -1.8], [200, -1.8], [200, left], [-30, left]]))
+        lane = MapPolygon("lane", MapType.LANE, np.array([[-30, -1.8], [200, -1.8], [200, 1.8], [-30, 1.8]]))
+        t = np.arange(1, 9) * 0.5
+        st = np.zeros((1, SIM_STEPS, 5))
+        st[0, :, 0] = 4.049 + gap + 2.25 + speed * np.arange(SIM_STEPS) * 0.1
+        st[0, :, 3] = speed
+        agents = AgentTracks(("lead",), np.array([AgentType.VEHICLE]), np.array([4.5]), np.array([2.0]),
+                             np.array([1.6]), st, np.ones((1, SIM_STEPS), bool))
+        ego = EgoStatus(np.array([speed, 0.0]), np.zeros(2))
+        layers = MapLayers((road, lane), frozenset({"lane"}), np.array([[-30, 0.0], [200, 0.0]]))
+        human = np.stack([speed * t, 0 * t, 0 * t], axis=1)
+        out.append(Scene(f"builtin-{i:03d}", "builtin", ego, agents, layers, human))
+    return out
+
+
+def scenes_with_pools(args):
+    """Yield (scene, pool trajectories (N, 8, 3)) for scenes with a human trajectory."""
+    from navscore_ros.core import rungs
+    from navscore_ros.core.data.bags import read_pools, read_scenes
+
+    if args.scenes == "builtin":
+        for scene in builtin_scenes()[: args.max_scenes]:
+            yield scene, rungs.fallback_pool(scene.human_trajectory, (0.9, 1.0, 1.5))
+        return
+
+    planner = None
+    pools = {}
+    if args.planner in ("dd20", "mf8"):
+        from navscore_ros.core.planners import load_planner
+
+        planner = load_planner(args.checkpoint, args.planner, "cpu")
+    elif args.planner == "logged":
+        pools = {p.scene_token: p.trajectories for p in read_pools(args.pools or args.scenes)}
+    n = 0
+    for scene in read_scenes(args.scenes):
+        if args.max_scenes is not None and n >= args.max_scenes:
+            break
+        if scene.human_trajectory is None:
+            continue
+        if planner is not None:
+            pool = planner.propose(scene).trajectories
+        elif args.planner == "logged":
+            if scene.token not in pools:
+                continue
+            pool = pools[scene.token]
+        else:
+            pool = rungs.fallback_pool(scene.human_trajectory)
+        n += 1
+        yield scene, pool
+
+
+# ------------------------------------------------------------------------------------------ stats
+def _percentiles(values) -> dict:
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    if not len(v):
+        return {}
+    q = np.percentile(v, [0, 5, 50, 95, 100])
+    return {"min": q[0], "p5": q[1], "p50": q[2], "p95": q[3], "max": q[4], "mean_abs": float(np.abs(v).mean())}
+
+
+def rung_statistics(records: list[dict]) -> dict:
+    """Aggregate per-rung records (design, index, masked, reason, target, achieved, DAC, NC, TTC)."""
+    import numpy as np
+
+    groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
+    for r in records:
+        groups[(r["design"], r["index"])].append(r)
+    out: dict[str, dict] = {}
+    for (design, k), rows in sorted(groups.items()):
+        n = len(rows)
+        emitted = [r for r in rows if not r["masked"]]
+        entry = {"n": n, "emitted": len(emitted), "emitted_rate": len(emitted) / n if n else 0.0,
+                 "masked_reasons": dict(Counter(r["reason"] for r in rows if r["masked"]))}
+        base = design.removeprefix("random_")
+        rule = "DAC" if base == "lateral" else "NC"
+        labeled = [r for r in emitted if r.get(rule) is not None and np.isfinite(r[rule])]
+        if labeled:
+            passed = np.array([r[rule] == 1.0 for r in labeled])
+            ttc = np.array([r["TTC"] == 1.0 for r in labeled if np.isfinite(r.get("TTC", np.nan))])
+            if design.startswith("random_"):
+                entry[f"{rule}_pass_rate"] = float(passed.mean())
+                entry["TTC_pass_rate"] = float(ttc.mean()) if len(ttc) else None
+            elif k == 0:  # near-miss: should pass its rule
+                entry[f"near_miss_{rule}_pass_rate"] = float(passed.mean())
+                entry["near_miss_TTC_pass_rate"] = float(ttc.mean()) if len(ttc) else None
+            else:  # violation: should fail it
+                entry[f"violation_{rule}_fail_rate"] = float(1.0 - passed.mean())
+                entry["violation_TTC_fail_rate"] = float(1.0 - ttc.mean()) if len(ttc) else None
+        if not design.startswith("random_"):
+            err = [r["achieved"] - r["target"] for r in emitted]
+            entry["achieved_minus_target"] = _percentiles(err)
+        out[f"{design}[{k}]"] = entry
+    return out
+
+
+def _records(result) -> list[dict]:
+    import numpy as np
+
+    labels = result.labels
+    rows, j = [], 0
+    for r in result.rungs:
+        row = {"design": r.design, "index": r.index, "masked": r.masked, "reason": r.reason,
+               "target": r.target_margin, "achieved": r.achieved_margin}
+        if labels is not None and not r.masked:
+            for name in ("DAC", "NC", "TTC"):
+                row[name] = float(np.asarray(getattr(labels, name))[j])
+            j += 1
+        rows.append(row)
+    return rows
+
+
+def cmd_stats(args) -> int:
+    from tqdm import tqdm
+
+    from navscore_ros.core import rungs
+
+    cfg = _config(args)
+    designs = rungs.DESIGNS + (rungs.RANDOM_DESIGNS if args.random else ())
+    records, scenes, sims, headroom_masked = [], 0, 0, 0
+    t0 = time.perf_counter()
+    for scene, pool in tqdm(scenes_with_pools(args), desc="rungs", unit="scene", file=sys.stderr):
+        result = rungs.generate_rungs(scene, pool, cfg, designs=designs, label=not args.no_labels)
+        records += _records(result)
+        scenes += 1
+        sims += result.simulations
+        headroom_masked += result.headroom < cfg.min_headroom
+    if not scenes:
+        raise ValueError(f"{args.scenes}: no scene with a human trajectory (and a pool) to build rungs from")
+    per_rung = rung_statistics(records)
+    for key, entry in per_rung.items():
+        reasons = ", ".join(f"{k} {v}" for k, v in sorted(entry["masked_reasons"].items())) or "-"
+        rules = {k: v for k, v in entry.items() if k.endswith("_rate") and k != "emitted_rate" and v is not None}
+        err = entry.get("achieved_minus_target", {})
+        err_s = (f"  achieved-target p5/p50/p95 {err['p5']:+.4f}/{err['p50']:+.4f}/{err['p95']:+.4f} m"
+                 if err else "")
+        rules_s = "  ".join(f"{k} {v:.3f}" for k, v in rules.items())
+        print(f"{key:24s} emitted {entry['emitted']:4d}/{entry['n']:4d} ({entry['emitted_rate']:.3f})  "
+              f"masked: {reasons}  {rules_s}{err_s}")
+    summary = {"scenes": scenes, "planner": args.planner, "evaluator": cfg.evaluator,
+               "headroom_masked_scenes": int(headroom_masked), "sims_per_scene": sims / scenes,
+               "seconds": round(time.perf_counter() - t0, 3), "rungs": per_rung}
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
+    print(json.dumps(summary, default=float))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ figure
+def cmd_figure(args) -> int:
+    from navscore_ros.core import render, rungs
+    from navscore_ros.core.scene import CandidatePool
+
+    cfg = _config(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    wanted = {"lateral": args.lateral_token, "longitudinal": args.longitudinal_token}
+    done: dict[str, Path] = {}
+    for scene, pool in scenes_with_pools(args):
+        todo = [d for d in rungs.DESIGNS if d not in done and wanted[d] in (None, scene.token)]
+        if not todo:
+            if len(done) == 2:
+                break
+            continue
+        result = rungs.generate_rungs(scene, pool, cfg, designs=tuple(todo))
+        for design in todo:
+            mine = [r for r in result.rungs if r.design == design]
+            if wanted[design] is None and not all(not r.masked for r in mine):
+                continue
+            png = out / f"rungs_{design}.png"
+            cand = CandidatePool(scene.token, args.planner, pool, [0.0] * len(pool), [[0.0]])
+            render.render_scene(scene, png, pool=cand, rungs=mine)
+            margins = ", ".join(f"k={r.index}: target {r.target_margin:+.2f} achieved {r.achieved_margin:+.3f} "
+                                f"(delta {r.delta:+.2f})" if not r.masked else f"k={r.index}: {r.reason}"
+                                for r in mine)
+            print(f"{png}: scene {scene.token} ({design}; R = {result.headroom:.2f} m): {margins}")
+            done[design] = png
+    missing = [d for d in rungs.DESIGNS if d not in done]
+    if missing:
+        raise ValueError(f"{args.scenes}: no scene with all four {' / '.join(missing)} rungs emitted "
+                         "(try --planner, --evaluator identity, or more scenes)")
+    print(json.dumps({d: str(p) for d, p in done.items()}))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ bench
+def _one_core() -> None:
+    """Re-exec with the BLAS/OpenMP thread variables at 1 (they must be set before numpy loads), then
+    pin the process to one CPU."""
+    if any(os.environ.get(v) != "1" for v in THREAD_VARS):
+        env = dict(os.environ, **{v: "1" for v in THREAD_VARS})
+        os.execve(sys.executable, [sys.executable, "-m", "navscore_ros", *sys.argv[1:]], env)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
+
+def cmd_bench(args) -> int:
+    _one_core()
+    from navscore_ros.core import rungs
+
+    cfg = _config(args)
+    args.max_scenes = args.max_scenes
+    items = list(scenes_with_pools(args))
+    if not items:
+        raise ValueError(f"{args.scenes}: no scene with a human trajectory")
+    for scene, pool in items[:3]:  # warm-up (imports, caches)
+        rungs.generate_rungs(scene, pool, cfg, designs=rungs.DESIGNS)
+    best, sims, calls, emitted = None, 0, 0, 0
+    for _ in range(max(1, args.repeats)):
+        sims = calls = emitted = 0
+        t0 = time.perf_counter()
+        for scene, pool in items:
+            result = rungs.generate_rungs(scene, pool, cfg, designs=rungs.DESIGNS)
+            sims += result.simulations
+            calls += result.evaluator_calls
+            emitted += len(result.emitted)
+        elapsed = time.perf_counter() - t0
+        best = elapsed if best is None else min(best, elapsed)
+    n = len(items)
+    ms = 1e3 * best / n
+    print(f"{n} scenes ({args.scenes}, planner {args.planner}, E = {cfg.evaluator}, n_grid {cfg.n_grid}, "
+          f"n_bisect {cfg.n_bisect}), one core: {ms:.2f} ms/scene, {n / best:.1f} scenes/s, "
+          f"{sims / n:.1f} simulated trajectories in {calls / n:.1f} batched calls per scene, "
+          f"{emitted / n:.2f} of 8 rungs emitted per scene")
+    print(json.dumps({"ms_per_scene": round(ms, 3), "sims_per_scene": round(sims / n, 2),
+                      "scenes_per_s": round(n / best, 2), "sim_calls_per_scene": round(calls / n, 2),
+                      "emitted_per_scene": round(emitted / n, 3), "scenes": n, "evaluator": cfg.evaluator}))
+    return 0

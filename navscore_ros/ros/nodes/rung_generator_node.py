@@ -1,0 +1,137 @@
+"""rung_generator_node: the rung generator (paper §4, Algorithm 1) as a ROS 2 service.
+
+Serves ``navscore_msgs/srv/GenerateRungs`` on ``/navscore/generate_rungs``: a scene and its planner pool
+in, the designed rungs out (design, 0-based index, target and achieved margin, delta, masked flag and
+reason, trajectory, EPDMS labels). The work is ``navscore_ros.core.rungs.generate_rungs``; this node only
+converts messages and reads parameters.
+
+Parameters (``--ros-args -p name:=value``):
+
+    config      (str)   rung config YAML ('' = the package's config/rungs.yaml)
+    evaluator   (str)   '' = the config's; sim | identity
+    n_grid      (int)   0 = the config's; N_Delta trial magnitudes
+    n_bisect    (int)   -1 = the config's; bisection iterations
+    label       (bool)  true: label the emitted rungs with labeling.label (one call per request)
+    service     (str)   default /navscore/generate_rungs
+
+Request ``designs``: any of lateral, longitudinal, random_lateral, random_longitudinal; empty = the
+config's ``designs``. Masked rungs carry the human trajectory, NaN delta / achieved margin and NaN labels.
+
+A bad request (scene or pool that fails validation, no human trajectory, empty pool, NaN poses, unknown
+design) is answered ``success=false`` with a message naming the scene and field; the node logs one
+warning and keeps serving. A bad config is a startup error (exit status 2).
+
+Run: ``make run NODE=rung_generator_node`` (or ``ros2 run navscore_ros rung_generator_node``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from rclpy.node import Node
+
+from navscore_ros.ros import common, convert
+
+
+def _default_config_path() -> Path:
+    """The repository's config/rungs.yaml, else the installed share/navscore_ros/config/rungs.yaml."""
+    repo = Path(__file__).resolve().parents[3] / "config" / "rungs.yaml"
+    if repo.is_file():
+        return repo
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("navscore_ros")) / "config" / "rungs.yaml"
+    except Exception:  # noqa: BLE001 - no ament index: report the repo path in the startup error
+        return repo
+
+
+class RungGeneratorNode(Node):
+    def __init__(self):
+        super().__init__("rung_generator_node")
+        from navscore_ros.core import rungs
+
+        config = str(common.declare(self, "config", "", "rung config YAML ('' = config/rungs.yaml)"))
+        evaluator = str(common.declare(self, "evaluator", "", "'' = config | sim | identity"))
+        n_grid = int(common.declare(self, "n_grid", 0, "0 = config; N_Delta trial magnitudes"))
+        n_bisect = int(common.declare(self, "n_bisect", -1, "-1 = config; bisection iterations"))
+        self.label = bool(common.declare(self, "label", True, "label emitted rungs (EPDMS sub-scores)"))
+        service = str(common.declare(self, "service", common.SERVICE_RUNGS, "service name"))
+        path = Path(config) if config else _default_config_path()
+        try:
+            cfg = rungs.load_config(path)
+            overrides = {}
+            if evaluator:
+                overrides["evaluator"] = evaluator
+            if n_grid > 0:
+                overrides["n_grid"] = n_grid
+            if n_bisect >= 0:
+                overrides["n_bisect"] = n_bisect
+            self.cfg = replace(cfg, **overrides) if overrides else cfg
+        except (OSError, ValueError) as exc:
+            raise common.NodeStartupError(f"rung config {path}: {exc}") from None
+        from navscore_msgs.srv import GenerateRungs
+
+        self.service = self.create_service(GenerateRungs, service, self._on_request)
+        self.served = 0
+        self.rejected = 0
+        self.get_logger().info(f"serving GenerateRungs on {service} (config {path}, evaluator "
+                               f"{self.cfg.evaluator}, n_grid {self.cfg.n_grid}, n_bisect {self.cfg.n_bisect})")
+
+    def _on_request(self, request, response):
+        from navscore_ros.core import rungs
+
+        token = getattr(request.scene, "token", "?")
+        try:
+            scene = convert.msg_to_scene(request.scene)
+            pool = convert.msg_to_pool(request.pool)
+            designs = tuple(request.designs) or None
+            result = rungs.generate_rungs(scene, pool.trajectories, self.cfg, designs=designs, label=self.label)
+            response.rungs = self._to_msgs(result)
+        except Exception as exc:  # a bad request must not stop the node: answer it and keep serving
+            self.rejected += 1
+            response.rungs = []
+            response.success = False
+            response.message = common.log_bad_request(self, f"GenerateRungs for scene {token!r} rejected", exc)
+            return response
+        emitted = len(result.emitted)
+        response.success = True
+        response.message = (f"scene {scene.token!r}: {emitted} of {len(result.rungs)} rungs emitted, "
+                            f"R = {result.headroom:.2f} m, {result.simulations} simulations")
+        self.served += 1
+        self.get_logger().debug(response.message)
+        return response
+
+    @staticmethod
+    def _to_msgs(result) -> list:
+        from navscore_msgs.msg import Rung
+
+        labels = result.labels
+        names = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
+        out, j = [], 0
+        for rung in result.rungs:
+            if labels is not None and not rung.masked:
+                values = {n: float(getattr(labels, n)[j]) for n in names}
+                values["epdms"] = float(labels.epdms[j])
+                values["pdms"] = float(labels.pdms[j])
+                version = str(labels.metric_version)
+                j += 1
+            else:
+                values, version = {}, ""
+            out.append(Rung(
+                design=rung.design, index=int(rung.index), target_margin=float(rung.target_margin),
+                achieved_margin=float(rung.achieved_margin), delta=float(rung.delta), masked=bool(rung.masked),
+                reason=rung.reason, trajectory=convert.trajectories_to_msgs(rung.trajectory[None])[0],
+                labels=convert.subscores_to_msg(values, version),
+            ))
+        return out
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run_node(RungGeneratorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+

@@ -1,0 +1,115 @@
+"""rung_generator_node in a real process, answering a real GenerateRungs client in a second process.
+
+The client sends a good request (curb scene + pool), then three bad ones (no human trajectory, empty
+pool, a NaN pose in the pool), then a second good one (a lead-vehicle scene) to show the node keeps
+serving. The answers are compared with the same core call made in-process.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+from rosutil import ros_env, start_node, start_python, stop, wait_output
+from test_rungs import pool_for, straight_scene
+
+from navscore_ros.core import rungs
+from navscore_ros.core.scene import CandidatePool
+
+pytestmark = pytest.mark.ros
+
+CLIENT = r"""
+import json, math, pickle, sys, time
+import rclpy
+from navscore_msgs.srv import GenerateRungs
+from navscore_ros.ros import common, convert
+
+requests = pickle.load(open(sys.argv[1], "rb"))
+rclpy.init()
+node = rclpy.create_node("rungs_test_client")
+client = node.create_client(GenerateRungs, common.SERVICE_RUNGS)
+if not client.wait_for_service(timeout_sec=60):
+    print("CLIENT " + json.dumps({"error": "service not available"}), flush=True)
+    raise SystemExit(1)
+answers = []
+for kind, scene, pool, designs in requests:
+    req = GenerateRungs.Request()
+    req.scene = convert.scene_to_msg(scene)
+    req.pool = convert.pool_to_msg(pool)
+    req.designs = list(designs)
+    if kind == "no_human":
+        req.scene.has_human_trajectory = False
+    elif kind == "empty_pool":
+        req.pool.trajectories = []
+        req.pool.planner_scores = []
+    elif kind == "nan_pool":
+        poses = list(req.pool.trajectories[1].poses)
+        poses[4] = float("nan")
+        req.pool.trajectories[1].poses = poses
+    future = client.call_async(req)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not future.done():
+        rclpy.spin_once(node, timeout_sec=0.1)
+    res = future.result()
+    answers.append({
+        "kind": kind, "success": bool(res.success), "message": res.message,
+        "rungs": [{"design": r.design, "index": int(r.index), "target": r.target_margin,
+                   "achieved": None if math.isnan(r.achieved_margin) else r.achieved_margin,
+                   "delta": None if math.isnan(r.delta) else r.delta, "masked": bool(r.masked),
+                   "reason": r.reason, "poses": list(r.trajectory.poses),
+                   "dac": None if math.isnan(r.labels.dac) else r.labels.dac,
+                   "nc": None if math.isnan(r.labels.nc) else r.labels.nc} for r in res.rungs],
+    })
+print("CLIENT " + json.dumps(answers), flush=True)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def _pool(scene, longest=1.2) -> CandidatePool:
+    trajs = pool_for(scene, longest)
+    return CandidatePool(scene.token, "fallback", trajs, np.zeros(len(trajs)), np.zeros((1, 4), np.float32))
+
+
+def test_rung_service_answers_good_requests_and_rejects_bad_ones(tmp_path):
+    curb = straight_scene(left=1.8, token="curb")
+    lead = straight_scene(lead_gap=1.5, right=1.8, speed=4.0, token="lead")
+    requests = [
+        ("good", curb, _pool(curb), ["lateral"]),
+        ("no_human", curb, _pool(curb), []),
+        ("empty_pool", curb, _pool(curb), []),
+        ("nan_pool", curb, _pool(curb), []),
+        ("good", lead, _pool(lead, 1.5), ["longitudinal", "random_longitudinal"]),
+    ]
+    (tmp_path / "requests.pkl").write_bytes(pickle.dumps(requests))
+    env = ros_env()
+    node = start_node("rung_generator_node", env=env)
+    try:
+        client = start_python(CLIENT, str(tmp_path / "requests.pkl"), env=env)
+        rc, out = wait_output(client, timeout=120)
+    finally:
+        node_out = stop(node)
+    assert rc == 0, out + node_out
+    answers = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
+    assert [a["success"] for a in answers] == [True, False, False, False, True], answers
+    assert "human_trajectory" in answers[1]["message"]
+    assert "empty pool" in answers[2]["message"]
+    assert "pool.trajectories[1]" in answers[3]["message"] and "non-finite" in answers[3]["message"]
+    assert all(not a["rungs"] for a in answers[1:4])
+    assert node_out.count("rejected") >= 3
+
+    for answer, (_, scene, pool, designs) in zip([answers[0], answers[4]], [requests[0], requests[4]], strict=True):
+        want = rungs.generate_rungs(scene, pool.trajectories, rungs.load_config(), designs=designs)
+        got = answer["rungs"]
+        assert [(r["design"], r["index"], r["masked"], r["reason"]) for r in got] == \
+            [(r.design, r.index, r.masked, r.reason) for r in want.rungs]
+        for g, w in zip(got, want.rungs, strict=True):
+            assert g["target"] == pytest.approx(w.target_margin, nan_ok=True)
+            assert g["delta"] == (None if w.masked else pytest.approx(w.delta, abs=1e-12))
+            np.testing.assert_allclose(np.reshape(g["poses"], (8, 3)), w.trajectory, atol=1e-12)
+    # labels travel with the rungs: the lateral near-miss passes DAC, its violations fail it
+    assert [r["dac"] for r in answers[0]["rungs"]] == [1.0, 0.0, 0.0, 0.0]
+    assert [r["nc"] for r in answers[4]["rungs"] if r["design"] == "longitudinal"] == [1.0, 0.0, 0.0, 0.0]
+    assert len([r for r in answers[4]["rungs"] if r["design"] == "random_longitudinal"]) == 4
