@@ -1,0 +1,82 @@
+"""labeler_node: NAVSIM simulation + EPDMS labels as a ROS 2 service.
+
+Serves ``navscore_msgs/srv/LabelCandidates`` on ``/navscore/label_candidates``: a scene and N candidate
+trajectories in; one ``SubScores`` per trajectory (NaN = undefined) and the simulated states (row-major
+N x 41 x 11, NAVSIM StateIndex columns) out. The work is ``navscore_ros.core.labeling.label``; this node
+only converts messages.
+
+Request ``previous_states``: the previous frame's simulated states for EC, N*41*11 values (paired by
+index) or 41*11 (one rollout for all), or empty (EC NaN).
+
+A bad request (scene or trajectories that fail validation, wrong previous_states size, an error inside
+the labeler) is answered ``success=false`` with a message naming the scene and field; the node logs one
+warning and keeps serving.
+
+Parameters: ``service`` (default /navscore/label_candidates).
+Run: ``make run NODE=labeler_node`` (or ``ros2 run navscore_ros labeler_node``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+
+from navscore_ros.core.scene import SIM_STEPS
+from navscore_ros.ros import common, convert
+
+STATE_DIM = 11
+
+
+class LabelerNode(Node):
+    def __init__(self):
+        super().__init__("labeler_node")
+        from navscore_msgs.srv import LabelCandidates
+
+        from navscore_ros.core import labeling  # import errors surface at startup, not per request
+
+        self._label = labeling.label
+        self.service_name = str(common.declare(self, "service", common.SERVICE_LABEL, "service name"))
+        self.create_service(LabelCandidates, self.service_name, self._serve)
+        self.get_logger().info(f"serving LabelCandidates on {self.service_name}")
+
+    def _serve(self, request, response):
+        token = request.scene.token or "<empty>"
+        try:
+            scene = convert.msg_to_scene(request.scene)
+            trajs = convert.msgs_to_trajectories(request.trajectories, token, "trajectories")
+            if len(trajs) == 0:
+                raise ValueError(f"scene {token!r}: field 'trajectories': empty request")
+            prev = np.asarray(request.previous_states, np.float64)
+            previous = None
+            if prev.size == len(trajs) * SIM_STEPS * STATE_DIM:
+                previous = prev.reshape(len(trajs), SIM_STEPS, STATE_DIM)
+            elif prev.size == SIM_STEPS * STATE_DIM:
+                previous = prev.reshape(SIM_STEPS, STATE_DIM)
+            elif prev.size:
+                raise ValueError(f"scene {token!r}: field 'previous_states': {prev.size} values, expected "
+                                 f"{len(trajs)}*{SIM_STEPS}*{STATE_DIM}, {SIM_STEPS}*{STATE_DIM} or none")
+            labels = self._label(scene, trajs, previous=previous)
+            names = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
+            response.scores = [
+                convert.subscores_to_msg({**{n: getattr(labels, n)[i] for n in names},
+                                          "epdms": labels.epdms[i], "pdms": labels.pdms[i]},
+                                         labels.metric_version)
+                for i in range(len(trajs))
+            ]
+            response.simulated_states = np.ascontiguousarray(labels.states, np.float64).ravel()
+            response.success = True
+            response.message = f"labeled {len(trajs)} trajectories"
+        except Exception as exc:  # answer every failure and keep serving
+            response.scores = []
+            response.simulated_states = np.zeros(0)
+            response.success = False
+            response.message = common.log_bad_request(self, f"LabelCandidates for scene {token!r} rejected", exc)
+        return response
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run_node(LabelerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,74 @@
+"""Two-process test of labeler_node: a client process sends LabelCandidates requests; good ones are
+answered with the same numbers as calling navscore_ros.core.labeling.label directly, bad ones with
+success=false + a message, and the node keeps serving."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import textwrap
+
+import numpy as np
+import pytest
+
+from navscore_ros.core.data.make_sample_tiny import sample_scenes
+from tests.rosutil import ros_env, start_node, start_python, stop, wait_output
+
+pytestmark = pytest.mark.ros
+
+CLIENT = textwrap.dedent("""
+    import json, pickle, sys
+    import numpy as np
+    import rclpy
+    from navscore_msgs.srv import LabelCandidates
+    from navscore_ros.ros import common, convert
+    requests = pickle.load(open(sys.argv[1], "rb"))
+    rclpy.init()
+    node = rclpy.create_node("test_label_client")
+    client = node.create_client(LabelCandidates, common.SERVICE_LABEL)
+    assert client.wait_for_service(timeout_sec=30), "labeler service not available"
+    answers = []
+    for kind, scene, trajs, prev in requests:
+        req = LabelCandidates.Request(scene=convert.scene_to_msg(scene),
+                                      trajectories=convert.trajectories_to_msgs(trajs),
+                                      previous_states=np.asarray(prev, np.float64).ravel())
+        future = client.call_async(req)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=60)
+        res = future.result()
+        answers.append({"kind": kind, "success": res.success, "message": res.message,
+                        "scores": [convert.msg_to_subscores(s) for s in res.scores],
+                        "states": list(res.simulated_states)})
+    print("CLIENT " + json.dumps(answers))
+    node.destroy_node(); rclpy.shutdown()
+""")
+
+
+def test_labeler_service_answers_and_rejects(tmp_path):
+    from navscore_ros.core.labeling import label
+
+    scenes, pools = sample_scenes()
+    scene, trajs = scenes[0], pools[0].trajectories[:4]
+    bad_trajs = trajs.copy()
+    bad_trajs[1, 3, 0] = np.nan
+    requests = [("good", scene, trajs, []), ("nan", scene, bad_trajs, []),
+                ("prev_size", scene, trajs, np.zeros(5)), ("good", scene, trajs, [])]
+    (tmp_path / "req.pkl").write_bytes(pickle.dumps(requests))
+    env = ros_env()
+    node = start_node("labeler_node", env=env)
+    try:
+        client = start_python(CLIENT, str(tmp_path / "req.pkl"), env=env)
+        rc, out = wait_output(client, timeout=180)
+    finally:
+        node_out = stop(node)
+    assert rc == 0, out + node_out
+    answers = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
+    assert [a["success"] for a in answers] == [True, False, False, True], answers
+    assert "trajectories[1]" in answers[1]["message"] and "previous_states" in answers[2]["message"]
+    want = label(scene, trajs)
+    for a in (answers[0], answers[3]):
+        got = np.array([[s[n] for n in ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")] for s in a["scores"]])
+        ref = np.stack([getattr(want, n) for n in ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")], axis=1)
+        np.testing.assert_array_equal(got, ref)
+        np.testing.assert_array_equal(np.array(a["states"]).reshape(4, 41, 11), want.states)
+        np.testing.assert_array_equal([s["epdms"] for s in a["scores"]], want.epdms)
+    assert node_out.count("rejected") >= 2
