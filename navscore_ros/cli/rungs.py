@@ -53,6 +53,7 @@ def register(subparsers, bench) -> None:
     f.add_argument("--out", default=str(REPO / "docs" / "figures"), help="output directory")
     f.add_argument("--lateral-token", default=None)
     f.add_argument("--longitudinal-token", default=None)
+    f.add_argument("--designs", default="lateral,longitudinal", help="comma-separated designs to draw")
     f.set_defaults(func=cmd_figure)
 
     b = bench.add_parser("rungs", help="ms and simulations per scene, both designs (8 rungs), one CPU core")
@@ -269,32 +270,125 @@ def cmd_figure(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     wanted = {"lateral": args.lateral_token, "longitudinal": args.longitudinal_token}
-    done: dict[str, Path] = {}
+    designs = tuple(args.designs.split(","))
+    best: dict[str, tuple] = {}  # design -> (emitted count, scene, pool, rungs, headroom)
     for scene, pool in scenes_with_pools(args):
-        todo = [d for d in rungs.DESIGNS if d not in done and wanted[d] in (None, scene.token)]
+        todo = [d for d in designs if wanted[d] in (None, scene.token) and best.get(d, (0,))[0] < 4]
         if not todo:
-            if len(done) == 2:
+            if all(best.get(d, (0,))[0] == 4 or wanted[d] is not None and d in best for d in designs):
                 break
             continue
         result = rungs.generate_rungs(scene, pool, cfg, designs=tuple(todo))
         for design in todo:
             mine = [r for r in result.rungs if r.design == design]
-            if wanted[design] is None and not all(not r.masked for r in mine):
-                continue
-            png = out / f"rungs_{design}.png"
-            cand = CandidatePool(scene.token, args.planner, pool, [0.0] * len(pool), [[0.0]])
-            render.render_scene(scene, png, pool=cand, rungs=mine)
-            margins = ", ".join(f"k={r.index}: target {r.target_margin:+.2f} achieved {r.achieved_margin:+.3f} "
-                                f"(delta {r.delta:+.2f})" if not r.masked else f"k={r.index}: {r.reason}"
-                                for r in mine)
-            print(f"{png}: scene {scene.token} ({design}; R = {result.headroom:.2f} m): {margins}")
-            done[design] = png
-    missing = [d for d in rungs.DESIGNS if d not in done]
-    if missing:
-        raise ValueError(f"{args.scenes}: no scene with all four {' / '.join(missing)} rungs emitted "
-                         "(try --planner, --evaluator identity, or more scenes)")
-    print(json.dumps({d: str(p) for d, p in done.items()}))
+            count = sum(not r.masked for r in mine)
+            if count > best.get(design, (0,))[0] or (wanted[design] is not None and design not in best):
+                best[design] = (count, scene, pool, mine, result.headroom)
+    missing = [d for d in designs if d not in best]
+    if len(missing) == len(designs):
+        raise ValueError(f"{args.scenes}: no scene emitted any {' / '.join(missing)} rung "
+                         "(try --planner, more scenes, or --scenes builtin)")
+    for d in missing:
+        print(f"warning: {args.scenes}: no scene emitted any {d} rung; no {d} figure written", file=sys.stderr)
+    written = {}
+    for design, (count, scene, pool, mine, headroom) in best.items():
+        png = out / f"rungs_{design}.png"
+        cand = CandidatePool(scene.token, args.planner, pool, [0.0] * len(pool), [[0.0]])
+        render.render_scene(scene, png, pool=cand, rungs=mine)
+        margins = "; ".join(f"k={r.index}: target {r.target_margin:+.2f} achieved {r.achieved_margin:+.3f} "
+                            f"delta {r.delta:+.2f}" if not r.masked else f"k={r.index}: {r.reason}" for r in mine)
+        print(f"{png}: scene {scene.token} ({design}, {count}/4 emitted, R = {headroom:.2f} m): {margins}")
+        profile = out / f"rungs_{design}_profile.png"
+        plot_profile(scene, pool, mine, design, cfg, profile)
+        print(f"{profile}: margin profile of the same scene")
+        written[design] = {"png": str(png), "profile": str(profile), "scene": scene.token, "emitted": count}
+    print(json.dumps(written))
     return 0
+
+
+def plot_profile(scene, pool, mine, design, cfg, png: Path) -> None:
+    """The solver's view of one scene: M(delta) over the design's range on the rollout (E = sim) and on
+    the waypoints (E = identity), the targets and the solved rungs (left); the per-step margin of each
+    simulated rung over the horizon (right: corner clearance for lateral, bumper gap for longitudinal)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from navscore_ros.core import rungs, sim
+
+    human = scene.human_trajectory
+    s = rungs.arc_lengths(human)
+    w = rungs.ramp(s, cfg.s0)
+    R = rungs.headroom(human, pool)
+    len_max = float(rungs.path_length(pool).max())
+    if design == "lateral":
+        area = rungs.DrivableArea(scene)
+        n, _ = rungs.lateral_normal(human, area)
+
+        def family(d):
+            return rungs.lateral_family(human, w, n, d)
+
+        cap = rungs._length_cap(family, -1.0, cfg.lateral.delta_max, len_max)
+        deltas = -np.linspace(0, cap, 200)
+
+        def margin(ev):
+            return rungs.lateral_margin(ev, area, cfg.lateral.boundary_pad)
+
+        def per_step(ev):
+            corners = rungs.footprint_corners(ev.poses)
+            return area.signed_distance(corners, cfg.lateral.boundary_pad).min(axis=-1)
+        ylabel = "lateral margin M_lat [m]"
+    else:
+        def family(d):
+            return rungs.longitudinal_family(human, s, w, d)
+
+        cap = rungs._length_cap(family, 1.0, cfg.longitudinal.delta_max, len_max)
+        lead = rungs.choose_lead(scene, human, cap, cfg.longitudinal)
+        deltas = np.linspace(0, cap, 200)
+
+        def margin(ev):
+            return rungs.longitudinal_margin(ev, lead)
+
+        def per_step(ev):
+            return rungs.bumper_gaps(ev, lead)
+        ylabel = "bumper gap M_lon [m]"
+    trajs = family(deltas)
+    m_sim = margin(rungs.sim_evaluator(scene)(trajs))
+    m_id = margin(rungs.identity_evaluator()(trajs))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5))
+    ax.plot(np.abs(deltas), m_sim, color="C0", label="E = sim (rollout, 41 states)")
+    ax.plot(np.abs(deltas), m_id, color="C7", ls="--", label="E = identity (8 waypoints)")
+    for r in mine:
+        ax.axhline(r.target_margin, color="C3", lw=0.6, ls=":")
+        if not r.masked:
+            ax.plot(abs(r.delta), r.achieved_margin, "o", color="C3")
+            ax.annotate(f"k={r.index}", (abs(r.delta), r.achieved_margin), textcoords="offset points",
+                        xytext=(5, 5), fontsize=8)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xlabel(f"|delta| [m] (range capped at {cap:.2f} m; R = {R:.2f} m)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"{design}: margin vs displacement, targets (dotted), solved rungs (dots)", fontsize=9)
+    ax.legend(fontsize=8)
+    emitted = [r for r in mine if not r.masked]
+    t = np.arange(41) * 0.1
+    if emitted:
+        states = sim.simulate(np.stack([r.trajectory for r in emitted]), scene.ego.velocity, scene.ego.acceleration)
+        steps = per_step(rungs.Evaluated(states[..., :3], rungs.ALL_STEPS))
+        hs = sim.simulate(human[None], scene.ego.velocity, scene.ego.acceleration)
+        hstep = per_step(rungs.Evaluated(hs[..., :3], rungs.ALL_STEPS))[0]
+        bx.plot(t, np.where(np.isfinite(hstep), hstep, np.nan), color="k", label="human (simulated)")
+        for r, m in zip(emitted, steps, strict=True):
+            bx.plot(t, np.where(np.isfinite(m), m, np.nan), label=f"rung k={r.index} (target {r.target_margin:+.2f})")
+    bx.axhline(0.0, color="k", lw=0.8)
+    bx.set_xlabel("t [s]")
+    bx.set_ylabel(ylabel + " per step")
+    bx.set_title(f"scene {scene.token}: simulated rungs over the horizon", fontsize=9)
+    bx.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
 
 
 # ------------------------------------------------------------------------------------------ bench
