@@ -180,7 +180,7 @@ def test_lateral_schedule_floors_in_tight_and_caps_in_open_scenes():
 @pytest.fixture(scope="module")
 def curb_sim():
     scene = straight_scene(left=1.8)
-    return scene, rungs.generate_rungs(scene, pool_for(scene), evaluator="sim", designs=("lateral",), label=True)
+    return scene, rungs.generate_rungs(scene, pool_for(scene), evaluator="sim", designs=("lateral",))
 
 
 def test_lateral_rungs_reach_their_targets_on_the_rollout(curb_sim):
@@ -200,8 +200,9 @@ def test_lateral_rungs_reach_their_targets_on_the_rollout(curb_sim):
 
 
 def test_lateral_near_miss_passes_dac_and_violations_fail_it(curb_sim):
-    _, result = curb_sim
-    dac = np.asarray(result.labels.DAC)
+    scene, result = curb_sim
+    labels = rungs.label_rungs(scene, result.rungs)  # one labeling.label call for the scene's rungs
+    dac = np.asarray(labels.DAC)
     assert dac.tolist() == [1.0, 0.0, 0.0, 0.0]
 
 
@@ -218,8 +219,7 @@ def lead_sim():
     # (At 10 m/s the ramp completes within 1 s, inside the tracker's 1 s speed lookahead, and the
     # rollout erases most of the advance: see test_sim_erases_a_fast_longitudinal_advance.)
     scene = straight_scene(lead_gap=1.5, right=1.8, speed=4.0)
-    return scene, rungs.generate_rungs(scene, pool_for(scene, 1.5), evaluator="sim", designs=("longitudinal",),
-                                       label=True)
+    return scene, rungs.generate_rungs(scene, pool_for(scene, 1.5), evaluator="sim", designs=("longitudinal",))
 
 
 def test_longitudinal_rungs_reach_their_gaps(lead_sim):
@@ -237,8 +237,8 @@ def test_longitudinal_rungs_reach_their_gaps(lead_sim):
 
 
 def test_longitudinal_labels_flip_as_intended(lead_sim):
-    _, result = lead_sim
-    labels = result.labels
+    scene, result = lead_sim
+    labels = rungs.label_rungs(scene, result.rungs)
     assert np.asarray(labels.NC).tolist() == [1.0, 0.0, 0.0, 0.0]  # near-miss clear, contacts at fault
     # same-speed lead 0.5 m ahead: no closing speed, so TTC holds for the near-miss and fails on contact
     assert np.asarray(labels.TTC).tolist() == [1.0, 0.0, 0.0, 0.0]

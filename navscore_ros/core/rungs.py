@@ -234,11 +234,11 @@ def footprint_corners(poses: np.ndarray, vehicle=None) -> np.ndarray:
     return sim.footprint_corners(poses, _vehicle(vehicle))
 
 
-def _box_corners(center: np.ndarray, heading: np.ndarray, length: float, width: float) -> np.ndarray:
-    """Corners (..., 4, 2) of boxes with centres (..., 2) and headings (...)."""
+def _box_corners(center: np.ndarray, heading: np.ndarray, length, width) -> np.ndarray:
+    """Corners (..., 4, 2) of boxes with centres (..., 2), headings (...) and sizes broadcastable to (...)."""
     c, s = np.cos(heading), np.sin(heading)
-    lon = np.array([1.0, -1.0, -1.0, 1.0]) * (length / 2)
-    lat = np.array([1.0, 1.0, -1.0, -1.0]) * (width / 2)
+    lon = np.array([1.0, -1.0, -1.0, 1.0]) * (np.asarray(length, dtype=np.float64)[..., None] / 2)
+    lat = np.array([1.0, 1.0, -1.0, -1.0]) * (np.asarray(width, dtype=np.float64)[..., None] / 2)
     x = center[..., 0, None] + lon * c[..., None] - lat * s[..., None]
     y = center[..., 1, None] + lon * s[..., None] + lat * c[..., None]
     return np.stack([x, y], axis=-1)
@@ -492,10 +492,7 @@ def choose_lead(scene: Scene, human: np.ndarray, extension: float, cfg: Longitud
         return None
     idx = np.flatnonzero(wanted)
     st = agents.states[idx]  # (A, 41, 5)
-    corners = np.stack([
-        _box_corners(st[a, :, :2], st[a, :, 2], float(agents.length[i]), float(agents.width[i]))
-        for a, i in enumerate(idx)
-    ])  # (A, 41, 4, 2)
+    corners = _box_corners(st[..., :2], st[..., 2], agents.length[idx, None], agents.width[idx, None])  # (A, 41, 4, 2)
     pts = with_origin(human)
     end = pts[-1]
     reach = extension + v.front_length
