@@ -80,7 +80,8 @@ def generate_log(seed: int, split: str, index: int, cfg: ScenesConfig | None = N
     mover_ids = ids[1:len(movers)]
     track_ids = tuple(mover_ids + ids[len(movers):])
     assert len(track_ids) == n_total - 1
-    start_us = BASE_TIMESTAMP_US + int(ss.generate_state(1, np.uint32)[0]) * 1_000_000
+    # distinct per log, and < 2^31 s so it fits a ROS header stamp (int32 seconds)
+    start_us = BASE_TIMESTAMP_US + int(ss.generate_state(1, np.uint32)[0] % 300_000_000) * 1_000_000
     return Log(name, split, int(seed), start_us, road_map, states, statics, peds, movers.kind,
                np.stack([movers.length, movers.width, movers.height], axis=1), track_ids)
 

@@ -67,7 +67,7 @@ class LightsConfig:
 class DriverConfig:
     aggressiveness: float = 0.5
     lateral_noise_m: float = 0.15
-    lane_change_rate_per_km: float = 1.0
+    lane_change_rate_per_km: float = 0.3
     lateral_accel_mps2: float = 2.5
 
 

@@ -1,10 +1,10 @@
-"""The corridor: the reference curve of the ego's route, and Frenet (s, l) <-> map-frame conversion.
+"""The corridor: the reference curve of the ego's route, and Frenet (s, lat) <-> map-frame conversion.
 
 Every road the ego drives along (and everything on it: lanes, junction lane connectors, traffic) is laid
-out in Frenet coordinates of one reference curve: ``s`` = arc length along the curve [m], ``l`` = signed
+out in Frenet coordinates of one reference curve: ``s`` = arc length along the curve [m], ``lat`` = signed
 lateral offset, positive to the left [m]. The curve is the road's center divider: the ego's direction
-lanes lie at ``l < 0``, oncoming lanes at ``l > 0``. It is built from pieces of constant curvature
-(straights, arcs), sampled densely (0.25 m) and interpolated linearly.
+lanes lie at ``lat < 0``, oncoming lanes at ``lat > 0``. It is built from pieces of constant curvature
+(straights, arcs) joined by linear curvature ramps, sampled densely (0.25 m) and interpolated linearly.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 SAMPLE_M = 0.25
+TRANSITION_M = 10.0  # curvature ramps in and out over this length
 
 
 @dataclass(frozen=True)
@@ -31,44 +32,45 @@ class Corridor:
         return float(self.s[-1])
 
     @staticmethod
-    def from_pieces(origin: tuple[float, float, float], pieces: list[tuple[float, float]]) -> Corridor:
-        """Integrate (length, curvature) pieces from ``origin`` = (x, y, heading), exactly per piece."""
-        s_parts, x_parts, y_parts, h_parts, k_parts = [], [], [], [], []
-        x0, y0, h0 = origin
-        s0 = 0.0
-        for i, (length, kappa) in enumerate(pieces):
-            n = max(2, int(np.ceil(length / SAMPLE_M)) + 1)
-            u = np.linspace(0.0, length, n)
-            if i:
-                u = u[1:]
-            h = h0 + kappa * u
-            if abs(kappa) < 1e-9:
-                x = x0 + u * np.cos(h0)
-                y = y0 + u * np.sin(h0)
-            else:
-                x = x0 + (np.sin(h) - np.sin(h0)) / kappa
-                y = y0 - (np.cos(h) - np.cos(h0)) / kappa
-            s_parts.append(s0 + u)
-            x_parts.append(x)
-            y_parts.append(y)
-            h_parts.append(h)
-            k_parts.append(np.full(len(u), kappa))
-            x0, y0, h0, s0 = float(x[-1]), float(y[-1]), float(h[-1]), s0 + length
-        return Corridor(*(np.concatenate(p) for p in (s_parts, x_parts, y_parts, h_parts, k_parts)))
+    def from_pieces(origin: tuple[float, float, float], pieces: list[tuple[float, float]],
+                    transition_m: float = TRANSITION_M) -> Corridor:
+        """Integrate (length, curvature) pieces from ``origin`` = (x, y, heading).
+
+        The piecewise-constant curvature is smoothed with a ``transition_m`` box kernel (so every curve
+        starts and ends with a clothoid-like linear curvature ramp: no yaw-rate steps for drivers) and
+        integrated on the 0.25 m grid. The kernel preserves each piece's total heading change.
+        """
+        lengths = np.array([p[0] for p in pieces], dtype=np.float64)
+        kappas = np.array([p[1] for p in pieces], dtype=np.float64)
+        total = float(lengths.sum())
+        n = max(2, int(np.ceil(total / SAMPLE_M)) + 1)
+        s = np.linspace(0.0, total, n)
+        ds = s[1] - s[0]
+        idx = np.clip(np.searchsorted(np.cumsum(lengths), s, side="right"), 0, len(pieces) - 1)
+        kappa = kappas[idx]
+        width = max(1, int(round(transition_m / ds)))
+        if width > 1:
+            pad = np.concatenate([np.full(width, kappa[0]), kappa, np.full(width, kappa[-1])])
+            kappa = np.convolve(pad, np.ones(width) / width, mode="same")[width:-width]
+        heading = origin[2] + np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
+        # exact per-step chord of a constant-curvature step: midpoint heading
+        mid = 0.5 * (heading[1:] + heading[:-1])
+        x = origin[0] + np.concatenate([[0.0], np.cumsum(np.cos(mid) * ds)])
+        y = origin[1] + np.concatenate([[0.0], np.cumsum(np.sin(mid) * ds)])
+        return Corridor(s, x, y, heading, kappa)
 
     def heading_at(self, s: np.ndarray) -> np.ndarray:
         return np.interp(s, self.s, self.heading)
 
     def curvature_at(self, s: np.ndarray) -> np.ndarray:
-        idx = np.clip(np.searchsorted(self.s, s), 0, len(self.s) - 1)
-        return self.curvature[idx]
+        return np.interp(s, self.s, self.curvature)
 
-    def to_global(self, s: np.ndarray, l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def to_global(self, s: np.ndarray, lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Map-frame (x, y) of Frenet points (broadcast shapes)."""
         s = np.asarray(s, dtype=np.float64)
         h = np.interp(s, self.s, self.heading)
-        x = np.interp(s, self.s, self.x) - np.asarray(l) * np.sin(h)
-        y = np.interp(s, self.s, self.y) + np.asarray(l) * np.cos(h)
+        x = np.interp(s, self.s, self.x) - np.asarray(lat) * np.sin(h)
+        y = np.interp(s, self.s, self.y) + np.asarray(lat) * np.cos(h)
         return x, y
 
     def band_ring(self, s0: float, s1: float, l_right, l_left, step_m: float = 5.0,

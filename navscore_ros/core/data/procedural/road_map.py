@@ -193,12 +193,12 @@ class RoadMap:
                 np.isfinite(after), after, before) * q
         return out
 
-    def lane_index_at(self, side: int, road: int, l: float) -> int:
-        """Driving lane of ``road`` on ``side`` whose band holds offset l (nearest when outside)."""
+    def lane_index_at(self, side: int, road: int, lat: float) -> int:
+        """Driving lane of ``road`` on ``side`` whose band holds offset ``lat`` (nearest when outside)."""
         sd = self.roads[road].sides[side]
         if sd.n_driving == 0:
             return -1
-        d = -l if side == FORWARD else l
+        d = -lat if side == FORWARD else lat
         e = sd.edges[: sd.n_driving + 1]
         return int(np.clip(np.searchsorted(e, d) - 1, 0, sd.n_driving - 1))
 
@@ -328,6 +328,41 @@ def _junction(rng, j, s0, s1, turn, h, corridor: Corridor, light_cfg, cfg: MapCo
                     float(rng.uniform(0, cycle)), tuple(arms))
 
 
+JUNCTION_FLARE_M = 5.0
+
+
+def _junction_ring(jn: Junction, before: Road, after: Road) -> np.ndarray:
+    """The junction square plus a flare on every arm: from the full square width at its edge down to
+    the arm's road width (+0.5 m) ``JUNCTION_FLARE_M`` out, like the rounded curbs of a real junction,
+    so vehicles that leave a turn still slightly angled stay on drivable area."""
+    import shapely
+
+    h = jn.half_size
+    cx, cy = jn.center
+    # arms as (heading, width right of the arm's outward axis, width left of it)
+    out_heading = jn.heading_in + jn.turn * np.pi / 2
+    arms = [(jn.heading_in + np.pi, before.sides[1].total_width, before.sides[0].total_width),
+            (out_heading, after.sides[0].total_width, after.sides[1].total_width)]
+    arms += [(a, 3.6, 3.6) for a in jn.stub_arms]
+    shapes = []
+    ca, sa = np.cos(jn.heading_in), np.sin(jn.heading_in)
+    sq = np.array([[-h, -h], [h, -h], [h, h], [-h, h]])
+    shapes.append(shapely.Polygon(np.stack([cx + ca * sq[:, 0] - sa * sq[:, 1], cy + sa * sq[:, 0] + ca * sq[:, 1]], 1)))
+    for heading, right, left in arms:
+        e = np.array([np.cos(heading), np.sin(heading)])
+        lv = np.array([-e[1], e[0]])
+        c = np.array([cx, cy])
+        f = JUNCTION_FLARE_M
+        pts = [c + (h - 0.01) * e - h * lv, c + (h + f) * e - (right + 0.5) * lv,
+               c + (h + f) * e + (left + 0.5) * lv, c + (h - 0.01) * e + h * lv]
+        shapes.append(shapely.Polygon(pts))
+    union = shapely.union_all(shapes)
+    if union.geom_type != "Polygon":  # shapely may wrap a single part in a MultiPolygon
+        union = max(union.geoms, key=lambda g: g.area)
+    ring = np.asarray(union.exterior.coords)[:-1]
+    return ring
+
+
 def _spec(pid: str, kind: MapType, ring: np.ndarray, speed=float("nan"), on_route=False) -> PolygonSpec:
     bbox = (float(ring[:, 0].min()), float(ring[:, 1].min()), float(ring[:, 0].max()), float(ring[:, 1].max()))
     return PolygonSpec(pid, kind, ring, float(speed), on_route, bbox)
@@ -364,11 +399,8 @@ def _add_polygons(rng: np.random.Generator, m: RoadMap, cfg: MapConfig) -> None:
             m.carparks.append((r.index, s0, s1, depth))
     for jn in m.junctions:
         cx, cy, h = jn.center[0], jn.center[1], jn.half_size
-        ca, sa = np.cos(jn.heading_in), np.sin(jn.heading_in)
-        corners = np.array([[-h, -h], [h, -h], [h, h], [-h, h]])
-        ring = np.stack([cx + ca * corners[:, 0] - sa * corners[:, 1], cy + sa * corners[:, 0] + ca * corners[:, 1]], 1)
-        polys.append(_spec(f"int{jn.index}", MapType.INTERSECTION, ring))
         before, after = m.roads[jn.index], m.roads[jn.index + 1]
+        polys.append(_spec(f"int{jn.index}", MapType.INTERSECTION, _junction_ring(jn, before, after)))
         speed = min(before.speed_limit, after.speed_limit)
         m.route_connector_ids[jn.index] = []
         m.oncoming_connector_ids[jn.index] = []
@@ -383,11 +415,11 @@ def _add_polygons(rng: np.random.Generator, m: RoadMap, cfg: MapConfig) -> None:
                 if side == ONCOMING:  # corridor order runs from dst (before) to src (after)
                     c_in, c_out, w_in, w_out = c_out, c_in, w_out, w_in
 
-                def centre(s, c_in=c_in, c_out=c_out):
-                    return c_in + (c_out - c_in) * smootherstep((s - jn.s0) / (jn.s1 - jn.s0))
+                def centre(s, c_in=c_in, c_out=c_out, a=jn.s0, b=jn.s1):
+                    return c_in + (c_out - c_in) * smootherstep((s - a) / (b - a))
 
-                def half(s, w_in=w_in, w_out=w_out):
-                    return 0.5 * (w_in + (w_out - w_in) * smootherstep((s - jn.s0) / (jn.s1 - jn.s0)))
+                def half(s, w_in=w_in, w_out=w_out, a=jn.s0, b=jn.s1):
+                    return 0.5 * (w_in + (w_out - w_in) * smootherstep((s - a) / (b - a)))
 
                 ring = c.band_ring(jn.s0, jn.s1, lambda s, f=centre, g=half: f(s) - g(s),
                                    lambda s, f=centre, g=half: f(s) + g(s), step_m=2.0)

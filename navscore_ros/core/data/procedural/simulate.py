@@ -91,7 +91,7 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
     ped_state = np.zeros(P, np.int64)  # 0 waiting, 1 crossing, 2 done
     ped_dir = np.sign(peds.l1 - peds.l0)
     st_on = np.isfinite(st.s) & (st.side >= 0)
-    st_s, st_l = st.s[st_on], st.l[st_on]
+    st_s, st_l = st.s[st_on], st.lat[st_on]
     st_halflen = np.where(np.abs(np.sin(st.heading_rel[st_on])) < 0.5, st.length[st_on], st.width[st_on]) / 2
     st_halfw = np.where(np.abs(np.sin(st.heading_rel[st_on])) < 0.5, st.width[st_on], st.length[st_on]) / 2
     n_grid = nudge.shape[2]
@@ -103,7 +103,7 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
     rec_lane = np.zeros((N, n_steps), np.int64)
     rec_road = np.zeros((N, n_steps), np.int64)
     rec_ped_l = np.zeros((P, n_steps))
-    l = np.zeros(N)
+    lat = np.zeros(N)
 
     for step in range(total):
         t = (step - warmup_steps) * DT
@@ -127,13 +127,13 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
         gi = np.clip((s / NUDGE_GRID_M).astype(np.int64), 0, n_grid - 1)
         shift = np.where(in_j, 0.0, nudge[mv.side, lane, gi]) * np.where(mv.side == FORWARD, 1.0, -1.0)
         lc = lc_dev * (1.0 - smootherstep((dist - lc_start) / lc_len))
-        l = base + shift + lc + mv.lat_bias
+        lat = base + shift + lc + mv.lat_bias
         lane_w = _lane_width(m, mv.side[0], road[0], lane[0])
         wander = float(np.sum(wa * np.sin(2 * np.pi * dist[0] / wl + wp)))
-        l[0] += wander * float(np.clip((lane_w - 2.3) / 2 / 0.6, 0.25, 1.0))
+        lat[0] += wander * float(np.clip((lane_w - 2.3) / 2 / 0.6, 0.25, 1.0))
         if step >= warmup_steps:
             k = step - warmup_steps
-            rec_s[:, k], rec_l[:, k], rec_valid[:, k] = s, l, active
+            rec_s[:, k], rec_l[:, k], rec_valid[:, k] = s, lat, active
             rec_lane[:, k], rec_road[:, k] = lane, road
             rec_ped_l[:, k] = ped_l
         # --- obstacles: movers, curb objects, pedestrians on the road
@@ -142,14 +142,14 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
         on_road = (ped_state == 1)
         o_lo = np.concatenate([mv_lo[active], st_s - st_halflen, peds.s[on_road] - 0.3])
         o_hi = np.concatenate([mv_hi[active], st_s + st_halflen, peds.s[on_road] + 0.3])
-        o_l = np.concatenate([l[active], st_l, ped_l[on_road]])
+        o_l = np.concatenate([lat[active], st_l, ped_l[on_road]])
         o_hw = np.concatenate([mv.width[active] / 2, st_halfw, np.full(on_road.sum(), 1.8)])
         o_v = np.concatenate([v[active] * direction[active], np.zeros(len(st_s) + on_road.sum())])
         o_id = np.concatenate([np.flatnonzero(active), np.full(len(st_s) + on_road.sum(), -1)])
         front_pos = s + direction * mv.front
         gap = np.where(direction[:, None] > 0, o_lo[None, :] - front_pos[:, None], front_pos[:, None] - o_hi[None, :])
         ahead = direction[:, None] * (0.5 * (o_lo + o_hi)[None, :] - s[:, None]) > 0
-        lat_ok = np.abs(o_l[None, :] - l[:, None]) < (o_hw[None, :] + mv.width[:, None] / 2 + 0.25)
+        lat_ok = np.abs(o_l[None, :] - lat[:, None]) < (o_hw[None, :] + mv.width[:, None] / 2 + 0.25)
         rel = ahead & lat_ok & (o_id[None, :] != np.arange(N)[:, None])
         gap = np.where(rel, np.maximum(gap, 0.1), np.inf)
         lead = np.argmin(gap, axis=1)
@@ -164,7 +164,12 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
             stop_dist = v * v / (2.0 * mv.b_comf)
             new_yellow = has_line & (phases == 1) & (committed != jn) & (line_gap < stop_dist)
             committed = np.where(new_yellow, jn, committed)
-            stop = has_line & (line_gap > -0.5) & (committed != jn) & (phases >= 1)
+            # a lane that does not continue past the junction (more in-lanes than out-lanes): movers
+            # still in it wait at the line until their mandatory lane change succeeds
+            next_road = np.where(direction > 0, jn + 1, jn)
+            n_next = m.n_driving[mv.side, np.clip(next_road, 0, len(m.roads) - 1)]
+            ending = has_line & (lane >= n_next) & (n_next > 0)
+            stop = has_line & (line_gap > -0.5) & (((committed != jn) & (phases >= 1)) | ending)
             line_gap = np.where(stop, np.maximum(line_gap, 0.1), np.inf)
             use_line = line_gap < lead_gap
             lead_gap = np.where(use_line, line_gap, lead_gap)
@@ -172,7 +177,7 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
         # --- desired speed: speed limit x factor, capped by curves and limits ahead
         look_s = s[:, None] + direction[:, None] * LOOKAHEAD[None, :]
         kappa = corridor.curvature_at(np.clip(look_s, 0, corridor.length))
-        k_eff = np.abs(kappa / np.maximum(1.0 - kappa * l[:, None], 0.2))
+        k_eff = np.abs(kappa / np.maximum(1.0 - kappa * lat[:, None], 0.2))
         v_curve = np.sqrt(a_lat / np.maximum(k_eff, 1e-6))
         look_road = m.road_at(np.clip(look_s, 0, corridor.length))
         v_lim = np.where(np.isfinite(mv.desired_abs)[:, None], mv.desired_abs[:, None],
@@ -202,7 +207,7 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
         v_new = np.maximum(0.0, v + acc * DT)
         acc = np.where((v_new == 0.0) & (acc < 0), 0.0, acc)
         kappa_here = corridor.curvature_at(s)
-        ds = 0.5 * (v + v_new) * DT / np.maximum(1.0 - kappa_here * l, 0.2)
+        ds = 0.5 * (v + v_new) * DT / np.maximum(1.0 - kappa_here * lat, 0.2)
         s = np.where(active, s + direction * ds, s)
         dist = np.where(active, dist + ds, dist)
         v = np.where(active, v_new, v)
@@ -213,7 +218,7 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
             _step_pedestrians(peds, ped_l, ped_state, ped_dir, t, s, v, direction, mv.front, active)
         # --- lane changes, decided once per second
         if step % 10 == 0:
-            _lane_changes(rng, m, mv, s, l, v, v0, road, lane, lead_gap, lead_v, dist, lc_dev, lc_start, lc_len,
+            _lane_changes(rng, m, mv, s, lat, v, v0, road, lane, lead_gap, lead_v, dist, lc_dev, lc_start, lc_len,
                           active & can_change & ~in_j, base, st_s, st_l, vehicle_lc_rate, ego_lc_rate_per_m)
 
     return _to_map_frame(m, mv, peds, rec_s, rec_l, rec_valid, rec_lane, rec_road, rec_ped_l, n_steps)
@@ -241,33 +246,42 @@ def _step_pedestrians(peds: Pedestrians, ped_l, ped_state, ped_dir, t, s, v, dir
     ped_state[done] = 2
 
 
-def _lane_changes(rng, m: RoadMap, mv: Movers, s, l, v, v0, road, lane, lead_gap, lead_v, dist,
+def _lane_changes(rng, m: RoadMap, mv: Movers, s, lat, v, v0, road, lane, lead_gap, lead_v, dist,
                   lc_dev, lc_start, lc_len, eligible, base, st_s, st_l, veh_rate, ego_rate_per_m) -> None:
     n_lanes = m.n_driving[mv.side, road]
     in_progress = (dist - lc_start) < lc_len
     line, jn = m.next_stop_line(s, mv.direction)
-    far_from_junction = ~(jn >= 0) | (mv.direction * (line - s) > 50.0)
-    ok = eligible & (n_lanes > 1) & ~in_progress & far_from_junction
-    if not ok.any():
+    to_line = np.where(jn >= 0, mv.direction * (line - s), np.inf)
+    next_road = np.clip(np.where(mv.direction > 0, jn + 1, jn), 0, len(m.roads) - 1)
+    n_next = np.where(jn >= 0, m.n_driving[mv.side, next_road], n_lanes)
+    mandatory = eligible & ~in_progress & (lane >= n_next) & (n_next > 0) & (to_line < 150.0) & (to_line > 8.0)
+    ok = eligible & (n_lanes > 1) & ~in_progress & (to_line > 50.0)
+    if not (ok.any() or mandatory.any()):
         return
     rate = np.where(np.arange(len(s)) == 0, ego_rate_per_m * np.maximum(v, 0.0), veh_rate)
     want = rng.random(len(s)) < rate
-    slow_lead = (lead_gap < 35.0) & (lead_v < 0.7 * v0) & (v0 - lead_v > 2.5)
-    for i in np.flatnonzero(ok & (want | slow_lead)):
-        options = [k for k in (lane[i] - 1, lane[i] + 1) if 0 <= k < n_lanes[i]]
-        target = int(options[0] if len(options) == 1 else rng.choice(options))
+    slow_lead = (lead_gap < 30.0) & (lead_v < 0.5 * v0) & (v0 - lead_v > 3.0) & (rng.random(len(s)) < 0.5)
+    for i in np.flatnonzero((ok & (want | slow_lead)) | mandatory):
+        if mandatory[i]:
+            target = int(lane[i] - 1)
+        else:
+            options = [k for k in (lane[i] - 1, lane[i] + 1) if 0 <= k < n_lanes[i] and (k < n_next[i] or to_line[i] > 150)]
+            if not options:
+                continue
+            target = int(options[0] if len(options) == 1 else rng.choice(options))
         c = m.centers[mv.side[i], road[i], target]
         dsgn = mv.direction[i]
         rel = dsgn * (s - s[i])
-        busy = (np.abs(l - c) < 2.4) & (rel > -20.0 - v[i]) & (rel < 25.0 + v[i]) & (np.arange(len(s)) != i)
+        back, ahead = (8.0 + 0.5 * v[i], 10.0 + 0.5 * v[i]) if mandatory[i] else (20.0 + v[i], 25.0 + v[i])
+        busy = (np.abs(lat - c) < 2.4) & (rel > -back) & (rel < ahead) & (np.arange(len(s)) != i)
         busy &= (mv.side == mv.side[i])
         rel_st = dsgn * (st_s - s[i])
         busy_st = (np.abs(st_l - c) < 2.4) & (rel_st > -10.0) & (rel_st < 40.0 + 2 * v[i])
         if busy.any() or busy_st.any():
             continue
-        lc_dev[i] = base[i] - c  # keeps l continuous: the offset eases from the old lane centre to 0
+        lc_dev[i] = base[i] - c  # keeps lat continuous: the offset eases from the old lane centre to 0
         lc_start[i] = dist[i]
-        lc_len[i] = max(4.5 * v[i], 25.0)
+        lc_len[i] = max(4.0 * v[i], 15.0 if mandatory[i] else 25.0)
         lane[i] = target
 
 

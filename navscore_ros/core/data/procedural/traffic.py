@@ -2,7 +2,7 @@
 cones and barriers, pedestrians that cross, cars waiting on side streets, and the nudge profiles with
 which drivers pass objects at the curb.
 
-Everything on the corridor is placed in Frenet coordinates (s, l) of :class:`~.corridor.Corridor`;
+Everything on the corridor is placed in Frenet coordinates (s, lat) of :class:`~.corridor.Corridor`;
 objects off the corridor (car parks, side streets) get map-frame poses directly.
 """
 
@@ -61,11 +61,11 @@ class Movers:
 
 @dataclass
 class Statics:
-    """Objects that never move: Frenet ones (on the corridor) have finite s, l; others map-frame x, y."""
+    """Objects that never move: Frenet ones (on the corridor) have finite s, lat; others map-frame x, y."""
 
     kind: np.ndarray
     s: np.ndarray
-    l: np.ndarray
+    lat: np.ndarray
     heading_rel: np.ndarray  # heading relative to the corridor at s
     x: np.ndarray
     y: np.ndarray
@@ -186,7 +186,7 @@ def _thin_overlaps(mv: Movers, m: RoadMap) -> Movers:
 
 def spawn_statics(rng: np.random.Generator, m: RoadMap, traffic: TrafficConfig) -> Statics:
     """Parked cars (parking lanes, curbs, car parks, side streets), cones and barriers."""
-    rows: list[tuple] = []  # (kind, s, l, heading_rel, x, y, heading, length, width, height, side)
+    rows: list[tuple] = []  # (kind, s, lat, heading_rel, x, y, heading, length, width, height, side)
     nan = np.nan
     d = traffic.density
     for r in m.roads:
@@ -200,18 +200,25 @@ def spawn_statics(rng: np.random.Generator, m: RoadMap, traffic: TrafficConfig) 
             if sd.parking_width > 0:
                 n = rng.poisson(d * traffic.parked_per_100m * (r.s1 - r.s0) / 100.0)
                 c = r.center(side, sd.n_driving)
-                for s in _spaced(rng, r.s0 + 8, r.s1 - 8, n, 6.5):
+                for s in _spaced(rng, r.s0 + 30, r.s1 - 22, n, 6.5):  # nudge ramps stay inside the road
                     ln, wd, ht = (float(a[0]) for a in _vehicle_size(rng, 1))
                     ln, wd = min(ln, 5.2), min(wd, 2.0)
                     rows.append((AgentType.VEHICLE, s, c + rng.uniform(-0.1, 0.1), rel, nan, nan, nan, ln, wd, ht, side))
             else:
                 n = rng.poisson(d * traffic.curb_parked_per_km * (r.s1 - r.s0) / 1000.0)
-                for s in _spaced(rng, r.s0 + 30, r.s1 - 15, n, 8.0):
+                # a car parked at the curb of a road without parking lane: drivers pass it by nudging
+                # toward the divider, so only where the nudge fits and there is road to nudge into
+                room = sd.n_driving > 1  # (nudging into the oncoming lane could deadlock with its traffic)
+                for s in _spaced(rng, r.s0 + 30, r.s1 - 22, n if room else 0, 8.0):
                     ln, wd, ht = (float(a[0]) for a in _vehicle_size(rng, 1))
-                    ln, wd = min(ln, 5.2), min(wd, 2.0)
+                    ln, wd = min(ln, 5.2), min(wd, 1.95)
+                    centre_out = total - sd.widths[-1] / 2  # outer lane centre, unsigned
+                    need = centre_out + EGO_HALF_WIDTH + NUDGE_CLEARANCE_M - (total - wd - 0.15)
+                    if need > NUDGE_MAX_M - 0.2:
+                        continue
                     rows.append((AgentType.VEHICLE, s, sign * (total - wd / 2 - 0.15), rel, nan, nan, nan, ln, wd, ht, side))
             n_zones = rng.poisson(d * traffic.cone_zones_per_km * (r.s1 - r.s0) / 1000.0 * (0.7 if side == FORWARD else 0.3))
-            for s0 in _spaced(rng, r.s0 + 25, r.s1 - 30, n_zones, 30.0):
+            for s0 in _spaced(rng, r.s0 + 30, r.s1 - 50, n_zones, 30.0):
                 edge = total - sd.parking_width  # outer edge of the outer driving lane
                 if rng.random() < 0.7:
                     count = int(rng.integers(4, 9))
@@ -247,11 +254,11 @@ def spawn_statics(rng: np.random.Generator, m: RoadMap, traffic: TrafficConfig) 
     if not rows:
         z = np.zeros(0)
         return Statics(np.zeros(0, np.int64), z, z, z, z, z, z, z, z, z, np.zeros(0, np.int64))
-    cols = list(zip(*rows))
+    cols = list(zip(*rows, strict=True))
     arr = [np.asarray(c, dtype=np.float64) for c in cols]
     st = Statics(arr[0].astype(np.int64), *arr[1:10], arr[10].astype(np.int64))
     on = np.isfinite(st.s)
-    x, y = m.corridor.to_global(np.where(on, st.s, 0.0), np.where(on, st.l, 0.0))
+    x, y = m.corridor.to_global(np.where(on, st.s, 0.0), np.where(on, st.lat, 0.0))
     st.x = np.where(on, x, st.x)
     st.y = np.where(on, y, st.y)
     st.heading = np.where(on, m.corridor.heading_at(np.where(on, st.s, 0.0)) + st.heading_rel, st.heading)
@@ -307,7 +314,7 @@ def nudge_profiles(m: RoadMap, st: Statics) -> np.ndarray:
         side = int(st.side[i])
         road = int(m.road_at(np.array([st.s[i]]))[0])
         sign = -1.0 if side == FORWARD else 1.0
-        inner_edge = sign * st.l[i] - st.width[i] / 2  # unsigned distance of the object's divider-side edge
+        inner_edge = sign * st.lat[i] - st.width[i] / 2  # unsigned distance of the object's divider-side edge
         half_len = st.length[i] / 2 if abs(np.sin(st.heading_rel[i])) < 0.5 else st.width[i] / 2
         lo, hi = st.s[i] - half_len, st.s[i] + half_len
         ramp = smootherstep((grid - (lo - 25.0)) / 20.0) * (1.0 - smootherstep((grid - (hi + 3.0)) / 15.0))
