@@ -279,3 +279,81 @@ def test_logged_pool_planner_rejects_bad_dumps(tmp_path, scenes):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(PlannerCheckpointError, match="cannot be read"):
         read_npz_pools(tmp_path / "junk.npz")
+
+
+# --- CLI -----------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def scene_bag(tmp_path_factory, scenes):
+    from navscore_ros.core.data.bags import write_scenes
+
+    bag = tmp_path_factory.mktemp("bags") / "train"
+    write_scenes(bag, scenes[:32])
+    return bag
+
+
+def test_cli_train_planner_writes_checkpoint_and_sidecar(tmp_path, scene_bag, capsys):
+    import json
+
+    import yaml
+
+    from navscore_ros.cli import main
+
+    config = tmp_path / "planners.yaml"
+    tiny = {k: v for k, v in small_config("mf8").to_dict().items() if k not in ("profile",)}
+    config.write_text(yaml.safe_dump({"profiles": {"mf8": {**tiny, "epochs": 1}}}))
+    out = tmp_path / "mf8.pt"
+    args = ["train-planner", "--profile", "mf8", "--scenes", str(scene_bag), "--out", str(out), "--config", str(config)]
+    assert main(args) == 0
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["command"].startswith("navscore ") or meta["command"] == ""
+    assert meta["num_scenes"] == 32 and meta["seed"] == 0 and len(meta["data_hash"]) == 64
+    assert meta["config"]["num_proposals"] == 6 and meta["metric_version"]
+    planner = load_planner(out, "mf8")
+    assert planner.meta["data_hash"] == meta["data_hash"]
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["checkpoint"] == str(out)
+    # the same command on the same scenes reproduces the data hash and the weights
+    out2 = tmp_path / "again.pt"
+    assert main(args[:-4] + ["--out", str(out2), "--config", str(config)]) == 0
+    a, b = torch.load(out, weights_only=True), torch.load(out2, weights_only=True)
+    assert a["meta"]["data_hash"] == b["meta"]["data_hash"]
+    for key, value in a["state_dict"].items():
+        torch.testing.assert_close(value, b["state_dict"][key])
+
+
+def test_cli_propose_and_logged_replay(tmp_path, scene_bag, saved):
+    from navscore_ros.cli import main
+    from navscore_ros.core.data.bags import read_pools
+
+    ckpt, planner = saved
+    out = tmp_path / "with_pools"
+    assert main(["planners", "propose", "--planner", "mf8", "--checkpoint", str(ckpt), "--scenes", str(scene_bag),
+                 "--out", str(out), "--max-scenes", "5"]) == 0
+    pools = list(read_pools(out))
+    assert len(pools) == 5
+    logged = LoggedPoolPlanner.from_bag(out)
+    assert logged.name == "mf8" and len(logged) == 5
+    scene = make_scene(2)
+    np.testing.assert_allclose(logged.propose(scene).trajectories, planner.propose(scene).trajectories, atol=1e-5)
+    assert main(["planners", "propose", "--planner", "dd20", "--checkpoint", str(ckpt), "--scenes", str(scene_bag),
+                 "--out", str(tmp_path / "x")]) == 1  # wrong profile: a clear error, not a traceback
+
+
+def test_cli_bench_planner_prints_json_last(tmp_path, scene_bag, scenes, capsys):
+    import json
+
+    from navscore_ros.cli import main
+
+    for profile in ("dd20", "mf8"):
+        planner = untrained(profile, scenes)
+        save_checkpoint(tmp_path / f"{profile}.pt", planner.model, planner.cfg, {})
+    threads = torch.get_num_threads()
+    try:
+        assert main(["bench", "planner", "--scenes", str(scene_bag), "--seconds", "0.05", "--batch-size", "8",
+                     "--checkpoint-dir", str(tmp_path)]) == 0
+        assert torch.get_num_threads() == 1  # measured on one core
+    finally:
+        torch.set_num_threads(threads)
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(last) == {"dd20_pools_per_s", "mf8_pools_per_s"} and min(last.values()) > 0

@@ -66,6 +66,7 @@ def register(subparsers, bench) -> None:
     b.add_argument("--batch-size", type=int, default=256)
     b.add_argument("--seconds", type=float, default=3.0, help="minimum measuring time per profile")
     b.add_argument("--profiles", default="dd20,mf8")
+    b.add_argument("--checkpoint-dir", default=None, help="where <profile>.pt live (default: checkpoints/planners)")
     b.set_defaults(func=cmd_bench)
 
 
@@ -242,7 +243,8 @@ def cmd_bench(args) -> int:
     scenes = _bench_scenes(args.scenes)
     results = {}
     for profile in [p.strip() for p in args.profiles.split(",") if p.strip()]:
-        planner = load_planner(None, profile, "cpu")
+        ckpt = Path(args.checkpoint_dir) / f"{profile}.pt" if args.checkpoint_dir else None
+        planner = load_planner(ckpt, profile, "cpu")
         planner.propose_batch(scenes[: args.batch_size], batch_size=args.batch_size)  # warm-up
         done, t0 = 0, time.perf_counter()
         while True:

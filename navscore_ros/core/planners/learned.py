@@ -14,6 +14,7 @@ corrupt, other profile, other shapes) into a :class:`PlannerCheckpointError` nam
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -123,7 +124,7 @@ def save_checkpoint(path: Path, model: torch.nn.Module, cfg: PlannerConfig, meta
         "config": cfg.to_dict(),
         "anchors": model.anchors.detach().cpu().clone(),
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
-        "meta": meta,
+        "meta": json.loads(json.dumps(meta, default=str)),  # plain JSON types only (weights_only loading)
     }
     if hasattr(model, "anchor_std"):
         payload["anchor_std"] = model.anchor_std.detach().cpu().clone()

@@ -148,6 +148,6 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
         "final_loss": history[-1]["loss"] if history else float("nan"),
         "train_pool_quality": quality,
         "train_seconds": round(time.perf_counter() - t_start, 1),
-        "torch_version": torch.__version__,
+        "torch_version": str(torch.__version__),
     }
     return planner, stats
