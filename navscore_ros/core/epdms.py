@@ -32,6 +32,7 @@ from __future__ import annotations
 import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import shapely
@@ -114,6 +115,9 @@ class EPDMSConfig:
         return version
 
 
+DEFAULT_CONFIG = EPDMSConfig()
+
+
 # ----------------------------------------------------------------------------------------------------
 # Footprints
 # ----------------------------------------------------------------------------------------------------
@@ -143,11 +147,20 @@ def _box_axes(corners: np.ndarray) -> np.ndarray:
     return np.stack([corners[..., 0, :] - corners[..., 1, :], corners[..., 0, :] - corners[..., 3, :]], -2)
 
 
+def _project(axes: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Min and max (K, M) of the projections of points (K, P, 2) on axes (K, M, 2)."""
+    proj = [axes[..., 0] * pts[:, None, p, 0] + axes[..., 1] * pts[:, None, p, 1] for p in range(pts.shape[1])]
+    lo, hi = proj[0], proj[0]
+    for v in proj[1:]:
+        lo, hi = np.minimum(lo, v), np.maximum(hi, v)
+    return lo, hi
+
+
 def _separated(axes: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Whether point sets a (K, Pa, 2) and b (K, Pb, 2) are strictly separated along any axis (K, M, 2)."""
-    pa = np.einsum("kmd,kpd->kmp", axes, a)
-    pb = np.einsum("kmd,kpd->kmp", axes, b)
-    return np.any((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1)), axis=-1)
+    alo, ahi = _project(axes, a)
+    blo, bhi = _project(axes, b)
+    return np.any((ahi < blo) | (bhi < alo), axis=-1)
 
 
 def boxes_intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -204,7 +217,7 @@ class PolygonSet:
         """(P, M) strict containment of points xy (M, 2) in each polygon (boundary points are outside)."""
         x, y = xy[:, 0], xy[:, 1]
         out = np.zeros((len(self), len(x)), bool)
-        for i, (geom, (x0, y0, x1, y1)) in enumerate(zip(self.geoms, self.bounds)):
+        for i, (geom, (x0, y0, x1, y1)) in enumerate(zip(self.geoms, self.bounds, strict=True)):
             idx = np.flatnonzero((x > x0) & (x < x1) & (y > y0) & (y < y1))
             if len(idx):
                 out[i, idx] = shapely.contains_xy(geom, x[idx], y[idx])
@@ -233,6 +246,7 @@ class SceneMaps:
     drivable: PolygonSet
     intersections: PolygonSet
     centerline: shapely.LineString
+    centerline_segments: shapely.STRtree  # the centerline's segments, for LK's distance test
     red_lights: list[tuple[object, np.ndarray, np.ndarray]]
     corners: np.ndarray
     centers: np.ndarray
@@ -295,7 +309,8 @@ def build_scene_maps(scene: Scene) -> SceneMaps:
         t0_overlap[t0] = boxes_intersect(np.broadcast_to(ego0, (len(t0), 4, 2)), corners[t0, 0])
     return SceneMaps(
         token=scene.token, lanes=lanes_set, route_lanes=route, drivable=drivable, intersections=isec,
-        centerline=centerline, red_lights=red_lights, corners=corners, centers=centers, valid=valid,
+        centerline=centerline, centerline_segments=shapely.STRtree(shapely.linestrings(
+            np.stack([m.centerline[:-1], m.centerline[1:]], 1))), red_lights=red_lights, corners=corners, centers=centers, valid=valid,
         radius=radius, stopped=stopped, at_fault_score=at_fault_score, t0_overlap=t0_overlap,
         history=history_states(scene),
         notes={"red_lights_not_on_route": not_on_route,
@@ -370,24 +385,27 @@ class ProposalMetrics:
         return ProposalMetrics(*(getattr(self, f)[idx] for f in ("NC", "DAC", "DDC", "TLC", "TTC", "LK", "progress")))
 
 
-def _first_true(mask: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the first True along ``axis`` and whether there is one."""
-    return np.argmax(mask, axis=axis), mask.any(axis=axis)
+@dataclass
+class _Ego:
+    """Per-step ego geometry and map relations of a batch of proposals (arrays (B, T, ...))."""
+
+    corners: np.ndarray
+    centers: np.ndarray
+    rear: np.ndarray
+    speed: np.ndarray
+    heading: np.ndarray
+    multiple_lanes: np.ndarray
+    non_drivable: np.ndarray
+    oncoming: np.ndarray
+    center_in_isec: np.ndarray
+    rear_in_isec: np.ndarray
 
 
-def proposal_metrics(maps: SceneMaps, states: np.ndarray, config: EPDMSConfig = EPDMSConfig()) -> ProposalMetrics:
-    """NC, DAC, DDC, TLC, TTC, LK and raw progress of every proposal in ``states`` (B, 41, 11).
-
-    Proposals never interact here, so any set of proposals (reference, human, a pool) can be stacked.
-    """
+def _ego_areas(maps: SceneMaps, states: np.ndarray) -> _Ego:
+    """Footprints and NAVSIM's per-step ego areas (spec §3.1) with strict point-in-polygon tests."""
     b, t_steps = states.shape[:2]
     corners = ego_corners(states)  # (B, T, 4, 2)
     centers = ego_centers(states)  # (B, T, 2)
-    rear = states[..., :2]
-    speed = np.hypot(states[..., VX], states[..., VY])
-    heading = states[..., HEADING]
-
-    # --- ego areas (spec §3.1)
     flat_corners = corners.reshape(-1, 2)
     if len(maps.lanes):
         cnt = maps.lanes.contains(flat_corners).reshape(len(maps.lanes), b, t_steps, 4).sum(-1)
@@ -395,109 +413,204 @@ def proposal_metrics(maps: SceneMaps, states: np.ndarray, config: EPDMSConfig = 
     else:
         multiple_lanes = np.zeros((b, t_steps), bool)
     covered = maps.drivable.contains_any(flat_corners).reshape(b, t_steps, 4)
-    non_drivable = ~covered.all(-1)
     flat_centers = centers.reshape(-1, 2)
-    oncoming = ~maps.route_lanes.contains_any(flat_centers).reshape(b, t_steps)
-    center_in_isec = maps.intersections.contains_any(flat_centers).reshape(b, t_steps)
-    rear_in_isec = maps.intersections.contains_any(rear.reshape(-1, 2)).reshape(b, t_steps)
-    lateral_at_fault = multiple_lanes | non_drivable
+    rear = states[..., :2]
+    return _Ego(
+        corners=corners, centers=centers, rear=rear,
+        speed=np.hypot(states[..., VX], states[..., VY]), heading=states[..., HEADING],
+        multiple_lanes=multiple_lanes, non_drivable=~covered.all(-1),
+        oncoming=~maps.route_lanes.contains_any(flat_centers).reshape(b, t_steps),
+        center_in_isec=maps.intersections.contains_any(flat_centers).reshape(b, t_steps),
+        rear_in_isec=maps.intersections.contains_any(rear.reshape(-1, 2)).reshape(b, t_steps),
+    )
 
-    # --- DAC
-    dac = (~non_drivable.any(1)).astype(float)
 
-    # --- DDC: oncoming progress over a 1 s window (11 samples), intersections excluded
+def _driving_direction(ego: _Ego, config: EPDMSConfig) -> np.ndarray:
+    """DDC: the largest oncoming progress over any 1 s window (11 samples), intersections excluded."""
+    b, t_steps = ego.oncoming.shape
     step = np.zeros((b, t_steps))
-    step[:, 1:] = np.hypot(*(np.diff(centers, axis=1)).transpose(2, 0, 1))
-    step = np.where(oncoming & ~center_in_isec, step, 0.0)
+    d = np.diff(ego.centers, axis=1)
+    step[:, 1:] = np.hypot(d[..., 0], d[..., 1])
+    step = np.where(ego.oncoming & ~ego.center_in_isec, step, 0.0)
     csum = np.cumsum(step, axis=1)
     h = config.ddc_horizon_steps
     window = csum.copy()
     window[:, h + 1:] -= csum[:, : t_steps - h - 1]
     worst = window.max(1)
-    ddc = np.where(worst < config.ddc_compliance, 1.0, np.where(worst < config.ddc_violation, 0.5, 0.0))
+    return np.where(worst < config.ddc_compliance, 1.0, np.where(worst < config.ddc_violation, 0.5, 0.0))
 
-    # --- TLC: the ego box intersects a red on-route lane connector at any step
+
+def _traffic_lights(maps: SceneMaps, ego: _Ego) -> np.ndarray:
+    """TLC: 0 when the ego box intersects a red on-route lane connector at any step (t = 0 included).
+
+    A box with a corner strictly inside the connector intersects it; only the remaining boxes whose
+    bounds overlap the connector's are tested with shapely ``intersects``."""
+    b, t_steps = ego.speed.shape
     tlc = np.ones(b)
-    if maps.red_lights:
-        lo, hi = corners.min(-2), corners.max(-2)  # (B, T, 2)
-        for geom, (x0, y0, x1, y1), red in maps.red_lights:
-            cand = red[None, :t_steps] & (hi[..., 0] >= x0) & (lo[..., 0] <= x1) & (hi[..., 1] >= y0) & (lo[..., 1] <= y1)
-            bi, ti = np.nonzero(cand & (tlc[:, None] > 0))
-            if len(bi):
-                ring = corners[bi, ti]
-                hit = shapely.intersects(shapely.polygons(np.concatenate([ring, ring[:, :1]], 1)), geom)
-                tlc[np.unique(bi[hit])] = 0.0
+    if not maps.red_lights:
+        return tlc
+    lo, hi = ego.corners.min(-2), ego.corners.max(-2)  # (B, T, 2)
+    for geom, (x0, y0, x1, y1), red in maps.red_lights:
+        cand = red[None, :t_steps] & (hi[..., 0] >= x0) & (lo[..., 0] <= x1) & (hi[..., 1] >= y0) & (lo[..., 1] <= y1)
+        bi, ti = np.nonzero(cand & (tlc[:, None] > 0))
+        if not len(bi):
+            continue
+        ring = ego.corners[bi, ti]  # (K, 4, 2)
+        inside = shapely.contains_xy(geom, ring[..., 0].ravel(), ring[..., 1].ravel()).reshape(-1, 4).any(1)
+        hit = inside.copy()
+        rest = np.flatnonzero(~inside & ~np.isin(bi, bi[inside]))
+        if len(rest):
+            boxes = shapely.polygons(np.concatenate([ring[rest], ring[rest, :1]], 1))
+            hit[rest] = shapely.intersects(boxes, geom)
+        tlc[np.unique(bi[hit])] = 0.0
+    return tlc
 
-    # --- agents
-    valid = maps.agent_valid(config)
-    a = valid.shape[0]
+
+_CHUNK = 4  # steps per time window of the coarse (proposal, track, window) prefilter
+
+
+def _agent_step_bounds(maps: SceneMaps, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step bounds (A, T, 2) of every track's box; +inf / -inf where the track is absent."""
+    lo = np.where(valid[..., None], maps.corners.min(-2), np.inf)
+    hi = np.where(valid[..., None], maps.corners.max(-2), -np.inf)
+    return lo, hi
+
+
+def _window_pairs(ego_lo, ego_hi, ag_lo, ag_hi, n_windows: int, obs_extra: int):
+    """(proposal, track, window) triples whose bounds overlap. Window w covers ego steps
+    [w*_CHUNK, (w+1)*_CHUNK) and track steps [w*_CHUNK, (w+1)*_CHUNK + obs_extra)."""
+    t_ego = ego_lo.shape[1]
+    elo = np.stack([ego_lo[:, w * _CHUNK:(w + 1) * _CHUNK].min(1) for w in range(n_windows)], 1)  # (B, W, 2)
+    ehi = np.stack([ego_hi[:, w * _CHUNK:(w + 1) * _CHUNK].max(1) for w in range(n_windows)], 1)
+    last = min(t_ego + obs_extra, ag_lo.shape[1])
+    alo = np.stack([ag_lo[:, w * _CHUNK:min((w + 1) * _CHUNK + obs_extra, last)].min(1) for w in range(n_windows)], 1)
+    ahi = np.stack([ag_hi[:, w * _CHUNK:min((w + 1) * _CHUNK + obs_extra, last)].max(1) for w in range(n_windows)], 1)
+    ok = ((ehi[:, None, :, 0] >= alo[None, :, :, 0]) & (elo[:, None, :, 0] <= ahi[None, :, :, 0])
+          & (ehi[:, None, :, 1] >= alo[None, :, :, 1]) & (elo[:, None, :, 1] <= ahi[None, :, :, 1]))  # (B, A, W)
+    return np.nonzero(ok)
+
+
+def _expand(pb, pa, pw, t_max: int, n_offsets: int = 1):
+    """Triples (proposal, track, window) -> tuples (proposal, track, step, offset index) in order."""
+    steps = pw[:, None] * _CHUNK + np.arange(_CHUNK)[None, :]  # (P, C)
+    steps = np.repeat(steps[:, :, None], n_offsets, axis=2)  # (P, C, K)
+    offs = np.broadcast_to(np.arange(n_offsets), steps.shape)
+    keep = steps < t_max
+    rows = np.broadcast_to(np.arange(len(pb))[:, None, None], steps.shape)[keep]
+    return pb[rows], pa[rows], steps[keep], offs[keep]
+
+
+def _no_collision(maps: SceneMaps, ego: _Ego, valid: np.ndarray, ag_bounds, config: EPDMSConfig) -> np.ndarray:
+    """NC: the first contact with each track decides (at fault: 0, or 0.5 for static objects; not at
+    fault: the track is ignored from then on). Typing per spec §4 NC, with the first-seen speed."""
+    b, t_steps = ego.speed.shape
     nc = np.ones(b)
+    lo, hi = ego.corners.min(-2), ego.corners.max(-2)
+    pb, pa, pw = _window_pairs(lo, hi, *ag_bounds, -(-t_steps // _CHUNK), 0)
+    if not len(pb):
+        return nc
+    bi, ai, ti, _ = _expand(pb, pa, pw, t_steps)
+    d2 = ((ego.centers[bi, ti] - maps.centers[ai, ti]) ** 2).sum(-1)
+    near = valid[ai, ti] & (d2 <= (_EGO_RADIUS + maps.radius[ai]) ** 2)
+    bi, ai, ti = bi[near], ai[near], ti[near]
+    hit = boxes_intersect(ego.corners[bi, ti], maps.corners[ai, ti])
+    bi, ai, ti = bi[hit], ai[hit], ti[hit]
+    if not len(bi):
+        return nc
+    # entries are ordered by (proposal, track, step): the first of each pair is its first contact
+    first = np.ones(len(bi), bool)
+    first[1:] = (bi[1:] != bi[:-1]) | (ai[1:] != ai[:-1])
+    qb, qa, qt = bi[first], ai[first], ti[first]
+    ego_stopped = ego.speed[qb, qt] <= config.stopped_speed
+    behind = relative_angle(ego.rear[qb, qt], ego.heading[qb, qt], maps.centers[qa, qt]) > _BEHIND
+    box = ego.corners[qb, qt]
+    front = segment_intersects_box(box[:, 0], box[:, 3], maps.corners[qa, qt])
+    lateral = ego.multiple_lanes[qb, qt] | ego.non_drivable[qb, qt]
+    at_fault = ~ego_stopped & (maps.stopped[qa] | (~behind & (front | lateral)))
+    np.minimum.at(nc, qb, np.where(at_fault, maps.at_fault_score[qa], 1.0))
+    return nc
+
+
+def _time_to_collision(maps: SceneMaps, ego: _Ego, valid: np.ndarray, ag_bounds, config: EPDMSConfig) -> np.ndarray:
+    """TTC: the ego box at step t translated (not rotated) by speed * {0, .3, .6, .9} s along its
+    heading, against the objects at t + offset, t = 0..ttc_last_step. The first hit of each track in
+    loop order (t, offset) decides: ahead, or (multiple lanes / non-drivable / rear axle in an
+    intersection) and not behind -> TTC 0; otherwise the track is ignored for this proposal."""
+    b = ego.speed.shape[0]
     ttc = np.ones(b)
-    if a:
-        # NC: the first contact with each track decides (at fault: 0 / 0.5; otherwise ignored afterwards)
-        d2 = ((centers[:, :, None, :] - maps.centers.transpose(1, 0, 2)[None, :t_steps]) ** 2).sum(-1)  # (B, T, A)
-        near = valid.T[None, :t_steps] & (d2 <= (_EGO_RADIUS + maps.radius) ** 2)
-        bi, ti, ai = np.nonzero(near)
-        hit = boxes_intersect(corners[bi, ti], maps.corners[ai, ti])
-        collide = np.zeros((b, t_steps, a), bool)
-        collide[bi[hit], ti[hit], ai[hit]] = True
-        t_first, has = _first_true(collide, axis=1)  # (B, A)
-        pb, pa = np.nonzero(has)
-        if len(pb):
-            pt = t_first[pb, pa]
-            ego_stopped = speed[pb, pt] <= config.stopped_speed
-            track_stopped = maps.stopped[pa]
-            behind = relative_angle(rear[pb, pt], heading[pb, pt], maps.centers[pa, pt]) > _BEHIND
-            ec = corners[pb, pt]
-            front = segment_intersects_box(ec[:, 0], ec[:, 3], maps.corners[pa, pt])
-            at_fault = ~ego_stopped & (track_stopped | (~behind & (front | lateral_at_fault[pb, pt])))
-            score = np.where(at_fault, maps.at_fault_score[pa], 1.0)
-            np.minimum.at(nc, pb, score)
+    offs = np.asarray(config.ttc_offsets)
+    t_eval = config.ttc_last_step + 1
+    speed = ego.speed[:, :t_eval]
+    direction = np.stack([np.cos(ego.heading[:, :t_eval]), np.sin(ego.heading[:, :t_eval])], -1)  # (B, Te, 2)
+    reach = (speed * (offs.max() * SIM_DT))[..., None] * direction  # largest translation (B, Te, 2)
+    lo, hi = ego.corners[:, :t_eval].min(-2), ego.corners[:, :t_eval].max(-2)
+    lo, hi = np.minimum(lo, lo + reach), np.maximum(hi, hi + reach)
+    lo = np.where((speed >= config.ttc_stopped_speed)[..., None], lo, np.inf)  # a stopped ego skips its hits
+    pb, pa, pw = _window_pairs(lo, hi, *ag_bounds, -(-t_eval // _CHUNK), int(offs.max()))
+    if not len(pb):
+        return ttc
+    bi, ai, ti, ki = _expand(pb, pa, pw, t_eval, len(offs))
+    obs_t = ti + offs[ki]
+    dxy = (speed[bi, ti] * offs[ki] * SIM_DT)[:, None] * direction[bi, ti]
+    d2 = ((ego.centers[bi, ti] + dxy - maps.centers[ai, obs_t]) ** 2).sum(-1)
+    near = valid[ai, obs_t] & (speed[bi, ti] >= config.ttc_stopped_speed) & (d2 <= (_EGO_RADIUS + maps.radius[ai]) ** 2)
+    bi, ai, ti, obs_t, dxy = bi[near], ai[near], ti[near], obs_t[near], dxy[near]
+    hit = boxes_intersect(ego.corners[bi, ti] + dxy[:, None, :], maps.corners[ai, obs_t])
+    bi, ai, ti, obs_t = bi[hit], ai[hit], ti[hit], obs_t[hit]
+    if not len(bi):
+        return ttc
+    ang = relative_angle(ego.rear[bi, ti], ego.heading[bi, ti], maps.centers[ai, obs_t])
+    risky = ego.multiple_lanes[bi, ti] | ego.non_drivable[bi, ti] | ego.rear_in_isec[bi, ti]
+    fail = (ang < _AHEAD) | (risky & ~(ang > _BEHIND))
+    # entries are ordered by (proposal, track, step, offset): the first of each pair is its first hit
+    first = np.ones(len(bi), bool)
+    first[1:] = (bi[1:] != bi[:-1]) | (ai[1:] != ai[:-1])
+    ttc[np.unique(bi[first & fail])] = 0.0
+    return ttc
 
-        # TTC: ego box translated by speed * dt along its heading vs the objects dt later
-        offs = np.asarray(config.ttc_offsets)
-        t_eval = np.arange(config.ttc_last_step + 1)
-        shift = (speed[:, t_eval, None] * offs[None, None, :] * SIM_DT)  # (B, Te, K)
-        dxy = np.stack([np.cos(heading[:, t_eval]), np.sin(heading[:, t_eval])], -1)[:, :, None, :] * shift[..., None]
-        moving = speed[:, t_eval] >= config.ttc_stopped_speed  # (B, Te)
-        tk = t_eval[:, None] + offs[None, :]  # (Te, K) observation step
-        pc = centers[:, t_eval, None, :] + dxy  # (B, Te, K, 2)
-        d2 = ((pc[:, :, :, None, :] - maps.centers[:, tk].transpose(1, 2, 0, 3)[None]) ** 2).sum(-1)  # (B,Te,K,A)
-        vk = valid[:, tk].transpose(1, 2, 0)[None]  # (1, Te, K, A)
-        near = vk & moving[:, :, None, None] & (d2 <= (_EGO_RADIUS + maps.radius) ** 2)
-        bi, ti, ki, ai = np.nonzero(near)
-        box = corners[bi, ti] + dxy[bi, ti, ki][:, None, :]
-        obs_t = tk[ti, ki]
-        hit = boxes_intersect(box, maps.corners[ai, obs_t])
-        bi, ti, ki, ai, obs_t = bi[hit], ti[hit], ki[hit], ai[hit], obs_t[hit]
-        if len(bi):
-            obj = maps.centers[ai, obs_t]
-            ang = relative_angle(rear[bi, ti], heading[bi, ti], obj)
-            fail = (ang < _AHEAD) | ((lateral_at_fault[bi, ti] | rear_in_isec[bi, ti]) & ~(ang > _BEHIND))
-            # first hit per (proposal, track) in loop order (t, offset) decides: fail -> TTC 0, else ignored
-            order = ti * len(offs) + ki
-            key = bi * a + ai
-            sort = np.lexsort((order, key))
-            key_s = key[sort]
-            first = np.ones(len(sort), bool)
-            first[1:] = key_s[1:] != key_s[:-1]
-            decisive = sort[first]
-            ttc[np.unique(bi[decisive][fail[decisive]])] = 0.0
 
-    # --- LK: > 0.5 m from the centerline for 20 consecutive counted steps (intersection steps skipped)
-    dist = shapely.distance(shapely.points(flat_centers), maps.centerline).reshape(b, t_steps)
-    counted = ~center_in_isec
-    off = counted & (dist > config.lk_max_deviation)
-    reset = counted & ~off
+def _lane_keeping(maps: SceneMaps, ego: _Ego, config: EPDMSConfig) -> np.ndarray:
+    """LK: 0 once the centre is > 0.5 m from the centerline for 20 consecutive counted steps
+    (intersection steps are skipped: they neither count nor reset the run)."""
+    b, t_steps = ego.speed.shape
+    pts = shapely.points(ego.centers.reshape(-1, 2))
+    hits = maps.centerline_segments.query(pts, predicate="dwithin", distance=config.lk_max_deviation)[0]
+    near = np.zeros(b * t_steps, bool)
+    near[hits] = True  # distance to the centerline <= 0.5 m
+    near = near.reshape(b, t_steps)
+    counted = ~ego.center_in_isec
+    off = counted & ~near
+    reset = counted & near
     cum = np.cumsum(off, axis=1)
     last_reset = np.maximum.accumulate(np.where(reset, cum, 0), axis=1)
-    lk = np.where((cum - last_reset).max(1) >= config.lk_steps, 0.0, 1.0)
+    return np.where((cum - last_reset).max(1) >= config.lk_steps, 0.0, 1.0)
 
-    # --- raw progress along the centerline (center projections)
-    proj = shapely.line_locate_point(maps.centerline, shapely.points(centers[:, [0, -1]].reshape(-1, 2))).reshape(b, 2)
-    progress = np.maximum(0.0, proj[:, 1] - proj[:, 0])
 
-    return ProposalMetrics(NC=nc, DAC=dac, DDC=ddc, TLC=tlc, TTC=ttc, LK=lk, progress=progress)
+def _raw_progress(maps: SceneMaps, ego: _Ego) -> np.ndarray:
+    """max(0, projection of the last centre - projection of the first) along the centerline [m]."""
+    b = ego.centers.shape[0]
+    proj = shapely.line_locate_point(maps.centerline, shapely.points(ego.centers[:, [0, -1]].reshape(-1, 2)))
+    proj = proj.reshape(b, 2)
+    return np.maximum(0.0, proj[:, 1] - proj[:, 0])
+
+
+def proposal_metrics(maps: SceneMaps, states: np.ndarray, config: EPDMSConfig = DEFAULT_CONFIG) -> ProposalMetrics:
+    """NC, DAC, DDC, TLC, TTC, LK and raw progress of every proposal in ``states`` (B, 41, 11).
+
+    Proposals never interact here, so any set of proposals (reference, human, a pool) can be stacked.
+    """
+    ego = _ego_areas(maps, states)
+    valid = maps.agent_valid(config)
+    bounds = _agent_step_bounds(maps, valid)
+    return ProposalMetrics(
+        NC=_no_collision(maps, ego, valid, bounds, config),
+        DAC=(~ego.non_drivable.any(1)).astype(float),
+        DDC=_driving_direction(ego, config),
+        TLC=_traffic_lights(maps, ego),
+        TTC=_time_to_collision(maps, ego, valid, bounds, config),
+        LK=_lane_keeping(maps, ego, config),
+        progress=_raw_progress(maps, ego),
+    )
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -506,7 +619,7 @@ def proposal_metrics(maps: SceneMaps, states: np.ndarray, config: EPDMSConfig = 
 
 
 def ego_progress(progress: np.ndarray, mask: np.ndarray, reference_masked: float | None,
-                 config: EPDMSConfig = EPDMSConfig()) -> np.ndarray:
+                 config: EPDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
     """EP of each candidate normalised against {reference, that candidate} only (spec §4 EP).
 
     progress, mask: (N,) raw progress and the candidate's masking product (v2: NC*DAC*DDC*TLC;
@@ -523,7 +636,7 @@ def ego_progress(progress: np.ndarray, mask: np.ndarray, reference_masked: float
     return np.where(big, ep, fallback)
 
 
-def batch_ego_progress(progress: np.ndarray, mask: np.ndarray, config: EPDMSConfig = EPDMSConfig()) -> np.ndarray:
+def batch_ego_progress(progress: np.ndarray, mask: np.ndarray, config: EPDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
     """NAVSIM's batch-wide EP (every proposal normalised by the batch's best masked progress)."""
     own = progress * mask
     denom = own.max() if len(own) else 0.0
@@ -544,9 +657,18 @@ _COMFORT_BOUNDS = {  # (min, max), strict
 _EC_BOUNDS = {"acc": 0.7, "jerk": 0.5, "yaw_rate": 0.1, "yaw_acc": 0.1}
 
 
+@lru_cache(maxsize=64)
+def _savgol_operator(n: int, window: int, poly: int, deriv: int, dt: float) -> np.ndarray:
+    """scipy ``savgol_filter`` (mode "interp") on length-n series is linear: y = M x. M (n, n) is that
+    filter applied to the identity, built once per shape and reused as one matmul per batch."""
+    m = savgol_filter(np.eye(n), min(window, n), poly, deriv=deriv, delta=dt, mode="interp", axis=0)
+    m.setflags(write=False)
+    return m
+
+
 def _smooth(x: np.ndarray, window: int, poly: int, deriv: int = 0, dt: float = SIM_DT) -> np.ndarray:
-    window = min(window, x.shape[-1])
-    return np.round(savgol_filter(x, window, poly, deriv=deriv, delta=dt, mode="interp", axis=-1), 8)
+    """Savitzky-Golay smoothing / derivative along the last axis, rounded to 8 decimals (NAVSIM)."""
+    return np.round(x @ _savgol_operator(x.shape[-1], window, poly, deriv, dt).T, 8)
 
 
 def _phase_unwrap(h: np.ndarray) -> np.ndarray:
@@ -591,7 +713,7 @@ def history_comfort(maps: SceneMaps, states: np.ndarray) -> np.ndarray:
     return comfortable(np.concatenate([hist, states], axis=1)).astype(float)
 
 
-def extended_comfort(states: np.ndarray, previous: np.ndarray, config: EPDMSConfig = EPDMSConfig()) -> np.ndarray:
+def extended_comfort(states: np.ndarray, previous: np.ndarray, config: EPDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
     """EC (N,): RMS differences of acceleration, jerk, yaw rate and yaw acceleration between this
     frame's states 0..35 and the previous frame's states 5..40 (same absolute times) within bounds.
     The features are computed on the 36-sample overlaps, as NAVSIM's scene aggregator does."""
@@ -629,7 +751,7 @@ def pdm_score(cols: dict[str, np.ndarray]) -> np.ndarray:
     return mult * (5 * cols["EP"] + 5 * cols["TTC"] + 2 * cols["LK"] + 2 * cols["HC"]) / 14.0
 
 
-def pdm_closed_scores(scene: Scene, states: np.ndarray, config: EPDMSConfig = EPDMSConfig()) -> np.ndarray:
+def pdm_closed_scores(scene: Scene, states: np.ndarray, config: EPDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
     """NAVSIM's internal ``pdm_score`` of a batch (B, 41, 11) scored *together*: batch-wide EP, no
     history (HC = 1), no human filter. This is what PDM-Closed maximises to pick its proposal."""
     states = _check_states(scene.token, states, "states")
@@ -693,7 +815,7 @@ def _check_states(token: str, states, name: str, n: int | None = None) -> np.nda
 
 def score_states(scene: Scene, states: np.ndarray, *, reference_states: np.ndarray | None,
                  human_states: np.ndarray | None = None, previous_states: np.ndarray | None = None,
-                 config: EPDMSConfig = EPDMSConfig()) -> Labels:
+                 config: EPDMSConfig = DEFAULT_CONFIG) -> Labels:
     """Score candidates' simulated states (N, 41, 11) with NAVSIM v2.2 semantics.
 
     reference_states: (41, 11) the simulated PDM-Closed reference (EP normaliser), or None to
