@@ -1,0 +1,195 @@
+"""Tests of the PDM-Closed style reference planner and its cache (navscore_ros.core.reference)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from navscore_ros.core import reference as ref_planner
+from navscore_ros.core import sim
+from navscore_ros.core.scene import (
+    SIM_STEPS,
+    AgentTracks,
+    AgentType,
+    EgoStatus,
+    MapLayers,
+    MapPolygon,
+    MapType,
+    Scene,
+    TrafficLight,
+)
+
+FRONT = sim.PACIFICA.front_length
+
+
+def rect(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+
+
+def road_scene(token: str, speed: float, *, speed_limit: float = 12.0, agents: AgentTracks | None = None,
+               light_red: bool | None = None) -> Scene:
+    """A straight eastbound route lane y in [-1.75, 1.75] (x -50..200) in a roadblock that also holds a
+    westbound lane y in [1.75, 5.25]. With ``light_red`` set, the route is cut at x = 20..40 by a lane
+    connector with a traffic light, inside an INTERSECTION polygon."""
+    polys = [MapPolygon("rb", MapType.ROADBLOCK, rect(-50, 200, -1.75, 5.25)),
+             MapPolygon("west", MapType.LANE, rect(-50, 200, 1.75, 5.25), speed_limit=speed_limit)]
+    route = {"east"}
+    lights = ()
+    if light_red is None:
+        polys.append(MapPolygon("east", MapType.LANE, rect(-50, 200, -1.75, 1.75), speed_limit=speed_limit))
+    else:
+        polys += [MapPolygon("east", MapType.LANE, rect(-50, 20, -1.75, 1.75), speed_limit=speed_limit),
+                  MapPolygon("lc", MapType.LANE_CONNECTOR, rect(20, 40, -1.75, 1.75)),
+                  MapPolygon("east2", MapType.LANE, rect(40, 200, -1.75, 1.75), speed_limit=speed_limit),
+                  MapPolygon("isec", MapType.INTERSECTION, rect(20, 40, -1.75, 5.25))]
+        route = {"east", "lc", "east2"}
+        lights = (TrafficLight("lc", np.full(SIM_STEPS, light_red)),)
+    centerline = np.stack([np.linspace(-50, 200, 251), np.zeros(251)], axis=-1)
+    return Scene(
+        token=token, log_name="test",
+        ego=EgoStatus(velocity=np.array([speed, 0.0]), acceleration=np.zeros(2)),
+        agents=agents if agents is not None else AgentTracks.empty(),
+        map=MapLayers(tuple(polys), frozenset(route), centerline, lights),
+        human_trajectory=None,
+    )
+
+
+def parked_car(x: float, y: float = 0.0, speed: float = 0.0) -> AgentTracks:
+    t = 0.1 * np.arange(SIM_STEPS)
+    states = np.zeros((1, SIM_STEPS, 5))
+    states[0, :, 0] = x + speed * t
+    states[0, :, 1] = y
+    states[0, :, 3] = speed
+    return AgentTracks(("car",), np.array([int(AgentType.VEHICLE)]), np.array([4.5]), np.array([1.9]),
+                       np.array([1.6]), states, np.ones((1, SIM_STEPS), bool))
+
+
+@pytest.fixture(autouse=True)
+def fresh_cache(monkeypatch):
+    monkeypatch.delenv("NAVSCORE_CACHE", raising=False)
+    ref_planner.clear_memory_cache()
+    yield
+    ref_planner.clear_memory_cache()
+
+
+def test_empty_straight_road_follows_centerline_at_speed_limit():
+    scene = road_scene("empty", speed=12.0, speed_limit=12.0)
+    plan = ref_planner.plan_reference(scene)
+    traj = ref_planner.reference_trajectory(scene)
+    assert traj.shape == (41, 3) and np.all(np.isfinite(traj))
+    np.testing.assert_array_equal(traj, plan.trajectory)
+    assert plan.speed_limit == 12.0
+    assert plan.best == len(ref_planner.SPEED_FRACTIONS) - 1  # centerline path, full speed limit
+    np.testing.assert_allclose(traj[:, 1:], 0.0, atol=1e-9)  # on the centerline, heading along it
+    np.testing.assert_allclose(np.diff(traj[:, 0]), 12.0 * 0.1, atol=1e-9)  # at the speed limit
+    assert plan.proposals.shape == (15, 41, 3) and plan.states.shape == (15, 41, 11)
+    # the +-1 m proposals are parallel offsets of the centerline
+    np.testing.assert_allclose(plan.proposals[5:10, :, 1], 1.0, atol=1e-9)
+    np.testing.assert_allclose(plan.proposals[10:, :, 1], -1.0, atol=1e-9)
+
+
+def test_speed_limit_fallback_and_slower_ego_accelerates():
+    scene = road_scene("fallback", speed=5.0, speed_limit=float("nan"))
+    plan = ref_planner.plan_reference(scene)
+    assert plan.speed_limit == ref_planner.FALLBACK_SPEED_LIMIT
+    speeds = np.diff(plan.trajectory[:, 0]) / 0.1
+    assert speeds[0] == pytest.approx(5.0)
+    assert np.all(np.diff(speeds) >= -1e-9) and speeds[-1] > 5.0 + 1.0  # IDM accelerates towards the target
+
+
+def test_stops_behind_a_stopped_lead():
+    lead_x = 30.0
+    scene = road_scene("lead", speed=10.0, agents=parked_car(lead_x))
+    traj = ref_planner.reference_trajectory(scene)
+    lead_rear = lead_x - 4.5 / 2
+    assert traj[-1, 0] + FRONT < lead_rear  # front bumper stays behind the lead
+    assert traj[-1, 0] + FRONT > lead_rear - 8.0  # ... but closes in on it
+    speeds = np.diff(traj[:, 0]) / 0.1
+    assert speeds[-1] < 2.0 and np.all(np.diff(speeds[10:]) <= 1e-9)  # braking down to a crawl
+    # every centerline policy, the full-speed one included, stays behind the lead's rear
+    plan = ref_planner.plan_reference(scene)
+    assert np.all(plan.proposals[:5, -1, 0] + FRONT < lead_rear)
+    # the same car in the other lane does not stop the reference
+    free = ref_planner.reference_trajectory(road_scene("lead-other-lane", speed=10.0, agents=parked_car(lead_x, 3.5)))
+    assert free[-1, 0] > 35.0
+
+
+def test_follows_a_moving_lead_without_stopping():
+    scene = road_scene("moving-lead", speed=10.0, agents=parked_car(25.0, speed=8.0))
+    traj = ref_planner.reference_trajectory(scene)
+    assert traj[-1, 0] > 25.0  # keeps moving behind it
+    assert traj[-1, 0] + FRONT < 25.0 + 8.0 * 4.0 - 2.25  # and stays behind its rear
+
+
+def test_stops_before_a_red_light_and_passes_a_green_one():
+    red = ref_planner.reference_trajectory(road_scene("red", speed=8.0, light_red=True))
+    assert red[-1, 0] + FRONT <= 20.0 + 0.5  # front bumper before the red connector (x = 20)
+    assert red[-1, 0] + FRONT > 12.0
+    green = ref_planner.reference_trajectory(road_scene("green", speed=8.0, light_red=False))
+    assert green[-1, 0] + FRONT > 30.0
+
+
+def test_object_overlapping_ego_at_t0_is_ignored():
+    # a box on top of the ego at t0 is dropped (as NAVSIM's log replay does): the reference drives on
+    traj = ref_planner.reference_trajectory(road_scene("overlap", speed=10.0, agents=parked_car(2.0)))
+    assert traj[-1, 0] > 35.0
+
+
+def test_memory_cache_hit_returns_same_array_and_changed_scene_misses():
+    scene = road_scene("cache", speed=10.0, agents=parked_car(40.0))
+    first = ref_planner.reference_trajectory(scene)
+    assert ref_planner.STATS.computed == 1
+    again = ref_planner.reference_trajectory(scene)
+    assert again is first and ref_planner.STATS.memory_hits == 1
+    assert not first.flags.writeable
+    # an equal scene built anew (same inputs) hits too
+    twin = road_scene("cache", speed=10.0, agents=parked_car(40.0))
+    assert ref_planner.reference_trajectory(twin) is first
+    # a changed scene (the lead moved) misses and gives another answer
+    moved = road_scene("cache", speed=10.0, agents=parked_car(25.0))
+    assert ref_planner.scene_checksum(moved) != ref_planner.scene_checksum(scene)
+    other = ref_planner.reference_trajectory(moved)
+    assert ref_planner.STATS.computed == 2
+    assert not np.allclose(other, first)
+    # ego speed and the speed limit are inputs too
+    assert ref_planner.scene_checksum(road_scene("cache", 9.0, agents=parked_car(40.0))) != ref_planner.scene_checksum(scene)
+    assert ref_planner.scene_checksum(road_scene("cache", 10.0, speed_limit=11.0, agents=parked_car(40.0))) != \
+        ref_planner.scene_checksum(scene)
+
+
+def test_disk_cache_roundtrip_version_mismatch_and_corruption(tmp_path, monkeypatch):
+    scene = road_scene("disk", speed=10.0)
+    traj = ref_planner.reference_trajectory(scene, cache_dir=tmp_path)
+    path = tmp_path / "reference" / f"{ref_planner.scene_checksum(scene)}.npz"
+    assert path.is_file() and ref_planner.STATS.computed == 1
+    with np.load(path) as data:
+        assert str(data["version"]).startswith(ref_planner.REFERENCE_VERSION)
+        assert str(data["checksum"]) == ref_planner.scene_checksum(scene)
+        np.testing.assert_array_equal(data["trajectory"], traj)
+    # a fresh process (empty memory cache) reads it back through the environment variable
+    ref_planner.clear_memory_cache()
+    monkeypatch.setenv("NAVSCORE_CACHE", str(tmp_path))
+    np.testing.assert_array_equal(ref_planner.reference_trajectory(scene), traj)
+    assert ref_planner.STATS.disk_hits == 1 and ref_planner.STATS.computed == 0
+    # another version's file is recomputed and rewritten
+    np.savez(path, version=np.array("old-version"), checksum=np.array(ref_planner.scene_checksum(scene)),
+             trajectory=np.zeros((41, 3)))
+    ref_planner.clear_memory_cache()
+    np.testing.assert_array_equal(ref_planner.reference_trajectory(scene), traj)
+    assert ref_planner.STATS.computed == 1
+    with np.load(path) as data:
+        assert str(data["version"]) != "old-version"
+    # a corrupt file is recomputed
+    path.write_bytes(b"not an npz")
+    ref_planner.clear_memory_cache()
+    np.testing.assert_array_equal(ref_planner.reference_trajectory(scene), traj)
+    assert ref_planner.STATS.computed == 1 and path.stat().st_size > 100
+
+
+def test_use_cache_false_recomputes_and_returns_a_copy():
+    scene = road_scene("nocache", speed=10.0)
+    a = ref_planner.reference_trajectory(scene, use_cache=False)
+    b = ref_planner.reference_trajectory(scene, use_cache=False)
+    assert a is not b and a.flags.writeable
+    np.testing.assert_array_equal(a, b)
+    assert ref_planner.STATS.computed == 0 and ref_planner.STATS.memory_hits == 0
