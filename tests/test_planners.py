@@ -357,3 +357,50 @@ def test_cli_bench_planner_prints_json_last(tmp_path, scene_bag, scenes, capsys)
         torch.set_num_threads(threads)
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(last) == {"dd20_pools_per_s", "mf8_pools_per_s"} and min(last.values()) > 0
+
+
+# --- pool statistics (with the project's real labeler) ---------------------------------------------
+
+def blocked_road_scene() -> Scene:
+    """A straight road with a parked car 20 m ahead; the human brakes to a stop 10 m ahead."""
+    base = make_scene(0, n_agents=0)
+    t41 = np.arange(SIM_STEPS) * 0.1
+    car = np.zeros((1, SIM_STEPS, 5))
+    car[0, :, 0] = 20.0 + 0 * t41
+    agents = AgentTracks(("parked",), np.zeros(1, np.int64), np.array([4.5]), np.array([1.9]), np.array([1.6]),
+                         car, np.ones((1, SIM_STEPS), bool))
+    speed = 5.0
+    t = np.arange(1, 9) * 0.5
+    x = np.minimum(speed * t - 0.5 * 1.25 * t**2, 10.0)  # brake at 1.25 m/s^2 -> stops at 10 m
+    human = np.stack([x, np.zeros(8), np.zeros(8)], axis=1)
+    hist_t = base.ego.history_times
+    ego = EgoStatus(np.array([speed, 0.0]), np.zeros(2), DrivingCommand.STRAIGHT, hist_t,
+                    np.stack([speed * hist_t, 0 * hist_t, 0 * hist_t], axis=1), np.tile([speed, 0.0], (4, 1)),
+                    np.zeros((4, 2)))
+    straight = arc(1.0, 0.0, np.linspace(-30.0, 120.0, 76))
+    road = MapPolygon("road", MapType.ROADBLOCK, np.array([[-30, -2.0], [120, -2.0], [120, 5.0], [-30, 5.0]]), speed_limit=15.0)
+    lane = MapPolygon("lane", MapType.LANE, np.array([[-30, -1.7], [120, -1.7], [120, 1.7], [-30, 1.7]]))
+    layers = MapLayers((road, lane), frozenset({"lane"}), straight[:, :2])
+    return Scene("blocked", "log-blocked", ego, agents, layers, human, split="test")
+
+
+def test_pool_statistics_count_failures_and_the_pick_gap():
+    from navscore_ros.core.planners.stats import pool_statistics
+
+    scene = blocked_road_scene()
+    t = np.arange(1, 9) * 0.5
+    human = scene.human_trajectory
+    crash = np.stack([6.0 * t, np.zeros(8), np.zeros(8)], axis=1)  # drives into the parked car
+    off_road = np.stack([5.0 * t, np.linspace(1.0, 9.0, 8), np.full(8, 0.4)], axis=1)  # leaves the road to the left
+    trajs = np.stack([human, crash, off_road, human + [0.3, 0.0, 0.0]])
+    scores = np.array([0.1, 0.2, 0.6, 0.1])  # the planner prefers the off-road proposal
+    pool = CandidatePool("blocked", "toy", trajs, scores, np.zeros((3, 8), np.float32))
+    stats = pool_statistics([scene], LoggedPoolPlanner([pool]).propose_batch)
+    assert stats["scenes"] == 1 and stats["proposals"] == 4
+    assert stats["nc_fail_rate"] == pytest.approx(0.25)
+    assert stats["dac_fail_rate"] == pytest.approx(0.25)
+    assert stats["own_pick_epdms"] == 0.0
+    assert stats["best_of_n_epdms"] > 0.5 and stats["gap"] == pytest.approx(stats["best_of_n_epdms"])
+    assert stats["own_pick_is_best_rate"] == 0.0
+    assert stats["near_human_fraction"] == pytest.approx(0.5)  # human and human + 0.3 m
+    assert stats["human_epdms"] > 0.5
