@@ -146,6 +146,9 @@ def test_bumper_gap_is_the_known_gap_and_negative_depth_on_overlap():
     # a car in the next lane is neither the lead nor counted
     side = straight_scene(lead_gap=4.0, lead_y=3.5)
     assert rungs.choose_lead(side, side.human_trajectory, 8.0) is None
+    # a faster car catching up from 40 m behind drives through the path corridor but is never ahead
+    behind = straight_scene(lead_gap=-40.0 - FRONT, lead_speed=18.0)
+    assert rungs.choose_lead(behind, behind.human_trajectory, 8.0) is None
 
 
 def test_config_file_is_the_paper_schedule_and_rejects_unknown_keys(tmp_path):

@@ -30,9 +30,10 @@ one of them is a field of :class:`RungConfig`, loaded from ``config/rungs.yaml``
      not touch the ego at t0 (NAVSIM drops those), the ones whose box overlaps, at some valid step, the
      *path corridor*: the human path (rear axle, t0 origin through the 8 waypoints, extended along the
      final heading by the longitudinal range plus the bumper offset) buffered by half the ego width +
-     ``corridor_margin`` (flat caps). The lead is the one with the smallest arc-length station (centre
-     projected on that path, > 0) over its overlapping steps. None -> every longitudinal rung is masked
-     with reason ``no_lead_vehicle``.
+     ``corridor_margin`` (flat caps). The lead is the one *ahead of the human at the same step* with the
+     smallest along-path distance (its centre's station on that path minus the human's rear-axle
+     station at that step, > 0) over its overlapping steps, so a car catching up from behind is not a
+     lead. None -> every longitudinal rung is masked with reason ``no_lead_vehicle``.
 
 2. **Weight** the ramp ``w(s) = sbar^2 (3 - 2 sbar)``, ``sbar = clip(s / s0, 0, 1)``, ``s0 = 10 m``, with
    ``s_i`` the arc length of waypoint i along ``tau_h`` from the ego origin.
@@ -484,7 +485,8 @@ class Lead:
 
 def choose_lead(scene: Scene, human: np.ndarray, extension: float, cfg: LongitudinalConfig = LongitudinalConfig(),
                 vehicle: sim.VehicleParameters | None = None) -> Lead | None:
-    """Nearest track ahead (smallest path station) whose box overlaps the human path corridor at some step."""
+    """Nearest track ahead whose box overlaps the human path corridor at some step: the smallest
+    along-path distance (its centre's station minus the human's own station at the same step, > 0)."""
     v = _vehicle(vehicle)
     agents = scene.agents
     wanted = np.isin(agents.types, [AgentType[t].value for t in cfg.lead_types])
@@ -505,9 +507,13 @@ def choose_lead(scene: Scene, human: np.ndarray, extension: float, cfg: Longitud
     overlap = shapely.intersects(corridor, boxes) & agents.valid[idx]
     ego0 = shapely.Polygon(footprint_corners(np.zeros(3), v))
     touching_t0 = shapely.intersects(ego0, boxes[:, 0]) & agents.valid[idx, 0]
-    station = shapely.line_locate_point(line, shapely.points(st[..., :2]))
-    ok = overlap & (station > 1e-6) & ~touching_t0[:, None]
-    score = np.where(ok, station, np.inf).min(axis=1)
+    station = shapely.line_locate_point(line, shapely.points(st[..., :2]))  # (A, 41)
+    # the human's own rear-axle station at each 10 Hz step (linear in time between its poses)
+    human_station = np.interp(np.arange(41) * 0.1, np.arange(TRAJ_STEPS + 1) * 0.5,
+                              np.concatenate([[0.0], arc_lengths(human)]))
+    ahead = station - human_station[None, :]  # > 0: centre ahead of the human's rear axle at that step
+    ok = overlap & (ahead > 1e-6) & ~touching_t0[:, None]
+    score = np.where(ok, ahead, np.inf).min(axis=1)
     if not np.isfinite(score).any():
         return None
     a = int(np.argmin(score))
