@@ -80,7 +80,10 @@ class Corridor:
         ``l_right`` / ``l_left`` are floats or callables of an s array. Samples are spaced at most
         ``step_m`` apart and close enough that the heading turns by at most ``max_turn_rad`` between them.
         """
-        s = self.sample_s(s0, s1, step_m, max_turn_rad)
+        return self.band_ring_at(self.sample_s(s0, s1, step_m, max_turn_rad), l_right, l_left)
+
+    def band_ring_at(self, s: np.ndarray, l_right, l_left) -> np.ndarray:
+        """Like :meth:`band_ring` on given arc-length samples (shared samples make bands tile exactly)."""
         lr = l_right(s) if callable(l_right) else np.full(len(s), float(l_right))
         ll = l_left(s) if callable(l_left) else np.full(len(s), float(l_left))
         xr, yr = self.to_global(s, lr)

@@ -12,7 +12,7 @@ has no route (it left the corridor, or no route lane is in reach) is skipped and
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -60,7 +60,6 @@ class Log:
     mover_types: np.ndarray
     mover_size: np.ndarray  # (N, 3) length, width, height
     track_ids: tuple[str, ...] = ()
-    route_missing_steps: frozenset[int] = field(default_factory=frozenset)  # test hook: windows with no route
 
     @property
     def n_steps(self) -> int:
@@ -143,7 +142,7 @@ def _map_layers(log: Log, c: int, origin: np.ndarray, cfg: SceneCutConfig) -> Ma
         if p.on_route and p.type in (MapType.LANE, MapType.LANE_CONNECTOR):
             route.append(p.id)
     s_ego = float(st.mover_s[0, c])
-    if not route or c in log.route_missing_steps or not (0.0 <= s_ego < m.corridor.length - 5.0):
+    if not route or not (0.0 <= s_ego < m.corridor.length - 5.0):
         return None
     # route centerline: the lane holding the rear axle (the connector in use inside a junction)
     region = int(m.region(np.array([s_ego]))[0])

@@ -376,6 +376,8 @@ def _add_polygons(rng: np.random.Generator, m: RoadMap, cfg: MapConfig) -> None:
         cuts = np.linspace(r.s0, r.s1, n_blocks + 1)
         for b in range(n_blocks):
             a, e = float(cuts[b]), float(cuts[b + 1])
+            s_lane = c.sample_s(a, e, 5.0)  # lanes and their roadblock share samples, so lanes tile it exactly
+            s_block = np.concatenate([[max(a - 0.1, 0.0)], s_lane, [min(e + 0.1, c.length)]])
             for side, tag in ((FORWARD, "f"), (ONCOMING, "o")):
                 sd = r.sides[side]
                 if not sd.all_widths:
@@ -385,10 +387,10 @@ def _add_polygons(rng: np.random.Generator, m: RoadMap, cfg: MapConfig) -> None:
                 lo, hi = min(edges[0], edges[-1]), max(edges[0], edges[-1])
                 # roadblocks overlap their neighbours by 0.1 m so no corner falls on a seam
                 polys.append(_spec(f"rb{r.index}_{b}{tag}", MapType.ROADBLOCK,
-                                   c.band_ring(max(a - 0.1, 0.0), min(e + 0.1, c.length), lo, hi)))
+                                   c.band_ring_at(s_block, lo, hi)))
                 for k in range(len(sd.all_widths)):
                     l0, l1 = sorted((edges[k], edges[k + 1]))
-                    polys.append(_spec(f"ln{r.index}_{b}{tag}{k}", MapType.LANE, c.band_ring(a, e, l0, l1),
+                    polys.append(_spec(f"ln{r.index}_{b}{tag}{k}", MapType.LANE, c.band_ring_at(s_lane, l0, l1),
                                        r.speed_limit, side == FORWARD))
         if rng.random() < cfg.carpark_prob and r.s1 - r.s0 > 100.0:
             s0 = float(rng.uniform(r.s0 + 30.0, r.s1 - 70.0))

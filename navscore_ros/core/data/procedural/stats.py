@@ -69,9 +69,9 @@ def _curb_distance(scene: Scene) -> float:
                                                                              MapType.CARPARK_AREA)]
     if not polys or scene.human_trajectory is None:
         return float("inf")
-    area = shapely.union_all([shapely.make_valid(p) for p in polys])
+    area = shapely.union_all([p.buffer(0) for p in polys]).buffer(0)  # polygonal, valid
     path = shapely.LineString(np.vstack([[0.0, 0.0], scene.human_trajectory[:, :2]]))
-    return float(area.boundary.distance(path))
+    return float(shapely.distance(shapely.boundary(area), path))
 
 
 def scene_features(scene: Scene) -> dict[str, bool]:

@@ -235,7 +235,7 @@ def spawn_statics(rng: np.random.Generator, m: RoadMap, traffic: TrafficConfig) 
         w = m.roads[road].sides[FORWARD].total_width
         for row_l in (-w - 0.25 * depth, -w - 0.75 * depth):
             for s in np.arange(s0 + 2.0, s1 - 2.0, 2.8):
-                if rng.random() < 0.6:
+                if rng.random() < min(0.6 * d, 0.95):
                     rows.append((AgentType.VEHICLE, s, row_l + rng.uniform(-0.3, 0.3), np.pi / 2 * rng.choice([-1, 1]),
                                  nan, nan, nan, 4.6, 1.9, 1.6, -1))
     for stub in m.stubs:
