@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 
 from navscore_ros.core import sim
 from navscore_ros.core.scene import SIM_DT, SIM_STEPS, MapType, Scene
@@ -210,23 +211,27 @@ def _corridor_occupancy(path: _Path, obs: _Obstacles, half_width: float) -> tupl
     lateral = np.linspace(-half_width, half_width, CORRIDOR_SAMPLES)
     pts = path.xy[:, None, :] + lateral[None, :, None] * normal[:, None, :]  # (K, L, 2)
     if obs.centers.shape[1]:
-        # prefilter: obstacles whose centre comes within reach of the path at some update time
-        reach = np.hypot(obs.half_length, obs.half_width) + half_width + PATH_STEP
-        coarse = path.xy[::4]
-        d = np.sqrt(((obs.centers[:, :, None, :] - coarse[None, None]) ** 2).sum(-1)).min(axis=(0, 2))  # (A,)
-        cand = np.flatnonzero(d <= reach + 2 * PATH_STEP)
-        if len(cand):
-            c, s = np.cos(obs.heading[cand]), np.sin(obs.heading[cand])
-            rel = pts[None, None] - obs.centers[:, cand][:, :, None, None, :]  # (T, A', K, L, 2)
-            lon = rel[..., 0] * c[None, :, None, None] + rel[..., 1] * s[None, :, None, None]
-            lat = -rel[..., 0] * s[None, :, None, None] + rel[..., 1] * c[None, :, None, None]
-            inside = ((np.abs(lon) <= obs.half_length[cand][None, :, None, None])
-                      & (np.abs(lat) <= obs.half_width[cand][None, :, None, None])).any(axis=-1)  # (T, A', K)
+        # each obstacle at each update time is only tested against the path samples around the sample
+        # nearest to its centre (a window covering its half diagonal plus the corridor half width)
+        reach = np.hypot(obs.half_length, obs.half_width) + half_width  # (A,)
+        dist, nearest = cKDTree(path.xy).query(obs.centers)  # (T, A) each
+        near = dist <= (reach + PATH_STEP)[None]
+        t_idx, a_idx = np.nonzero(near)
+        if len(t_idx):
+            w = int(np.ceil(reach.max() / PATH_STEP)) + 1
+            k_idx = np.clip(nearest[t_idx, a_idx][:, None] + np.arange(-w, w + 1)[None], 0, k_count - 1)  # (H, W)
+            c, s = np.cos(obs.heading[a_idx]), np.sin(obs.heading[a_idx])
+            rel = pts[k_idx] - obs.centers[t_idx, a_idx][:, None, None, :]  # (H, W, L, 2)
+            lon = rel[..., 0] * c[:, None, None] + rel[..., 1] * s[:, None, None]
+            lat = rel[..., 1] * c[:, None, None] - rel[..., 0] * s[:, None, None]
+            inside = ((np.abs(lon) <= obs.half_length[a_idx][:, None, None])
+                      & (np.abs(lat) <= obs.half_width[a_idx][:, None, None])).any(axis=-1)  # (H, W)
             tangent = np.stack([np.cos(path.heading), np.sin(path.heading)], axis=-1)  # (K, 2)
-            along = obs.velocity[cand] @ tangent.T  # (A', K)
-            speed = np.where(inside, along[None], np.inf).min(axis=1)
-            occupied |= inside.any(axis=1)
-            lead_speed = np.minimum(lead_speed, speed)
+            along = (obs.velocity[a_idx][:, None, :] * tangent[k_idx]).sum(-1)  # (H, W)
+            hit_h, hit_w = np.nonzero(inside)
+            rows, cols = t_idx[hit_h], k_idx[hit_h, hit_w]
+            occupied[rows, cols] = True
+            np.minimum.at(lead_speed, (rows, cols), along[hit_h, hit_w])
     for light in obs.red_lights:
         hit = shapely.contains_xy(light, pts[..., 0], pts[..., 1]).any(axis=-1)  # (K,)
         occupied |= hit[None]
