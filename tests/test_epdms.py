@@ -95,10 +95,9 @@ def test_head_on_collision_is_at_fault():
 
 def test_touching_a_cone_gives_half():
     sc = scene(tracks=[(AgentType.TRAFFIC_CONE, 0.5, 0.5, 25.0, -0.9, 0.0, 0.0, 0.0)])
-    lab = labeling.label(sc, np.stack([straight(10.0), straight(10.0, lateral=-3.0) * [1, 0, 1]]),
-                         reference=ref_straight(10.0))
+    lab = labeling.label(sc, np.stack([straight(10.0), straight(1.0)]), reference=ref_straight(10.0))
     assert lab.NC[0] == 0.5
-    assert lab.NC[1] == 0.5  # the second plan also reaches the cone (lateral 0): same answer
+    assert lab.NC[1] == 1.0  # the slow plan stops short of the cone
     # the multiplier halves the score: NC * (5 EP + 5 TTC + 2 LK + 2 HC) / 14 with TTC 0 (cone ahead)
     assert lab.epdms[0] == pytest.approx(0.5 * (5 * lab.EP[0] + 0 + 2 + 2) / 14)
 
@@ -149,7 +148,7 @@ def test_stopped_car_five_metres_ahead_fails_ttc():
     # front bumper at 4.049 m; the stopped car's rear bumper 5 m ahead of it
     lead = (AgentType.VEHICLE, 4.8, 2.0, 4.049 + 5.0 + 2.4, 0.0, 0.0, 0.0, 0.0)
     sc = scene(tracks=[lead])
-    st = states_from(np.minimum(10 * T, 0.0 + 10 * 0.0), 0.0, 0.0)  # parked plan: ego already stopped
+    st = states_from(np.zeros(41), 0.0, 0.0)  # parked: a stopped ego skips TTC
     lab_stop = epdms.score_states(sc, st[None], reference_states=None)
     assert lab_stop.TTC[0] == 1.0 and lab_stop.NC[0] == 1.0
     moving = states_from(10.0 * np.minimum(T, 0.05), 0.0, np.where(T < 0.05, 10.0, 0.0))  # 10 m/s at t0 only
