@@ -1,47 +1,52 @@
 """NAVSIM's ego simulator, batched over candidates: poses -> 41 LQR-tracked kinematic-bicycle states.
 
-This is a re-implementation of NAVSIM v2.2's ``PDMSimulator`` (batch LQR tracker + batch kinematic
-bicycle, itself a batch port of nuPlan's ``TwoStageController``) from ``spec/epdms_navsim.md`` §1-2.
-Everything is in the **ego frame at t0** (rear axle origin, x forward, y left).
+A re-implementation of NAVSIM v2.2's ``PDMSimulator`` (batch LQR tracker + batch kinematic bicycle, a
+batch port of nuPlan's ``TwoStageController``) from ``spec/epdms_navsim.md`` §1-2. Everything is in
+the **ego frame at t0** (rear axle origin, x forward, y left). It reproduces NAVSIM's own simulated
+states on every golden case to 1e-6 (the rounding of those files; ``tests/test_sim.py``).
 
 Pipeline (``simulate`` = ``reference_poses`` then ``simulate_poses``):
 
 1. ``reference_poses``: the candidate's poses (B, N, 3) at ``interval`` s, the current pose (0, 0, 0)
-   prepended at t = 0, are linearly resampled at t = 0, 0.1, ..., 4.0 s (41 poses). Query times past the
-   last pose hold it; poses past 4 s are ignored. Headings are unwrapped along time, interpolated, and
+   prepended at t = 0, linearly resampled at t = 0, 0.1, ..., 4.0 s (41 poses). Query times past the
+   last pose hold it; poses past 4 s are ignored. Headings are unwrapped along time, interpolated and
    wrapped back to [-pi, pi) (nuPlan ``InterpolatedTrajectory`` / ``AngularInterpolator``).
-2. Profile fits, once per candidate (nuPlan ``tracker_utils``): a velocity profile from the 40 reference
-   displacements (regularised least squares with a 1e-4 acceleration penalty: see VELOCITY_PENALTY) and a curvature profile from the heading
-   changes (curvature-rate penalty 1e-2, initial-curvature penalty 1e-10).
+2. Profile fits, once per candidate (``fit_profiles``, nuPlan's tracker utils): a velocity profile from
+   the 40 reference displacements (regularised least squares, weight 1e-4; what is penalised is a
+   NAVSIM quirk, see ``VELOCITY_PENALTY``) and a curvature profile from the heading changes
+   (curvature-rate penalty 1e-2, initial-curvature penalty 1e-10).
 3. 40 steps of 0.1 s. At step i the tracker reads the simulated state s_i and reference pose i:
-   - stopping controller when both the 1 s look-ahead reference speed and the current vx are <= 0.2 m/s:
-     a = -0.5 (v - v_ref), steering rate 0;
+   - the stopping controller when both the 1 s look-ahead reference speed and the current vx are
+     <= 0.2 m/s: a = -0.5 (v - v_ref), steering rate 0;
    - otherwise the one-step longitudinal LQR (a = 10/11 (v_ref - v)) and the one-step lateral LQR over a
      10-step (1 s) horizon on [lateral error, heading error, steering angle];
-   then the kinematic bicycle (``_bicycle_step``) propagates with both first-order command filters
-   (0.2 s acceleration, 0.05 s steering), explicit Euler on the old speed and steering, and the 60 deg
-   steering clip. There is no speed clamp: speeds can become negative, exactly as in NAVSIM.
+   then the kinematic bicycle propagates with both first-order command filters (0.2 s acceleration,
+   0.05 s steering), explicit Euler on the old speed and steering, and the 60 deg steering clip. There
+   is no speed clamp: speeds can become negative, exactly as in NAVSIM.
 
 Output states (B, 41, 11), columns = NAVSIM's ``StateIndex`` (see ``STATE_COLUMNS``); row 0 is the
-initial state built from the logged ego status (pose origin, logged vx, vy, ax, ay, zero steering and yaw).
+initial state built from the logged ego status (pose origin, logged vx, vy, ax, ay, zero steering and
+yaw). Rows never interact: simulating a candidate alone or in any batch gives the same states.
 
-Linear algebra. NAVSIM solves both regularised fits with ``np.linalg.pinv(AᵀA + λRᵀR) @ Aᵀy``; NAVSIM
-users report scores that change with the hardware/BLAS (the SVD-based pseudo-inverse of these
-ill-scaled normal matrices is not reproducible across machines). Both normal matrices here are
-symmetric positive definite (the curvature one thanks to its 1e-10 / 1e-2 diagonal), so we solve the
-normal equations with ``np.linalg.solve`` (LU): the same minimiser, deterministic, and cheaper. Two
-exact identities make the fits batched and cheap:
+Linear algebra. NAVSIM solves both regularised fits with ``np.linalg.pinv(AᵀA + λRᵀR) @ Aᵀy``, and its
+users report scores that change with the hardware (an SVD-based pseudo-inverse goes through
+LAPACK/BLAS paths that differ between machines). Both normal matrices are symmetric positive definite
+(the curvature one thanks to its 1e-10 / 1e-2 diagonal), so the normal equations are solved with
+``np.linalg.solve`` (LU) instead: the same minimiser, deterministic and cheaper. Two exact identities
+batch the fits:
 - velocity: the x and y rows of A share the direction (cos θ_k, sin θ_k), so AᵀA = FᵀF (cos² + sin² = 1)
   is one constant matrix for every candidate and Aᵀy = Fᵀ p with p_k the displacement projected on the
-  heading; one ``solve`` with B right-hand sides;
-- curvature: A = diag(v) F, so AᵀA[c, d] = w_c w_d Σ_{k >= max(c, d)} v_k², built by a gather; one batched
-  ``solve`` over B.
+  heading: one ``solve`` with B right-hand sides;
+- curvature: A = diag(v) F, so AᵀA[c, d] = w_c w_d Σ_{k >= max(c, d)} v_k²: one batched ``solve`` over B.
 
 Lateral LQR. nuPlan composes the 10 per-step Euler matrices (x_N = A x_0 + B u + g) and takes
-u* = -BᵀQ(A x_0 + g) / (BᵀQB + R). With speeds v_k = v + k dt a linear in k, every entry of A, B and g
-is a low-order polynomial in (v dt, a dt²) whose coefficients are sums over the step indices (and, for
-g, the curvature window weighted by fixed index vectors). ``_lateral_command`` evaluates that closed
-form; ``tests/test_sim.py`` checks it against the explicit matrix composition.
+u* = -BᵀQ(A x_0 + g) / (BᵀQB + R). With speeds v_k = v + k dt a linear in k, every entry of A, B and g is
+a polynomial in the current speed whose coefficients depend only on the reference; they are computed
+for all 40 steps before the loop (``_lateral_polynomials``) and evaluated at the simulated speed in it.
+``tests/test_sim.py`` checks the whole simulator against a plain step-by-step implementation with
+explicit matrices (1e-9).
+
+Speed: ``bench_simulate`` (28 candidates per pool) and ``navscore bench labeling``.
 """
 
 from __future__ import annotations
@@ -319,7 +324,7 @@ def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT,
 # ---------------------------------------------------------------------------------------- lateral LQR
 @lru_cache(maxsize=4)
 def _lateral_constants(horizon: int) -> dict:
-    """Index sums of the closed-form lateral LQR over a ``horizon``-step window (see ``_lateral_command``)."""
+    """Index sums of the closed-form lateral LQR over a ``horizon``-step window (see ``_lateral_polynomials``)."""
     k = np.arange(horizon, dtype=np.float64)
     rows, cols = np.tril_indices(horizon, -1)  # all pairs j < k: row = k (later step), col = j
     kk, jj = rows.astype(float), cols.astype(float)
