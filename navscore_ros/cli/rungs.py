@@ -10,8 +10,9 @@
   for the first scene whose four lateral rungs are all emitted and the first whose four longitudinal
   rungs are (or ``--lateral-token`` / ``--longitudinal-token``), drawn by ``render.render_scene``.
 - ``bench rungs``: ms per scene and simulations per scene for both designs (8 rungs, E = sim, labels
-  excluded) on one CPU core (thread variables set to 1, process pinned to one CPU). Last line JSON
-  ``{"ms_per_scene": ..., "sims_per_scene": ...}``.
+  excluded) on one CPU core (thread variables set to 1, process pinned to one CPU); ``ms_per_scene`` is
+  the process CPU time (best of ``--repeats`` passes), ``wall_ms_per_scene`` the wall time. Last line
+  JSON ``{"ms_per_scene": ..., "sims_per_scene": ..., ...}``.
 
 Pools (``--planner``): ``dd20`` / ``mf8`` (the built-in frozen planners' checkpoints), ``logged`` (pools
 recorded in the bag ``--pools``, default the scene bag itself), or ``fallback``: the documented stand-in
@@ -413,24 +414,27 @@ def cmd_bench(args) -> int:
         raise ValueError(f"{args.scenes}: no scene with a human trajectory")
     for scene, pool in items[:3]:  # warm-up (imports, caches)
         rungs.generate_rungs(scene, pool, cfg, designs=rungs.DESIGNS)
-    best, sims, calls, emitted = None, 0, 0, 0
+    best, best_wall, sims, calls, emitted = None, None, 0, 0, 0
     for _ in range(max(1, args.repeats)):
         sims = calls = emitted = 0
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         for scene, pool in items:
             result = rungs.generate_rungs(scene, pool, cfg, designs=rungs.DESIGNS)
             sims += result.simulations
             calls += result.evaluator_calls
             emitted += len(result.emitted)
-        elapsed = time.perf_counter() - t0
-        best = elapsed if best is None else min(best, elapsed)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+        best = cpu if best is None else min(best, cpu)
+        best_wall = wall if best_wall is None else min(best_wall, wall)
     n = len(items)
-    ms = 1e3 * best / n
+    ms = 1e3 * best / n  # CPU time of the single-threaded, single-CPU process: robust to other load
     print(f"{n} scenes ({args.scenes}, planner {args.planner}, E = {cfg.evaluator}, n_grid {cfg.n_grid}, "
-          f"n_bisect {cfg.n_bisect}), one core: {ms:.2f} ms/scene, {n / best:.1f} scenes/s, "
+          f"n_bisect {cfg.n_bisect}), one core: {ms:.2f} ms/scene CPU ({1e3 * best_wall / n:.2f} wall), "
+          f"{n / best:.1f} scenes/s, "
           f"{sims / n:.1f} simulated trajectories in {calls / n:.1f} batched calls per scene, "
           f"{emitted / n:.2f} of 8 rungs emitted per scene")
     print(json.dumps({"ms_per_scene": round(ms, 3), "sims_per_scene": round(sims / n, 2),
+                      "wall_ms_per_scene": round(1e3 * best_wall / n, 3),
                       "scenes_per_s": round(n / best, 2), "sim_calls_per_scene": round(calls / n, 2),
                       "emitted_per_scene": round(emitted / n, 3), "scenes": n, "evaluator": cfg.evaluator}))
     return 0
