@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from navscore_ros.core import sim
-from navscore_ros.core.epdms import SUBSCORES, EPDMSConfig, Labels, score_states
+from navscore_ros.core.epdms import DEFAULT_CONFIG, SUBSCORES, EPDMSConfig, Labels, score_states
 from navscore_ros.core.scene import SIM_STEPS, Scene, SceneValidationError, validate_trajectories
 
 __all__ = ["SUBSCORES", "EPDMSConfig", "Labels", "label", "simulate_pool"]
@@ -58,7 +58,7 @@ def simulate_pool(scene: Scene, trajectories: np.ndarray, reference: np.ndarray 
 
 
 def label(scene: Scene, trajectories, *, previous=None, reference=None,
-          config: EPDMSConfig = EPDMSConfig()) -> Labels:
+          config: EPDMSConfig = DEFAULT_CONFIG) -> Labels:
     """EPDMS labels of a candidate pool, NAVSIM v2.2 semantics (post-#151 by default).
 
     scene: the scene (ego frame at t0). trajectories: (N, 8, 3) ego-frame poses at 0.5 s.
