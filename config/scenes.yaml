@@ -43,7 +43,7 @@ lights:
 driver:
   aggressiveness: 0.5           # 0 = cautious .. 1 = aggressive: desired speed, headway, accelerations
   lateral_noise_m: 0.15         # std of the ego's lateral wander around the lane center
-  lane_change_rate_per_km: 1.0  # discretionary ego lane changes (plus ones to pass slow leaders)
+  lane_change_rate_per_km: 0.3  # discretionary ego lane changes (plus ones to pass slow leaders)
   lateral_accel_mps2: 2.5       # comfortable lateral acceleration in curves and turns
 
 scenes:
