@@ -193,3 +193,18 @@ def test_use_cache_false_recomputes_and_returns_a_copy():
     assert a is not b and a.flags.writeable
     np.testing.assert_array_equal(a, b)
     assert ref_planner.STATS.computed == 0 and ref_planner.STATS.memory_hits == 0
+
+
+def test_reference_is_safe_on_every_golden_scene(golden_dir):
+    """On NAVSIM's hand-made scenes (stopped lead, cone, red lights, rear-ender, ...) the kept proposal
+    passes every multiplier and TTC, and it is the best-scored of the 15."""
+    from navscore_ros.core import epdms
+    from tests.golden import load_all
+
+    for case in load_all(golden_dir):
+        plan = ref_planner.plan_reference(case.scene)
+        assert plan.scores[plan.best] == plan.scores.max()
+        m = epdms.proposal_metrics(epdms.scene_maps(case.scene), plan.states[plan.best][None])
+        for name in ("NC", "DAC", "DDC", "TLC", "TTC"):
+            assert getattr(m, name)[0] == 1.0, (case.name, name)
+        np.testing.assert_array_equal(ref_planner.reference_trajectory(case.scene), plan.trajectory)
