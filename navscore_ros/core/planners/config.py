@@ -23,8 +23,13 @@ class PlannerConfig:
         (growing linearly from 0 at t0; headings get noise_scale * heading_noise [rad]); mf8: a
         temperature multiplying each mixture component's own per-pose std.
     denoise_steps: dd20 only, refinement passes of the decoder (DiffusionDrive uses 2 truncated steps).
+    anchor_frame: "constant_velocity" (anchors are offsets from the ego's constant-velocity rollout
+        v0 * t, so a mode means "brake / keep / speed up / veer" at any speed) or "ego" (absolute
+        ego-frame anchors, as DiffusionDrive's).
     noise_seed: mixed with the scene token to seed a scene's generation noise (deterministic pools).
-    Training: seed, epochs, batch_size, lr, weight_decay, cls_weight (confidence loss weight).
+    Training: seed, epochs, batch_size, lr, weight_decay, cls_weight (confidence loss weight),
+    soft_wta_weight / soft_wta_sigma [m]: the pull of non-winning modes towards the human trajectory
+    (see :mod:`.losses`; 0 = plain winner-takes-all).
     """
 
     profile: str
@@ -37,6 +42,7 @@ class PlannerConfig:
     noise_scale: float = 0.5
     heading_noise: float = 0.05
     denoise_steps: int = 1
+    anchor_frame: str = "constant_velocity"
     noise_seed: int = 0
     features: FeatureSpec = field(default_factory=FeatureSpec)
     seed: int = 0
@@ -45,6 +51,8 @@ class PlannerConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     cls_weight: float = 0.5
+    soft_wta_weight: float = 0.5
+    soft_wta_sigma: float = 4.0
 
     def to_dict(self) -> dict:
         return asdict(self)

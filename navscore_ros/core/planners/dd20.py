@@ -13,25 +13,20 @@ This model keeps that structure, simplified:
 - denoising: ``denoise_steps`` passes of a transformer decoder (self-attention between modes,
   cross-attention to the scene tokens), each predicting a residual onto the current trajectories;
   there is no DDIM scheduler: one pass is one "step";
-- loss: winner-takes-all L1 on the mode whose anchor is nearest the human trajectory (average xy
-  distance) + cross-entropy of the confidence logits towards that mode.
+- loss (:mod:`.losses`): winner-takes-all L1 on the mode whose anchor is nearest the human trajectory
+  (average xy distance) + a softer pull of the modes whose anchors are near it + cross-entropy of the
+  confidence logits towards the winner.
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from navscore_ros.core.planners.config import PlannerConfig
-from navscore_ros.core.planners.encoder import SceneEncoder, mlp
+from navscore_ros.core.planners.encoder import SceneEncoder, base_rollout, mlp
+from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
 from navscore_ros.core.scene import TRAJ_STEPS
-
-
-def nearest_anchor(anchors: torch.Tensor, human: torch.Tensor) -> torch.Tensor:
-    """Index (B,) of the anchor (N, 8, 3) with the least average xy distance to each human (B, 8, 3)."""
-    d = torch.linalg.norm(anchors[None, :, :, :2] - human[:, None, :, :2], dim=-1).mean(-1)
-    return d.argmin(dim=1)
 
 
 class DD20(nn.Module):
@@ -66,7 +61,8 @@ class DD20(nn.Module):
         """noise (B, N, 8, 3) standard normal -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
         tokens, mask = self.encoder(f)
         b, n = noise.shape[:2]
-        x = self.anchors + noise * self.noise_std
+        base = base_rollout(f["ego"], self.cfg.features, self.cfg.anchor_frame)[:, None]
+        x = base + self.anchors + noise * self.noise_std
         for step in range(self.cfg.denoise_steps):
             q = self.query((x / self.scale).reshape(b, n, -1)) + self.mode + self.step[step] + tokens[:, :1]
             h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
@@ -75,8 +71,8 @@ class DD20(nn.Module):
 
     def loss(self, f: dict[str, torch.Tensor], noise: torch.Tensor, human: torch.Tensor):
         traj, logits, _ = self(f, noise)
-        target = nearest_anchor(self.anchors, human)
-        rows = torch.arange(len(human), device=human.device)
-        reg = F.l1_loss(traj[rows, target] / self.scale, human / self.scale)
-        cls = F.cross_entropy(logits, target)
-        return reg + self.cfg.cls_weight * cls, {"reg": reg.item(), "cls": cls.item()}, traj, logits
+        base = base_rollout(f["ego"], self.cfg.features, self.cfg.anchor_frame)
+        distances = anchor_distances(self.anchors, human - base)
+        loss, parts = imitation_loss(traj, logits, human, distances, self.scale, self.cfg.cls_weight,
+                                     self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma)
+        return loss, parts, traj, logits

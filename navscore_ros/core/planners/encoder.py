@@ -20,6 +20,19 @@ def mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
 
 
+def base_rollout(ego_features: torch.Tensor, spec: FeatureSpec, anchor_frame: str) -> torch.Tensor:
+    """Torch twin of ``features.base_rollout`` from the ego token's velocity columns -> (B, 8, 3)."""
+    b = ego_features.shape[0]
+    out = torch.zeros(b, 8, 3, dtype=ego_features.dtype, device=ego_features.device)
+    if anchor_frame == "constant_velocity":
+        t = torch.arange(1, 9, dtype=ego_features.dtype, device=ego_features.device) * 0.5
+        velocity = ego_features[:, 0:2] * spec.vel_scale
+        out[..., :2] = velocity[:, None, :] * t[None, :, None]
+    elif anchor_frame != "ego":
+        raise ValueError(f"unknown anchor_frame {anchor_frame!r}: expected 'constant_velocity' or 'ego'")
+    return out
+
+
 def features_to_tensors(feats: SceneFeatures, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
     return {name: torch.from_numpy(np.ascontiguousarray(arr)).to(device) for name, arr in feats.arrays().items()}
 

@@ -94,6 +94,20 @@ class SceneFeatures:
         return {f: getattr(self, f) for f in self.__dataclass_fields__}
 
 
+TRAJ_TIMES = np.arange(1, 9) * 0.5  # s, the 8 trajectory poses
+
+
+def base_rollout(velocity: np.ndarray, anchor_frame: str) -> np.ndarray:
+    """Frame of the anchors (S, 8, 3): the constant-velocity rollout of ``velocity`` (S, 2), or zeros."""
+    velocity = np.asarray(velocity, np.float64)
+    out = np.zeros((len(velocity), len(TRAJ_TIMES), 3))
+    if anchor_frame == "constant_velocity":
+        out[..., :2] = velocity[:, None, :] * TRAJ_TIMES[None, :, None]
+    elif anchor_frame != "ego":
+        raise ValueError(f"unknown anchor_frame {anchor_frame!r}: expected 'constant_velocity' or 'ego'")
+    return out
+
+
 def _interp_columns(x_new: np.ndarray, x: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Linear interpolation of every column of ``values`` (len(x), C) at ``x_new`` (held at the ends)."""
     return np.stack([np.interp(x_new, x, values[:, c]) for c in range(values.shape[1])], axis=1)

@@ -22,11 +22,10 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from navscore_ros.core.planners.config import PlannerConfig
-from navscore_ros.core.planners.dd20 import nearest_anchor
-from navscore_ros.core.planners.encoder import SceneEncoder, mlp
+from navscore_ros.core.planners.encoder import SceneEncoder, base_rollout, mlp
+from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
 from navscore_ros.core.scene import TRAJ_STEPS
 
 
@@ -60,7 +59,8 @@ class MF8(nn.Module):
         """noise (B, N, 8, 3) standard normal -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
         tokens, mask = self.encoder(f)
         b, n = noise.shape[:2]
-        z = self.anchors + self.cfg.noise_scale * self.anchor_std * noise
+        base = base_rollout(f["ego"], self.cfg.features, self.cfg.anchor_frame)[:, None]
+        z = base + self.anchors + self.cfg.noise_scale * self.anchor_std * noise
         q = self.sample((z / self.scale).reshape(b, n, -1)) + self.component + tokens[:, :1]
         h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
         u = self.velocity(h).reshape(b, n, TRAJ_STEPS, 3) * self.scale  # average velocity over t in [0, 1]
@@ -68,8 +68,8 @@ class MF8(nn.Module):
 
     def loss(self, f: dict[str, torch.Tensor], noise: torch.Tensor, human: torch.Tensor):
         traj, logits, _ = self(f, noise)
-        target = nearest_anchor(self.anchors, human)
-        rows = torch.arange(len(human), device=human.device)
-        reg = F.l1_loss(traj[rows, target] / self.scale, human / self.scale)
-        cls = F.cross_entropy(logits, target)
-        return reg + self.cfg.cls_weight * cls, {"reg": reg.item(), "cls": cls.item()}, traj, logits
+        base = base_rollout(f["ego"], self.cfg.features, self.cfg.anchor_frame)
+        distances = anchor_distances(self.anchors, human - base)
+        loss, parts = imitation_loss(traj, logits, human, distances, self.scale, self.cfg.cls_weight,
+                                     self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma)
+        return loss, parts, traj, logits

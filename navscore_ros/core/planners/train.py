@@ -1,8 +1,10 @@
 """Imitation training of the built-in planners, readable in one sitting.
 
 1. featurise every training scene once (numpy) and stack the human trajectories (S, 8, 3);
-2. fit the anchors: k-means of the human trajectories (x, y and heading x ``HEADING_WEIGHT``), K = N;
-   each cluster also gives its per-pose std (mf8's mixture components);
+2. fit the anchors: k-means of the human trajectories (x, y and heading x ``HEADING_WEIGHT``), K = N,
+   taken relative to the anchor frame (``cfg.anchor_frame``: by default the ego's constant-velocity
+   rollout, from the same float32 velocity the model sees); each cluster also gives its per-pose std
+   (mf8's mixture components);
 3. AdamW with a linear warm-up + cosine decay, ``epochs`` passes over shuffled mini-batches; fresh
    standard-normal generation noise for every sample of every batch (a seeded torch.Generator);
 4. report: loss per epoch, and with the inference noise (seeded from the scene tokens) the pools'
@@ -25,7 +27,7 @@ from scipy.cluster.vq import kmeans2
 
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.encoder import features_to_tensors
-from navscore_ros.core.planners.features import SceneFeatures, featurize
+from navscore_ros.core.planners.features import SceneFeatures, base_rollout, featurize
 from navscore_ros.core.planners.learned import LearnedPlanner, build_model
 from navscore_ros.core.scene import Scene
 
@@ -92,7 +94,8 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
     device = torch.device(device)
     feats, humans, tokens = featurize_training_set(scenes, cfg)
     t_feat = time.perf_counter() - t_start
-    anchors, anchor_std = fit_anchors(humans, cfg.num_proposals, cfg.seed)
+    base = base_rollout(feats.ego[:, 0:2].astype(np.float64) * cfg.features.vel_scale, cfg.anchor_frame)
+    anchors, anchor_std = fit_anchors(humans - base, cfg.num_proposals, cfg.seed)
     torch.manual_seed(cfg.seed)
     model = build_model(cfg, anchors, anchor_std if cfg.profile == "mf8" else None).to(device)
     n_params = sum(p.numel() for p in model.parameters())
@@ -113,7 +116,7 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
     model.train()
     for epoch in range(cfg.epochs):
         perm = torch.randperm(s, generator=gen)
-        sums = {"loss": 0.0, "reg": 0.0, "cls": 0.0}
+        sums = {"loss": 0.0, "reg": 0.0, "soft": 0.0, "cls": 0.0}
         for i in range(steps_per_epoch):
             idx = perm[i * cfg.batch_size:(i + 1) * cfg.batch_size].to(device)
             batch = {k: v[idx] for k, v in tensors.items()}
@@ -125,11 +128,11 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
             opt.step()
             sched.step()
             sums["loss"] += loss.item()
-            sums["reg"] += parts["reg"]
-            sums["cls"] += parts["cls"]
+            for key, value in parts.items():
+                sums[key] += value
         row = {k: v / steps_per_epoch for k, v in sums.items()}
         history.append(row)
-        log(f"  epoch {epoch + 1}/{cfg.epochs}: loss {row['loss']:.4f} (reg {row['reg']:.4f}, cls {row['cls']:.4f})"
+        log(f"  epoch {epoch + 1}/{cfg.epochs}: loss {row['loss']:.4f} (reg {row['reg']:.4f}, soft {row['soft']:.4f}, cls {row['cls']:.4f})"
             f"  {time.perf_counter() - t_start:.0f}s")
 
     planner = LearnedPlanner(model, cfg, device)
