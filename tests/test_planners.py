@@ -404,3 +404,22 @@ def test_pool_statistics_count_failures_and_the_pick_gap():
     assert stats["own_pick_is_best_rate"] == 0.0
     assert stats["near_human_fraction"] == pytest.approx(0.5)  # human and human + 0.3 m
     assert stats["human_epdms"] > 0.5
+
+
+def test_route_rollout_drives_the_centerline_at_the_current_speed():
+    from navscore_ros.core.planners.features import to_local
+
+    scenes = [make_scene(i) for i in range(6)]
+    f = featurize(scenes)
+    humans = np.stack([s.human_trajectory for s in scenes])  # the human drives the arc at constant speed
+    local = to_local(f.route_rollout.astype(np.float64), humans)
+    assert np.abs(local[..., :2]).max() < 0.05 and np.abs(local[..., 2]).max() < 0.01
+    # an ego 1.5 m left of the centerline starts there (lateral 0 from the unshifted rollout) and merges
+    # onto the centerline by 4 s
+    shifted = make_scene(1)
+    ego_left = MapLayers(shifted.map.polygons, shifted.map.route_lane_ids, shifted.map.centerline - [0.0, 1.5],
+                         shifted.map.traffic_lights)
+    roll = featurize([Scene("left", "l", shifted.ego, shifted.agents, ego_left, None)]).route_rollout[0]
+    straight = featurize([shifted]).route_rollout[0]
+    lat = to_local(straight.astype(np.float64)[None], roll.astype(np.float64)[None])[0, :, 1]
+    np.testing.assert_allclose(lat, -1.5 * np.arange(1, 9) / 8, atol=0.05)  # ends on the shifted centerline

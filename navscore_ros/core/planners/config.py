@@ -23,9 +23,12 @@ class PlannerConfig:
         (growing linearly from 0 at t0; headings get noise_scale * heading_noise [rad]); mf8: a
         temperature multiplying each mixture component's own per-pose std.
     denoise_steps: dd20 only, refinement passes of the decoder (DiffusionDrive uses 2 truncated steps).
-    anchor_frame: "constant_velocity" (anchors are offsets from the ego's constant-velocity rollout
-        v0 * t, so a mode means "brake / keep / speed up / veer" at any speed) or "ego" (absolute
-        ego-frame anchors, as DiffusionDrive's).
+    anchor_frame: what the anchors are offsets from, pose by pose in its local frame: "route" (driving
+        the route centerline at the current speed, so a mode means "brake / keep / speed up / change
+        lane / turn off" on any road; the default), "constant_velocity" (the straight rollout v0 * t) or
+        "ego" (absolute ego-frame anchors, as DiffusionDrive's). Our small planners learn from ~3k
+        scenes instead of navtrain's 100k, so the route frame gives them the lane-following prior a
+        real planner learns from data.
     noise_seed: mixed with the scene token to seed a scene's generation noise (deterministic pools).
     Training: seed, epochs, batch_size, lr, weight_decay, cls_weight (confidence loss weight),
     soft_wta_weight / soft_wta_sigma [m]: the pull of non-winning modes towards the human trajectory
@@ -42,7 +45,7 @@ class PlannerConfig:
     noise_scale: float = 0.5
     heading_noise: float = 0.05
     denoise_steps: int = 1
-    anchor_frame: str = "constant_velocity"
+    anchor_frame: str = "route"
     noise_seed: int = 0
     features: FeatureSpec = field(default_factory=FeatureSpec)
     seed: int = 0

@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from navscore_ros.core.planners.config import PlannerConfig
-from navscore_ros.core.planners.encoder import SceneEncoder, base_rollout, mlp
+from navscore_ros.core.planners.encoder import SceneEncoder, anchor_frame_poses, from_local, mlp, to_local
 from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
 from navscore_ros.core.scene import TRAJ_STEPS
 
@@ -61,8 +61,8 @@ class DD20(nn.Module):
         """noise (B, N, 8, 3) standard normal -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
         tokens, mask = self.encoder(f)
         b, n = noise.shape[:2]
-        base = base_rollout(f["ego"], self.cfg.features, self.cfg.anchor_frame)[:, None]
-        x = base + self.anchors + noise * self.noise_std
+        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
+        x = from_local(frame, self.anchors + noise * self.noise_std)
         for step in range(self.cfg.denoise_steps):
             q = self.query((x / self.scale).reshape(b, n, -1)) + self.mode + self.step[step] + tokens[:, :1]
             h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
@@ -71,8 +71,8 @@ class DD20(nn.Module):
 
     def loss(self, f: dict[str, torch.Tensor], noise: torch.Tensor, human: torch.Tensor):
         traj, logits, _ = self(f, noise)
-        base = base_rollout(f["ego"], self.cfg.features, self.cfg.anchor_frame)
-        distances = anchor_distances(self.anchors, human - base)
+        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
+        distances = anchor_distances(self.anchors, to_local(frame, human))
         loss, parts = imitation_loss(traj, logits, human, distances, self.scale, self.cfg.cls_weight,
                                      self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma)
         return loss, parts, traj, logits

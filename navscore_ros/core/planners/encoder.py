@@ -20,17 +20,34 @@ def mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
 
 
-def base_rollout(ego_features: torch.Tensor, spec: FeatureSpec, anchor_frame: str) -> torch.Tensor:
-    """Torch twin of ``features.base_rollout`` from the ego token's velocity columns -> (B, 8, 3)."""
-    b = ego_features.shape[0]
-    out = torch.zeros(b, 8, 3, dtype=ego_features.dtype, device=ego_features.device)
+def anchor_frame_poses(f: dict[str, torch.Tensor], spec: FeatureSpec, anchor_frame: str) -> torch.Tensor:
+    """Torch twin of ``features.anchor_frame_poses`` -> (B, 8, 3)."""
+    if anchor_frame == "route":
+        return f["route_rollout"]
+    ego = f["ego"]
+    out = torch.zeros(ego.shape[0], 8, 3, dtype=ego.dtype, device=ego.device)
     if anchor_frame == "constant_velocity":
-        t = torch.arange(1, 9, dtype=ego_features.dtype, device=ego_features.device) * 0.5
-        velocity = ego_features[:, 0:2] * spec.vel_scale
-        out[..., :2] = velocity[:, None, :] * t[None, :, None]
+        t = torch.arange(1, 9, dtype=ego.dtype, device=ego.device) * 0.5
+        out[..., :2] = (ego[:, 0:2] * spec.vel_scale)[:, None, :] * t[None, :, None]
     elif anchor_frame != "ego":
-        raise ValueError(f"unknown anchor_frame {anchor_frame!r}: expected 'constant_velocity' or 'ego'")
+        raise ValueError(f"unknown anchor_frame {anchor_frame!r}: expected 'route', 'constant_velocity' or 'ego'")
     return out
+
+
+def from_local(frame: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+    """Local offsets (B, N, 8, 3) in the per-pose frames ``frame`` (B, 8, 3) -> ego-frame poses."""
+    fr = frame[:, None]
+    c, s = torch.cos(fr[..., 2]), torch.sin(fr[..., 2])
+    x = fr[..., 0] + c * local[..., 0] - s * local[..., 1]
+    y = fr[..., 1] + s * local[..., 0] + c * local[..., 1]
+    return torch.stack([x, y, fr[..., 2] + local[..., 2]], dim=-1)
+
+
+def to_local(frame: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """Ego-frame poses (B, 8, 3) in the per-pose frames ``frame`` (B, 8, 3)."""
+    c, s = torch.cos(frame[..., 2]), torch.sin(frame[..., 2])
+    dx, dy = poses[..., 0] - frame[..., 0], poses[..., 1] - frame[..., 1]
+    return torch.stack([c * dx + s * dy, -s * dx + c * dy, poses[..., 2] - frame[..., 2]], dim=-1)
 
 
 def features_to_tensors(feats: SceneFeatures, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:

@@ -78,6 +78,7 @@ class SceneFeatures:
     agents_mask: np.ndarray  # (B, K) bool
     polygons: np.ndarray  # (B, P, polygon_dim)
     polygons_mask: np.ndarray  # (B, P) bool
+    route_rollout: np.ndarray  # (B, 8, 3) [m, rad]: constant speed along the route (an anchor frame)
 
     def __len__(self) -> int:
         return len(self.ego)
@@ -97,15 +98,23 @@ class SceneFeatures:
 TRAJ_TIMES = np.arange(1, 9) * 0.5  # s, the 8 trajectory poses
 
 
-def base_rollout(velocity: np.ndarray, anchor_frame: str) -> np.ndarray:
-    """Frame of the anchors (S, 8, 3): the constant-velocity rollout of ``velocity`` (S, 2), or zeros."""
-    velocity = np.asarray(velocity, np.float64)
-    out = np.zeros((len(velocity), len(TRAJ_TIMES), 3))
-    if anchor_frame == "constant_velocity":
-        out[..., :2] = velocity[:, None, :] * TRAJ_TIMES[None, :, None]
+def anchor_frame_poses(feats: SceneFeatures, spec: FeatureSpec, anchor_frame: str) -> np.ndarray:
+    """The poses (B, 8, 3) anchors are expressed relative to (see ``PlannerConfig.anchor_frame``)."""
+    out = np.zeros((len(feats), len(TRAJ_TIMES), 3))
+    if anchor_frame == "route":
+        out[:] = feats.route_rollout
+    elif anchor_frame == "constant_velocity":
+        out[..., :2] = feats.ego[:, None, 0:2].astype(np.float64) * spec.vel_scale * TRAJ_TIMES[None, :, None]
     elif anchor_frame != "ego":
-        raise ValueError(f"unknown anchor_frame {anchor_frame!r}: expected 'constant_velocity' or 'ego'")
+        raise ValueError(f"unknown anchor_frame {anchor_frame!r}: expected 'route', 'constant_velocity' or 'ego'")
     return out
+
+
+def to_local(frame: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Poses (..., 8, 3) expressed in the local frames of ``frame`` (..., 8, 3), pose by pose."""
+    c, s = np.cos(frame[..., 2]), np.sin(frame[..., 2])
+    dx, dy = poses[..., 0] - frame[..., 0], poses[..., 1] - frame[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, poses[..., 2] - frame[..., 2]], axis=-1)
 
 
 def _interp_columns(x_new: np.ndarray, x: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -205,8 +214,8 @@ def _polygon_features(scene: Scene, spec: FeatureSpec) -> tuple[np.ndarray, np.n
     return out, mask
 
 
-def _route_features(scene: Scene, spec: FeatureSpec) -> np.ndarray:
-    line = scene.map.centerline
+def _project_on_route(line: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Arc lengths (M,) of the centerline vertices, the ego's arc length on it and signed lateral offset."""
     seg = np.diff(line, axis=0)
     seg_len2 = np.maximum((seg * seg).sum(1), 1e-12)
     t = np.clip(-(line[:-1] * seg).sum(1) / seg_len2, 0.0, 1.0)
@@ -214,19 +223,47 @@ def _route_features(scene: Scene, spec: FeatureSpec) -> np.ndarray:
     k = int(np.argmin(np.hypot(*foot.T)))
     s = np.concatenate([[0.0], np.cumsum(np.sqrt(seg_len2))])
     s_ego = s[k] + t[k] * np.sqrt(seg_len2[k])
+    # ego (the origin) relative to the foot point: positive = left of the driving direction
+    tx, ty = seg[k] / np.sqrt(seg_len2[k])
+    lateral = float(tx * -foot[k, 1] - ty * -foot[k, 0])
+    return s, float(s_ego), lateral
+
+
+def _along(line: np.ndarray, s: np.ndarray, s_new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points (len(s_new), 2) and tangent headings at arc lengths ``s_new``, extrapolated past the ends."""
+    seg = np.diff(line, axis=0)
+    heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    k = np.clip(np.searchsorted(s, s_new, side="right") - 1, 0, len(seg) - 1)
+    u = (s_new - s[k])[:, None]
+    direction = np.stack([np.cos(heading[k]), np.sin(heading[k])], axis=1)
+    return line[k] + u * direction, heading[k]
+
+
+def _route_features(scene: Scene, spec: FeatureSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The route token and the route rollout (8, 3): constant speed along the centerline from the ego's
+    projection, starting at the ego's lateral offset and merging onto the centerline linearly over 4 s."""
+    line = scene.map.centerline
+    s, s_ego, lateral = _project_on_route(line)
     s_new = s_ego + np.linspace(-spec.centerline_back, spec.centerline_ahead, spec.centerline_points)
     pts = np.stack([np.interp(s_new, s, line[:, 0]), np.interp(s_new, s, line[:, 1])], axis=1)
-    return (pts / spec.pos_scale).ravel()
+    speed = float(np.hypot(*scene.ego.velocity))
+    xy, heading = _along(line, s, s_ego + speed * TRAJ_TIMES)
+    offset = lateral * (1.0 - TRAJ_TIMES / TRAJ_TIMES[-1])
+    xy = xy + offset[:, None] * np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+    rollout = np.concatenate([xy, heading[:, None]], axis=1)
+    return (pts / spec.pos_scale).ravel(), rollout
 
 
 def featurize(scenes: Sequence[Scene], spec: FeatureSpec = FeatureSpec()) -> SceneFeatures:
     """Featurise a batch of scenes into padded float32 arrays (see the module docstring)."""
     if len(scenes) == 0:
         raise ValueError("featurize: empty batch of scenes")
-    ego, route, agents, amask, polys, pmask = [], [], [], [], [], []
+    ego, route, agents, amask, polys, pmask, rollout = [], [], [], [], [], [], []
     for scene in scenes:
         ego.append(_ego_features(scene, spec))
-        route.append(_route_features(scene, spec))
+        r, roll = _route_features(scene, spec)
+        route.append(r)
+        rollout.append(roll)
         a, am = _agent_features(scene, spec)
         p, pm = _polygon_features(scene, spec)
         agents.append(a)
@@ -235,9 +272,11 @@ def featurize(scenes: Sequence[Scene], spec: FeatureSpec = FeatureSpec()) -> Sce
         pmask.append(pm)
     f32 = np.float32
     feats = SceneFeatures(np.asarray(ego, f32), np.asarray(route, f32), np.asarray(agents, f32),
-                          np.asarray(amask, bool), np.asarray(polys, f32), np.asarray(pmask, bool))
+                          np.asarray(amask, bool), np.asarray(polys, f32), np.asarray(pmask, bool),
+                          np.asarray(rollout, f32))
     bad = ~np.isfinite(feats.ego).all(1) | ~np.isfinite(feats.route).all(1) \
-        | ~np.isfinite(feats.agents).all((1, 2)) | ~np.isfinite(feats.polygons).all((1, 2))
+        | ~np.isfinite(feats.agents).all((1, 2)) | ~np.isfinite(feats.polygons).all((1, 2)) \
+        | ~np.isfinite(feats.route_rollout).all((1, 2))
     if bad.any():
         raise ValueError(f"featurize: scene {scenes[int(np.argmax(bad))].token!r} gives non-finite features")
     return feats

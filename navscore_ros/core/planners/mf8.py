@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from navscore_ros.core.planners.config import PlannerConfig
-from navscore_ros.core.planners.encoder import SceneEncoder, base_rollout, mlp
+from navscore_ros.core.planners.encoder import SceneEncoder, anchor_frame_poses, from_local, mlp, to_local
 from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
 from navscore_ros.core.scene import TRAJ_STEPS
 
@@ -59,8 +59,8 @@ class MF8(nn.Module):
         """noise (B, N, 8, 3) standard normal -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
         tokens, mask = self.encoder(f)
         b, n = noise.shape[:2]
-        base = base_rollout(f["ego"], self.cfg.features, self.cfg.anchor_frame)[:, None]
-        z = base + self.anchors + self.cfg.noise_scale * self.anchor_std * noise
+        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
+        z = from_local(frame, self.anchors + self.cfg.noise_scale * self.anchor_std * noise)
         q = self.sample((z / self.scale).reshape(b, n, -1)) + self.component + tokens[:, :1]
         h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
         u = self.velocity(h).reshape(b, n, TRAJ_STEPS, 3) * self.scale  # average velocity over t in [0, 1]
@@ -68,8 +68,8 @@ class MF8(nn.Module):
 
     def loss(self, f: dict[str, torch.Tensor], noise: torch.Tensor, human: torch.Tensor):
         traj, logits, _ = self(f, noise)
-        base = base_rollout(f["ego"], self.cfg.features, self.cfg.anchor_frame)
-        distances = anchor_distances(self.anchors, human - base)
+        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
+        distances = anchor_distances(self.anchors, to_local(frame, human))
         loss, parts = imitation_loss(traj, logits, human, distances, self.scale, self.cfg.cls_weight,
                                      self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma)
         return loss, parts, traj, logits

@@ -2,8 +2,9 @@
 
 1. featurise every training scene once (numpy) and stack the human trajectories (S, 8, 3);
 2. fit the anchors: k-means of the human trajectories (x, y and heading x ``HEADING_WEIGHT``), K = N,
-   taken relative to the anchor frame (``cfg.anchor_frame``: by default the ego's constant-velocity
-   rollout, from the same float32 velocity the model sees); each cluster also gives its per-pose std
+   expressed in the anchor frame (``cfg.anchor_frame``: by default, pose by pose, in the local frame of
+   the route rollout, i.e. as along-route / lateral / heading offsets from driving the route at the
+   current speed); each cluster also gives its per-pose std
    (mf8's mixture components);
 3. AdamW with a linear warm-up + cosine decay, ``epochs`` passes over shuffled mini-batches; fresh
    standard-normal generation noise for every sample of every batch (a seeded torch.Generator);
@@ -27,7 +28,7 @@ from scipy.cluster.vq import kmeans2
 
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.encoder import features_to_tensors
-from navscore_ros.core.planners.features import SceneFeatures, base_rollout, featurize
+from navscore_ros.core.planners.features import SceneFeatures, anchor_frame_poses, featurize, to_local
 from navscore_ros.core.planners.learned import LearnedPlanner, build_model
 from navscore_ros.core.scene import Scene
 
@@ -94,8 +95,8 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
     device = torch.device(device)
     feats, humans, tokens = featurize_training_set(scenes, cfg)
     t_feat = time.perf_counter() - t_start
-    base = base_rollout(feats.ego[:, 0:2].astype(np.float64) * cfg.features.vel_scale, cfg.anchor_frame)
-    anchors, anchor_std = fit_anchors(humans - base, cfg.num_proposals, cfg.seed)
+    frame = anchor_frame_poses(feats, cfg.features, cfg.anchor_frame)
+    anchors, anchor_std = fit_anchors(to_local(frame, humans.astype(np.float64)), cfg.num_proposals, cfg.seed)
     torch.manual_seed(cfg.seed)
     model = build_model(cfg, anchors, anchor_std if cfg.profile == "mf8" else None).to(device)
     n_params = sum(p.numel() for p in model.parameters())
