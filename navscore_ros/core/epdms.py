@@ -250,6 +250,9 @@ class SceneMaps:
     red_lights: list[tuple[object, np.ndarray, np.ndarray]]
     corners: np.ndarray
     centers: np.ndarray
+    headings: np.ndarray
+    half_length: np.ndarray
+    half_width: np.ndarray
     valid: np.ndarray
     radius: np.ndarray
     stopped: np.ndarray
@@ -257,6 +260,7 @@ class SceneMaps:
     t0_overlap: np.ndarray
     history: np.ndarray | None
     notes: dict = field(default_factory=dict)
+    derived: dict = field(default_factory=dict, repr=False)  # lazily built per-config tables (contact pass)
 
     def agent_valid(self, config: EPDMSConfig) -> np.ndarray:
         if config.remove_initial_overlap:
@@ -310,7 +314,8 @@ def build_scene_maps(scene: Scene) -> SceneMaps:
     return SceneMaps(
         token=scene.token, lanes=lanes_set, route_lanes=route, drivable=drivable, intersections=isec,
         centerline=centerline, centerline_segments=shapely.STRtree(shapely.linestrings(
-            np.stack([m.centerline[:-1], m.centerline[1:]], 1))), red_lights=red_lights, corners=corners, centers=centers, valid=valid,
+            np.stack([m.centerline[:-1], m.centerline[1:]], 1))), red_lights=red_lights, corners=corners, centers=centers,
+        headings=st[..., 2].copy(), half_length=ag.length / 2.0, half_width=ag.width / 2.0, valid=valid,
         radius=radius, stopped=stopped, at_fault_score=at_fault_score, t0_overlap=t0_overlap,
         history=history_states(scene),
         notes={"red_lights_not_on_route": not_on_route,
@@ -399,6 +404,10 @@ class _Ego:
     oncoming: np.ndarray
     center_in_isec: np.ndarray
     rear_in_isec: np.ndarray
+    cos: np.ndarray  # cos / sin of the heading (B, T)
+    sin: np.ndarray
+    step_motion: np.ndarray  # (B, T, 2) speed * 0.1 s along the heading: TTC's translation per offset step
+    table: np.ndarray  # (6, B * T) cx, cy, step motion x, y, cos, sin: one gather per contact tuple
 
 
 def _ego_areas(maps: SceneMaps, states: np.ndarray) -> _Ego:
@@ -415,9 +424,14 @@ def _ego_areas(maps: SceneMaps, states: np.ndarray) -> _Ego:
     covered = maps.drivable.contains_any(flat_corners).reshape(b, t_steps, 4)
     flat_centers = centers.reshape(-1, 2)
     rear = states[..., :2]
+    heading = states[..., HEADING]
+    cos, sin = np.cos(heading), np.sin(heading)
+    speed = np.hypot(states[..., VX], states[..., VY])
+    step_motion = (speed * SIM_DT)[..., None] * np.stack([cos, sin], -1)
+    table = np.stack([centers[..., 0], centers[..., 1], step_motion[..., 0], step_motion[..., 1], cos, sin]).reshape(6, -1)
     return _Ego(
-        corners=corners, centers=centers, rear=rear,
-        speed=np.hypot(states[..., VX], states[..., VY]), heading=states[..., HEADING],
+        corners=corners, centers=centers, rear=rear, speed=speed, heading=heading,
+        cos=cos, sin=sin, step_motion=step_motion, table=table,
         multiple_lanes=multiple_lanes, non_drivable=~covered.all(-1),
         oncoming=~maps.route_lanes.contains_any(flat_centers).reshape(b, t_steps),
         center_in_isec=maps.intersections.contains_any(flat_centers).reshape(b, t_steps),
@@ -466,60 +480,194 @@ def _traffic_lights(maps: SceneMaps, ego: _Ego) -> np.ndarray:
     return tlc
 
 
-_CHUNK = 4  # steps per time window of the coarse (proposal, track, window) prefilter
+# ---- box contacts (NC and TTC share one pass) --------------------------------------------------------
+#
+# NC and TTC both ask "does the ego box at step t, translated by speed * offset * 0.1 s along its
+# heading, touch track a's box at step t + offset?" (offset 0 for NC; 0, 3, 6, 9 for TTC). One pass
+# answers it for every (proposal, track, step, offset) that can possibly touch:
+#   1. a dense bounding-box test per (proposal, track, 4-step window) over all offsets;
+#   2. the same per offset on the surviving windows;
+#   3. the exact separating-axis test on every (step, offset) tuple of the surviving (window, offset)s.
+# Steps 1-2 only reject tuples whose boxes are provably apart (the bounds carry a 1e-6 m safety margin,
+# far above the rounding of the coordinates), so the result is that of step 3 on every tuple.
+
+_WINDOW = 4  # ego steps per window of the dense prefilter
+_MARGIN = 1e-6  # [m] slack of the conservative prefilters
+_EGO_HALF_LENGTH = sim.PACIFICA.half_length
+_EGO_HALF_WIDTH = sim.PACIFICA.half_width
 
 
-def _agent_step_bounds(maps: SceneMaps, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step bounds (A, T, 2) of every track's box; +inf / -inf where the track is absent."""
-    lo = np.where(valid[..., None], maps.corners.min(-2), np.inf)
-    hi = np.where(valid[..., None], maps.corners.max(-2), -np.inf)
-    return lo, hi
+def _box_extent(cos, sin, half_length, half_width) -> tuple[np.ndarray, np.ndarray]:
+    """Half sizes (x, y) of the axis-aligned bounds of oriented boxes (exact up to rounding)."""
+    ac, as_ = np.abs(cos), np.abs(sin)
+    return half_length * ac + half_width * as_, half_length * as_ + half_width * ac
 
 
-def _window_pairs(ego_lo, ego_hi, ag_lo, ag_hi, n_windows: int, obs_extra: int):
-    """(proposal, track, window) triples whose bounds overlap. Window w covers ego steps
-    [w*_CHUNK, (w+1)*_CHUNK) and track steps [w*_CHUNK, (w+1)*_CHUNK + obs_extra)."""
-    t_ego = ego_lo.shape[1]
-    elo = np.stack([ego_lo[:, w * _CHUNK:(w + 1) * _CHUNK].min(1) for w in range(n_windows)], 1)  # (B, W, 2)
-    ehi = np.stack([ego_hi[:, w * _CHUNK:(w + 1) * _CHUNK].max(1) for w in range(n_windows)], 1)
-    last = min(t_ego + obs_extra, ag_lo.shape[1])
-    alo = np.stack([ag_lo[:, w * _CHUNK:min((w + 1) * _CHUNK + obs_extra, last)].min(1) for w in range(n_windows)], 1)
-    ahi = np.stack([ag_hi[:, w * _CHUNK:min((w + 1) * _CHUNK + obs_extra, last)].max(1) for w in range(n_windows)], 1)
-    ok = ((ehi[:, None, :, 0] >= alo[None, :, :, 0]) & (elo[:, None, :, 0] <= ahi[None, :, :, 0])
-          & (ehi[:, None, :, 1] >= alo[None, :, :, 1]) & (elo[:, None, :, 1] <= ahi[None, :, :, 1]))  # (B, A, W)
-    return np.nonzero(ok)
+def _contact_offsets(config: EPDMSConfig) -> tuple[int, ...]:
+    """Offsets [steps] of the contact pass: TTC's, in TTC's loop order, then 0 for NC if TTC lacks it."""
+    offs = tuple(int(o) for o in config.ttc_offsets)
+    return offs if 0 in offs else offs + (0,)
 
 
-def _expand(pb, pa, pw, t_max: int, n_offsets: int = 1):
-    """Triples (proposal, track, window) -> tuples (proposal, track, step, offset index) in order."""
-    steps = pw[:, None] * _CHUNK + np.arange(_CHUNK)[None, :]  # (P, C)
-    steps = np.repeat(steps[:, :, None], n_offsets, axis=2)  # (P, C, K)
-    offs = np.broadcast_to(np.arange(n_offsets), steps.shape)
-    keep = steps < t_max
-    rows = np.broadcast_to(np.arange(len(pb))[:, None, None], steps.shape)[keep]
-    return pb[rows], pa[rows], steps[keep], offs[keep]
+@dataclass(frozen=True)
+class _TrackTable:
+    """Scene constants of the contact pass for one validity mask (cached in ``SceneMaps.derived``).
+
+    rows (8, A * 41): per (track, step) cx, cy, cos, sin, half length, half width, radius, valid (one
+    contiguous row per quantity, so that a gather of N tuples gives 8 contiguous (N,) arrays).
+    window_lo / window_hi (A * W, K, 2): bounds of the track's box over the observation steps
+    [4w + o_k, 4w + o_k + 4) of window w and offset o_k (+inf / -inf where the track is absent);
+    union_lo / union_hi (A, W, 2): the same over all offsets.
+    """
+
+    rows: np.ndarray
+    window_lo: np.ndarray
+    window_hi: np.ndarray
+    union_lo: np.ndarray
+    union_hi: np.ndarray
 
 
-def _no_collision(maps: SceneMaps, ego: _Ego, valid: np.ndarray, ag_bounds, config: EPDMSConfig) -> np.ndarray:
+def _window_starts(t_steps: int) -> np.ndarray:
+    return np.arange(0, t_steps, _WINDOW)
+
+
+def _track_table(maps: SceneMaps, config: EPDMSConfig) -> _TrackTable:
+    offsets = _contact_offsets(config)
+    key = ("tracks", config.remove_initial_overlap, offsets)
+    hit = maps.derived.get(key)
+    if hit is not None:
+        return hit
+    valid = maps.agent_valid(config)
+    a, t_steps = valid.shape
+    cos, sin = np.cos(maps.headings), np.sin(maps.headings)
+    hl, hw = maps.half_length[:, None], maps.half_width[:, None]
+    rows = np.stack([maps.centers[..., 0], maps.centers[..., 1], cos, sin,
+                     np.broadcast_to(hl, cos.shape), np.broadcast_to(hw, cos.shape),
+                     np.broadcast_to(maps.radius[:, None], cos.shape), valid.astype(float)]).reshape(8, -1)
+    ex, ey = _box_extent(cos, sin, hl, hw)
+    extent = np.where(valid[..., None], np.stack([ex, ey], -1) + _MARGIN, -np.inf)  # empty box where absent
+    tail = np.full((a, max(offsets) + _WINDOW, 2), -np.inf)  # no observation past the last step
+    extent = np.concatenate([extent, tail], 1)
+    centers = np.concatenate([maps.centers, np.zeros_like(tail)], 1)
+    lo, hi = centers - extent, centers + extent
+    starts = _window_starts(t_steps)
+    window_lo = np.stack([np.minimum.reduceat(lo[:, o:o + t_steps], starts, axis=1) for o in offsets], 2)
+    window_hi = np.stack([np.maximum.reduceat(hi[:, o:o + t_steps], starts, axis=1) for o in offsets], 2)
+    table = _TrackTable(rows, window_lo.reshape(-1, len(offsets), 2), window_hi.reshape(-1, len(offsets), 2),
+                        window_lo.min(2), window_hi.max(2))
+    maps.derived[key] = table
+    return table
+
+
+@dataclass(frozen=True)
+class _Contacts:
+    """Every touching (proposal, track, step, offset index) of the contact pass, in lexicographic
+    (proposal, track, step, offset index) order. ``offsets`` are the pass's offsets (see
+    :func:`_contact_offsets`); ``ttc_allowed`` (B, T) marks the steps TTC evaluates."""
+
+    b: np.ndarray
+    a: np.ndarray
+    t: np.ndarray
+    k: np.ndarray
+    offsets: tuple[int, ...]
+    ttc_allowed: np.ndarray
+
+
+def _ego_window_bounds(ego: _Ego, offsets, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds (B, W, K, 2) of the ego box over the steps of each window, translated by each offset,
+    counting only the ``allowed`` (B, T, K) steps (an empty box, +inf / -inf, elsewhere)."""
+    ex, ey = _box_extent(ego.cos, ego.sin, _EGO_HALF_LENGTH, _EGO_HALF_WIDTH)
+    extent = np.stack([ex, ey], -1)[:, :, None, :] + _MARGIN  # (B, T, 1, 2)
+    extent = np.where(allowed[..., None], extent, -np.inf)  # (B, T, K, 2)
+    center = ego.centers[:, :, None, :] + np.asarray(offsets, float)[:, None] * ego.step_motion[:, :, None, :]
+    starts = _window_starts(ego.speed.shape[1])
+    return (np.minimum.reduceat(center - extent, starts, axis=1),
+            np.maximum.reduceat(center + extent, starts, axis=1))
+
+
+def _separating_axis_apart(dx, dy, ego_cos, ego_sin, ag_cos, ag_sin, ag_hl, ag_hw) -> np.ndarray:
+    """Whether an ego box and a track box (centre offset (dx, dy) = c_track - c_ego) are strictly
+    separated along one of the four box axes (the separating axis theorem for two rectangles).
+
+    Along an axis u the boxes are apart when |d.u| exceeds the sum of their half projections
+    (half length |dir.u| + half width |normal.u| each); equality (touching) is not apart, as for
+    shapely ``intersects`` on the closed boxes. cos/sin of the heading difference give all the
+    |dir.u| terms at once."""
+    c = np.abs(ag_cos * ego_cos + ag_sin * ego_sin)  # |cos(heading difference)|
+    s = np.abs(ag_sin * ego_cos - ag_cos * ego_sin)  # |sin(heading difference)|
+    hl, hw = _EGO_HALF_LENGTH, _EGO_HALF_WIDTH
+    apart = np.abs(dx * ego_cos + dy * ego_sin) > hl + ag_hl * c + ag_hw * s  # ego forward axis
+    apart |= np.abs(dy * ego_cos - dx * ego_sin) > hw + ag_hl * s + ag_hw * c  # ego left axis
+    apart |= np.abs(dx * ag_cos + dy * ag_sin) > ag_hl + hl * c + hw * s  # track forward axis
+    apart |= np.abs(dy * ag_cos - dx * ag_sin) > ag_hw + hl * s + hw * c  # track left axis
+    return apart
+
+
+def _box_contacts(maps: SceneMaps, ego: _Ego, config: EPDMSConfig) -> _Contacts:
+    """The contact pass (see the section comment): NC uses offset 0 at every step; TTC uses its
+    offsets at the steps 0..ttc_last_step where the ego moves (speed >= ttc_stopped_speed)."""
+    b, t_steps = ego.speed.shape
+    offsets = _contact_offsets(config)
+    n_off = len(offsets)
+    ttc_allowed = np.zeros((b, t_steps), bool)
+    last = config.ttc_last_step + 1
+    ttc_allowed[:, :last] = ego.speed[:, :last] >= config.ttc_stopped_speed
+    n_windows = len(_window_starts(t_steps))
+    allowed = np.zeros((b, n_windows * _WINDOW, n_off), bool)  # (B, 4W, K), False on the padding steps
+    allowed[:, :t_steps] = ttc_allowed[:, :, None]
+    allowed[:, :t_steps, offsets.index(0)] = True  # NC: every step
+    empty = np.zeros(0, np.int64)
+    none = _Contacts(empty, empty, empty, empty, offsets, ttc_allowed)
+    n_tracks = len(maps.radius)
+    if n_tracks == 0:
+        return none
+    tracks = _track_table(maps, config)
+    elo, ehi = _ego_window_bounds(ego, offsets, allowed[:, :t_steps])  # (B, W, K, 2)
+    # 1. dense (proposal, track, window) test on the bounds over all offsets
+    ulo, uhi = elo.min(2), ehi.max(2)
+    alo, ahi = tracks.union_lo, tracks.union_hi
+    coarse = ((uhi[:, None, :, 0] >= alo[None, :, :, 0]) & (ulo[:, None, :, 0] <= ahi[None, :, :, 0])
+              & (uhi[:, None, :, 1] >= alo[None, :, :, 1]) & (ulo[:, None, :, 1] <= ahi[None, :, :, 1]))
+    pb, pa, pw = np.nonzero(coarse)
+    if not len(pb):
+        return none
+    # 2. the same per offset, on the surviving windows: (P, K)
+    ew, aw = pb * n_windows + pw, pa * n_windows + pw
+    e_lo, e_hi = elo.reshape(-1, n_off, 2)[ew], ehi.reshape(-1, n_off, 2)[ew]
+    a_lo, a_hi = tracks.window_lo[aw], tracks.window_hi[aw]
+    fine = (e_hi >= a_lo) & (e_lo <= a_hi)
+    fine = fine[..., 0] & fine[..., 1]
+    # 3. expand each window to its (step, offset) tuples, in (step, offset) order
+    keep = fine[:, None, :] & allowed.reshape(-1, _WINDOW, n_off)[ew]  # (P, 4, K)
+    idx = np.flatnonzero(keep)
+    p, rest = np.divmod(idx, _WINDOW * n_off)
+    c, k = np.divmod(rest, n_off)
+    bi, ai, ti = pb[p], pa[p], pw[p] * _WINDOW + c
+    offs = np.asarray(offsets)[k]
+    # 4. the exact test
+    ex, ey, mx, my, ec, es = np.take(ego.table, bi * t_steps + ti, axis=1)  # (N,) each
+    gx, gy, gc, gs, ghl, ghw, _, gvalid = np.take(tracks.rows, ai * t_steps + ti + offs, axis=1)
+    dx, dy = gx - ex - offs * mx, gy - ey - offs * my  # centre offset track - translated ego
+    touch = (gvalid > 0) & ~_separating_axis_apart(dx, dy, ec, es, gc, gs, ghl, ghw)
+    return _Contacts(bi[touch], ai[touch], ti[touch], k[touch], offsets, ttc_allowed)
+
+
+def _first_of_each_pair(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Mask of the first entry of each (proposal, track) run in arrays sorted by (proposal, track)."""
+    first = np.ones(len(b), bool)
+    first[1:] = (b[1:] != b[:-1]) | (a[1:] != a[:-1])
+    return first
+
+
+def _no_collision(maps: SceneMaps, ego: _Ego, contacts: _Contacts, config: EPDMSConfig) -> np.ndarray:
     """NC: the first contact with each track decides (at fault: 0, or 0.5 for static objects; not at
     fault: the track is ignored from then on). Typing per spec §4 NC, with the first-seen speed."""
-    b, t_steps = ego.speed.shape
-    nc = np.ones(b)
-    lo, hi = ego.corners.min(-2), ego.corners.max(-2)
-    pb, pa, pw = _window_pairs(lo, hi, *ag_bounds, -(-t_steps // _CHUNK), 0)
-    if not len(pb):
-        return nc
-    bi, ai, ti, _ = _expand(pb, pa, pw, t_steps)
-    d2 = ((ego.centers[bi, ti] - maps.centers[ai, ti]) ** 2).sum(-1)
-    near = valid[ai, ti] & (d2 <= (_EGO_RADIUS + maps.radius[ai]) ** 2)
-    bi, ai, ti = bi[near], ai[near], ti[near]
-    hit = boxes_intersect(ego.corners[bi, ti], maps.corners[ai, ti])
-    bi, ai, ti = bi[hit], ai[hit], ti[hit]
+    nc = np.ones(ego.speed.shape[0])
+    sel = contacts.k == contacts.offsets.index(0)
+    bi, ai, ti = contacts.b[sel], contacts.a[sel], contacts.t[sel]
     if not len(bi):
         return nc
-    # entries are ordered by (proposal, track, step): the first of each pair is its first contact
-    first = np.ones(len(bi), bool)
-    first[1:] = (bi[1:] != bi[:-1]) | (ai[1:] != ai[:-1])
+    first = _first_of_each_pair(bi, ai)  # contacts are ordered by step within a pair
     qb, qa, qt = bi[first], ai[first], ti[first]
     ego_stopped = ego.speed[qb, qt] <= config.stopped_speed
     behind = relative_angle(ego.rear[qb, qt], ego.heading[qb, qt], maps.centers[qa, qt]) > _BEHIND
@@ -531,41 +679,23 @@ def _no_collision(maps: SceneMaps, ego: _Ego, valid: np.ndarray, ag_bounds, conf
     return nc
 
 
-def _time_to_collision(maps: SceneMaps, ego: _Ego, valid: np.ndarray, ag_bounds, config: EPDMSConfig) -> np.ndarray:
+def _time_to_collision(maps: SceneMaps, ego: _Ego, contacts: _Contacts, config: EPDMSConfig) -> np.ndarray:
     """TTC: the ego box at step t translated (not rotated) by speed * {0, .3, .6, .9} s along its
     heading, against the objects at t + offset, t = 0..ttc_last_step. The first hit of each track in
     loop order (t, offset) decides: ahead, or (multiple lanes / non-drivable / rear axle in an
     intersection) and not behind -> TTC 0; otherwise the track is ignored for this proposal."""
-    b = ego.speed.shape[0]
-    ttc = np.ones(b)
-    offs = np.asarray(config.ttc_offsets)
-    t_eval = config.ttc_last_step + 1
-    speed = ego.speed[:, :t_eval]
-    direction = np.stack([np.cos(ego.heading[:, :t_eval]), np.sin(ego.heading[:, :t_eval])], -1)  # (B, Te, 2)
-    reach = (speed * (offs.max() * SIM_DT))[..., None] * direction  # largest translation (B, Te, 2)
-    lo, hi = ego.corners[:, :t_eval].min(-2), ego.corners[:, :t_eval].max(-2)
-    lo, hi = np.minimum(lo, lo + reach), np.maximum(hi, hi + reach)
-    lo = np.where((speed >= config.ttc_stopped_speed)[..., None], lo, np.inf)  # a stopped ego skips its hits
-    pb, pa, pw = _window_pairs(lo, hi, *ag_bounds, -(-t_eval // _CHUNK), int(offs.max()))
-    if not len(pb):
-        return ttc
-    bi, ai, ti, ki = _expand(pb, pa, pw, t_eval, len(offs))
-    obs_t = ti + offs[ki]
-    dxy = (speed[bi, ti] * offs[ki] * SIM_DT)[:, None] * direction[bi, ti]
-    d2 = ((ego.centers[bi, ti] + dxy - maps.centers[ai, obs_t]) ** 2).sum(-1)
-    near = valid[ai, obs_t] & (speed[bi, ti] >= config.ttc_stopped_speed) & (d2 <= (_EGO_RADIUS + maps.radius[ai]) ** 2)
-    bi, ai, ti, obs_t, dxy = bi[near], ai[near], ti[near], obs_t[near], dxy[near]
-    hit = boxes_intersect(ego.corners[bi, ti] + dxy[:, None, :], maps.corners[ai, obs_t])
-    bi, ai, ti, obs_t = bi[hit], ai[hit], ti[hit], obs_t[hit]
+    ttc = np.ones(ego.speed.shape[0])
+    sel = (contacts.k < len(config.ttc_offsets)) & contacts.ttc_allowed[contacts.b, contacts.t]
+    bi, ai, ti, k = contacts.b[sel], contacts.a[sel], contacts.t[sel], contacts.k[sel]
     if not len(bi):
         return ttc
+    first = _first_of_each_pair(bi, ai)  # contacts are ordered by (step, offset) within a pair
+    bi, ai, ti = bi[first], ai[first], ti[first]
+    obs_t = ti + np.asarray(contacts.offsets)[k[first]]
     ang = relative_angle(ego.rear[bi, ti], ego.heading[bi, ti], maps.centers[ai, obs_t])
     risky = ego.multiple_lanes[bi, ti] | ego.non_drivable[bi, ti] | ego.rear_in_isec[bi, ti]
     fail = (ang < _AHEAD) | (risky & ~(ang > _BEHIND))
-    # entries are ordered by (proposal, track, step, offset): the first of each pair is its first hit
-    first = np.ones(len(bi), bool)
-    first[1:] = (bi[1:] != bi[:-1]) | (ai[1:] != ai[:-1])
-    ttc[np.unique(bi[first & fail])] = 0.0
+    ttc[np.unique(bi[fail])] = 0.0
     return ttc
 
 
@@ -600,14 +730,13 @@ def proposal_metrics(maps: SceneMaps, states: np.ndarray, config: EPDMSConfig = 
     Proposals never interact here, so any set of proposals (reference, human, a pool) can be stacked.
     """
     ego = _ego_areas(maps, states)
-    valid = maps.agent_valid(config)
-    bounds = _agent_step_bounds(maps, valid)
+    contacts = _box_contacts(maps, ego, config)
     return ProposalMetrics(
-        NC=_no_collision(maps, ego, valid, bounds, config),
+        NC=_no_collision(maps, ego, contacts, config),
         DAC=(~ego.non_drivable.any(1)).astype(float),
         DDC=_driving_direction(ego, config),
         TLC=_traffic_lights(maps, ego),
-        TTC=_time_to_collision(maps, ego, valid, bounds, config),
+        TTC=_time_to_collision(maps, ego, contacts, config),
         LK=_lane_keeping(maps, ego, config),
         progress=_raw_progress(maps, ego),
     )
