@@ -890,6 +890,25 @@ def pdm_closed_scores(scene: Scene, states: np.ndarray, config: EPDMSConfig = DE
     return pdm_score(cols)
 
 
+_SCENE_CONSTANT_ENTRIES = 8  # reference / human states remembered per scene
+
+
+def scene_constant_metrics(maps: SceneMaps, states: np.ndarray, config: EPDMSConfig = DEFAULT_CONFIG) -> ProposalMetrics:
+    """:func:`proposal_metrics` of one proposal that is the same for every pool of a scene (the
+    simulated reference or human), remembered in ``maps.derived`` keyed on the exact bytes of its
+    states and the config. Proposals never interact, so scoring it alone gives what scoring it
+    stacked with a pool gives; labeling many pools of one scene scores it once."""
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    key = ("constant", states.tobytes(), config)
+    memo = maps.derived.setdefault("constant_metrics", OrderedDict())
+    hit = memo.get(key)
+    if hit is None:
+        hit = memo[key] = proposal_metrics(maps, states, config)
+        while len(memo) > _SCENE_CONSTANT_ENTRIES:
+            memo.popitem(last=False)
+    return hit
+
+
 @dataclass(frozen=True)
 class Labels:
     """EPDMS labels of a candidate pool (arrays (N,); NaN where undefined).
@@ -959,20 +978,15 @@ def score_states(scene: Scene, states: np.ndarray, *, reference_states: np.ndarr
     if n == 0:
         raise SceneValidationError(token, "states", "empty pool")
     maps = scene_maps(scene)
-    stack = [states]
-    ref_i = hum_i = None
+    m = proposal_metrics(maps, states, config)
+    r = h = None
     if reference_states is not None:
-        stack.append(_check_states(token, reference_states, "reference_states", 1))
-        ref_i = n
+        r = scene_constant_metrics(maps, _check_states(token, reference_states, "reference_states", 1), config)
     if human_states is not None and config.human_filter:
-        stack.append(_check_states(token, human_states, "human_states", 1))
-        hum_i = n + (ref_i is not None)
-    m_all = proposal_metrics(maps, np.concatenate(stack, axis=0), config)
-    m = m_all.take(slice(0, n))
+        h = scene_constant_metrics(maps, _check_states(token, human_states, "human_states", 1), config)
 
     ref_masked_v2 = ref_masked_v1 = None
-    if ref_i is not None:
-        r = m_all.take([ref_i])
+    if r is not None:
         ref_masked_v2 = float((r.progress * r.multiplier)[0])
         ref_masked_v1 = float((r.progress * r.NC * r.DAC)[0])
     mask = m.multiplier if config.ep_variant == "v2" else m.NC * m.DAC
@@ -990,8 +1004,7 @@ def score_states(scene: Scene, states: np.ndarray, *, reference_states: np.ndarr
     human = None
     filtered = {k: v.copy() for k, v in raw.items()}
     changed = np.zeros((n, len(HUMAN_FILTERED)), bool)
-    if hum_i is not None:
-        h = m_all.take([hum_i])
+    if h is not None:
         human = {"NC": h.NC[0], "DAC": h.DAC[0], "DDC": h.DDC[0], "TLC": h.TLC[0],
                  "EP": float(ego_progress(h.progress, h.multiplier if config.ep_variant == "v2" else h.NC * h.DAC,
                                           None, config)[0]),

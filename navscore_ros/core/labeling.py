@@ -6,15 +6,20 @@ exactly the evaluation semantics (same EP rule, same human filter, same metric v
 What it does (NAVSIM v2.2 one-stage scoring, ``spec/epdms_navsim.md`` §1-5):
 
 1. validates the pool with ``scene.validate_trajectories`` (errors name the candidate index);
-2. simulates, in one batched ``sim.simulate_poses`` call, the candidates, the PDM-Closed reference
+2. simulates the candidates in one batched ``sim.simulate_poses`` call, and the PDM-Closed reference
    (``reference=None`` -> ``reference.reference_trajectory(scene)``, cached per scene by that module)
-   and the human trajectory (for the human filter). Rows of the simulator never interact, so stacking
-   them gives each one exactly what NAVSIM's per-candidate batch [reference, candidate] gives it;
+   and the human trajectory (for the human filter) once per scene (:func:`scene_constant_states`).
+   Rows of the simulator never interact, so each row gets exactly what NAVSIM's per-candidate batch
+   [reference, candidate] gives it;
 3. scores everything with :func:`navscore_ros.core.epdms.score_states`: every candidate's EP is
-   normalised against {reference, that candidate} only, never against the rest of the pool.
+   normalised against {reference, that candidate} only, never against the rest of the pool (the
+   reference's and the human's own scores are scene constants, computed once per scene there).
 """
 
 from __future__ import annotations
+
+import weakref
+from collections import OrderedDict
 
 import numpy as np
 
@@ -43,7 +48,7 @@ def simulate_pool(scene: Scene, trajectories: np.ndarray, reference: np.ndarray 
 
     Returns (candidate states (N, 41, 11), reference states (41, 11) or None, human states or None).
     """
-    parts = [sim.reference_poses(trajectories, token=scene.token)]
+    parts = [sim.reference_poses(trajectories, token=scene.token)] if len(trajectories) else []
     if reference is not None:
         parts.append(reference[None])
     human = scene.human_trajectory if with_human else None
@@ -55,6 +60,32 @@ def simulate_pool(scene: Scene, trajectories: np.ndarray, reference: np.ndarray 
     ref_states = states[n] if reference is not None else None
     human_states = states[-1] if human is not None else None
     return states[:n], ref_states, human_states
+
+
+_CONSTANT_STATES: OrderedDict[tuple, tuple[weakref.ref, np.ndarray, np.ndarray | None]] = OrderedDict()
+_CONSTANT_STATES_SIZE = 64
+
+
+def scene_constant_states(scene: Scene, reference: np.ndarray, with_human: bool = True
+                          ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Simulated reference (41, 11) and human (41, 11) states (or None) of a scene, remembered per scene.
+
+    They are the same for every pool of the scene, and simulator rows never interact, so simulating
+    them once, apart from the candidates, gives every pool the states a stacked simulation gives. Keyed
+    on the scene token, the identity of the Scene object (a new object with the same token is
+    simulated again) and the exact bytes of the reference poses.
+    """
+    ref = np.ascontiguousarray(reference, dtype=np.float64)
+    key = (scene.token, ref.tobytes(), with_human)
+    hit = _CONSTANT_STATES.get(key)
+    if hit is not None and hit[0]() is scene:
+        _CONSTANT_STATES.move_to_end(key)
+        return hit[1], hit[2]
+    _, ref_states, human_states = simulate_pool(scene, np.zeros((0, 8, 3)), ref, with_human=with_human)
+    _CONSTANT_STATES[key] = (weakref.ref(scene), ref_states, human_states)
+    while len(_CONSTANT_STATES) > _CONSTANT_STATES_SIZE:
+        _CONSTANT_STATES.popitem(last=False)
+    return ref_states, human_states
 
 
 def label(scene: Scene, trajectories, *, previous=None, reference=None,
@@ -80,6 +111,8 @@ def label(scene: Scene, trajectories, *, previous=None, reference=None,
 
         reference = reference_planner.reference_trajectory(scene)
     ref = _check_reference(token, reference)
-    states, ref_states, human_states = simulate_pool(scene, trajs, ref, with_human=config.human_filter)
+    states = sim.simulate_poses(sim.reference_poses(trajs, token=token), scene.ego.velocity, scene.ego.acceleration,
+                                token=token)
+    ref_states, human_states = scene_constant_states(scene, ref, with_human=config.human_filter)
     return score_states(scene, states, reference_states=ref_states, human_states=human_states,
                         previous_states=previous, config=config)
