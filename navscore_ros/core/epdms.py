@@ -194,13 +194,68 @@ def relative_angle(origin_xy: np.ndarray, heading: np.ndarray, target_xy: np.nda
 # ----------------------------------------------------------------------------------------------------
 
 
+_FRAME_MARGIN = 1e-6  # [m] slack of the rectangle certificates of PolygonSet (>> coordinate rounding)
+_FRAME_MAX_COORD = 1e5  # [m] the certificates are used for points within this range only
+
+
+def _frame_rectangle(frame: np.ndarray, hu: float, hv: float) -> shapely.Polygon:
+    """The rectangle {p : |p.a - ku| <= hu, |p.b - kv| <= hv} of a frame (ax, ay, ku, kv), b = (-ay, ax)."""
+    ax, ay, ku, kv = frame
+    n2 = ax * ax + ay * ay
+    corners = [((ku + su * hu) * ax - (kv + sv * hv) * ay, (ku + su * hu) * ay + (kv + sv * hv) * ax)
+               for su, sv in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    return shapely.Polygon([(x / n2, y / n2) for x, y in corners])
+
+
+def _rectangle_certificates(geom) -> tuple[np.ndarray, tuple[float, float], tuple[float, float]]:
+    """A frame (ax, ay, ku, kv) and certified outer / inner half sizes of one polygon (see PolygonSet)."""
+    m = _FRAME_MARGIN
+    x0, y0, x1, y1 = shapely.bounds(geom)
+    frames = []
+    env = shapely.oriented_envelope(geom)  # the minimum rotated rectangle
+    if env.geom_type == "Polygon":
+        q = np.asarray(env.exterior.coords)[:4]
+        edge = q[1] - q[0]
+        length = float(np.hypot(edge[0], edge[1]))
+        if length > 0:
+            a = edge / length
+            u, v = q @ a, q[:, 1] * a[0] - q[:, 0] * a[1]
+            ku, kv = float(u.mean()), float(v.mean())
+            frames.append((np.array([a[0], a[1], ku, kv]), float(np.abs(u - ku).max()), float(np.abs(v - kv).max())))
+    frames.append((np.array([1.0, 0.0, (x0 + x1) / 2, (y0 + y1) / 2]), (x1 - x0) / 2, (y1 - y0) / 2))  # bounds
+    for frame, hu, hv in frames:
+        if shapely.covers(_frame_rectangle(frame, hu + m / 4, hv + m / 4), geom):
+            inner = (-np.inf, -np.inf)
+            if min(hu, hv) > m and shapely.contains_properly(geom, _frame_rectangle(frame, hu - m / 4, hv - m / 4)):
+                inner = (hu - m, hv - m)
+            return frame, (hu + m, hv + m), inner
+    return np.array([1.0, 0.0, 0.0, 0.0]), (np.inf, np.inf), (-np.inf, -np.inf)
+
+
 @dataclass
 class PolygonSet:
-    """Prepared shapely polygons of one role, with their bounds for a cheap numpy prefilter."""
+    """Prepared shapely polygons of one role, with rectangle certificates for a fast exact numpy test.
+
+    Each polygon has a frame (unit axis a, offsets ku, kv; b = a rotated by 90 deg) in which a point has
+    coordinates u = p.a - ku, v = p.b - kv, and two half sizes checked with shapely when the set is built:
+    - outer (hu_o, hv_o): the polygon lies inside the rectangle |u| <= hu_o - m/2, |v| <= hv_o - m/2, so a
+      point with |u| >= hu_o or |v| >= hv_o is certainly not strictly inside;
+    - inner (hu_i, hv_i) (-inf when none is certified): the rectangle |u| <= hu_i + m/2, |v| <= hv_i + m/2
+      lies strictly inside the polygon, so a point with |u| < hu_i and |v| < hv_i certainly is.
+    The frame is the minimum rotated rectangle (lanes and roadblocks are long rotated strips, whose
+    axis-aligned bounds would hold most of the scene), else the bounds. With the margin m = 1e-6 m far
+    above the rounding of u and v (< 1e-9 m for coordinates below 1e5 m), both conclusions are exact;
+    only the points in neither case (within ~1e-6 m of a rectangular polygon's boundary, or inside the
+    outer rectangle of a polygon without an inner one) go to shapely's ``contains_xy``. The answer is
+    therefore shapely's strict containment everywhere (a point on a boundary is outside).
+    """
 
     ids: tuple[str, ...]
     geoms: np.ndarray
     bounds: np.ndarray  # (P, 4) xmin, ymin, xmax, ymax
+    frames: np.ndarray  # (P, 4) ax, ay, ku, kv
+    outer: np.ndarray  # (P, 2) hu_o, hv_o
+    inner: np.ndarray  # (P, 2) hu_i, hv_i
 
     @staticmethod
     def build(polygons) -> PolygonSet:
@@ -208,7 +263,10 @@ class PolygonSet:
         if len(geoms):
             shapely.prepare(geoms)
         bounds = shapely.bounds(geoms) if len(geoms) else np.zeros((0, 4))
-        return PolygonSet(tuple(p.id for p in polygons), geoms, np.asarray(bounds, dtype=np.float64).reshape(-1, 4))
+        certs = [_rectangle_certificates(g) for g in geoms]
+        return PolygonSet(tuple(p.id for p in polygons), geoms, np.asarray(bounds, dtype=np.float64).reshape(-1, 4),
+                          np.array([c[0] for c in certs]).reshape(-1, 4), np.array([c[1] for c in certs]).reshape(-1, 2),
+                          np.array([c[2] for c in certs]).reshape(-1, 2))
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -216,12 +274,22 @@ class PolygonSet:
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """(P, M) strict containment of points xy (M, 2) in each polygon (boundary points are outside)."""
         x, y = xy[:, 0], xy[:, 1]
-        out = np.zeros((len(self), len(x)), bool)
-        for i, (geom, (x0, y0, x1, y1)) in enumerate(zip(self.geoms, self.bounds, strict=True)):
-            idx = np.flatnonzero((x > x0) & (x < x1) & (y > y0) & (y < y1))
-            if len(idx):
-                out[i, idx] = shapely.contains_xy(geom, x[idx], y[idx])
-        return out
+        if len(x) == 0 or len(self) == 0:
+            return np.zeros((len(self), len(x)), bool)
+        if np.abs(xy).max() >= _FRAME_MAX_COORD:  # beyond the certificates' rounding analysis
+            return np.stack([shapely.contains_xy(g, x, y) for g in self.geoms])
+        ax, ay, ku, kv = (self.frames[:, j, None] for j in range(4))
+        au = np.abs(x * ax + y * ay - ku)  # (P, M)
+        av = np.abs(y * ax - x * ay - kv)
+        sure = (au < self.inner[:, 0, None]) & (av < self.inner[:, 1, None])
+        unsure = (au < self.outer[:, 0, None]) & (av < self.outer[:, 1, None]) & ~sure
+        pi, mi = np.nonzero(unsure)
+        if len(pi):
+            cuts = np.flatnonzero(np.diff(pi)) + 1
+            for chunk in np.split(np.arange(len(pi)), cuts):
+                i, idx = pi[chunk[0]], mi[chunk]
+                sure[i, idx] = shapely.contains_xy(self.geoms[i], x[idx], y[idx])
+        return sure
 
     def contains_any(self, xy: np.ndarray) -> np.ndarray:
         """(M,) whether each point is strictly inside at least one polygon."""
