@@ -315,6 +315,7 @@ class SceneMaps:
     intersections: PolygonSet
     centerline: shapely.LineString
     centerline_segments: shapely.STRtree  # the centerline's segments, for LK's distance test
+    centerline_coords: np.ndarray  # (L, 2) the centerline's points
     red_lights: list[tuple[object, np.ndarray, np.ndarray]]
     corners: np.ndarray
     centers: np.ndarray
@@ -381,7 +382,8 @@ def build_scene_maps(scene: Scene) -> SceneMaps:
         t0_overlap[t0] = boxes_intersect(np.broadcast_to(ego0, (len(t0), 4, 2)), corners[t0, 0])
     return SceneMaps(
         token=scene.token, lanes=lanes_set, route_lanes=route, drivable=drivable, intersections=isec,
-        centerline=centerline, centerline_segments=shapely.STRtree(shapely.linestrings(
+        centerline=centerline, centerline_coords=np.asarray(m.centerline, dtype=np.float64).reshape(-1, 2),
+        centerline_segments=shapely.STRtree(shapely.linestrings(
             np.stack([m.centerline[:-1], m.centerline[1:]], 1))), red_lights=red_lights, corners=corners, centers=centers,
         headings=st[..., 2].copy(), half_length=ag.length / 2.0, half_width=ag.width / 2.0, valid=valid,
         radius=radius, stopped=stopped, at_fault_score=at_fault_score, t0_overlap=t0_overlap,
@@ -767,15 +769,104 @@ def _time_to_collision(maps: SceneMaps, ego: _Ego, contacts: _Contacts, config: 
     return ttc
 
 
+_NEAR_MARGIN = 1e-7  # [m] distances this close to the threshold are left to shapely (>> rounding)
+_NEAR_CELL = 2.0  # [m] grid cell of the centerline segment index
+
+
+@dataclass(frozen=True)
+class _SegmentGrid:
+    """The centerline's segments bucketed in a uniform grid, for "within r of the centerline" tests.
+
+    A segment is listed in every cell that meets its bounds grown by r + 2 margins, so every segment
+    within r + margin of a point is listed in the point's cell, even when rounding puts a point lying
+    on a cell edge in the neighbouring cell. ``segments`` holds the listed segment indices cell by cell
+    (cell c: ``segments[first[c]:first[c] + count[c]]``); ``table`` (5, S) each segment's start,
+    direction and 1 / squared length.
+    """
+
+    origin: np.ndarray
+    shape: tuple[int, int]
+    first: np.ndarray
+    count: np.ndarray
+    segments: np.ndarray
+    table: np.ndarray
+
+    @staticmethod
+    def build(centerline: np.ndarray, radius: float) -> _SegmentGrid | None:
+        """The grid, or None when it would need more than 4M cells (the caller then asks shapely)."""
+        a, b = centerline[:-1], centerline[1:]
+        grow = radius + 2 * _NEAR_MARGIN
+        lo, hi = np.minimum(a, b) - grow, np.maximum(a, b) + grow
+        origin = lo.min(0) - _NEAR_CELL
+        i0 = np.floor((lo - origin) / _NEAR_CELL).astype(np.int64)
+        i1 = np.floor((hi - origin) / _NEAR_CELL).astype(np.int64)
+        shape = (int(i1[:, 0].max()) + 2, int(i1[:, 1].max()) + 2)
+        if shape[0] * shape[1] > 4_000_000:
+            return None
+        nx, ny = i1[:, 0] - i0[:, 0] + 1, i1[:, 1] - i0[:, 1] + 1
+        n_cells = nx * ny
+        seg = np.repeat(np.arange(len(a)), n_cells)
+        local = np.arange(n_cells.sum()) - np.repeat(np.cumsum(n_cells) - n_cells, n_cells)
+        cell = (i0[seg, 0] + local // ny[seg]) * shape[1] + i0[seg, 1] + local % ny[seg]
+        order = np.argsort(cell, kind="stable")
+        count = np.bincount(cell, minlength=shape[0] * shape[1])
+        first = np.cumsum(count) - count
+        e = b - a
+        ee = (e * e).sum(1)
+        inv_ee = np.where(ee > 0, 1.0 / np.where(ee > 0, ee, 1.0), 0.0)  # a zero-length segment is its start point
+        return _SegmentGrid(origin, shape, first, count, seg[order], np.stack([a[:, 0], a[:, 1], e[:, 0], e[:, 1], inv_ee]))
+
+    def squared_distance(self, xy: np.ndarray) -> np.ndarray:
+        """(M,) squared distance of each point to its cell's segments (inf where the cell lists none)."""
+        ij = np.floor((xy - self.origin) / _NEAR_CELL).astype(np.int64)
+        inside = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < self.shape[0]) & (ij[:, 1] < self.shape[1])
+        cell = np.where(inside, ij[:, 0] * self.shape[1] + ij[:, 1], 0)
+        first, count = self.first[cell], np.where(inside, self.count[cell], 0)
+        k = int(count.max()) if len(cell) else 0
+        if k == 0:
+            return np.full(len(xy), np.inf)
+        idx = first[:, None] + np.arange(k)
+        listed = np.arange(k) < count[:, None]
+        seg = self.segments[np.minimum(idx, len(self.segments) - 1)]  # (M, K)
+        ax, ay, ex, ey, inv_ee = np.take(self.table, seg, axis=1)
+        dx, dy = xy[:, 0, None] - ax, xy[:, 1, None] - ay
+        t = np.minimum(np.maximum((dx * ex + dy * ey) * inv_ee, 0.0), 1.0)  # closest point's parameter
+        rx, ry = dx - t * ex, dy - t * ey
+        return np.where(listed, rx * rx + ry * ry, np.inf).min(1)
+
+
+def _near_centerline(maps: SceneMaps, xy: np.ndarray, radius: float) -> np.ndarray:
+    """(M,) whether each point is within ``radius`` of the centerline (shapely ``dwithin`` semantics).
+
+    Distances to the candidate segments of the point's grid cell are computed in numpy; a point whose
+    distance is within 1e-7 m of the radius (rounding could decide it) is asked to shapely instead, so
+    the answer is shapely's. Used for points and centerlines within 1e5 m of the origin; beyond, all
+    points go to shapely."""
+    key = ("segment_grid", radius)
+    if key not in maps.derived:
+        line = maps.centerline_coords
+        usable = len(line) >= 2 and np.abs(line).max() < _FRAME_MAX_COORD
+        maps.derived[key] = _SegmentGrid.build(line, radius) if usable else None
+    grid = maps.derived[key]
+    if grid is None or not len(xy) or np.abs(xy).max() >= _FRAME_MAX_COORD:
+        unsure = np.arange(len(xy))
+        near = np.zeros(len(xy), bool)
+    else:
+        d2 = grid.squared_distance(xy)
+        near = d2 <= (radius - _NEAR_MARGIN) ** 2
+        unsure = np.flatnonzero(~near & (d2 <= (radius + _NEAR_MARGIN) ** 2))
+    if len(unsure):
+        pts = shapely.points(xy[unsure])
+        hits = maps.centerline_segments.query(pts, predicate="dwithin", distance=radius)[0]
+        near[unsure[np.unique(hits)]] = True
+    return near
+
+
 def _lane_keeping(maps: SceneMaps, ego: _Ego, config: EPDMSConfig) -> np.ndarray:
     """LK: 0 once the centre is > 0.5 m from the centerline for 20 consecutive counted steps
     (intersection steps are skipped: they neither count nor reset the run)."""
     b, t_steps = ego.speed.shape
-    pts = shapely.points(ego.centers.reshape(-1, 2))
-    hits = maps.centerline_segments.query(pts, predicate="dwithin", distance=config.lk_max_deviation)[0]
-    near = np.zeros(b * t_steps, bool)
-    near[hits] = True  # distance to the centerline <= 0.5 m
-    near = near.reshape(b, t_steps)
+    near = _near_centerline(maps, ego.centers.reshape(-1, 2), config.lk_max_deviation).reshape(b, t_steps)
     counted = ~ego.center_in_isec
     off = counted & ~near
     reset = counted & near
