@@ -2,13 +2,16 @@
 
 Scenes are random (``tests/oracle_epdms.random_scene``: two-lane route + oncoming lane, junctions with
 red lights, ~50 agents of every type), pools of 28 candidates. The fast path is ``labeling.label``
-(simulation + the 9 sub-metrics + human filter + EC + EPDMS/PDMS) on one core; the oracle is
+(simulation + the 9 sub-metrics + human filter + EC + EPDMS/PDMS) on one core, timed over ``--passes``
+passes of every scene x ``--repeats`` pools, the best pass reported (wall clock; the CPU-time figure
+beside it is less sensitive to other processes on a shared machine); the oracle is
 ``tests/oracle_epdms.label`` (per-candidate, per-step Python loops with shapely objects), run on the
 same scenes in the same process. The reference trajectory is computed once per scene before timing
 (``reference.reference_trajectory`` caches it per scene; without that module the generator's
 reference is used), so the timed loop is what labeling a pool of an already-seen scene costs.
 The per-scene map structures (``epdms.scene_maps``) are built in the first, untimed warm-up call.
-The last printed line is JSON: ``{"fast_cps": ..., "oracle_cps": ..., "ratio": ...}``.
+The simulator's own figure (``sim.bench_simulate``) is printed on its own line.
+The last printed line is JSON: ``{"fast_cps": ..., "fast_cpu_cps": ..., "oracle_cps": ..., "ratio": ..., "sim_per_s": ...}``.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ def register(subparsers, bench) -> None:
     p.add_argument("--agents", type=int, default=50, help="agents per scene (default 50)")
     p.add_argument("--pool", type=int, default=28, help="candidates per pool (default 28)")
     p.add_argument("--repeats", type=int, default=20, help="timed label() calls per scene, fast path (default 20)")
+    p.add_argument("--passes", type=int, default=3, help="timed passes of the fast path; the best is reported (default 3)")
     p.add_argument("--oracle-scenes", type=int, default=2, help="scenes the slow oracle labels (default 2)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="print a cProfile summary of the fast path")
@@ -65,11 +69,11 @@ def bench_labeling(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from navscore_ros.core import labeling
+    from navscore_ros.core import labeling, sim
 
     oracle = _oracle_module()
-    if args.scenes < 1 or args.pool < 1 or args.repeats < 1 or args.oracle_scenes < 0:
-        raise ValueError("--scenes, --pool and --repeats must be >= 1, --oracle-scenes >= 0")
+    if args.scenes < 1 or args.pool < 1 or args.repeats < 1 or args.passes < 1 or args.oracle_scenes < 0:
+        raise ValueError("--scenes, --pool, --repeats and --passes must be >= 1, --oracle-scenes >= 0")
     try:
         from navscore_ros.core import reference as reference_planner
     except ImportError:  # SIM's reference planner not in this checkout yet
@@ -99,11 +103,22 @@ def bench_labeling(args: argparse.Namespace) -> int:
             for _ in range(args.repeats):
                 labeling.label(scene, pool, reference=ref, previous=previous)
 
-    start = time.perf_counter()
-    run_fast()
-    fast_s = time.perf_counter() - start
-    fast_cps = args.scenes * args.repeats * args.pool / fast_s
-    print(f"fast path : {fast_cps:10.0f} candidates/s  ({fast_s / (args.scenes * args.repeats) * 1e3:.2f} ms per pool of {args.pool})")
+    n_pools = args.scenes * args.repeats
+    walls, cpus = [], []
+    for _ in range(args.passes):  # best of several passes: other processes on a shared core only slow one down
+        start, start_cpu = time.perf_counter(), time.thread_time()
+        run_fast()
+        cpus.append(time.thread_time() - start_cpu)
+        walls.append(time.perf_counter() - start)
+    fast_s, cpu_s = min(walls), min(cpus)
+    fast_cps = n_pools * args.pool / fast_s
+    cpu_cps = n_pools * args.pool / cpu_s
+    print(f"fast path : {fast_cps:10.0f} candidates/s  ({fast_s / n_pools * 1e3:.2f} ms per pool of {args.pool}, "
+          f"best of {args.passes} passes; median pass {n_pools * args.pool / float(np.median(walls)):.0f}/s)")
+    print(f"fast (cpu): {cpu_cps:10.0f} candidates/s  ({cpu_s / n_pools * 1e3:.2f} CPU ms per pool, time.thread_time)")
+    sim_bench = sim.bench_simulate(n_candidates=args.pool)
+    print(f"simulator : {sim_bench['sims_per_s']:10.0f} simulations/s ({sim_bench['ms_per_pool_median']:.2f} ms median, "
+          f"{sim_bench['cpu_ms_per_pool_min']:.2f} CPU ms best per pool of {args.pool}; sim.bench_simulate)")
 
     oracle_cps = float("nan")
     if args.oracle_scenes:
@@ -126,7 +141,9 @@ def bench_labeling(args: argparse.Namespace) -> int:
         out = io.StringIO()
         pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(18)
         print(out.getvalue())
-    print(json.dumps({"fast_cps": round(fast_cps, 1), "oracle_cps": round(oracle_cps, 2), "ratio": round(ratio, 1),
+    print(json.dumps({"fast_cps": round(fast_cps, 1), "fast_cpu_cps": round(cpu_cps, 1),
+                      "oracle_cps": round(oracle_cps, 2), "ratio": round(ratio, 1),
+                      "sim_per_s": round(sim_bench["sims_per_s"], 1), "passes": args.passes,
                       "pool": args.pool, "agents": args.agents, "scenes": args.scenes, "threads": 1,
                       "reference_cached": True}))
     return 0
