@@ -423,3 +423,19 @@ def test_route_rollout_drives_the_centerline_at_the_current_speed():
     straight = featurize([shifted]).route_rollout[0]
     lat = to_local(straight.astype(np.float64)[None], roll.astype(np.float64)[None])[0, :, 1]
     np.testing.assert_allclose(lat, -1.5 * np.arange(1, 9) / 8, atol=0.05)  # ends on the shifted centerline
+
+
+@pytest.mark.parametrize("profile, n, d", [("dd20", 20, 256), ("mf8", 8, 128)])
+def test_shipped_checkpoints_load_and_say_how_they_were_made(profile, n, d, repo):
+    import json
+
+    path = repo / "checkpoints" / "planners" / f"{profile}.pt"
+    assert path.stat().st_size <= 10 * 1024 * 1024
+    planner = load_planner(None, profile)
+    assert (planner.name, planner.num_proposals, planner.context_dim) == (profile, n, d)
+    meta = json.loads(path.with_suffix(".json").read_text())
+    assert meta["command"].startswith(f"navscore train-planner --profile {profile}")
+    assert len(meta["data_hash"]) == 64 and meta["metric_version"].startswith("epdms-")
+    assert meta == planner.meta  # the sidecar is the checkpoint's own record
+    pool = planner.propose(make_scene(7))
+    assert pool.trajectories.shape == (n, 8, 3) and pool.context.shape == (planner.cfg.features.num_tokens, d)

@@ -28,7 +28,12 @@ PROFILE_CHOICES = ("dd20", "mf8")
 def register(subparsers, bench) -> None:
     p = subparsers.add_parser("train-planner", help="imitation-train a built-in planner (dd20 | mf8) on a scene bag")
     p.add_argument("--profile", required=True, choices=PROFILE_CHOICES)
-    p.add_argument("--scenes", required=True, help="scene bag of the train split (navscore scenes generate ...)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--scenes", help="scene bag of the train split (navscore scenes generate --split train ...)")
+    src.add_argument("--procedural-logs", type=int, help="generate the procedural train split in memory: N logs")
+    p.add_argument("--procedural-seed", type=int, default=0, help="seed of the generated train split")
+    p.add_argument("--procedural-config", default=str(REPO / "config" / "scenes.yaml"),
+                   help="generator config for --procedural-logs ('' = the generator's defaults)")
     p.add_argument("--out", default=None, help="checkpoint path (default checkpoints/planners/<profile>.pt)")
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="YAML with profiles.<profile> overrides ('' = none)")
     p.add_argument("--epochs", type=int, default=None)
@@ -62,7 +67,9 @@ def register(subparsers, bench) -> None:
     im.set_defaults(func=cmd_import)
 
     b = bench.add_parser("planner", help="pools/s per built-in profile on one CPU core (batched inference)")
-    b.add_argument("--scenes", default=None, help="scene bag (default: bags/procedural_test)")
+    b.add_argument("--scenes", default=None,
+                   help="scene bag (default: bags/procedural_test if present, else generated procedural val logs)")
+    b.add_argument("--procedural-logs", type=int, default=6, help="logs to generate when no bag is used")
     b.add_argument("--batch-size", type=int, default=256)
     b.add_argument("--seconds", type=float, default=3.0, help="minimum measuring time per profile")
     b.add_argument("--profiles", default="dd20,mf8")
@@ -129,7 +136,17 @@ def cmd_train(args) -> int:
     if args.seed is not None:
         overrides["seed"] = args.seed
     cfg = profile_config(args.profile, overrides)
-    scenes = list(_scenes(args.scenes, args.max_scenes))
+    if args.scenes:
+        scenes = list(_scenes(args.scenes, args.max_scenes))
+        source = str(args.scenes)
+    else:
+        from navscore_ros.core.data.procedural import generate_scenes, load_config
+
+        scenes_cfg = load_config(args.procedural_config or None)
+        scenes = list(generate_scenes("train", args.procedural_logs, args.procedural_seed, scenes_cfg))
+        scenes = scenes[: args.max_scenes] if args.max_scenes else scenes
+        source = (f"procedural train split: {args.procedural_logs} logs, seed {args.procedural_seed}, "
+                  f"config {args.procedural_config or 'defaults'}")
     from navscore_ros.core.planners.learned import pick_device
 
     planner, stats = train_planner(scenes, cfg, pick_device(args.device))
@@ -137,7 +154,7 @@ def cmd_train(args) -> int:
     meta = {
         "profile": args.profile,
         "command": "navscore " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "",
-        "scenes": str(args.scenes),
+        "scenes": source,
         "seed": cfg.seed,
         "metric_version": _metric_version(),
         "config": cfg.to_dict(),
@@ -223,15 +240,18 @@ def cmd_import(args) -> int:
     return 0
 
 
-def _bench_scenes(path: str | None) -> list:
+def _bench_scenes(path: str | None, procedural_logs: int) -> tuple[list, str]:
     from navscore_ros.core.data.bags import read_scenes
 
     default = REPO / "bags" / "procedural_test"
     if path is None and default.is_dir():
         path = str(default)
-    if path is None:
-        raise FileNotFoundError("bench planner: give --scenes (no bags/procedural_test in this checkout)")
-    return list(read_scenes(path))
+    if path is not None:
+        return list(read_scenes(path)), path
+    from navscore_ros.core.data.procedural import generate_scenes, load_config
+
+    scenes = list(generate_scenes("val", procedural_logs, 0, load_config(REPO / "config" / "scenes.yaml")))
+    return scenes, f"procedural val split, {procedural_logs} logs, seed 0"
 
 
 def cmd_bench(args) -> int:
@@ -240,7 +260,7 @@ def cmd_bench(args) -> int:
     from navscore_ros.core.planners import load_planner
 
     torch.set_num_threads(1)
-    scenes = _bench_scenes(args.scenes)
+    scenes, source = _bench_scenes(args.scenes, args.procedural_logs)
     results = {}
     for profile in [p.strip() for p in args.profiles.split(",") if p.strip()]:
         ckpt = Path(args.checkpoint_dir) / f"{profile}.pt" if args.checkpoint_dir else None
@@ -255,7 +275,7 @@ def cmd_bench(args) -> int:
                 break
         rate = done / elapsed
         print(f"{profile}: {done} pools in {elapsed:.2f}s = {rate:.1f} pools/s "
-              f"(1 thread, batch {args.batch_size}, featurise + infer + CandidatePool, {len(scenes)} scenes)")
+              f"(1 thread, batch {args.batch_size}, featurise + infer + CandidatePool; {len(scenes)} scenes of {source})")
         results[f"{profile}_pools_per_s"] = round(rate, 1)
     print(json.dumps(results))
     return 0

@@ -86,9 +86,9 @@ class PlannerConfig:
 
 PROFILES: dict[str, PlannerConfig] = {
     "dd20": PlannerConfig(profile="dd20", num_proposals=20, d_model=256, encoder_layers=2, heads=8, ffn=512,
-                          decoder_layers=1, noise_scale=0.5, denoise_steps=2),
+                          decoder_layers=1, noise_scale=0.5, denoise_steps=2, epochs=8),
     "mf8": PlannerConfig(profile="mf8", num_proposals=8, d_model=128, encoder_layers=2, heads=4, ffn=256,
-                         decoder_layers=2, noise_scale=1.0),
+                         decoder_layers=2, noise_scale=0.6, epochs=8),
 }
 
 
