@@ -439,3 +439,29 @@ def test_shipped_checkpoints_load_and_say_how_they_were_made(profile, n, d, repo
     assert meta == planner.meta  # the sidecar is the checkpoint's own record
     pool = planner.propose(make_scene(7))
     assert pool.trajectories.shape == (n, 8, 3) and pool.context.shape == (planner.cfg.features.num_tokens, d)
+
+
+def test_cli_train_from_generated_procedural_logs_and_stats(tmp_path, capsys):
+    import json
+
+    import yaml
+
+    from navscore_ros.cli import main
+
+    config = tmp_path / "planners.yaml"
+    tiny = {k: v for k, v in small_config("dd20").to_dict().items() if k != "profile"}
+    config.write_text(yaml.safe_dump({"profiles": {"dd20": {**tiny, "epochs": 1}}}))
+    out = tmp_path / "dd20.pt"
+    assert main(["train-planner", "--profile", "dd20", "--procedural-logs", "1", "--procedural-seed", "3",
+                 "--out", str(out), "--config", str(config)]) == 0
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["scenes"].startswith("procedural train split: 1 logs, seed 3") and meta["num_scenes"] > 10
+    from navscore_ros.core.data.bags import write_scenes
+
+    write_scenes(tmp_path / "scenes", [make_scene(i) for i in range(3)])
+    capsys.readouterr()
+    assert main(["planners", "stats", "--planner", "dd20", "--checkpoint", str(out), "--scenes",
+                 str(tmp_path / "scenes")]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["planner"] == "dd20" and summary["scenes"] == 3 and summary["proposals"] == 18
+    assert 0.0 <= summary["nc_fail_rate"] <= 1.0 and summary["best_of_n_epdms"] >= summary["own_pick_epdms"]
