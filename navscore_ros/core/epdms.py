@@ -97,6 +97,8 @@ class EPDMSConfig:
             raise ValueError(f"EPDMSConfig.ep_variant must be 'v1' or 'v2', got {self.ep_variant!r}")
         if not 0.0 < self.ec_frame_interval < 0.55:
             raise ValueError(f"EPDMSConfig.ec_frame_interval must be in (0, 0.55) s, got {self.ec_frame_interval}")
+        if not self.ttc_offsets or min(self.ttc_offsets) < 0:
+            raise ValueError(f"EPDMSConfig.ttc_offsets must be non-negative steps, got {self.ttc_offsets}")
         if not 0 <= self.ttc_last_step <= SIM_STEPS - 1 - max(self.ttc_offsets):
             raise ValueError(f"EPDMSConfig.ttc_last_step {self.ttc_last_step} leaves the 41-step observation")
 
@@ -583,8 +585,8 @@ def _contact_offsets(config: EPDMSConfig) -> tuple[int, ...]:
 class _TrackTable:
     """Scene constants of the contact pass for one validity mask (cached in ``SceneMaps.derived``).
 
-    rows (8, A * 41): per (track, step) cx, cy, cos, sin, half length, half width, radius, valid (one
-    contiguous row per quantity, so that a gather of N tuples gives 8 contiguous (N,) arrays).
+    rows (7, A * 41): per (track, step) cx, cy, cos, sin, half length, half width, valid (one
+    contiguous row per quantity, so that a gather of N tuples gives 7 contiguous (N,) arrays).
     window_lo / window_hi (A * W, K, 2): bounds of the track's box over the observation steps
     [4w + o_k, 4w + o_k + 4) of window w and offset o_k (+inf / -inf where the track is absent);
     union_lo / union_hi (A, W, 2): the same over all offsets.
@@ -613,7 +615,7 @@ def _track_table(maps: SceneMaps, config: EPDMSConfig) -> _TrackTable:
     hl, hw = maps.half_length[:, None], maps.half_width[:, None]
     rows = np.stack([maps.centers[..., 0], maps.centers[..., 1], cos, sin,
                      np.broadcast_to(hl, cos.shape), np.broadcast_to(hw, cos.shape),
-                     np.broadcast_to(maps.radius[:, None], cos.shape), valid.astype(float)]).reshape(8, -1)
+                     valid.astype(float)]).reshape(7, -1)
     ex, ey = _box_extent(cos, sin, hl, hw)
     extent = np.where(valid[..., None], np.stack([ex, ey], -1) + _MARGIN, -np.inf)  # empty box where absent
     tail = np.full((a, max(offsets) + _WINDOW, 2), -np.inf)  # no observation past the last step
@@ -643,16 +645,23 @@ class _Contacts:
     ttc_allowed: np.ndarray
 
 
-def _ego_window_bounds(ego: _Ego, offsets, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds (B, W, K, 2) of the ego box over the steps of each window, translated by each offset,
-    counting only the ``allowed`` (B, T, K) steps (an empty box, +inf / -inf, elsewhere)."""
+def _ego_window_bounds(ego: _Ego, offsets, window_allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds (B, W, K, 2) of the ego box over the steps of each window, translated by each offset
+    (+inf / -inf where ``window_allowed`` (B, W, K) is False).
+
+    Over a window the box at step t translated by o >= 0 steps is c_t + o m_t +- e_t (centre, step
+    motion, half extent), which lies within [min (c - e) + o min m, max (c + e) + o max m]: five
+    window reductions on (B, T, 2) arrays instead of reductions over every (step, offset)."""
     ex, ey = _box_extent(ego.cos, ego.sin, _EGO_HALF_LENGTH, _EGO_HALF_WIDTH)
-    extent = np.stack([ex, ey], -1)[:, :, None, :] + _MARGIN  # (B, T, 1, 2)
-    extent = np.where(allowed[..., None], extent, -np.inf)  # (B, T, K, 2)
-    center = ego.centers[:, :, None, :] + np.asarray(offsets, float)[:, None] * ego.step_motion[:, :, None, :]
+    extent = np.stack([ex, ey], -1) + _MARGIN  # (B, T, 2)
     starts = _window_starts(ego.speed.shape[1])
-    return (np.minimum.reduceat(center - extent, starts, axis=1),
-            np.maximum.reduceat(center + extent, starts, axis=1))
+    lo = np.minimum.reduceat(ego.centers - extent, starts, axis=1)[:, :, None]  # (B, W, 1, 2)
+    hi = np.maximum.reduceat(ego.centers + extent, starts, axis=1)[:, :, None]
+    motion_lo = np.minimum.reduceat(ego.step_motion, starts, axis=1)[:, :, None]
+    motion_hi = np.maximum.reduceat(ego.step_motion, starts, axis=1)[:, :, None]
+    o = np.asarray(offsets, float)[:, None]  # (K, 1)
+    mask = window_allowed[..., None]
+    return np.where(mask, lo + o * motion_lo, np.inf), np.where(mask, hi + o * motion_hi, -np.inf)
 
 
 def _separating_axis_apart(dx, dy, ego_cos, ego_sin, ag_cos, ag_sin, ag_hl, ag_hw) -> np.ndarray:
@@ -692,7 +701,8 @@ def _box_contacts(maps: SceneMaps, ego: _Ego, config: EPDMSConfig) -> _Contacts:
     if n_tracks == 0:
         return none
     tracks = _track_table(maps, config)
-    elo, ehi = _ego_window_bounds(ego, offsets, allowed[:, :t_steps])  # (B, W, K, 2)
+    window_allowed = allowed.reshape(b, n_windows, _WINDOW, n_off).any(2)  # (B, W, K)
+    elo, ehi = _ego_window_bounds(ego, offsets, window_allowed)  # (B, W, K, 2)
     # 1. dense (proposal, track, window) test on the bounds over all offsets
     ulo, uhi = elo.min(2), ehi.max(2)
     alo, ahi = tracks.union_lo, tracks.union_hi
@@ -716,7 +726,7 @@ def _box_contacts(maps: SceneMaps, ego: _Ego, config: EPDMSConfig) -> _Contacts:
     offs = np.asarray(offsets)[k]
     # 4. the exact test
     ex, ey, mx, my, ec, es = np.take(ego.table, bi * t_steps + ti, axis=1)  # (N,) each
-    gx, gy, gc, gs, ghl, ghw, _, gvalid = np.take(tracks.rows, ai * t_steps + ti + offs, axis=1)
+    gx, gy, gc, gs, ghl, ghw, gvalid = np.take(tracks.rows, ai * t_steps + ti + offs, axis=1)
     dx, dy = gx - ex - offs * mx, gy - ey - offs * my  # centre offset track - translated ego
     touch = (gvalid > 0) & ~_separating_axis_apart(dx, dy, ec, es, gc, gs, ghl, ghw)
     return _Contacts(bi[touch], ai[touch], ti[touch], k[touch], offsets, ttc_allowed)
