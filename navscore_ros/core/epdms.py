@@ -980,27 +980,27 @@ def _yaw_series(states: np.ndarray, poly_acc: int) -> tuple[np.ndarray, np.ndarr
     return _smooth(yaw, 5, 2, 1), _smooth(yaw, 5, poly_acc, 2)
 
 
+_COMFORT_LO = np.array([lo for lo, _ in _COMFORT_BOUNDS.values()])[:, None]  # (6, 1) in _COMFORT_BOUNDS order
+_COMFORT_HI = np.array([hi for _, hi in _COMFORT_BOUNDS.values()])[:, None]
+
+
 def comfortable(states: np.ndarray, center_shift: bool = True) -> np.ndarray:
     """NAVSIM's comfort test (B,) over a uniform 0.1 s series (B, T, 11) (spec §4 C / HC).
 
     center_shift: v2 shifts the longitudinal acceleration to the vehicle centre with nuPlan's formula
     a_x + d*w^2 + d*alpha (d = 1.461 m); v1 (C) uses the rear-axle value.
+    Series that share a Savitzky-Golay operator are smoothed in one matmul, and "every sample strictly
+    within (lo, hi)" is tested as min > lo and max < hi.
     """
     ax, ay = states[..., AX], states[..., AY]
     ax_c = ax + _REAR_AXLE_TO_CENTER * (states[..., YAW_RATE] ** 2 + states[..., YAW_ACC]) if center_shift else ax
-    lon_acc = _smooth(ax_c, 8, 2)
-    lat_acc = _smooth(ay, 8, 2)
-    mag = _smooth(np.hypot(ax, ay), 8, 2)
-    series = {
-        "lon_acc": lon_acc, "lat_acc": lat_acc,
-        "jerk": _smooth(mag, 15, 2, 1), "lon_jerk": _smooth(lon_acc, 15, 2, 1),
-    }
-    series["yaw_rate"], series["yaw_acc"] = _yaw_series(states, 3)
-    ok = np.ones(states.shape[0], bool)
-    for name, (lo, hi) in _COMFORT_BOUNDS.items():
-        v = series[name]
-        ok &= np.all((v > lo) & (v < hi), axis=-1)
-    return ok
+    lon_acc, lat_acc, mag = _smooth(np.stack([ax_c, ay, np.hypot(ax, ay)]), 8, 2)
+    jerk, lon_jerk = _smooth(np.stack([mag, lon_acc]), 15, 2, 1)
+    yaw_rate, yaw_acc = _yaw_series(states, 3)
+    series = {"lon_acc": lon_acc, "lat_acc": lat_acc, "jerk": jerk, "lon_jerk": lon_jerk,
+              "yaw_acc": yaw_acc, "yaw_rate": yaw_rate}
+    stacked = np.stack([series[name] for name in _COMFORT_BOUNDS])  # (6, B, T)
+    return ((stacked.min(-1) > _COMFORT_LO) & (stacked.max(-1) < _COMFORT_HI)).all(0)
 
 
 def history_comfort(maps: SceneMaps, states: np.ndarray) -> np.ndarray:
@@ -1011,23 +1011,26 @@ def history_comfort(maps: SceneMaps, states: np.ndarray) -> np.ndarray:
     return comfortable(np.concatenate([hist, states], axis=1)).astype(float)
 
 
+def _ec_features(s: np.ndarray) -> np.ndarray:
+    """EC's four series (4, B, T) of states (B, T, 11), in _EC_BOUNDS order."""
+    acc = _smooth(np.hypot(s[..., AX], s[..., AY]), 8, 2)
+    jerk = _smooth(acc, 15, 2, 1)
+    yaw_rate, yaw_acc = _yaw_series(s, 2)
+    return np.stack([acc, jerk, yaw_rate, yaw_acc])
+
+
 def extended_comfort(states: np.ndarray, previous: np.ndarray, config: EPDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
     """EC (N,): RMS differences of acceleration, jerk, yaw rate and yaw acceleration between this
     frame's states 0..35 and the previous frame's states 5..40 (same absolute times) within bounds.
-    The features are computed on the 36-sample overlaps, as NAVSIM's scene aggregator does."""
+    The features are computed on the 36-sample overlaps, as NAVSIM's scene aggregator does.
+    previous: (N, 41, 11) paired by index, or (1, 41, 11) for every candidate (its features are then
+    computed once)."""
     o = int(round(config.ec_frame_interval / SIM_DT))
-    cur, prev = states[:, : states.shape[1] - o], previous[:, o:]
-    feats = []
-    for s in (cur, prev):
-        acc = _smooth(np.hypot(s[..., AX], s[..., AY]), 8, 2)
-        jerk = _smooth(acc, 15, 2, 1)
-        yaw_rate, yaw_acc = _yaw_series(s, 2)
-        feats.append({"acc": acc, "jerk": jerk, "yaw_rate": yaw_rate, "yaw_acc": yaw_acc})
-    ok = np.ones(states.shape[0], bool)
-    for name, bound in _EC_BOUNDS.items():
-        rms = np.sqrt(np.mean((feats[0][name] - feats[1][name]) ** 2, axis=-1))
-        ok &= rms <= bound
-    return ok.astype(float)
+    cur = _ec_features(states[:, : states.shape[1] - o])
+    prev = _ec_features(previous[:, o:])
+    rms = np.sqrt(np.mean((cur - prev) ** 2, axis=-1))  # (4, N)
+    bounds = np.array(list(_EC_BOUNDS.values()))[:, None]
+    return (rms <= bounds).all(0).astype(float)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -1164,7 +1167,7 @@ def score_states(scene: Scene, states: np.ndarray, *, reference_states: np.ndarr
 
     if previous_states is not None:
         prev = _check_states(token, previous_states, "previous", n)
-        ec = extended_comfort(states, np.broadcast_to(prev, states.shape), config)
+        ec = extended_comfort(states, prev, config)
     else:
         ec = np.full(n, np.nan)
     raw = {"NC": m.NC, "DAC": m.DAC, "DDC": m.DDC, "TLC": m.TLC, "EP": ep, "TTC": m.TTC, "LK": m.LK,
