@@ -4,10 +4,11 @@ For a real ROS 2 install only (launch / launch_ros are not on PyPI, so this file
 parity and is not exercised by the PyPI-based tests; `make demo` does the same with two processes).
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -87,7 +87,7 @@ def _array(token: str, name: str, value, shape: tuple, dtype=np.float64, finite:
         arr = np.asarray(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise SceneValidationError(token, name, f"cannot be read as {np.dtype(dtype).name}: {exc}") from None
-    if arr.ndim != len(shape) or any(want not in (-1, got) for want, got in zip(shape, arr.shape)):
+    if arr.ndim != len(shape) or any(want not in (-1, got) for want, got in zip(shape, arr.shape, strict=True)):
         want = "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
         raise SceneValidationError(token, name, f"shape {arr.shape}, expected {want}")
     if finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
