@@ -31,13 +31,15 @@ yaw). Rows never interact: simulating a candidate alone or in any batch gives th
 Linear algebra. NAVSIM solves both regularised fits with ``np.linalg.pinv(AᵀA + λRᵀR) @ Aᵀy``, and its
 users report scores that change with the hardware (an SVD-based pseudo-inverse goes through
 LAPACK/BLAS paths that differ between machines). Both normal matrices are symmetric positive definite
-(the curvature one thanks to its 1e-10 / 1e-2 diagonal), so the normal equations are solved with
-``np.linalg.solve`` (LU) instead: the same minimiser, deterministic and cheaper. Two exact identities
-batch the fits:
+(the curvature one thanks to its 1e-10 / 1e-2 diagonal), so the normal equations are solved exactly
+(LU / a tridiagonal elimination) instead: the same minimiser, deterministic and cheaper. Two exact
+identities batch the fits:
 - velocity: the x and y rows of A share the direction (cos θ_k, sin θ_k), so AᵀA = FᵀF (cos² + sin² = 1)
   is one constant matrix for every candidate and Aᵀy = Fᵀ p with p_k the displacement projected on the
-  heading: one ``solve`` with B right-hand sides;
-- curvature: A = diag(v) F, so AᵀA[c, d] = w_c w_d Σ_{k >= max(c, d)} v_k²: one batched ``solve`` over B.
+  heading: its LU factors are computed once (``_fit_constants``) and solve all B right-hand sides;
+- curvature: A = diag(v) F, so AᵀA[c, d] = w_c w_d Σ_{k >= max(c, d)} v_k²: a matrix of the form
+  W U Δ Uᵀ W + P (U upper-triangular ones) that a change of variables turns into a diagonally dominant
+  tridiagonal system, solved for all B rows at once by the Thomas algorithm (``_solve_curvature_normal``).
 
 Lateral LQR. nuPlan composes the 10 per-step Euler matrices (x_N = A x_0 + B u + g) and takes
 u* = -BᵀQ(A x_0 + g) / (BᵀQB + R). With speeds v_k = v + k dt a linear in k, every entry of A, B and g is
@@ -56,6 +58,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import scipy.linalg
 
 from navscore_ros.core.scene import SIM_DT, SIM_STEPS, SceneValidationError, validate_trajectories
 
@@ -265,15 +268,57 @@ def _fit_constants(n_disp: int, dt: float, penalty: str = "navsim") -> dict:
     weight[0] = dt
     curvature_prior = np.full(n_disp, CURVATURE_RATE_PENALTY)
     curvature_prior[0] = INITIAL_CURVATURE_PENALTY
+    lu, pivots = scipy.linalg.lu_factor(velocity_normal)  # the constant velocity matrix, factorised once
     out = {
         "F": f,
         "velocity_normal": velocity_normal,
+        "velocity_lu": (lu, pivots),
+        "weight": weight,
         "outer_weight": np.outer(weight, weight),
         "curvature_prior": np.diag(curvature_prior),
+        "curvature_prior_diagonal": curvature_prior,
     }
-    for value in out.values():
+    for value in (lu, pivots, *(v for k, v in out.items() if k != "velocity_lu")):
         value.setflags(write=False)
     return out
+
+
+def _solve_curvature_normal(tail_v2: np.ndarray, rhs: np.ndarray, weight: np.ndarray,
+                            prior: np.ndarray) -> np.ndarray:
+    """Solve the curvature normal equations (W K W + P) x = rhs for every row (B, M), in O(M).
+
+    K[c, d] = T[max(c, d)] with T = ``tail_v2`` (a reverse cumulative sum of v², non-increasing),
+    W = diag(weight), P = diag(prior). K = U Δ Uᵀ with U the upper-triangular matrix of ones and
+    Δ = diag(δ), δ_m = T_m - T_{m+1} >= 0 (T_M = 0). Substituting y = W x and z = Uᵀ y (z_m = Σ_{c<=m} y_c)
+    and multiplying by U⁻¹ (a difference operator) turns the dense system into the symmetric tridiagonal
+        (Δ + U⁻¹ D U⁻ᵀ) z = U⁻¹ (rhs / w),   D = diag(p / w²),
+    with diagonal δ_c + D_c + D_{c+1} (D_M = 0) and off-diagonal -D_{c+1}. It is diagonally dominant
+    (strictly in row 0, where D_0 > 0), so the Thomas algorithm needs no pivoting and is stable: the
+    same minimiser as a dense LU solve (``tests/test_sim.py`` checks the explicit least squares and
+    NAVSIM's states), at 2 x 40 vectorised substitution steps instead of B dense 40 x 40 solves.
+    """
+    m = tail_v2.shape[1]
+    d = prior / (weight * weight)  # D
+    tail = tail_v2.T  # (M, B), time-major rows for the substitution loops
+    diag = tail + d[:, None]
+    diag[:-1] += d[1:, None] - tail[1:]  # δ_c + D_c + D_{c+1}
+    scaled = (rhs / weight).T
+    g = scaled.copy()
+    g[:-1] -= scaled[1:]  # U⁻¹ (rhs / w)
+    off = -d[1:]  # off[c]: entry (c, c + 1) = (c + 1, c)
+    c_prime = np.empty((m - 1, tail.shape[1]))
+    z = np.empty_like(diag)
+    inv = 1.0 / diag[0]
+    z[0] = g[0] * inv
+    for i in range(1, m):  # forward elimination
+        c_prime[i - 1] = off[i - 1] * inv
+        inv = 1.0 / (diag[i] - off[i - 1] * c_prime[i - 1])
+        z[i] = (g[i] - off[i - 1] * z[i - 1]) * inv
+    for i in range(m - 2, -1, -1):  # back substitution
+        z[i] -= c_prime[i] * z[i + 1]
+    y = z.copy()
+    y[1:] -= z[:-1]  # y = U⁻ᵀ z
+    return (y / weight[:, None]).T
 
 
 def _reverse_cumsum(a: np.ndarray) -> np.ndarray:
@@ -296,7 +341,8 @@ def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT,
     Velocity: unknowns v0, a_0..a_{M-2}; displacement_k ~ dt v_k (cos θ_k, sin θ_k), v_k = v0 + dt Σ_{j<k} a_j,
     penalty 1e-4 (Σ_{j<M-3} a_j² + (a_{M-2} - a_{M-3})²) (``velocity_penalty="navsim"``, what NAVSIM
     computes) or 1e-4 ||Δa||² (``"jerk"``, the spec's wording). Curvature: unknowns κ0, κ̇_0..κ̇_{M-2}; wrap(Δθ_k) ~ dt v_k κ_k, penalty
-    1e-2 ||κ̇||² + 1e-10 κ0². Both solved with ``np.linalg.solve`` on the normal equations (see module doc).
+    1e-2 ||κ̇||² + 1e-10 κ0². Both solved exactly on the normal equations (see module doc): the velocity one
+    with the constant matrix's LU factors, the curvature one as a tridiagonal system (``_solve_curvature_normal``).
     """
     m = ref_poses.shape[1] - 1
     const = _fit_constants(m, dt, velocity_penalty)
@@ -304,7 +350,7 @@ def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT,
     disp = np.diff(ref_poses[:, :, :2], axis=1)  # (B, M, 2)
     heading = ref_poses[:, :-1, HEADING]
     projected = disp[..., 0] * np.cos(heading) + disp[..., 1] * np.sin(heading)  # (B, M)
-    vel_solution = np.linalg.solve(const["velocity_normal"], (projected @ f).T).T  # (B, M)
+    vel_solution = scipy.linalg.lu_solve(const["velocity_lu"], (projected @ f).T).T  # (B, M)
     velocity = _profile_from_rates(vel_solution[:, 0], vel_solution[:, 1:], dt)
 
     dtheta = np.diff(ref_poses[:, :, HEADING], axis=1)
@@ -312,11 +358,8 @@ def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT,
     # AᵀA[c, d] = w_c w_d T[max(c, d)] with T_m = Σ_{k>=m} v_k². T is non-increasing (a reverse cumulative
     # sum of squares, also in floating point), so T[max(c, d)] = min(T_c, T_d): one broadcast, no gather.
     tail_v2 = _reverse_cumsum(velocity * velocity)
-    normal = np.minimum(tail_v2[:, :, None], tail_v2[:, None, :])
-    normal *= const["outer_weight"]
-    normal += const["curvature_prior"]
     rhs = (velocity * dtheta) @ f  # Aᵀy with A = diag(v) F
-    curv_solution = np.linalg.solve(normal, rhs[..., None])[..., 0]
+    curv_solution = _solve_curvature_normal(tail_v2, rhs, const["weight"], const["curvature_prior_diagonal"])
     curvature = _profile_from_rates(curv_solution[:, 0], curv_solution[:, 1:], dt)
     return velocity, curvature
 
