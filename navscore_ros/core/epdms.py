@@ -209,8 +209,9 @@ def _frame_rectangle(frame: np.ndarray, hu: float, hv: float) -> shapely.Polygon
     return shapely.Polygon([(x / n2, y / n2) for x, y in corners])
 
 
-def _rectangle_certificates(geom) -> tuple[np.ndarray, tuple[float, float], tuple[float, float]]:
-    """A frame (ax, ay, ku, kv) and certified outer / inner half sizes of one polygon (see PolygonSet)."""
+def _rectangle_certificates(geom) -> tuple[np.ndarray, float, float, float, float]:
+    """Frame (ax, ay, ku, kv), half sizes (hu, hv) and the certified thresholds (sure_below,
+    unsure_below) of one polygon (see PolygonSet)."""
     m = _FRAME_MARGIN
     x0, y0, x1, y1 = shapely.bounds(geom)
     frames = []
@@ -227,11 +228,9 @@ def _rectangle_certificates(geom) -> tuple[np.ndarray, tuple[float, float], tupl
     frames.append((np.array([1.0, 0.0, (x0 + x1) / 2, (y0 + y1) / 2]), (x1 - x0) / 2, (y1 - y0) / 2))  # bounds
     for frame, hu, hv in frames:
         if shapely.covers(_frame_rectangle(frame, hu + m / 4, hv + m / 4), geom):
-            inner = (-np.inf, -np.inf)
-            if min(hu, hv) > m and shapely.contains_properly(geom, _frame_rectangle(frame, hu - m / 4, hv - m / 4)):
-                inner = (hu - m, hv - m)
-            return frame, (hu + m, hv + m), inner
-    return np.array([1.0, 0.0, 0.0, 0.0]), (np.inf, np.inf), (-np.inf, -np.inf)
+            inner = min(hu, hv) > m and shapely.contains_properly(geom, _frame_rectangle(frame, hu - m / 4, hv - m / 4))
+            return frame, hu, hv, (-m if inner else -np.inf), m
+    return np.array([1.0, 0.0, 0.0, 0.0]), 0.0, 0.0, -np.inf, np.inf  # no certificate: shapely decides
 
 
 @dataclass
@@ -239,25 +238,28 @@ class PolygonSet:
     """Prepared shapely polygons of one role, with rectangle certificates for a fast exact numpy test.
 
     Each polygon has a frame (unit axis a, offsets ku, kv; b = a rotated by 90 deg) in which a point has
-    coordinates u = p.a - ku, v = p.b - kv, and two half sizes checked with shapely when the set is built:
-    - outer (hu_o, hv_o): the polygon lies inside the rectangle |u| <= hu_o - m/2, |v| <= hv_o - m/2, so a
-      point with |u| >= hu_o or |v| >= hv_o is certainly not strictly inside;
-    - inner (hu_i, hv_i) (-inf when none is certified): the rectangle |u| <= hu_i + m/2, |v| <= hv_i + m/2
-      lies strictly inside the polygon, so a point with |u| < hu_i and |v| < hv_i certainly is.
-    The frame is the minimum rotated rectangle (lanes and roadblocks are long rotated strips, whose
-    axis-aligned bounds would hold most of the scene), else the bounds. With the margin m = 1e-6 m far
-    above the rounding of u and v (< 1e-9 m for coordinates below 1e5 m), both conclusions are exact;
-    only the points in neither case (within ~1e-6 m of a rectangular polygon's boundary, or inside the
-    outer rectangle of a polygon without an inner one) go to shapely's ``contains_xy``. The answer is
-    therefore shapely's strict containment everywhere (a point on a boundary is outside).
+    coordinates u = p.a - ku, v = p.b - kv, half sizes (hu, hv) and the rectangle "distance"
+    s = max(|u| - hu, |v| - hv) (negative inside the rectangle R(hu, hv) = {|u| <= hu, |v| <= hv}).
+    When the set is built shapely checks that the polygon lies within R(hu + m/4, hv + m/4) (so a point
+    with s >= m, i.e. outside R(hu + m/2, hv + m/2), is certainly not strictly inside) and, where it
+    holds, that R(hu - m/4, hv - m/4) lies strictly inside the polygon (so a point with s < -m certainly
+    is; ``sure_below`` = -m, else -inf). The frame is the minimum rotated rectangle (lanes and
+    roadblocks are long rotated strips, whose axis-aligned bounds would hold most of the scene), else
+    the bounds. With m = 1e-6 m far above the rounding of s (< 1e-9 m for coordinates below 1e5 m)
+    both conclusions are exact; only the points in between (within ~1e-6 m of a rectangular polygon's
+    boundary, or anywhere inside the outer rectangle of a polygon without an inner one) go to shapely's
+    ``contains_xy``. The answer is therefore shapely's strict containment everywhere (a point on a
+    boundary is outside).
     """
 
     ids: tuple[str, ...]
     geoms: np.ndarray
     bounds: np.ndarray  # (P, 4) xmin, ymin, xmax, ymax
-    frames: np.ndarray  # (P, 4) ax, ay, ku, kv
-    outer: np.ndarray  # (P, 2) hu_o, hv_o
-    inner: np.ndarray  # (P, 2) hu_i, hv_i
+    axes: np.ndarray  # (2P, 2): rows a_p (u) then b_p (v)
+    shift: np.ndarray  # (2P, 1): ku_p then kv_p
+    half: np.ndarray  # (2P, 1): hu_p then hv_p
+    sure_below: np.ndarray  # (P, 1): s below this -> inside
+    unsure_below: np.ndarray  # (P, 1): s at or above this -> outside; in between -> shapely
 
     @staticmethod
     def build(polygons) -> PolygonSet:
@@ -266,9 +268,12 @@ class PolygonSet:
             shapely.prepare(geoms)
         bounds = shapely.bounds(geoms) if len(geoms) else np.zeros((0, 4))
         certs = [_rectangle_certificates(g) for g in geoms]
+        frames = np.array([c[0] for c in certs]).reshape(-1, 4)
+        axes = np.concatenate([frames[:, :2], np.stack([-frames[:, 1], frames[:, 0]], 1)])
+        column = lambda values: np.array(values, dtype=np.float64).reshape(-1, 1)  # noqa: E731
         return PolygonSet(tuple(p.id for p in polygons), geoms, np.asarray(bounds, dtype=np.float64).reshape(-1, 4),
-                          np.array([c[0] for c in certs]).reshape(-1, 4), np.array([c[1] for c in certs]).reshape(-1, 2),
-                          np.array([c[2] for c in certs]).reshape(-1, 2))
+                          axes, column([*frames[:, 2], *frames[:, 3]]), column([c[1] for c in certs] + [c[2] for c in certs]),
+                          column([c[3] for c in certs]), column([c[4] for c in certs]))
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -276,16 +281,15 @@ class PolygonSet:
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """(P, M) strict containment of points xy (M, 2) in each polygon (boundary points are outside)."""
         x, y = xy[:, 0], xy[:, 1]
-        if len(x) == 0 or len(self) == 0:
-            return np.zeros((len(self), len(x)), bool)
+        p = len(self)
+        if len(x) == 0 or p == 0:
+            return np.zeros((p, len(x)), bool)
         if np.abs(xy).max() >= _FRAME_MAX_COORD:  # beyond the certificates' rounding analysis
             return np.stack([shapely.contains_xy(g, x, y) for g in self.geoms])
-        ax, ay, ku, kv = (self.frames[:, j, None] for j in range(4))
-        au = np.abs(x * ax + y * ay - ku)  # (P, M)
-        av = np.abs(y * ax - x * ay - kv)
-        sure = (au < self.inner[:, 0, None]) & (av < self.inner[:, 1, None])
-        unsure = (au < self.outer[:, 0, None]) & (av < self.outer[:, 1, None]) & ~sure
-        pi, mi = np.nonzero(unsure)
+        uv = np.abs(self.axes @ xy.T - self.shift) - self.half  # (2P, M): |u| - hu, then |v| - hv
+        s = np.maximum(uv[:p], uv[p:])
+        sure = s < self.sure_below
+        pi, mi = np.nonzero((s < self.unsure_below) & ~sure)
         if len(pi):
             cuts = np.flatnonzero(np.diff(pi)) + 1
             for chunk in np.split(np.arange(len(pi)), cuts):
@@ -482,6 +486,17 @@ class _Ego:
     table: np.ndarray  # (6, B * T) cx, cy, step motion x, y, cos, sin: one gather per contact tuple
 
 
+_ALL_FOUR = np.frombuffer(np.ones(4, bool).tobytes(), np.uint32)[0]  # four True bytes read as one uint32
+
+
+def _corner_flags(inside: np.ndarray) -> np.ndarray:
+    """The four corner booleans of each box, (..., 4 * M) -> (..., M) uint32 (one byte per corner):
+    0 = no corner, ``_ALL_FOUR`` = every corner. Reading the 4 bytes as one integer replaces numpy's
+    slow reductions over a length-4 axis (numpy booleans are the bytes 0 and 1)."""
+    inside = np.ascontiguousarray(inside, dtype=bool)
+    return inside.reshape(inside.shape[:-1] + (-1, 4)).view(np.uint32)[..., 0]
+
+
 def _ego_areas(maps: SceneMaps, states: np.ndarray) -> _Ego:
     """Footprints and NAVSIM's per-step ego areas (spec §3.1) with strict point-in-polygon tests."""
     b, t_steps = states.shape[:2]
@@ -489,11 +504,12 @@ def _ego_areas(maps: SceneMaps, states: np.ndarray) -> _Ego:
     centers = ego_centers(states)  # (B, T, 2)
     flat_corners = corners.reshape(-1, 2)
     if len(maps.lanes):
-        cnt = maps.lanes.contains(flat_corners).reshape(len(maps.lanes), b, t_steps, 4).sum(-1)
-        multiple_lanes = ((cnt > 0).sum(0) > 1) & ~(cnt == 4).any(0)
+        in_lane = _corner_flags(maps.lanes.contains(flat_corners))  # (P, B * T)
+        multiple_lanes = ((in_lane != 0).sum(0) > 1) & ~(in_lane == _ALL_FOUR).any(0)
+        multiple_lanes = multiple_lanes.reshape(b, t_steps)
     else:
         multiple_lanes = np.zeros((b, t_steps), bool)
-    covered = maps.drivable.contains_any(flat_corners).reshape(b, t_steps, 4)
+    covered = _corner_flags(maps.drivable.contains_any(flat_corners)).reshape(b, t_steps) == _ALL_FOUR
     flat_centers = centers.reshape(-1, 2)
     rear = states[..., :2]
     heading = states[..., HEADING]
@@ -504,7 +520,7 @@ def _ego_areas(maps: SceneMaps, states: np.ndarray) -> _Ego:
     return _Ego(
         corners=corners, centers=centers, rear=rear, speed=speed, heading=heading,
         cos=cos, sin=sin, step_motion=step_motion, table=table,
-        multiple_lanes=multiple_lanes, non_drivable=~covered.all(-1),
+        multiple_lanes=multiple_lanes, non_drivable=~covered,
         oncoming=~maps.route_lanes.contains_any(flat_centers).reshape(b, t_steps),
         center_in_isec=maps.intersections.contains_any(flat_centers).reshape(b, t_steps),
         rear_in_isec=maps.intersections.contains_any(rear.reshape(-1, 2)).reshape(b, t_steps),
