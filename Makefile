@@ -4,7 +4,8 @@
 #                colcon workspace (build/, install/: navscore_msgs + navscore_ros). Idempotent: each step
 #                is skipped while the hash of its inputs matches its stamp file.
 #   make test    setup, then the whole pytest suite (core + ROS tests)
-#   make demo    setup, then `navscore bags info` on the sample bag and a short live replay
+#   make demo    setup, then scripts/demo.sh: `navscore bags info bags/procedural_test`, a live pipeline
+#                (replay -> planner -> pool inspector + labeler + rung generator) on 8 scenes, one PNG
 #   make run NODE=scene_replay_node ARGS="--ros-args -p bag:=bags/sample_tiny"
 #                run install/navscore_ros/lib/navscore_ros/$(NODE) with the venv + workspace environment
 #   make lint    ruff
@@ -37,7 +38,7 @@ ROS_ENV = set +u && source $(VENV)/bin/activate && source install/setup.bash && 
 .PHONY: help setup venv workspace test demo run lint sample-tiny clean
 
 help:
-	@sed -n '2,14p' Makefile | sed 's/^# \{0,1\}//'
+	@sed -n '3,13p' Makefile | sed 's/^# \{0,1\}//'
 
 setup: venv workspace $(VENV)/bin/navscore
 
@@ -80,15 +81,7 @@ test: setup
 	$(VPY) -m pytest $(PYTEST_ARGS)
 
 demo: setup
-	@echo "== navscore bags info bags/sample_tiny"
-	$(VENV)/bin/navscore bags info bags/sample_tiny
-	@echo "== live: scene_replay_node -> /navscore/scene -> a counting subscriber (ROS_DOMAIN_ID=$(DEMO_DOMAIN))"
-	@$(ROS_ENV) && export ROS_DOMAIN_ID=$(DEMO_DOMAIN) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST && \
-	  timeout -s INT -k 5 30 install/navscore_ros/lib/navscore_ros/scene_counter_node --ros-args -p expect:=6 -p timeout_s:=25.0 & sub=$$!; \
-	  $(ROS_ENV) && export ROS_DOMAIN_ID=$(DEMO_DOMAIN) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST && \
-	  timeout -s INT -k 5 30 install/navscore_ros/lib/navscore_ros/scene_replay_node --ros-args \
-	    -p bag:=bags/sample_tiny -p rate_hz:=5.0 -p wait_for_subscribers:=1; \
-	  wait $$sub
+	DEMO_DOMAIN=$(DEMO_DOMAIN) scripts/demo.sh
 
 run: setup
 	@[ -n "$(NODE)" ] || { echo "usage: make run NODE=<executable> ARGS='--ros-args -p name:=value'"; \

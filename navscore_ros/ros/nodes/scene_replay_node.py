@@ -10,6 +10,8 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
                                    (default 0); a VOLATILE topic drops what is sent before a match
     wait_timeout_s        (float)  give up waiting after this long and start anyway (default 10.0)
     linger_s              (float)  stay alive this long after the last scene so it is delivered (default 1.0)
+    max_scenes            (int)    stop after publishing this many scenes (default 0 = the whole bag; with
+                                   ``loop``, the count runs across passes)
 
 Behaviour: the bag is streamed (memory independent of its size). A message that fails to decode or
 validate is logged (scene index and reason) and skipped; the node keeps going. A missing, corrupt or
@@ -42,10 +44,13 @@ class SceneReplayNode(Node):
                                                        "subscribers to wait for before the first scene"))
         self.wait_timeout_s = float(common.declare(self, "wait_timeout_s", 10.0, "max wait for subscribers"))
         self.linger_s = float(common.declare(self, "linger_s", 1.0, "stay alive after the last scene"))
+        self.max_scenes = int(common.declare(self, "max_scenes", 0, "stop after this many scenes (0 = all)"))
         if not self.bag:
             raise common.NodeStartupError("parameter 'bag' is required (-p bag:=PATH)")
         if not self.rate_hz > 0:
             raise common.NodeStartupError(f"parameter 'rate_hz' must be > 0, got {self.rate_hz}")
+        if self.max_scenes < 0:
+            raise common.NodeStartupError(f"parameter 'max_scenes' must be >= 0 (0 = all), got {self.max_scenes}")
         self.stats = ReadStats()
         self.published = 0
         self.exit_code = 0
@@ -63,7 +68,8 @@ class SceneReplayNode(Node):
         self._waiting = self.wait_for_subscribers > 0
         self.timer = self.create_timer(1.0 / self.rate_hz, self._tick)
         self.get_logger().info(f"replaying {self.bag} on {self.topic} at {self.rate_hz:g} Hz"
-                               f"{' (looping)' if self.loop else ''}")
+                               f"{' (looping)' if self.loop else ''}"
+                               f"{f' (first {self.max_scenes} scenes)' if self.max_scenes else ''}")
 
     @staticmethod
     def _msg_class():
@@ -99,6 +105,11 @@ class SceneReplayNode(Node):
                 self.get_logger().warning(f"only {matched}/{self.wait_for_subscribers} subscribers after "
                                           f"{waited:.1f} s; starting anyway")
             self._waiting = False
+        if self.max_scenes and self.published >= self.max_scenes:
+            self.get_logger().info(f"max_scenes reached: published {self.published} scenes, "
+                                   f"skipped {self.stats.skipped}")
+            self._finished_at = time.monotonic()
+            return
         try:
             scene = self._next_scene()
         except BagError as exc:

@@ -1,0 +1,426 @@
+"""pool_inspector_node: what is my planner's candidate pool like on this bag, live?
+
+Subscribes ``/navscore/scene`` and ``/navscore/candidates``, pairs each scene with its pool by scene
+token, and for every pair asks the two services of the runtime:
+
+- ``/navscore/label_candidates`` (labeler_node): the EPDMS sub-scores of every proposal;
+- ``/navscore/generate_rungs`` (rung_generator_node): the designed rungs for the scene + pool.
+
+It then prints one line per scene (stdout) ::
+
+    scene 3 900603618a11882b: pool 20 (dd20)  own pick EPDMS 1.000  best-of-20 1.000  fail NC 15% DAC 10%  rungs lateral 4/0 longitudinal 0/4 (emitted/masked)
+
+- *own pick*: the proposal with the highest ``planner_scores`` (what the planner would drive);
+- *best-of-N*: the pool's best EPDMS (the ceiling a perfect scorer could reach);
+- *fail NC / DAC*: fraction of the proposals with NC == 0 / DAC == 0 (as ``navscore planners stats``);
+- *rungs*: per design, how many rungs were emitted and how many masked.
+
+EC needs the previous frame: when a scene's ``previous_token`` is a scene this node labeled before, the
+own pick's simulated states of that scene are sent as ``previous_states`` (one rollout for all
+proposals), exactly like ``navscore planners stats``; otherwise EC is undefined (NaN) and EPDMS is
+computed without it. A scene whose previous scene is still being labeled waits for it.
+
+At the end (``expect`` scenes done, ``timeout_s`` passed, or Ctrl-C) it prints the totals and, with
+``summary_json``, writes them (plus one record per scene) to that file.
+
+Parameters (``--ros-args -p name:=value``):
+
+    expect             (int)    stop after this many scenes (inspected or failed); 0 = run until Ctrl-C
+    timeout_s          (float)  stop after this long [s]; 0 = no limit. Exit status 1 when it stops with
+                                fewer than ``expect`` inspected scenes
+    summary_json       (str)    write the totals to this file at the end ('' = don't)
+    service_timeout_s  (float)  a service call unanswered after this long counts as failed (default 60)
+    designs            (str)    rung designs, comma-separated ('' = the rung generator's configured ones)
+    max_in_flight      (int)    scene pairs being labeled at once (default 4)
+    buffer             (int)    unmatched scenes / pools kept while waiting for their partner (default 64);
+                                the oldest is dropped (and counted as unmatched) beyond that
+    scene_topic, candidates_topic, label_service, rungs_service   (str)  the /navscore/... defaults
+
+Robustness: a message that fails to decode or validate is logged (one warning) and skipped; a pool
+whose scene never arrives (or the reverse) is dropped from the bounded buffer and counted as
+unmatched; a service answer ``success=false``, an exception or a timeout is logged and the scene counted
+as failed; the node keeps going. Service calls are asynchronous (``call_async`` + done callbacks):
+nothing blocks inside a callback, so the single-threaded bounded spin loop of ``ros/common.py`` serves
+both subscriptions and both clients.
+
+Run (with labeler_node, rung_generator_node, planner_node and a scene source running)::
+
+    make run NODE=pool_inspector_node ARGS="--ros-args -p expect:=8 -p summary_json:=runs/pool.json"
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from rclpy.node import Node
+
+from navscore_ros.core.scene import SIM_STEPS
+from navscore_ros.ros import common, convert
+
+STATE_DIM = 11
+DISPATCH_PERIOD_S = 0.05
+PREVIOUS_KEPT = 32  # own-pick rollouts kept for EC of the next frame
+
+
+@dataclass(eq=False)  # identity comparison: pairs live in lists
+class Pair:
+    """A scene and its pool, with the pending service calls."""
+
+    token: str
+    previous_token: str
+    scene_msg: object
+    pool_msg: object
+    planner_scores: np.ndarray
+    planner: str
+    sent_at: float = 0.0
+    label_future: object = None
+    rungs_future: object = None
+    used_previous: bool = False
+
+
+@dataclass
+class Totals:
+    """Running totals over the inspected scenes (what the summary reports)."""
+
+    inspected: int = 0
+    failed: int = 0
+    bad_messages: int = 0
+    unmatched: int = 0
+    proposals: int = 0
+    nc_fail: int = 0
+    dac_fail: int = 0
+    own_pick: list = field(default_factory=list)
+    best: list = field(default_factory=list)
+    rungs: dict = field(default_factory=dict)  # design -> {"emitted", "masked", "masked_reasons": {reason: n}}
+    scenes: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        def mean(values):
+            finite = [v for v in values if math.isfinite(v)]
+            return float(np.mean(finite)) if finite else None
+
+        own, best = mean(self.own_pick), mean(self.best)
+        n = max(self.proposals, 1)
+        return {
+            "scenes": self.inspected,
+            "failed": self.failed,
+            "bad_messages": self.bad_messages,
+            "unmatched": self.unmatched,
+            "proposals": self.proposals,
+            "nc_fail_rate": self.nc_fail / n if self.proposals else None,
+            "dac_fail_rate": self.dac_fail / n if self.proposals else None,
+            "own_pick_epdms": own,
+            "best_of_n_epdms": best,
+            "gap": None if own is None or best is None else best - own,
+            "rungs": self.rungs,
+            "per_scene": self.scenes,
+        }
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def _declare_seconds(node: Node, name: str, default: float, description: str) -> float:
+    """A float parameter that also accepts an integer (``-p timeout_s:=60`` as well as ``60.0``)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    node.declare_parameter(name, float(default), ParameterDescriptor(description=description, dynamic_typing=True))
+    value = node.get_parameter(name).value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise common.NodeStartupError(f"parameter {name!r} must be a number of seconds, got {value!r}")
+    return float(value)
+
+
+class PoolInspectorNode(Node):
+    def __init__(self):
+        super().__init__("pool_inspector_node")
+        self.expect = int(common.declare(self, "expect", 0, "stop after this many scenes (0 = run forever)"))
+        self.timeout_s = _declare_seconds(self, "timeout_s", 0.0, "stop after this long (0 = no limit)")
+        self.summary_json = str(common.declare(self, "summary_json", "", "write the totals to this JSON file"))
+        self.service_timeout_s = _declare_seconds(self, "service_timeout_s", 60.0, "service call timeout")
+        designs = str(common.declare(self, "designs", "", "rung designs, comma-separated ('' = configured)"))
+        self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "scene pairs labeled at once"))
+        self.buffer = int(common.declare(self, "buffer", 64, "unmatched scenes/pools kept"))
+        scene_topic = str(common.declare(self, "scene_topic", common.TOPIC_SCENE, "Scene topic"))
+        pool_topic = str(common.declare(self, "candidates_topic", common.TOPIC_CANDIDATES, "CandidatePool topic"))
+        label_service = str(common.declare(self, "label_service", common.SERVICE_LABEL, "LabelCandidates service"))
+        rungs_service = str(common.declare(self, "rungs_service", common.SERVICE_RUNGS, "GenerateRungs service"))
+        for name, value in (("expect", self.expect), ("timeout_s", self.timeout_s),
+                            ("service_timeout_s", self.service_timeout_s)):
+            if value < 0:
+                raise common.NodeStartupError(f"parameter {name!r} must be >= 0, got {value}")
+        for name, value in (("max_in_flight", self.max_in_flight), ("buffer", self.buffer)):
+            if value < 1:
+                raise common.NodeStartupError(f"parameter {name!r} must be >= 1, got {value}")
+        self.designs = [d.strip() for d in designs.split(",") if d.strip()]
+
+        from navscore_msgs.msg import CandidatePool, Scene
+        from navscore_msgs.srv import GenerateRungs, LabelCandidates
+
+        self._label_cls, self._rungs_cls = LabelCandidates, GenerateRungs
+        self.label_client = self.create_client(LabelCandidates, label_service)
+        self.rungs_client = self.create_client(GenerateRungs, rungs_service)
+        self.create_subscription(Scene, scene_topic, self._on_scene, common.reliable_qos(10))
+        self.create_subscription(CandidatePool, pool_topic, self._on_pool, common.reliable_qos(10))
+        self.totals = Totals()
+        self.exit_code = 0
+        self._scenes: OrderedDict[str, object] = OrderedDict()  # token -> Scene msg waiting for its pool
+        self._pools: OrderedDict[str, tuple] = OrderedDict()  # token -> (pool msg, CandidatePool)
+        self._queue: list[Pair] = []  # paired, waiting for services / their previous frame
+        self._in_flight: list[Pair] = []
+        self._previous: OrderedDict[str, np.ndarray] = OrderedDict()  # token -> own pick states (41, 11)
+        self._services_ready = False
+        self._warned_wait = False
+        self._finished = False
+        self._reported = False
+        self._start = time.monotonic()
+        self.create_timer(DISPATCH_PERIOD_S, self._dispatch)
+        self.get_logger().info(
+            f"inspecting pools: {scene_topic} + {pool_topic} -> {label_service}, {rungs_service}"
+            + (f" (expecting {self.expect} scenes)" if self.expect else ""))
+
+    # -- matching -------------------------------------------------------------------------------------
+
+    def _on_scene(self, msg) -> None:
+        token = getattr(msg, "token", "") or "<empty>"
+        try:
+            scene = convert.msg_to_scene(msg)
+        except Exception as exc:  # a bad message is skipped, the node keeps going
+            self.totals.bad_messages += 1
+            common.log_bad_request(self, f"skipping bad scene message {token!r}", exc)
+            return
+        if scene.token in self._pools:
+            pool_msg, pool = self._pools.pop(scene.token)
+            self._pair(msg, scene.previous_token, pool_msg, pool)
+            return
+        self._remember(self._scenes, scene.token, msg, "scene")
+
+    def _on_pool(self, msg) -> None:
+        token = getattr(msg, "scene_token", "") or "<empty>"
+        try:
+            pool = convert.msg_to_pool(msg)
+        except Exception as exc:
+            self.totals.bad_messages += 1
+            common.log_bad_request(self, f"skipping bad candidate pool message for scene {token!r}", exc)
+            return
+        scene_msg = self._scenes.pop(pool.scene_token, None)
+        if scene_msg is not None:
+            self._pair(scene_msg, scene_msg.previous_token, msg, pool)
+            return
+        self._remember(self._pools, pool.scene_token, (msg, pool), "pool")
+
+    def _remember(self, store: OrderedDict, token: str, item, what: str) -> None:
+        if token in store:
+            self.get_logger().warning(f"second {what} for scene {token!r}: keeping the newer one")
+        store[token] = item
+        store.move_to_end(token)
+        while len(store) > self.buffer:
+            old, _ = store.popitem(last=False)
+            self.totals.unmatched += 1
+            self.get_logger().warning(f"dropping unmatched {what} for scene {old!r} (no partner among the "
+                                      f"last {self.buffer})")
+
+    def _pair(self, scene_msg, previous_token: str, pool_msg, pool) -> None:
+        if self._finished:
+            return
+        self._queue.append(Pair(pool.scene_token, previous_token, scene_msg, pool_msg,
+                                np.asarray(pool.planner_scores, float), pool.planner))
+
+    # -- service calls --------------------------------------------------------------------------------
+
+    def _dispatch(self) -> None:
+        """Timer: time out stale calls, then send queued pairs while services are up and slots free."""
+        now = time.monotonic()
+        for pair in list(self._in_flight):
+            if now - pair.sent_at > self.service_timeout_s:
+                for client, future in ((self.label_client, pair.label_future), (self.rungs_client, pair.rungs_future)):
+                    if not future.done():
+                        client.remove_pending_request(future)
+                self._fail(pair, f"no answer within service_timeout_s = {self.service_timeout_s:g} s")
+        if not self._queue or self._finished:
+            return
+        if not (self.label_client.service_is_ready() and self.rungs_client.service_is_ready()):
+            if self._services_ready:
+                self.get_logger().warning("label/rung services went away; holding scenes until they are back")
+            elif not self._warned_wait and now - self._start > 5.0:
+                self.get_logger().warning(f"{len(self._queue)} scene(s) waiting for the label/rung services")
+                self._warned_wait = True
+            self._services_ready = False
+            return
+        if not self._services_ready:
+            self.get_logger().info("label/rung services ready")
+            self._services_ready = True
+        busy = {p.token for p in self._in_flight} | {p.token for p in self._queue}
+        for pair in list(self._queue):
+            if len(self._in_flight) >= self.max_in_flight:
+                break
+            if pair.previous_token and pair.previous_token in busy and pair.previous_token != pair.token:
+                continue  # its previous frame is still being labeled: its rollout feeds EC
+            self._queue.remove(pair)
+            self._send(pair)
+
+    def _send(self, pair: Pair) -> None:
+        request = self._label_cls.Request()
+        request.scene = pair.scene_msg
+        request.trajectories = list(pair.pool_msg.trajectories)
+        previous = self._previous.get(pair.previous_token) if pair.previous_token else None
+        if previous is not None:
+            request.previous_states = np.ascontiguousarray(previous, np.float64).ravel()
+            pair.used_previous = True
+        rungs_request = self._rungs_cls.Request()
+        rungs_request.scene = pair.scene_msg
+        rungs_request.pool = pair.pool_msg
+        rungs_request.designs = list(self.designs)
+        pair.sent_at = time.monotonic()
+        pair.label_future = self.label_client.call_async(request)
+        pair.rungs_future = self.rungs_client.call_async(rungs_request)
+        self._in_flight.append(pair)
+        pair.label_future.add_done_callback(lambda _f, p=pair: self._maybe_finish(p))
+        pair.rungs_future.add_done_callback(lambda _f, p=pair: self._maybe_finish(p))
+
+    def _fail(self, pair: Pair, why: str) -> None:
+        if pair in self._in_flight:
+            self._in_flight.remove(pair)
+        self.totals.failed += 1
+        self.get_logger().warning(f"scene {pair.token!r}: not inspected: {why}")
+
+    def _maybe_finish(self, pair: Pair) -> None:
+        """Done callback of either call: once both answered, summarise the scene."""
+        if pair not in self._in_flight or not (pair.label_future.done() and pair.rungs_future.done()):
+            return
+        try:
+            labels, rungs = pair.label_future.result(), pair.rungs_future.result()
+        except Exception as exc:  # noqa: BLE001 - a failed call is logged, the node keeps going
+            self._fail(pair, f"service call raised {type(exc).__name__}: {exc}")
+            return
+        if labels is None or rungs is None:
+            self._fail(pair, "service call was cancelled")
+            return
+        if not labels.success:
+            self._fail(pair, f"label_candidates rejected the request: {labels.message}")
+            return
+        if not rungs.success:
+            self._fail(pair, f"generate_rungs rejected the request: {rungs.message}")
+            return
+        try:
+            self._record(pair, labels, rungs)
+        except Exception as exc:  # noqa: BLE001 - e.g. an answer of the wrong size
+            self._fail(pair, f"unusable answer: {type(exc).__name__}: {exc}")
+            return
+        self._in_flight.remove(pair)
+
+    # -- per-scene statistics -------------------------------------------------------------------------
+
+    def _record(self, pair: Pair, labels, rungs) -> None:
+        n = len(pair.planner_scores)
+        if len(labels.scores) != n:
+            raise ValueError(f"{len(labels.scores)} scores for a pool of {n}")
+        epdms = np.array([s.epdms for s in labels.scores], float)
+        nc = np.array([s.nc for s in labels.scores], float)
+        dac = np.array([s.dac for s in labels.scores], float)
+        states = np.asarray(labels.simulated_states, np.float64)
+        if states.size != n * SIM_STEPS * STATE_DIM:
+            raise ValueError(f"{states.size} simulated state values, expected {n}*{SIM_STEPS}*{STATE_DIM}")
+        pick = int(np.argmax(pair.planner_scores))
+        self._previous[pair.token] = states.reshape(n, SIM_STEPS, STATE_DIM)[pick].copy()
+        while len(self._previous) > PREVIOUS_KEPT:
+            self._previous.popitem(last=False)
+        scored = np.nan_to_num(epdms, nan=0.0)  # as `planners stats`: an undefined EPDMS counts as 0
+        own, best = float(scored[pick]), float(scored.max())
+        per_design: dict[str, list[int]] = {}
+        for rung in rungs.rungs:
+            counts = per_design.setdefault(rung.design, [0, 0])
+            counts[1 if rung.masked else 0] += 1
+            total = self.totals.rungs.setdefault(rung.design, {"emitted": 0, "masked": 0, "masked_reasons": {}})
+            if rung.masked:
+                total["masked"] += 1
+                reasons = total["masked_reasons"]
+                reasons[rung.reason] = reasons.get(rung.reason, 0) + 1
+            else:
+                total["emitted"] += 1
+        t = self.totals
+        t.inspected += 1
+        t.proposals += n
+        t.nc_fail += int(np.sum(nc == 0))
+        t.dac_fail += int(np.sum(dac == 0))
+        t.own_pick.append(own)
+        t.best.append(best)
+        t.scenes.append({
+            "token": pair.token, "planner": pair.planner, "pool_size": n, "own_pick": pick,
+            "own_pick_epdms": own, "best_of_n_epdms": best,
+            "nc_fail": int(np.sum(nc == 0)), "dac_fail": int(np.sum(dac == 0)),
+            "ec_from_previous": pair.used_previous,
+            "rungs": {d: {"emitted": c[0], "masked": c[1]} for d, c in per_design.items()},
+            "epdms": [_finite_or_none(v) for v in epdms],
+        })
+        rung_text = " ".join(f"{d} {c[0]}/{c[1]}" for d, c in per_design.items()) or "none"
+        print(f"scene {t.inspected} {pair.token}: pool {n} ({pair.planner})  own pick EPDMS {own:.3f}  "
+              f"best-of-{n} {best:.3f}  fail NC {np.mean(nc == 0):.0%} DAC {np.mean(dac == 0):.0%}  "
+              f"rungs {rung_text} (emitted/masked)", flush=True)
+
+    # -- stopping -------------------------------------------------------------------------------------
+
+    def done(self) -> bool:
+        handled = self.totals.inspected + self.totals.failed
+        if self.expect and handled >= self.expect:
+            self._finished = True
+            self.exit_code = 0 if self.totals.inspected >= self.expect else 1
+            return True
+        if self.timeout_s and time.monotonic() - self._start > self.timeout_s:
+            self._finished = True
+            print(f"timeout after {self.timeout_s:g} s: inspected {self.totals.inspected}"
+                  f"/{self.expect or '?'} scenes", flush=True)
+            self.exit_code = 1 if self.expect and self.totals.inspected < self.expect else 0
+            return True
+        return False
+
+    def report(self) -> dict:
+        """Print the totals (and write ``summary_json``) once; returns the summary."""
+        summary = self.totals.summary()
+        if self._reported:
+            return summary
+        self._reported = True
+        summary["expect"] = self.expect
+        summary["pending"] = len(self._queue) + len(self._in_flight) + len(self._scenes) + len(self._pools)
+
+        def fmt(value):
+            return "n/a" if value is None else f"{value:.3f}"
+
+        print(f"totals: {summary['scenes']} scenes inspected, {summary['failed']} failed, "
+              f"{summary['bad_messages']} bad messages, {summary['unmatched']} unmatched; "
+              f"{summary['proposals']} proposals, own pick EPDMS {fmt(summary['own_pick_epdms'])}, "
+              f"best-of-N {fmt(summary['best_of_n_epdms'])}, fail NC {fmt(summary['nc_fail_rate'])} "
+              f"DAC {fmt(summary['dac_fail_rate'])}", flush=True)
+        for design, counts in summary["rungs"].items():
+            reasons = ", ".join(f"{r or '?'} {n}" for r, n in sorted(counts["masked_reasons"].items()))
+            print(f"totals: rungs {design}: {counts['emitted']} emitted, {counts['masked']} masked"
+                  + (f" ({reasons})" if reasons else ""), flush=True)
+        if self.summary_json:
+            path = Path(self.summary_json)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+                print(f"totals: written to {path}", flush=True)
+            except OSError as exc:
+                self.get_logger().error(f"cannot write summary_json {path}: {exc}")
+        return summary
+
+    def destroy_node(self):
+        if hasattr(self, "totals"):  # not when the constructor failed
+            self.report()  # also on Ctrl-C: run_node always destroys the node
+        return super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run_node(PoolInspectorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
