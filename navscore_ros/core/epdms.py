@@ -483,6 +483,7 @@ class _Ego:
     cos: np.ndarray  # cos / sin of the heading (B, T)
     sin: np.ndarray
     step_motion: np.ndarray  # (B, T, 2) speed * 0.1 s along the heading: TTC's translation per offset step
+    extent: np.ndarray  # (B, T, 2) half sizes of the box's axis-aligned bounds plus 1e-6 m (prefilters only)
     table: np.ndarray  # (6, B * T) cx, cy, step motion x, y, cos, sin: one gather per contact tuple
 
 
@@ -517,9 +518,10 @@ def _ego_areas(maps: SceneMaps, states: np.ndarray) -> _Ego:
     speed = np.hypot(states[..., VX], states[..., VY])
     step_motion = (speed * SIM_DT)[..., None] * np.stack([cos, sin], -1)
     table = np.stack([centers[..., 0], centers[..., 1], step_motion[..., 0], step_motion[..., 1], cos, sin]).reshape(6, -1)
+    extent = np.stack(_box_extent(cos, sin, _EGO_HALF_LENGTH, _EGO_HALF_WIDTH), -1) + _MARGIN
     return _Ego(
         corners=corners, centers=centers, rear=rear, speed=speed, heading=heading,
-        cos=cos, sin=sin, step_motion=step_motion, table=table,
+        cos=cos, sin=sin, step_motion=step_motion, table=table, extent=extent,
         multiple_lanes=multiple_lanes, non_drivable=~covered,
         oncoming=~maps.route_lanes.contains_any(flat_centers).reshape(b, t_steps),
         center_in_isec=maps.intersections.contains_any(flat_centers).reshape(b, t_steps),
@@ -546,12 +548,12 @@ def _traffic_lights(maps: SceneMaps, ego: _Ego) -> np.ndarray:
     """TLC: 0 when the ego box intersects a red on-route lane connector at any step (t = 0 included).
 
     A box with a corner strictly inside the connector intersects it; only the remaining boxes whose
-    bounds overlap the connector's are tested with shapely ``intersects``."""
+    bounds (grown by 1e-6 m) overlap the connector's are tested with shapely ``intersects``."""
     b, t_steps = ego.speed.shape
     tlc = np.ones(b)
     if not maps.red_lights:
         return tlc
-    lo, hi = ego.corners.min(-2), ego.corners.max(-2)  # (B, T, 2)
+    lo, hi = ego.centers - ego.extent, ego.centers + ego.extent  # (B, T, 2)
     for geom, (x0, y0, x1, y1), red in maps.red_lights:
         cand = red[None, :t_steps] & (hi[..., 0] >= x0) & (lo[..., 0] <= x1) & (hi[..., 1] >= y0) & (lo[..., 1] <= y1)
         bi, ti = np.nonzero(cand & (tlc[:, None] > 0))
@@ -668,8 +670,7 @@ def _ego_window_bounds(ego: _Ego, offsets, window_allowed: np.ndarray) -> tuple[
     Over a window the box at step t translated by o >= 0 steps is c_t + o m_t +- e_t (centre, step
     motion, half extent), which lies within [min (c - e) + o min m, max (c + e) + o max m]: five
     window reductions on (B, T, 2) arrays instead of reductions over every (step, offset)."""
-    ex, ey = _box_extent(ego.cos, ego.sin, _EGO_HALF_LENGTH, _EGO_HALF_WIDTH)
-    extent = np.stack([ex, ey], -1) + _MARGIN  # (B, T, 2)
+    extent = ego.extent  # (B, T, 2)
     starts = _window_starts(ego.speed.shape[1])
     lo = np.minimum.reduceat(ego.centers - extent, starts, axis=1)[:, :, None]  # (B, W, 1, 2)
     hi = np.maximum.reduceat(ego.centers + extent, starts, axis=1)[:, :, None]
@@ -901,10 +902,51 @@ def _lane_keeping(maps: SceneMaps, ego: _Ego, config: EPDMSConfig) -> np.ndarray
     return np.where((cum - last_reset).max(1) >= config.lk_steps, 0.0, 1.0)
 
 
+@dataclass(frozen=True)
+class _Polyline:
+    """A centerline's segments for projections: starts (S, 2), directions (S, 2), 1 / squared lengths,
+    lengths and the arc length at each segment start (summed in order, as GEOS does)."""
+
+    start: np.ndarray
+    direction: np.ndarray
+    inv_length2: np.ndarray
+    length: np.ndarray
+    start_measure: np.ndarray
+
+    @staticmethod
+    def build(line: np.ndarray) -> _Polyline:
+        e = line[1:] - line[:-1]
+        ee = (e * e).sum(1)
+        length = np.hypot(e[:, 0], e[:, 1])
+        measure = np.concatenate([[0.0], np.cumsum(length)[:-1]])
+        return _Polyline(line[:-1], e, np.where(ee > 0, 1.0 / np.where(ee > 0, ee, 1.0), 0.0), length, measure)
+
+    def locate(self, xy: np.ndarray) -> np.ndarray:
+        """(M,) arc length of the nearest point of the line (shapely ``line_locate_point``): the first
+        segment of least distance, its start measure + clipped projection factor x its length."""
+        dx = xy[:, 0, None] - self.start[:, 0]  # (M, S)
+        dy = xy[:, 1, None] - self.start[:, 1]
+        t = np.minimum(np.maximum((dx * self.direction[:, 0] + dy * self.direction[:, 1]) * self.inv_length2, 0.0), 1.0)
+        rx, ry = dx - t * self.direction[:, 0], dy - t * self.direction[:, 1]
+        j = np.argmin(rx * rx + ry * ry, axis=1)  # first minimum, as GEOS keeps the first strictly nearer segment
+        rows = np.arange(len(xy))
+        return self.start_measure[j] + t[rows, j] * self.length[j]
+
+
 def _raw_progress(maps: SceneMaps, ego: _Ego) -> np.ndarray:
-    """max(0, projection of the last centre - projection of the first) along the centerline [m]."""
+    """max(0, projection of the last centre - projection of the first) along the centerline [m].
+
+    Projections in numpy (``_Polyline.locate``, the formula of GEOS's ``line_locate_point``; equal up to
+    rounding, and EP is a continuous score) for centerlines within 1e5 m, else with shapely."""
     b = ego.centers.shape[0]
-    proj = shapely.line_locate_point(maps.centerline, shapely.points(ego.centers[:, [0, -1]].reshape(-1, 2)))
+    xy = ego.centers[:, [0, -1]].reshape(-1, 2)
+    line = maps.centerline_coords
+    if len(line) >= 2 and max(np.abs(line).max(), np.abs(xy).max()) < _FRAME_MAX_COORD:
+        if "polyline" not in maps.derived:
+            maps.derived["polyline"] = _Polyline.build(line)
+        proj = maps.derived["polyline"].locate(xy)
+    else:
+        proj = shapely.line_locate_point(maps.centerline, shapely.points(xy))
     proj = proj.reshape(b, 2)
     return np.maximum(0.0, proj[:, 1] - proj[:, 0])
 
@@ -1059,7 +1101,8 @@ def epdms_score(cols: dict[str, np.ndarray]) -> np.ndarray:
     mult = cols["NC"] * cols["DAC"] * cols["DDC"] * cols["TLC"]
     base = 5 * cols["EP"] + 5 * cols["TTC"] + 2 * cols["LK"] + 2 * cols["HC"]
     ec = cols["EC"]
-    return mult * np.where(np.isnan(ec), base / 14.0, (base + 2 * np.nan_to_num(ec)) / 16.0)
+    with np.errstate(invalid="ignore"):  # the /16 branch is NaN where EC is NaN, and not selected there
+        return mult * np.where(np.isnan(ec), base / 14.0, (base + 2 * ec) / 16.0)
 
 
 def pdm_score(cols: dict[str, np.ndarray]) -> np.ndarray:
