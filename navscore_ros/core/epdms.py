@@ -22,9 +22,14 @@ How the work is split:
 - :func:`score_states` assembles the :class:`Labels` (human filter, EC, EPDMS, PDMS).
 
 Geometry: ego and agent boxes are oriented rectangles, tested against each other with the separating
-axis theorem in numpy (touching counts as intersecting, like shapely ``intersects``), after a
-bounding-circle prefilter. Map tests use shapely 2's vectorised predicates on prepared polygons
-(``contains_xy`` is strict: a point on a boundary is outside, like NAVSIM's ``contains``).
+axis theorem in numpy (touching counts as intersecting, like shapely ``intersects``) in one contact
+pass shared by NC and TTC, after conservative window-bounds prefilters. Map tests are strict
+point-in-polygon (a point on a boundary is outside, like NAVSIM's ``contains``): numpy decides with
+rectangle certificates that shapely checked when the scene was cached, and shapely's ``contains_xy``
+decides the points the certificates leave open (:class:`PolygonSet`). LK's distance and EP's
+projection on the centerline are numpy too, with shapely for the near-ties. Everything that is a
+scene constant (map tables, the reference's and the human's states and scores) is computed once per
+scene. ``docs/METRIC.md`` (implementation notes) lists each shortcut and why it is exact.
 """
 
 from __future__ import annotations
