@@ -2,7 +2,6 @@
 # Read by `navscore rungs ...`, `navscore bench rungs` and rung_generator_node (ROS parameters of the
 # same names override these: e.g. n_bisect, evaluator, lateral.delta_max). See docs/RUNGS.md.
 rungs:
-  s0: 10.0              # ramp scale w(s) = sbar^2 (3 - 2 sbar), sbar = clip(s / s0, 0, 1) [m]
   min_headroom: 0.5     # R = max_i len(tau_i) - len(tau_h) below this masks every rung ("headroom") [m]
   n_grid: 16            # N_Delta trial magnitudes per design, linspace(0, cap), simulated in one batch
   n_bisect: 6           # bisection iterations (all targets of all designs batched per iteration)
@@ -19,9 +18,18 @@ rungs:
     delta_max: 6.0             # largest lateral offset tried [m], before the envelope cap
     envelope_cap: length       # length: rung never longer than the longest proposal | magnitude: |d| <= R
     boundary_pad: 10.0         # margins are exact up to this distance from the boundary [m]
+    # ramp w(s) = sbar^2 (3 - 2 sbar), sbar = clip(s / s0, 0, 1) over tau_h's arc length, per design:
+    ramp_scale: fixed          # fixed: s0 = ramp_s0 (the paper) | speed: s0 = ramp_time * len(tau_h) / 4 s
+    ramp_s0: 10.0              # [m] (the paper's 10 m)
+    ramp_time: 4.0             # [s] ramp_scale speed only: the ramp completes this far into the 4 s horizon
   longitudinal:
     targets: [0.5, -0.2, -0.6, -1.0]   # bumper gap [m]: one near-miss, three contacts
     delta_max: 20.0            # largest station advance tried [m], before the envelope cap
     envelope_cap: length
     corridor_margin: 0.3       # lead search corridor: human path +- (half ego width + this) [m]
     lead_types: [VEHICLE]
+    # see docs/RUNGS.md "Longitudinal ramp under E = sim": the paper's fixed 10 m ramp is erased by the
+    # tracker for humans faster than ~10 m/s; the experiment runner should override this (measured there).
+    ramp_scale: fixed
+    ramp_s0: 10.0
+    ramp_time: 4.0

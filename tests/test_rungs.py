@@ -7,6 +7,7 @@ box is NAVSIM's Pacifica (half width 1.1485 m, rear axle -> front bumper 4.049 m
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -153,7 +154,8 @@ def test_bumper_gap_is_the_known_gap_and_negative_depth_on_overlap():
 
 def test_config_file_is_the_paper_schedule_and_rejects_unknown_keys(tmp_path):
     cfg = rungs.load_config()
-    assert cfg.s0 == 10.0 and cfg.min_headroom == 0.5
+    assert cfg.lateral.ramp_s0 == cfg.longitudinal.ramp_s0 == 10.0 and cfg.min_headroom == 0.5
+    assert cfg.lateral.ramp_scale == cfg.longitudinal.ramp_scale == "fixed"
     assert cfg.lateral.alpha == (0.10, 0.25, 0.50) and cfg.lateral.floors == (0.15, 0.35, 0.60)
     assert cfg.lateral.caps == (0.40, 0.80, 1.40) and cfg.longitudinal.targets == (0.5, -0.2, -0.6, -1.0)
     bad = tmp_path / "rungs.yaml"
@@ -364,3 +366,17 @@ def test_bad_requests_raise_rung_errors_naming_the_field():
         rungs.generate_rungs(scene, nan_pool, evaluator="identity")
     with pytest.raises(rungs.RungError, match="unknown design"):
         rungs.generate_rungs(scene, pool, evaluator="identity", designs=("diagonal",))
+
+
+def test_drivable_area_with_a_degenerate_spike_keeps_its_polygon():
+    # make_valid of a roadblock whose outline runs out and back along one line (a zero-area spike) gives a
+    # GeometryCollection (polygon + line); its boundary would be None. The line is dropped, margins stay exact.
+    scene = straight_scene(left=1.8)
+    spiked = MapPolygon("rb", MapType.ROADBLOCK, np.array(
+        [[-30, -6.0], [200, -6.0], [200, 1.8], [50, 1.8], [50, 8.0], [50, 1.8], [-30, 1.8]]))
+    scene = dataclasses.replace(scene, map=dataclasses.replace(scene.map, polygons=(spiked,) + scene.map.polygons[1:]))
+    area = rungs.DrivableArea(scene)
+    assert area.area.geom_type == "Polygon" and area.boundary is not None
+    np.testing.assert_allclose(area.signed_distance(np.array([[0.0, 0.0], [0.0, 2.8]])), [1.8, -1.0])
+    result = rungs.generate_rungs(scene, pool_for(scene), evaluator="identity", designs=("lateral",))
+    assert not any(r.masked for r in result.rungs)

@@ -32,7 +32,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_BENCH_SCENES = REPO / "bags" / "nuscenes_mini"
+PLANNER_BATCH = 32  # scenes per planner forward pass (dd20 / mf8)
 PLANNER_CHOICES = ("dd20", "mf8", "logged", "fallback")
+SET_HELP = ("override one config value (repeatable), dotted key, YAML value: e.g. --set longitudinal.ramp_s0=20 "
+            "--set longitudinal.ramp_scale=speed")
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS")
 
@@ -46,6 +49,8 @@ def register(subparsers, bench) -> None:
     _common_args(s)
     s.add_argument("--random", action="store_true", help="also generate and label the random baseline")
     s.add_argument("--no-labels", action="store_true", help="skip labeling (rates and margins only)")
+    s.add_argument("--designs", default="lateral,longitudinal",
+                   help="comma-separated designs (lateral, longitudinal; --random adds their random baselines)")
     s.add_argument("--json", default=None, help="also write the summary to this file")
     s.set_defaults(func=cmd_stats)
 
@@ -68,6 +73,7 @@ def register(subparsers, bench) -> None:
     b.add_argument("--repeats", type=int, default=3, help="passes over the scenes (best pass reported)")
     b.add_argument("--evaluator", default="sim", choices=("sim", "identity"))
     b.add_argument("--config", default=None, help="rung config YAML (default config/rungs.yaml)")
+    b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     b.set_defaults(func=cmd_bench)
 
 
@@ -79,10 +85,39 @@ def _common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None, help="dd20 / mf8 checkpoint (default: the shipped one)")
     p.add_argument("--config", default=None, help="rung config YAML (default config/rungs.yaml)")
     p.add_argument("--evaluator", default=None, choices=("sim", "identity"), help="override the config's")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--max-scenes", type=int, default=None)
 
 
 # ------------------------------------------------------------------------------------------ inputs
+def apply_overrides(cfg, items):
+    """``--set KEY=VALUE`` overrides on a RungConfig: KEY is ``name`` or ``lateral.name`` /
+    ``longitudinal.name``, VALUE is read as YAML (numbers, strings, [lists]); the result is validated."""
+    from dataclasses import asdict
+
+    import yaml
+
+    from navscore_ros.core import rungs
+
+    if not items:
+        return cfg
+    data = asdict(cfg)
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise rungs.RungError(f"--set {item!r}: expected KEY=VALUE")
+        *parents, leaf = key.split(".")
+        node = data
+        for part in parents:
+            if not isinstance(node.get(part), dict):
+                raise rungs.RungError(f"--set {item!r}: {part!r} is not a config section (lateral, longitudinal)")
+            node = node[part]
+        if leaf not in node:
+            raise rungs.RungError(f"--set {item!r}: unknown key {key!r}")
+        node[leaf] = yaml.safe_load(raw)
+    return rungs.config_from_dict(data, "--set")
+
+
 def _config(args):
     from dataclasses import replace
 
@@ -91,7 +126,7 @@ def _config(args):
     cfg = rungs.load_config(args.config)
     if getattr(args, "evaluator", None):
         cfg = replace(cfg, evaluator=args.evaluator)
-    return cfg
+    return apply_overrides(cfg, getattr(args, "set", []))
 
 
 def builtin_scenes(n: int = 20):
@@ -146,22 +181,29 @@ def scenes_with_pools(args):
         planner = load_planner(args.checkpoint, args.planner, "cpu")
     elif args.planner == "logged":
         pools = {p.scene_token: p.trajectories for p in read_pools(args.pools or args.scenes)}
-    n = 0
-    for scene in read_scenes(args.scenes):
-        if args.max_scenes is not None and n >= args.max_scenes:
-            break
-        if scene.human_trajectory is None:
-            continue
-        if planner is not None:
-            pool = planner.propose(scene).trajectories
-        elif args.planner == "logged":
-            if scene.token not in pools:
+    def wanted():
+        n = 0
+        for scene in read_scenes(args.scenes):
+            if args.max_scenes is not None and n >= args.max_scenes:
+                return
+            if scene.human_trajectory is None or (args.planner == "logged" and scene.token not in pools):
                 continue
-            pool = pools[scene.token]
-        else:
-            pool = rungs.fallback_pool(scene.human_trajectory)
-        n += 1
-        yield scene, pool
+            n += 1
+            yield scene
+
+    if planner is None:
+        for scene in wanted():
+            pool = pools[scene.token] if args.planner == "logged" else rungs.fallback_pool(scene.human_trajectory)
+            yield scene, pool
+        return
+    chunk: list = []
+    for scene in wanted():  # the planner's batched path, PLANNER_BATCH scenes per forward pass
+        chunk.append(scene)
+        if len(chunk) == PLANNER_BATCH:
+            yield from zip(chunk, [p.trajectories for p in planner.propose_batch(chunk)], strict=True)
+            chunk = []
+    if chunk:
+        yield from zip(chunk, [p.trajectories for p in planner.propose_batch(chunk)], strict=True)
 
 
 # ------------------------------------------------------------------------------------------ stats
@@ -232,8 +274,12 @@ def cmd_stats(args) -> int:
     from navscore_ros.core import rungs
 
     cfg = _config(args)
-    designs = rungs.DESIGNS + (rungs.RANDOM_DESIGNS if args.random else ())
-    records, scenes, sims, headroom_masked = [], 0, 0, 0
+    base = tuple(d for d in args.designs.split(",") if d)
+    unknown = [d for d in base if d not in rungs.DESIGNS]
+    if unknown or not base:
+        raise rungs.RungError(f"--designs {args.designs!r}: unknown {unknown} (known: {rungs.DESIGNS})")
+    designs = base + (tuple(f"random_{d}" for d in base) if args.random else ())
+    records, scenes, sims, headroom_masked, headrooms = [], 0, 0, 0, []
     t0 = time.perf_counter()
     for scene, pool in tqdm(scenes_with_pools(args), desc="rungs", unit="scene", file=sys.stderr):
         result = rungs.generate_rungs(scene, pool, cfg, designs=designs, label=not args.no_labels)
@@ -241,9 +287,13 @@ def cmd_stats(args) -> int:
         scenes += 1
         sims += result.simulations
         headroom_masked += result.headroom < cfg.min_headroom
+        headrooms.append(result.headroom)
     if not scenes:
         raise ValueError(f"{args.scenes}: no scene with a human trajectory (and a pool) to build rungs from")
     per_rung = rung_statistics(records)
+    hr = _percentiles(headrooms)
+    print(f"{scenes} scenes, planner {args.planner}: headroom R p5/p50/p95 {hr['p5']:.2f}/{hr['p50']:.2f}/"
+          f"{hr['p95']:.2f} m, {headroom_masked} scenes with R < {cfg.min_headroom} m")
     for key, entry in per_rung.items():
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(entry["masked_reasons"].items())) or "-"
         rules = {k: v for k, v in entry.items() if k.endswith("_rate") and k != "emitted_rate" and v is not None}
@@ -254,7 +304,10 @@ def cmd_stats(args) -> int:
         print(f"{key:24s} emitted {entry['emitted']:4d}/{entry['n']:4d} ({entry['emitted_rate']:.3f})  "
               f"masked: {reasons}  {rules_s}{err_s}")
     summary = {"scenes": scenes, "planner": args.planner, "evaluator": cfg.evaluator,
-               "headroom_masked_scenes": int(headroom_masked), "sims_per_scene": sims / scenes,
+               "ramp": {d: {"ramp_scale": getattr(cfg, d).ramp_scale, "ramp_s0": getattr(cfg, d).ramp_s0,
+                            "ramp_time": getattr(cfg, d).ramp_time} for d in rungs.DESIGNS},
+               "headroom_masked_scenes": int(headroom_masked), "headroom_m": _percentiles(headrooms),
+               "sims_per_scene": sims / scenes,
                "seconds": round(time.perf_counter() - t0, 3), "rungs": per_rung}
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
@@ -321,7 +374,7 @@ def plot_profile(scene, pool, mine, design, cfg, png: Path) -> None:
 
     human = scene.human_trajectory
     s = rungs.arc_lengths(human)
-    w = rungs.ramp(s, cfg.s0)
+    w = rungs.design_weights(human, getattr(cfg, design))
     R = rungs.headroom(human, pool)
     len_max = float(rungs.path_length(pool).max())
     if design == "lateral":

@@ -35,8 +35,18 @@ one of them is a field of :class:`RungConfig`, loaded from ``config/rungs.yaml``
      station at that step, > 0) over its overlapping steps, so a car catching up from behind is not a
      lead. None -> every longitudinal rung is masked with reason ``no_lead_vehicle``.
 
-2. **Weight** the ramp ``w(s) = sbar^2 (3 - 2 sbar)``, ``sbar = clip(s / s0, 0, 1)``, ``s0 = 10 m``, with
-   ``s_i`` the arc length of waypoint i along ``tau_h`` from the ego origin.
+2. **Weight** the ramp ``w(s) = sbar^2 (3 - 2 sbar)``, ``sbar = clip(s / s0, 0, 1)``, with ``s_i`` the
+   arc length of waypoint i along ``tau_h`` from the ego origin. The ramp scale is a **per-design**
+   parameter (``lateral.ramp_s0``, ``longitudinal.ramp_s0``; default the paper's 10 m for both), read
+   as ``ramp_scale``:
+
+   - ``fixed`` (the paper): ``s0 = ramp_s0`` metres;
+   - ``speed``: ``s0 = ramp_time * len(tau_h) / 4 s``, i.e. the ramp over the human's arc length scaled
+     by its mean speed, so it completes ``ramp_time`` seconds into the horizon at any speed (4 s =
+     at the last waypoint). Still fixed by the human path alone. Made for the longitudinal design under
+     E = sim: NAVSIM's tracker follows the reference speed 1 s ahead without position feedback, so an
+     advance finished inside the first second (the fixed 10 m ramp at > 10 m/s) is erased by the
+     rollout (measured in docs/RUNGS.md).
 
 3. **Build** the one-parameter families.
 
@@ -106,6 +116,8 @@ OFF_DRIVABLE = "human_off_drivable"
 NO_HUMAN = "no_human_trajectory"
 NO_AREA = "no_drivable_area"
 MASK_REASONS = (HEADROOM, NO_LEAD, UNREACHABLE, AT_ZERO, OFF_DRIVABLE, NO_HUMAN, NO_AREA)
+RAMP_SCALES = ("fixed", "speed")
+HORIZON_S = TRAJ_STEPS * 0.5  # 4 s: the time of the last waypoint
 
 
 class RungError(ValueError):
@@ -124,6 +136,9 @@ class LateralConfig:
     caps: tuple[float, ...] = (0.40, 0.80, 1.40)
     delta_max: float = 6.0  # largest offset magnitude tried [m] (before the envelope cap)
     envelope_cap: str = "length"  # "length" (rung no longer than the longest proposal) | "magnitude" (|d| <= R)
+    ramp_s0: float = 10.0  # ramp scale s0 [m] (ramp_scale: fixed)
+    ramp_scale: str = "fixed"  # "fixed" (s0 = ramp_s0) | "speed" (s0 = ramp_time * len(tau_h) / 4 s)
+    ramp_time: float = 4.0  # ramp_scale: speed: the ramp completes this many seconds into the horizon [s]
     boundary_pad: float = 10.0  # boundary clipped to the evaluated points' box +- pad: margins exact up to pad
 
 
@@ -134,6 +149,9 @@ class LongitudinalConfig:
     targets: tuple[float, ...] = (0.5, -0.2, -0.6, -1.0)
     delta_max: float = 20.0  # largest station advance tried [m] (before the envelope cap)
     envelope_cap: str = "length"
+    ramp_s0: float = 10.0  # ramp scale s0 [m] (ramp_scale: fixed)
+    ramp_scale: str = "fixed"  # "fixed" (s0 = ramp_s0) | "speed" (s0 = ramp_time * len(tau_h) / 4 s)
+    ramp_time: float = 4.0  # ramp_scale: speed: the ramp completes this many seconds into the horizon [s]
     corridor_margin: float = 0.3  # path corridor = human path +- (half ego width + this) [m]
     lead_types: tuple[str, ...] = ("VEHICLE",)
 
@@ -142,7 +160,6 @@ class LongitudinalConfig:
 class RungConfig:
     """Every parameter of the rung generator; ``load_config`` reads it from ``config/rungs.yaml``."""
 
-    s0: float = 10.0  # ramp scale [m]
     min_headroom: float = 0.5  # R below this masks the scene [m]
     n_grid: int = 16  # N_Delta trial magnitudes per design, 0 included
     n_bisect: int = 6  # bisection iterations after the grid (bracket = grid step / 2^n_bisect)
@@ -155,8 +172,6 @@ class RungConfig:
 
     def __post_init__(self):
         problems = []
-        if self.s0 <= 0:
-            problems.append(f"s0 must be > 0, got {self.s0}")
         if self.n_grid < 2:
             problems.append(f"n_grid must be >= 2, got {self.n_grid}")
         if self.n_bisect < 0:
@@ -173,9 +188,15 @@ class RungConfig:
             problems.append("lateral.alpha, floors and caps must have the same length")
         if any(lo > hi for lo, hi in zip(lat.floors, lat.caps, strict=False)):
             problems.append("lateral.floors must be <= lateral.caps")
-        for name, cap in (("lateral", lat.envelope_cap), ("longitudinal", lon.envelope_cap)):
-            if cap not in ("length", "magnitude"):
-                problems.append(f"{name}.envelope_cap must be 'length' or 'magnitude', got {cap!r}")
+        for name, d in (("lateral", lat), ("longitudinal", lon)):
+            if d.envelope_cap not in ("length", "magnitude"):
+                problems.append(f"{name}.envelope_cap must be 'length' or 'magnitude', got {d.envelope_cap!r}")
+            if not d.ramp_s0 > 0:
+                problems.append(f"{name}.ramp_s0 must be > 0, got {d.ramp_s0}")
+            if d.ramp_scale not in RAMP_SCALES:
+                problems.append(f"{name}.ramp_scale must be one of {RAMP_SCALES}, got {d.ramp_scale!r}")
+            if not d.ramp_time > 0:
+                problems.append(f"{name}.ramp_time must be > 0, got {d.ramp_time}")
         if list(lon.targets) != sorted(lon.targets, reverse=True):
             problems.append("longitudinal.targets must decrease (m1 > ... > mK)")
         for t in lon.lead_types:
@@ -188,6 +209,8 @@ class RungConfig:
 def _from_dict(cls, data: dict, where: str):
     known = {f.name for f in fields(cls)}
     unknown = set(data) - known
+    if cls is RungConfig and "s0" in unknown:
+        raise RungError(f"{where}: 's0' is now per design: set lateral.ramp_s0 and longitudinal.ramp_s0")
     if unknown:
         raise RungError(f"{where}: unknown keys {sorted(unknown)} (known: {sorted(known)})")
     out = {}
@@ -269,6 +292,20 @@ def ramp(s: np.ndarray, s0: float = 10.0) -> np.ndarray:
     """The smooth-step ramp w(s) = sbar^2 (3 - 2 sbar), sbar = clip(s / s0, 0, 1) (paper eq. ramp)."""
     sbar = np.clip(np.asarray(s, dtype=np.float64) / s0, 0.0, 1.0)
     return sbar * sbar * (3.0 - 2.0 * sbar)
+
+
+def ramp_scale(human: np.ndarray, design: LateralConfig | LongitudinalConfig) -> float:
+    """The ramp scale s0 [m] one design uses for this human: ``ramp_s0`` (``ramp_scale: fixed``, the
+    paper) or ``ramp_time * len(tau_h) / 4 s`` (``ramp_scale: speed``; at least 1 mm, so a standing
+    human, whose s_i are all 0, gets w = 0 rather than 0 / 0)."""
+    if design.ramp_scale == "fixed":
+        return float(design.ramp_s0)
+    return max(design.ramp_time * float(path_length(human[None])[0]) / HORIZON_S, 1e-3)
+
+
+def design_weights(human: np.ndarray, design: LateralConfig | LongitudinalConfig) -> np.ndarray:
+    """w(s_i) (8,) of one design: the ramp over tau_h's arc lengths with that design's scale."""
+    return ramp(arc_lengths(human), ramp_scale(human, design))
 
 
 def headroom(human: np.ndarray, proposals: np.ndarray) -> float:
@@ -407,6 +444,16 @@ def make_evaluator(scene: Scene, cfg: RungConfig, evaluator: str | Evaluator | N
 
 
 # ----------------------------------------------------------------------------------------- lateral margin
+def _polygonal(geom):
+    """The polygonal part of a geometry: a union can come back as a GeometryCollection holding stray
+    line pieces (e.g. from ``make_valid`` of a polygon with a collapsed spike), whose ``boundary`` is
+    undefined (None) in shapely 2; the lines have no area, so dropping them leaves the drivable area."""
+    if geom.geom_type in ("Polygon", "MultiPolygon"):
+        return geom
+    parts = [g for g in shapely.get_parts(geom) if g.geom_type in ("Polygon", "MultiPolygon")]
+    return shapely.union_all(parts) if parts else shapely.Polygon()
+
+
 class DrivableArea:
     """The drivable area of a scene (union of ROADBLOCK / INTERSECTION / CARPARK_AREA) and its boundary."""
 
@@ -417,7 +464,7 @@ class DrivableArea:
             if MapType(p.type).is_drivable
         ]
         polys = [shapely.make_valid(p) if not p.is_valid else p for p in polys]
-        self.area = shapely.union_all(polys) if polys else shapely.Polygon()
+        self.area = _polygonal(shapely.union_all(polys)) if polys else shapely.Polygon()
         self.empty = self.area.is_empty
         self.boundary = self.area.boundary
         shapely.prepare(self.area)
@@ -720,7 +767,8 @@ def generate_rungs(scene: Scene, pool: np.ndarray, cfg: RungConfig = RungConfig(
     R = headroom(human, proposals)
     len_max = float(path_length(proposals).max())
     s = arc_lengths(human)
-    w = ramp(s, cfg.s0)
+    w_lat = design_weights(human, cfg.lateral)
+    w_lon = design_weights(human, cfg.longitudinal)
     lat_default = lateral_targets(1.0, cfg.lateral) * np.nan
     lon_targets = longitudinal_targets(cfg.longitudinal)
 
@@ -747,7 +795,7 @@ def generate_rungs(scene: Scene, pool: np.ndarray, cfg: RungConfig = RungConfig(
                 lc = cfg.lateral
 
                 def lat_fam(d, n=lat_normal):
-                    return lateral_family(human, w, n, d)
+                    return lateral_family(human, w_lat, n, d)
 
                 cap = (min(lc.delta_max, R) if lc.envelope_cap == "magnitude"
                        else _length_cap(lat_fam, -1.0, lc.delta_max, len_max))
@@ -762,7 +810,7 @@ def generate_rungs(scene: Scene, pool: np.ndarray, cfg: RungConfig = RungConfig(
             oc = cfg.longitudinal
 
             def lon_fam(d):
-                return longitudinal_family(human, s, w, d)
+                return longitudinal_family(human, s, w_lon, d)
 
             cap = (min(oc.delta_max, R) if oc.envelope_cap == "magnitude"
                    else _length_cap(lon_fam, 1.0, oc.delta_max, len_max))
@@ -798,7 +846,7 @@ def generate_rungs(scene: Scene, pool: np.ndarray, cfg: RungConfig = RungConfig(
     out = [r for d in DESIGNS if d in designs for r in rungs.get(d, [])]
     randoms = [d for d in RANDOM_DESIGNS if d in designs]
     if randoms:
-        out += random_baseline(scene, human, rungs, caps, lat_normal, w, s, cfg, randoms,
+        out += random_baseline(scene, human, rungs, caps, lat_normal, (w_lat, w_lon), s, cfg, randoms,
                                counting, area, lead, v)
     result = SceneRungs(scene.token, out, R, human_margin, caps, None if lead is None else lead.track_id,
                         counting.trajectories, counting.calls)
@@ -808,11 +856,12 @@ def generate_rungs(scene: Scene, pool: np.ndarray, cfg: RungConfig = RungConfig(
 
 
 def random_baseline(scene: Scene, human: np.ndarray, rungs: dict[str, list[Rung]], caps: dict[str, float],
-                    lat_normal: np.ndarray | None, w: np.ndarray, s: np.ndarray, cfg: RungConfig,
+                    lat_normal: np.ndarray | None, w: tuple[np.ndarray, np.ndarray], s: np.ndarray, cfg: RungConfig,
                     designs: Sequence[str], evaluator: Evaluator, area: DrivableArea | None,
                     lead: Lead | None, vehicle: sim.VehicleParameters) -> list[Rung]:
     """Random magnitudes over each design's range [0, cap], as many as that design emitted; seeded by
-    cfg.random_seed and the scene token. Their achieved margins are measured with the same E."""
+    cfg.random_seed and the scene token. ``w`` = (lateral, longitudinal) ramp weights (8,) each. Their
+    achieved margins are measured with the same E."""
     rng = np.random.default_rng([cfg.random_seed, zlib.crc32(scene.token.encode())])
     plan = []
     for d in designs:
@@ -823,10 +872,10 @@ def random_baseline(scene: Scene, human: np.ndarray, rungs: dict[str, list[Rung]
         mag = rng.uniform(0.0, caps[base], n)
         if base == "lateral":
             deltas = -mag
-            trajs = lateral_family(human, w, lat_normal, deltas)
+            trajs = lateral_family(human, w[0], lat_normal, deltas)
         else:
             deltas = mag
-            trajs = longitudinal_family(human, s, w, deltas)
+            trajs = longitudinal_family(human, s, w[1], deltas)
         plan.append((d, base, deltas, trajs))
     if not plan:
         return []
@@ -860,7 +909,8 @@ def fallback_pool(human: np.ndarray, scales: Sequence[float] = (0.8, 0.9, 1.0, 1
 
 __all__ = [
     "DESIGNS", "RANDOM_DESIGNS", "MASK_REASONS", "RungError", "RungConfig", "LateralConfig", "LongitudinalConfig",
-    "load_config", "config_from_dict", "footprint_corners", "path_length", "arc_lengths", "ramp", "headroom",
+    "load_config", "config_from_dict", "footprint_corners", "path_length", "arc_lengths", "ramp", "ramp_scale",
+    "design_weights", "RAMP_SCALES", "headroom",
     "lateral_family", "longitudinal_family", "read_path", "lateral_targets", "longitudinal_targets",
     "Evaluated", "identity_evaluator", "sim_evaluator", "make_evaluator", "DrivableArea", "lateral_margin",
     "lateral_normal", "Lead", "choose_lead", "bumper_gaps", "longitudinal_margin", "Problem", "Solution",
