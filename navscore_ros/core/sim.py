@@ -162,11 +162,14 @@ def footprint_corners(states: np.ndarray, vehicle: VehicleParameters = PACIFICA)
     cx, cy = states[..., X] + d * c, states[..., Y] + d * s
     lx, ly = vehicle.half_length * c, vehicle.half_length * s  # along the heading
     wx, wy = -vehicle.half_width * s, vehicle.half_width * c  # to the left
-    sign_long = np.array([1.0, -1.0, -1.0, 1.0])  # FL, RL, RR, FR
-    sign_lat = np.array([1.0, 1.0, -1.0, -1.0])
-    xs = cx[..., None] + sign_long * lx[..., None] + sign_lat * wx[..., None]
-    ys = cy[..., None] + sign_long * ly[..., None] + sign_lat * wy[..., None]
-    return np.stack([xs, ys], axis=-1)
+    out = np.empty(heading.shape + (4, 2))
+    for axis, centre, along, left in ((0, cx, lx, wx), (1, cy, ly, wy)):
+        front, rear = centre + along, centre - along  # (centre +- along) +- left, in that order
+        out[..., 0, axis] = front + left  # FL
+        out[..., 1, axis] = rear + left  # RL
+        out[..., 2, axis] = rear - left  # RR
+        out[..., 3, axis] = front - left  # FR
+    return out
 
 
 # ------------------------------------------------------------------------------------------ input checks
