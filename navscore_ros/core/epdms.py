@@ -56,7 +56,6 @@ N_STATE = 11
 
 # nuPlan Chrysler Pacifica (spec §2.3), from the simulator
 _REAR_AXLE_TO_CENTER = sim.PACIFICA.rear_axle_to_center
-_EGO_RADIUS = float(np.hypot(sim.PACIFICA.half_length, sim.PACIFICA.half_width)) + 1e-9
 
 _AHEAD = np.deg2rad(30.0)
 _BEHIND = np.deg2rad(150.0)
