@@ -318,7 +318,6 @@ def cmd_stats(args) -> int:
 # ------------------------------------------------------------------------------------------ figure
 def cmd_figure(args) -> int:
     from navscore_ros.core import render, rungs
-    from navscore_ros.core.scene import CandidatePool
 
     cfg = _config(args)
     out = Path(args.out)
@@ -347,8 +346,7 @@ def cmd_figure(args) -> int:
     written = {}
     for design, (count, scene, pool, mine, headroom) in best.items():
         png = out / f"rungs_{design}.png"
-        cand = CandidatePool(scene.token, args.planner, pool, [0.0] * len(pool), [[0.0]])
-        render.render_scene(scene, png, pool=cand, rungs=mine)
+        render.render_scene(scene, png, pool=_candidate_pool(args, scene, pool), rungs=mine)
         margins = "; ".join(f"k={r.index}: target {r.target_margin:+.2f} achieved {r.achieved_margin:+.3f} "
                             f"delta {r.delta:+.2f}" if not r.masked else f"k={r.index}: {r.reason}" for r in mine)
         print(f"{png}: scene {scene.token} ({design}, {count}/4 emitted, R = {headroom:.2f} m): {margins}")
@@ -358,6 +356,30 @@ def cmd_figure(args) -> int:
         written[design] = {"png": str(png), "profile": str(profile), "scene": scene.token, "emitted": count}
     print(json.dumps(written))
     return 0
+
+
+def _candidate_pool(args, scene, pool):
+    """The pool to draw, with the planner's own scores (so render's "planner pick" is the planner's):
+    dd20 / mf8 re-propose the scene (deterministic: the same trajectories), logged pools come from
+    the bag, the fallback pool prefers its 1.0x re-timing (tau_h itself)."""
+    import numpy as np
+
+    from navscore_ros.core import rungs
+    from navscore_ros.core.data.bags import read_pools
+    from navscore_ros.core.scene import CandidatePool
+
+    if args.scenes != "builtin" and args.planner in ("dd20", "mf8"):
+        from navscore_ros.core.planners import load_planner
+
+        cand = load_planner(args.checkpoint, args.planner, "cpu").propose(scene)
+        if np.allclose(cand.trajectories, pool, atol=1e-4):
+            return cand
+    if args.scenes != "builtin" and args.planner == "logged":
+        for cand in read_pools(args.pools or args.scenes):
+            if cand.scene_token == scene.token:
+                return cand
+    s = rungs.path_length(pool) / max(float(rungs.path_length(scene.human_trajectory[None])[0]), 1e-9)
+    return CandidatePool(scene.token, args.planner, pool, list(-np.abs(s - 1.0)), [[0.0]])
 
 
 def plot_profile(scene, pool, mine, design, cfg, png: Path) -> None:
