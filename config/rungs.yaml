@@ -1,6 +1,8 @@
 # Rung generator (paper §4, Algorithm 1): every parameter of navscore_ros/core/rungs.py::RungConfig.
-# Read by `navscore rungs ...`, `navscore bench rungs` and rung_generator_node (ROS parameters of the
-# same names override these: e.g. n_bisect, evaluator, lateral.delta_max). See docs/RUNGS.md.
+# Read by `navscore rungs ...` and `navscore bench rungs` (`--set KEY=VALUE` overrides any key, e.g.
+# --set longitudinal.ramp_scale=speed) and by rung_generator_node (its ROS parameters evaluator, n_grid,
+# n_bisect override those keys; for anything else give it a copy of this file as parameter `config`).
+# See docs/RUNGS.md.
 rungs:
   min_headroom: 0.5     # R = max_i len(tau_i) - len(tau_h) below this masks every rung ("headroom") [m]
   n_grid: 16            # N_Delta trial magnitudes per design, linspace(0, cap), simulated in one batch
