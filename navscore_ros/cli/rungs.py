@@ -5,7 +5,10 @@
   and mask reasons; for the near-miss rung (index 0) the fraction that *passes* its rule, for the
   violation rungs the fraction that *fails* it (DAC for lateral, NC for longitudinal; TTC reported for
   both); the achieved-minus-target margin distribution (percentiles). ``--random`` adds the random
-  baseline's rule rates. Last line JSON.
+  baseline's rule rates; ``--designs longitudinal`` runs one design only; the headroom R (percentiles,
+  scenes under ``min_headroom``) is printed first. Last line JSON (with the ramp settings used).
+- ``--set KEY=VALUE`` (stats, figure, bench; repeatable) overrides one config value, e.g.
+  ``--set longitudinal.ramp_scale=speed`` (see docs/RUNGS.md for why and what it measures).
 - ``rungs figure SCENES --planner P --out docs/figures``: paper Fig. 3-like PNGs (scene, pool, all rungs)
   for the first scene whose four lateral rungs are all emitted and the first whose four longitudinal
   rungs are (or ``--lateral-token`` / ``--longitudinal-token``), drawn by ``render.render_scene``.
@@ -14,7 +17,8 @@
   the process CPU time (best of ``--repeats`` passes), ``wall_ms_per_scene`` the wall time. Last line
   JSON ``{"ms_per_scene": ..., "sims_per_scene": ..., ...}``.
 
-Pools (``--planner``): ``dd20`` / ``mf8`` (the built-in frozen planners' checkpoints), ``logged`` (pools
+Pools (``--planner``): ``dd20`` / ``mf8`` (the built-in frozen planners' checkpoints via
+``navscore_ros.core.planners.load_planner``, proposing in batches of ``PLANNER_BATCH`` scenes), ``logged`` (pools
 recorded in the bag ``--pools``, default the scene bag itself), or ``fallback``: the documented stand-in
 ``rungs.fallback_pool`` (tau_h re-timed along its own path at 0.8, 0.9, 1.0, 1.1, 1.2 x its stations, so
 R = 0.2 len(tau_h)) for when no planner is at hand.
