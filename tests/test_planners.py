@@ -12,6 +12,7 @@ import torch
 
 from navscore_ros.core.planners import PlannerCheckpointError, PlannerInputError
 from navscore_ros.core.planners.config import PROFILES, PlannerConfig, profile_config
+from navscore_ros.core.planners.encoder import features_to_tensors
 from navscore_ros.core.planners.features import FeatureSpec, featurize
 from navscore_ros.core.planners.learned import LearnedPlanner, build_model, load_planner, save_checkpoint
 from navscore_ros.core.planners.logged import LoggedPoolPlanner, read_npz_pools, write_npz_pools
@@ -154,6 +155,46 @@ def test_pool_shapes_and_deterministic_noise(profile, scenes):
     assert not np.allclose(planner.propose(renamed).trajectories, again.trajectories, atol=1e-4)
     # padded context slots are exact zeros (the scene has 2 agents of 4 slots)
     assert not pools[0].context[2 + 2:2 + 4].any()
+
+
+def test_smooth_noise_keeps_unit_variance_but_is_one_smooth_curve():
+    from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients, smooth_basis
+
+    rng = torch.Generator().manual_seed(0)
+    smooth, pose = noise_basis("smooth", 3), noise_basis("pose", 3)
+    assert tuple(smooth.shape) == (8, 3) and tuple(pose.shape) == (8, 8)
+    noise_s = poses_from_coefficients(smooth, torch.randn(4000, 5, 3, 3, generator=rng)).reshape(-1, 8, 3)
+    noise_p = poses_from_coefficients(pose, torch.randn(4000, 5, 8, 3, generator=rng)).reshape(-1, 8, 3)
+    for noise in (noise_s, noise_p):  # each pose keeps unit variance either way
+        np.testing.assert_allclose(noise.std(0).numpy(), 1.0, atol=0.03)
+    # ... but smooth noise is strongly correlated from pose to pose and barely bends (2nd differences)
+    corr = np.corrcoef(noise_s[:, 3, 0].numpy(), noise_s[:, 4, 0].numpy())[0, 1]
+    assert corr > 0.95
+    second = lambda n: (n[:, 2:] - 2 * n[:, 1:-1] + n[:, :-2]).std().item()  # noqa: E731
+    assert second(noise_s) < 0.15 * second(noise_p)
+    assert np.allclose(np.linalg.norm(smooth_basis(4), axis=1), 1.0)
+    with pytest.raises(ValueError, match="noise_basis"):
+        noise_basis("white", 3)
+    with pytest.raises(ValueError, match="noise_order"):
+        smooth_basis(0)
+
+
+@pytest.mark.parametrize("profile", ["dd20", "mf8"])
+def test_smooth_noise_moves_each_proposal_along_a_smooth_curve(profile, scenes):
+    """Untrained (zero-initialised residual) models: the noise alone moves each proposal off its anchor.
+    With the smooth basis the displacement's second differences are small; per-pose noise zigzags."""
+    def displacement_bend(basis: str) -> float:
+        planner = untrained(profile, scenes, noise_basis=basis, noise_scale=1.0)
+        feats = features_to_tensors(featurize(scenes[:8], planner.cfg.features))
+        shape = planner.model.noise_shape(8)
+        with torch.no_grad():
+            noisy = planner.model(feats, torch.randn(shape, generator=torch.Generator().manual_seed(1)))[0]
+            clean = planner.model(feats, torch.zeros(shape))[0]
+        d = (noisy - clean)[..., :2]
+        bend = (d[:, :, 2:] - 2 * d[:, :, 1:-1] + d[:, :, :-2]).abs().mean()
+        return float(bend / d.abs().mean())
+
+    assert displacement_bend("smooth") < 0.3 * displacement_bend("pose")
 
 
 def test_fit_anchors_orders_clusters_and_floors_std(scenes):
@@ -404,6 +445,30 @@ def test_pool_statistics_count_failures_and_the_pick_gap():
     assert stats["own_pick_is_best_rate"] == 0.0
     assert stats["near_human_fraction"] == pytest.approx(0.5)  # human and human + 0.3 m
     assert stats["human_epdms"] > 0.5
+
+
+def test_pool_statistics_ec_rates_use_the_previous_own_pick():
+    """Two consecutive frames of a log: frame 1's smooth proposal keeps frame 0's constant speed (EC = 1),
+    its zigzag proposal does not (EC = 0) and is the planner's pick. A third scene from another log has
+    no previous frame and does not count."""
+    from dataclasses import replace as dc_replace
+
+    from navscore_ros.core.planners.stats import pool_statistics
+
+    base = make_scene(0, n_agents=0)  # the human drives straight at constant speed
+    f0 = dc_replace(base, token="f0", log_name="log")
+    f1 = dc_replace(base, token="f1", log_name="log", previous_token="f0")
+    other = dc_replace(base, token="g0", log_name="other", previous_token="missing")
+    human = base.human_trajectory
+    zigzag = human + np.array([[0.6 * (-1) ** k, 0.0, 0.0] for k in range(8)])  # surges and brakes
+    ctx = np.zeros((3, 8), np.float32)
+    pools = [CandidatePool("f0", "toy", human[None], np.array([1.0]), ctx),
+             CandidatePool("f1", "toy", np.stack([human, zigzag]), np.array([0.3, 0.7]), ctx),
+             CandidatePool("g0", "toy", np.stack([zigzag, zigzag]), np.array([0.5, 0.5]), ctx)]
+    stats = pool_statistics([f0, f1, other], LoggedPoolPlanner(pools).propose_batch, with_human=False)
+    assert stats["ec_frames"] == 1
+    assert stats["own_pick_ec_rate"] == 0.0 and stats["best_of_n_ec_rate"] == 1.0
+    assert stats["proposal_ec_rate"] == pytest.approx(0.5)
 
 
 def test_route_rollout_drives_the_centerline_at_the_current_speed():

@@ -138,7 +138,7 @@ def cmd_train(args) -> int:
     cfg = profile_config(args.profile, overrides)
     if args.scenes:
         scenes = list(_scenes(args.scenes, args.max_scenes))
-        source = str(args.scenes)
+        source = _repo_relative(args.scenes)
     else:
         from navscore_ros.core.data.procedural import generate_scenes, load_config
 
@@ -146,7 +146,7 @@ def cmd_train(args) -> int:
         scenes = list(generate_scenes("train", args.procedural_logs, args.procedural_seed, scenes_cfg))
         scenes = scenes[: args.max_scenes] if args.max_scenes else scenes
         source = (f"procedural train split: {args.procedural_logs} logs, seed {args.procedural_seed}, "
-                  f"config {args.procedural_config or 'defaults'}")
+                  f"config {_repo_relative(args.procedural_config) if args.procedural_config else 'defaults'}")
     from navscore_ros.core.planners.learned import pick_device
 
     planner, stats = train_planner(scenes, cfg, pick_device(args.device))
@@ -168,6 +168,16 @@ def cmd_train(args) -> int:
     print(json.dumps({"checkpoint": str(out), "size_mb": round(size_mb, 2), "data_hash": stats["data_hash"],
                       **stats["train_pool_quality"]}))
     return 0
+
+
+def _repo_relative(path: str | Path) -> str:
+    """``path`` relative to the repository when it lies inside it (sidecars must not hold this machine's
+    absolute paths); other paths are returned as given."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
 
 
 def _metric_version() -> str:

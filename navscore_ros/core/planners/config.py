@@ -22,6 +22,14 @@ class PlannerConfig:
     noise_scale: generation noise. dd20: the std [m] of the noise added to each anchor at its last pose
         (growing linearly from 0 at t0; headings get noise_scale * heading_noise [rad]); mf8: a
         temperature multiplying each mixture component's own per-pose std.
+    noise_basis: how the generation noise varies over the 8 poses. "smooth" (the default): per
+        trajectory and channel (along, lateral, heading offsets in the anchor frame) ``noise_order``
+        standard-normal coefficients on the smooth basis of :func:`.noise.smooth_basis` (powers of
+        t / 4 s, each pose's row scaled to unit norm), so each pose still has unit variance but the
+        noise is one smooth curve over time, as a generative planner's samples are; "pose": i.i.d.
+        noise per pose (the first shipped checkpoints), which makes every proposal jerk from pose to
+        pose and fail two-frame comfort (EC).
+    noise_order: number of smooth basis functions (1 = a constant offset, 2 = + a linear trend, ...).
     denoise_steps: dd20 only, refinement passes of the decoder (DiffusionDrive uses 2 truncated steps).
     anchor_frame: what the anchors are offsets from, pose by pose in its local frame: "route" (driving
         the route centerline at the current speed, so a mode means "brake / keep / speed up / change
@@ -44,6 +52,8 @@ class PlannerConfig:
     decoder_layers: int = 2
     noise_scale: float = 0.5
     heading_noise: float = 0.05
+    noise_basis: str = "pose"  # the default of configs that predate the field (old checkpoints)
+    noise_order: int = 3
     denoise_steps: int = 1
     anchor_frame: str = "route"
     noise_seed: int = 0
@@ -86,9 +96,10 @@ class PlannerConfig:
 
 PROFILES: dict[str, PlannerConfig] = {
     "dd20": PlannerConfig(profile="dd20", num_proposals=20, d_model=256, encoder_layers=2, heads=8, ffn=512,
-                          decoder_layers=1, noise_scale=0.5, denoise_steps=2, epochs=8),
+                          decoder_layers=1, noise_scale=0.5, noise_basis="smooth", noise_order=3, denoise_steps=2,
+                          epochs=8),
     "mf8": PlannerConfig(profile="mf8", num_proposals=8, d_model=128, encoder_layers=2, heads=4, ffn=256,
-                         decoder_layers=2, noise_scale=0.6, epochs=8),
+                         decoder_layers=2, noise_scale=0.6, noise_basis="smooth", noise_order=3, epochs=8),
 }
 
 

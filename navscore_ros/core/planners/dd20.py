@@ -26,6 +26,7 @@ from torch import nn
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.encoder import SceneEncoder, anchor_frame_poses, from_local, mlp, to_local
 from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
+from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients
 from navscore_ros.core.scene import TRAJ_STEPS
 
 
@@ -40,6 +41,7 @@ class DD20(nn.Module):
         s = cfg.features.pos_scale
         self.register_buffer("anchors", anchors.float().clone())
         self.register_buffer("scale", torch.tensor([s, s, 1.0]))
+        self.register_buffer("noise_basis", noise_basis(cfg.noise_basis, cfg.noise_order), persistent=False)
         ramp = torch.arange(1, TRAJ_STEPS + 1, dtype=torch.float32) / TRAJ_STEPS
         std = torch.stack([ramp, ramp, ramp * cfg.heading_noise], dim=1) * cfg.noise_scale
         self.register_buffer("noise_std", std)  # (8, 3)
@@ -55,14 +57,15 @@ class DD20(nn.Module):
         nn.init.zeros_(self.delta[-1].bias)
 
     def noise_shape(self, batch: int) -> tuple[int, ...]:
-        return (batch, self.cfg.num_proposals, TRAJ_STEPS, 3)
+        """Shape of the standard-normal noise coefficients (see :mod:`.noise`)."""
+        return (batch, self.cfg.num_proposals, self.noise_basis.shape[1], 3)
 
     def forward(self, f: dict[str, torch.Tensor], noise: torch.Tensor):
-        """noise (B, N, 8, 3) standard normal -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
+        """noise (B, N, K, 3) standard-normal coefficients -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
         tokens, mask = self.encoder(f)
         b, n = noise.shape[:2]
         frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
-        x = from_local(frame, self.anchors + noise * self.noise_std)
+        x = from_local(frame, self.anchors + poses_from_coefficients(self.noise_basis, noise) * self.noise_std)
         for step in range(self.cfg.denoise_steps):
             q = self.query((x / self.scale).reshape(b, n, -1)) + self.mode + self.step[step] + tokens[:, :1]
             h = self.decoder(q, tokens, memory_key_padding_mask=~mask)

@@ -26,6 +26,7 @@ from torch import nn
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.encoder import SceneEncoder, anchor_frame_poses, from_local, mlp, to_local
 from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
+from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients
 from navscore_ros.core.scene import TRAJ_STEPS
 
 
@@ -42,6 +43,7 @@ class MF8(nn.Module):
         self.register_buffer("anchors", anchors.float().clone())
         self.register_buffer("anchor_std", anchor_std.float().clone())
         self.register_buffer("scale", torch.tensor([s, s, 1.0]))
+        self.register_buffer("noise_basis", noise_basis(cfg.noise_basis, cfg.noise_order), persistent=False)
         self.sample = mlp(TRAJ_STEPS * 3, d, d)
         self.component = nn.Parameter(torch.zeros(n, d))
         layer = nn.TransformerDecoderLayer(d, cfg.heads, cfg.ffn, dropout=0.0, activation="gelu",
@@ -53,14 +55,16 @@ class MF8(nn.Module):
         nn.init.zeros_(self.velocity[-1].bias)
 
     def noise_shape(self, batch: int) -> tuple[int, ...]:
-        return (batch, self.cfg.num_proposals, TRAJ_STEPS, 3)
+        """Shape of the standard-normal noise coefficients (see :mod:`.noise`)."""
+        return (batch, self.cfg.num_proposals, self.noise_basis.shape[1], 3)
 
     def forward(self, f: dict[str, torch.Tensor], noise: torch.Tensor):
-        """noise (B, N, 8, 3) standard normal -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
+        """noise (B, N, K, 3) standard-normal coefficients -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
         tokens, mask = self.encoder(f)
         b, n = noise.shape[:2]
         frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
-        z = from_local(frame, self.anchors + self.cfg.noise_scale * self.anchor_std * noise)
+        eps = poses_from_coefficients(self.noise_basis, noise)  # (B, N, 8, 3), unit variance per pose
+        z = from_local(frame, self.anchors + self.cfg.noise_scale * self.anchor_std * eps)
         q = self.sample((z / self.scale).reshape(b, n, -1)) + self.component + tokens[:, :1]
         h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
         u = self.velocity(h).reshape(b, n, TRAJ_STEPS, 3) * self.scale  # average velocity over t in [0, 1]

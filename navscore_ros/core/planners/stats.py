@@ -7,6 +7,10 @@ For every scene, the pool is labeled with the project's EPDMS (METRIC's ``labeli
 - ``own_pick_epdms``: mean EPDMS of the planner's own pick (argmax of its scores);
 - ``best_of_n_epdms``: mean of the pool's best EPDMS (the oracle ceiling); ``gap`` = ceiling - own pick;
 - ``mean_proposal_epdms``: the average proposal; ``human_epdms`` when the scenes carry one;
+- EC (two-frame extended comfort) over the frames that have a previous frame: ``own_pick_ec_rate``
+  (share of frames whose own pick has EC = 1), ``best_of_n_ec_rate`` (share of frames where some
+  proposal has EC = 1: the ceiling a scorer could reach), ``proposal_ec_rate`` (share of all proposals
+  with EC = 1) and ``ec_frames`` (how many frames had a previous frame);
 - pool shape: ``spread_m`` (mean distance of the proposals' final positions to the pool's mean final
   position), ``min_ade_m`` / ``mean_ade_m`` (to the human trajectory) and ``near_human_fraction``
   (share of proposals within ``NEAR_HUMAN_ADE`` m average displacement of the human trajectory).
@@ -46,6 +50,11 @@ class PoolStats:
     mean_ade: list = field(default_factory=list)
     near_human: int = 0
     pick_is_best: int = 0
+    ec_frames: int = 0
+    ec_proposals: int = 0
+    own_pick_ec: int = 0
+    best_ec: int = 0
+    proposal_ec: int = 0
 
     def add(self, pool: CandidatePool, labels, human_trajectory: np.ndarray | None, human_epdms: float | None) -> None:
         epdms = np.nan_to_num(np.asarray(labels.epdms, float), nan=0.0)
@@ -60,6 +69,13 @@ class PoolStats:
         self.best.append(epdms.max())
         self.mean.append(epdms.mean())
         self.pick_is_best += int(epdms[pick] >= epdms.max() - 1e-9)
+        ec = np.asarray(labels.EC, float)
+        if np.isfinite(ec).any():  # EC is NaN for the whole pool when the frame has no previous frame
+            self.ec_frames += 1
+            self.ec_proposals += len(ec)
+            self.own_pick_ec += int(ec[pick] == 1)
+            self.best_ec += int(np.any(ec == 1))
+            self.proposal_ec += int(np.sum(ec == 1))
         ends = pool.trajectories[:, -1, :2]
         self.spread.append(float(np.linalg.norm(ends - ends.mean(0), axis=1).mean()))
         if human_trajectory is not None:
@@ -85,6 +101,10 @@ class PoolStats:
             "best_of_n_epdms": m(self.best),
             "gap": m(self.best) - m(self.own_pick),
             "own_pick_is_best_rate": self.pick_is_best / max(self.scenes, 1),
+            "ec_frames": self.ec_frames,
+            "own_pick_ec_rate": self.own_pick_ec / self.ec_frames if self.ec_frames else float("nan"),
+            "best_of_n_ec_rate": self.best_ec / self.ec_frames if self.ec_frames else float("nan"),
+            "proposal_ec_rate": self.proposal_ec / self.ec_proposals if self.ec_proposals else float("nan"),
             "mean_proposal_epdms": m(self.mean),
             "human_epdms": m(self.human),
             "spread_m": m(self.spread),
