@@ -6,7 +6,7 @@
 #        scene_replay_node (first N scenes) -> /navscore/scene -> planner_node (dd20) -> /navscore/candidates
 #        pool_inspector_node pairs scene + pool and calls labeler_node (/navscore/label_candidates) and
 #        rung_generator_node (/navscore/generate_rungs); it prints one line per scene and the totals;
-#   3. offline: the planner's pool for the first scene (`navscore planners propose`) drawn by `navscore render`.
+#   3. offline: the planner's pool for the bag's first scene drawn by `navscore render --planner`.
 #
 # Every process is reaped on exit, also on failure or Ctrl-C (SIGINT, wait, resend, SIGKILL); the live part
 # is bounded by DEMO_TIMEOUT_S. Exit status non-zero when the inspector saw fewer than N scenes.
@@ -95,9 +95,6 @@ if [ "$rc" -ne 0 ] || [ "$seen" -lt "$N" ]; then
 fi
 
 echo "== offline: the $PLANNER pool of the bag's first scene, drawn (the planner's own pick highlighted)"
-"$NAVSCORE" planners propose --planner "$PLANNER" --scenes "$BAG" --max-scenes 1 --out "$RUN/pool_bag" | tail -n 1
-TOKEN=$(python -c "import sys; from navscore_ros.core.data.bags import read_pools; \
-print(next(read_pools(sys.argv[1])).scene_token)" "$RUN/pool_bag")
-echo "   navscore render $RUN/pool_bag --token $TOKEN --planner $PLANNER --out runs/demo_scene.png"
-"$NAVSCORE" render "$RUN/pool_bag" --token "$TOKEN" --planner "$PLANNER" --out runs/demo_scene.png
+echo "   navscore render $BAG --planner $PLANNER --out runs/demo_scene.png"
+"$NAVSCORE" render "$BAG" --planner "$PLANNER" --out runs/demo_scene.png
 echo "demo: OK: $seen scenes inspected live; summary $RUN/summary.json; picture runs/demo_scene.png"

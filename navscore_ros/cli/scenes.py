@@ -53,7 +53,9 @@ def register(subparsers, bench) -> None:
     render.add_argument("bag", type=Path)
     render.add_argument("--token", default=None, help="scene token (default: the first scene)")
     render.add_argument("--out", type=Path, required=True)
-    render.add_argument("--planner", default=None, help="overlay this planner's pool from the bag")
+    render.add_argument("--planner", default=None,
+                        help="overlay this planner's pool: the one recorded in the bag, else (dd20, mf8) run the "
+                             "shipped built-in planner on the scene")
     render.add_argument("--select", type=int, default=None, help="highlight pool candidate INDEX as the selection")
     render.set_defaults(func=_render)
 
@@ -177,7 +179,7 @@ def _render(args: argparse.Namespace) -> int:
     if args.planner is not None:
         pool = next((p for p in read_pools(args.bag) if p.scene_token == scene.token and p.planner == args.planner), None)
         if pool is None:
-            raise ValueError(f"{args.bag}: no {args.planner!r} pool for scene {scene.token!r}")
+            pool = _propose_builtin(args.planner, scene, args.bag)
     selection = None
     if args.select is not None:
         if pool is None:
@@ -188,6 +190,17 @@ def _render(args: argparse.Namespace) -> int:
     out = render_scene(scene, args.out, pool=pool, selection=selection)
     print(f"rendered scene {scene.token} of {args.bag} to {out}")
     return 0
+
+
+def _propose_builtin(planner: str, scene, bag):
+    """The pool of a shipped built-in planner (dd20, mf8) for a scene whose bag holds no such pool."""
+    from navscore_ros.core.planners import load_planner
+    from navscore_ros.core.planners.config import PROFILES
+
+    if planner not in PROFILES:
+        raise ValueError(f"{bag}: no {planner!r} pool for scene {scene.token!r}, and {planner!r} is not a built-in "
+                         f"planner ({', '.join(sorted(PROFILES))}) that could propose one")
+    return load_planner(profile=planner).propose(scene)
 
 
 def _bench(args: argparse.Namespace) -> int:
