@@ -502,6 +502,9 @@ def test_shipped_checkpoints_load_and_say_how_they_were_made(profile, n, d, repo
     assert meta["command"].startswith(f"navscore train-planner --profile {profile}")
     assert len(meta["data_hash"]) == 64 and meta["metric_version"].startswith("epdms-")
     assert meta == planner.meta  # the sidecar is the checkpoint's own record
+    assert not any(word.startswith("/") for word in meta["scenes"].split())  # no absolute paths of this machine
+    # shipped pools draw smooth generation noise (per-pose noise made every proposal fail EC)
+    assert planner.cfg.noise_basis == "smooth" and meta["config"]["noise_basis"] == "smooth"
     pool = planner.propose(make_scene(7))
     assert pool.trajectories.shape == (n, 8, 3) and pool.context.shape == (planner.cfg.features.num_tokens, d)
 
@@ -521,6 +524,7 @@ def test_cli_train_from_generated_procedural_logs_and_stats(tmp_path, capsys):
                  "--out", str(out), "--config", str(config)]) == 0
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["scenes"].startswith("procedural train split: 1 logs, seed 3") and meta["num_scenes"] > 10
+    assert meta["scenes"].endswith("config config/scenes.yaml")  # repo-relative, not this machine's path
     from navscore_ros.core.data.bags import write_scenes
 
     write_scenes(tmp_path / "scenes", [make_scene(i) for i in range(3)])

@@ -99,7 +99,7 @@ PROFILES: dict[str, PlannerConfig] = {
                           decoder_layers=1, noise_scale=0.5, noise_basis="smooth", noise_order=3, denoise_steps=2,
                           epochs=8),
     "mf8": PlannerConfig(profile="mf8", num_proposals=8, d_model=128, encoder_layers=2, heads=4, ffn=256,
-                         decoder_layers=2, noise_scale=0.6, noise_basis="smooth", noise_order=3, epochs=8),
+                         decoder_layers=2, noise_scale=0.45, noise_basis="smooth", noise_order=3, epochs=8),
 }
 
 

@@ -8,8 +8,10 @@ to its nearest anchor: that mode regresses the human trajectory, and the confide
 This model keeps that structure, simplified:
 - anchors: k-means (K = 20) of the training split's human trajectories, stored in the checkpoint;
 - noise: a fixed truncated level (std ``noise_scale`` m at the last pose, growing linearly from t0,
-  headings ``noise_scale * heading_noise`` rad) instead of a diffusion schedule; at inference the noise
-  is drawn from a seed derived from the scene token, so a scene always gets the same pool;
+  headings ``noise_scale * heading_noise`` rad) instead of a diffusion schedule, smooth over time
+  (``noise_basis``, :mod:`.noise`: a few coefficients per channel, not i.i.d. per pose, so proposals
+  do not jitter and can pass two-frame comfort); training draws the same noise; at inference the
+  coefficients are drawn from a seed derived from the scene token, so a scene always gets the same pool;
 - denoising: ``denoise_steps`` passes of a transformer decoder (self-attention between modes,
   cross-attention to the scene tokens), each predicting a residual onto the current trajectories;
   there is no DDIM scheduler: one pass is one "step";

@@ -8,8 +8,9 @@ components are trajectory anchors, so each of the 8 samples lands in a different
 This model keeps that structure, simplified:
 - the mixture: k-means (K = 8) of the training split's human trajectories; each component keeps its
   mean and its per-pose std (both stored in the checkpoint);
-- generation: z_k = mean_k + noise_scale * std_k * eps_k, one sample per component, eps_k from a
-  seed derived from the scene token; a transformer decoder (queries = the embedded samples, cross-
+- generation: z_k = mean_k + noise_scale * std_k * eps_k, one sample per component, eps_k smooth over
+  time with unit variance per pose (``noise_basis``, :mod:`.noise`), its coefficients from a seed
+  derived from the scene token; a transformer decoder (queries = the embedded samples, cross-
   attending to the scene tokens) predicts the average velocity u over the whole interval [0, 1],
   and x0 = z - u: one step, no ODE solve. With straight conditional paths between z and the data,
   u's target is z - human, so the loss is an L1 on the one-step sample;
