@@ -21,7 +21,12 @@ proposals), exactly like ``navscore planners stats``; otherwise EC is undefined 
 computed without it. A scene whose previous scene is still being labeled waits for it.
 
 At the end (``expect`` scenes done, ``timeout_s`` passed, or Ctrl-C) it prints the totals and, with
-``summary_json``, writes them (plus one record per scene) to that file.
+``summary_json``, writes them (plus one record per scene) to that file. The pool statistics are
+accumulated by ``core/planners/stats.py::PoolStats`` (the table of ``navscore planners stats``), so the
+summary also holds its EC rates (``ec_frames``, ``own_pick_ec_rate``, ``best_of_n_ec_rate``,
+``proposal_ec_rate``), ``nc_below_one_rate``, ``own_pick_is_best_rate``, ``mean_proposal_epdms`` and the
+pool-shape keys (``spread_m``, ``min_ade_m``, ...; ``human_epdms`` stays null: the human trajectory is not
+labeled here); a value that is undefined (NaN, or any rate before the first scene) is written as null.
 
 Parameters (``--ros-args -p name:=value``):
 
@@ -56,11 +61,13 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from rclpy.node import Node
 
-from navscore_ros.core.scene import SIM_STEPS
+from navscore_ros.core.planners.stats import PoolStats
+from navscore_ros.core.scene import SIM_STEPS, CandidatePool
 from navscore_ros.ros import common, convert
 
 STATE_DIM = 11
@@ -76,48 +83,53 @@ class Pair:
     previous_token: str
     scene_msg: object
     pool_msg: object
-    planner_scores: np.ndarray
-    planner: str
+    pool: CandidatePool
+    human_trajectory: np.ndarray | None
     sent_at: float = 0.0
     label_future: object = None
     rungs_future: object = None
     used_previous: bool = False
 
 
+class PoolLabels(NamedTuple):
+    """A LabelCandidates answer's sub-scores as (N,) arrays: what :meth:`PoolStats.add` reads."""
+
+    epdms: np.ndarray
+    NC: np.ndarray
+    DAC: np.ndarray
+    EC: np.ndarray
+
+    @classmethod
+    def from_msgs(cls, scores) -> PoolLabels:
+        """N ``navscore_msgs.msg.SubScores`` -> the arrays (NaN kept)."""
+        values = [convert.msg_to_subscores(s) for s in scores]
+        return cls(*(np.array([v[name] for v in values], float) for name in cls._fields))
+
+
 @dataclass
 class Totals:
-    """Running totals over the inspected scenes (what the summary reports)."""
+    """Running totals over the inspected scenes (what the summary reports): the node's own counts, the
+    rung counts per design, one record per scene, and the pool statistics in a :class:`PoolStats`."""
 
     inspected: int = 0
     failed: int = 0
     bad_messages: int = 0
     unmatched: int = 0
-    proposals: int = 0
-    nc_fail: int = 0
-    dac_fail: int = 0
-    own_pick: list = field(default_factory=list)
-    best: list = field(default_factory=list)
+    pool: PoolStats = field(default_factory=PoolStats)
     rungs: dict = field(default_factory=dict)  # design -> {"emitted", "masked", "masked_reasons": {reason: n}}
     scenes: list = field(default_factory=list)
 
     def summary(self) -> dict:
-        def mean(values):
-            finite = [v for v in values if math.isfinite(v)]
-            return float(np.mean(finite)) if finite else None
-
-        own, best = mean(self.own_pick), mean(self.best)
-        n = max(self.proposals, 1)
+        stats = self.pool.summary()
+        for key, value in stats.items():  # undefined (NaN, or any rate before the first scene) -> null
+            if isinstance(value, float) and (not math.isfinite(value) or not self.pool.scenes):
+                stats[key] = None
         return {
             "scenes": self.inspected,
             "failed": self.failed,
             "bad_messages": self.bad_messages,
             "unmatched": self.unmatched,
-            "proposals": self.proposals,
-            "nc_fail_rate": self.nc_fail / n if self.proposals else None,
-            "dac_fail_rate": self.dac_fail / n if self.proposals else None,
-            "own_pick_epdms": own,
-            "best_of_n_epdms": best,
-            "gap": None if own is None or best is None else best - own,
+            **{key: value for key, value in stats.items() if key != "scenes"},
             "rungs": self.rungs,
             "per_scene": self.scenes,
         }
@@ -171,7 +183,7 @@ class PoolInspectorNode(Node):
         self.create_subscription(CandidatePool, pool_topic, self._on_pool, common.reliable_qos(10))
         self.totals = Totals()
         self.exit_code = 0
-        self._scenes: OrderedDict[str, object] = OrderedDict()  # token -> Scene msg waiting for its pool
+        self._scenes: OrderedDict[str, tuple] = OrderedDict()  # token -> (Scene msg, Scene) waiting for its pool
         self._pools: OrderedDict[str, tuple] = OrderedDict()  # token -> (pool msg, CandidatePool)
         self._queue: list[Pair] = []  # paired, waiting for services / their previous frame
         self._in_flight: list[Pair] = []
@@ -198,9 +210,9 @@ class PoolInspectorNode(Node):
             return
         if scene.token in self._pools:
             pool_msg, pool = self._pools.pop(scene.token)
-            self._pair(msg, scene.previous_token, pool_msg, pool)
+            self._pair(msg, scene, pool_msg, pool)
             return
-        self._remember(self._scenes, scene.token, msg, "scene")
+        self._remember(self._scenes, scene.token, (msg, scene), "scene")
 
     def _on_pool(self, msg) -> None:
         token = getattr(msg, "scene_token", "") or "<empty>"
@@ -210,9 +222,10 @@ class PoolInspectorNode(Node):
             self.totals.bad_messages += 1
             common.log_bad_request(self, f"skipping bad candidate pool message for scene {token!r}", exc)
             return
-        scene_msg = self._scenes.pop(pool.scene_token, None)
-        if scene_msg is not None:
-            self._pair(scene_msg, scene_msg.previous_token, msg, pool)
+        waiting = self._scenes.pop(pool.scene_token, None)
+        if waiting is not None:
+            scene_msg, scene = waiting
+            self._pair(scene_msg, scene, msg, pool)
             return
         self._remember(self._pools, pool.scene_token, (msg, pool), "pool")
 
@@ -227,11 +240,11 @@ class PoolInspectorNode(Node):
             self.get_logger().warning(f"dropping unmatched {what} for scene {old!r} (no partner among the "
                                       f"last {self.buffer})")
 
-    def _pair(self, scene_msg, previous_token: str, pool_msg, pool) -> None:
+    def _pair(self, scene_msg, scene, pool_msg, pool: CandidatePool) -> None:
         if self._finished:
             return
-        self._queue.append(Pair(pool.scene_token, previous_token, scene_msg, pool_msg,
-                                np.asarray(pool.planner_scores, float), pool.planner))
+        self._queue.append(Pair(pool.scene_token, scene.previous_token, scene_msg, pool_msg, pool,
+                                scene.human_trajectory))
 
     # -- service calls --------------------------------------------------------------------------------
 
@@ -319,21 +332,17 @@ class PoolInspectorNode(Node):
     # -- per-scene statistics -------------------------------------------------------------------------
 
     def _record(self, pair: Pair, labels, rungs) -> None:
-        n = len(pair.planner_scores)
+        n = len(pair.pool)
         if len(labels.scores) != n:
             raise ValueError(f"{len(labels.scores)} scores for a pool of {n}")
-        epdms = np.array([s.epdms for s in labels.scores], float)
-        nc = np.array([s.nc for s in labels.scores], float)
-        dac = np.array([s.dac for s in labels.scores], float)
+        scores = PoolLabels.from_msgs(labels.scores)
         states = np.asarray(labels.simulated_states, np.float64)
         if states.size != n * SIM_STEPS * STATE_DIM:
             raise ValueError(f"{states.size} simulated state values, expected {n}*{SIM_STEPS}*{STATE_DIM}")
-        pick = int(np.argmax(pair.planner_scores))
+        pick = int(np.argmax(pair.pool.planner_scores))  # the own pick, as PoolStats.add picks it
         self._previous[pair.token] = states.reshape(n, SIM_STEPS, STATE_DIM)[pick].copy()
         while len(self._previous) > PREVIOUS_KEPT:
             self._previous.popitem(last=False)
-        scored = np.nan_to_num(epdms, nan=0.0)  # as `planners stats`: an undefined EPDMS counts as 0
-        own, best = float(scored[pick]), float(scored.max())
         per_design: dict[str, list[int]] = {}
         for rung in rungs.rungs:
             counts = per_design.setdefault(rung.design, [0, 0])
@@ -345,24 +354,24 @@ class PoolInspectorNode(Node):
                 reasons[rung.reason] = reasons.get(rung.reason, 0) + 1
             else:
                 total["emitted"] += 1
-        t = self.totals
+        t, stats = self.totals, self.totals.pool
+        nc_before, dac_before = stats.nc_fail, stats.dac_fail
+        stats.add(pair.pool, scores, pair.human_trajectory, None)
+        # this scene's figures, as PoolStats counted them (an undefined EPDMS counts as 0)
+        own, best = float(stats.own_pick[-1]), float(stats.best[-1])
+        nc_fail, dac_fail = stats.nc_fail - nc_before, stats.dac_fail - dac_before
         t.inspected += 1
-        t.proposals += n
-        t.nc_fail += int(np.sum(nc == 0))
-        t.dac_fail += int(np.sum(dac == 0))
-        t.own_pick.append(own)
-        t.best.append(best)
         t.scenes.append({
-            "token": pair.token, "planner": pair.planner, "pool_size": n, "own_pick": pick,
+            "token": pair.token, "planner": pair.pool.planner, "pool_size": n, "own_pick": pick,
             "own_pick_epdms": own, "best_of_n_epdms": best,
-            "nc_fail": int(np.sum(nc == 0)), "dac_fail": int(np.sum(dac == 0)),
+            "nc_fail": nc_fail, "dac_fail": dac_fail,
             "ec_from_previous": pair.used_previous,
             "rungs": {d: {"emitted": c[0], "masked": c[1]} for d, c in per_design.items()},
-            "epdms": [_finite_or_none(v) for v in epdms],
+            "epdms": [_finite_or_none(v) for v in scores.epdms],
         })
         rung_text = " ".join(f"{d} {c[0]}/{c[1]}" for d, c in per_design.items()) or "none"
-        print(f"scene {t.inspected} {pair.token}: pool {n} ({pair.planner})  own pick EPDMS {own:.3f}  "
-              f"best-of-{n} {best:.3f}  fail NC {np.mean(nc == 0):.0%} DAC {np.mean(dac == 0):.0%}  "
+        print(f"scene {t.inspected} {pair.token}: pool {n} ({pair.pool.planner})  own pick EPDMS {own:.3f}  "
+              f"best-of-{n} {best:.3f}  fail NC {nc_fail / n:.0%} DAC {dac_fail / n:.0%}  "
               f"rungs {rung_text} (emitted/masked)", flush=True)
 
     # -- stopping -------------------------------------------------------------------------------------
