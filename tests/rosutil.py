@@ -7,6 +7,8 @@ ROS environment (no ``source`` needed)::
     proc = start_node("scene_replay_node", "--ros-args", "-p", "bag:=...", env=env)
     out = stop(proc)                     # SIGINT, wait <= 5 s, resend SIGINT, then SIGKILL; returns output
     run_python(code, env=env, timeout=30)  # a helper process (e.g. a subscriber) running a code string
+    answers, node_out = call_service_node("labeler_node", CLIENT, requests, tmp_path, timeout=180)
+                                         # a service node + a client process that prints "CLIENT <json>"
 
 ``ROS_DOMAIN_ID`` is derived from the pytest process id (1..101, the Linux-safe range) and is the same for
 the whole session, so a node left over from another run on another domain cannot answer; a test that
@@ -23,7 +25,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import os
+import pickle
 import signal
 import subprocess
 from pathlib import Path
@@ -121,6 +125,23 @@ def wait_output(proc: subprocess.Popen, timeout: float) -> tuple[int | None, str
         return proc.returncode, out or ""
     except subprocess.TimeoutExpired:
         return None, stop(proc)
+
+
+def call_service_node(name: str, client_code: str, requests, tmp_path: Path, timeout: float) -> tuple[list, str]:
+    """Start the node ``name``, run ``client_code`` in a second process with the path of the pickled
+    ``requests`` as its argument, then stop the node. The client must exit 0 (asserted, with both outputs)
+    and print one line ``CLIENT <json>``; returns (that json, the node's output)."""
+    (tmp_path / "requests.pkl").write_bytes(pickle.dumps(requests))
+    env = ros_env()
+    node = start_node(name, env=env)
+    try:
+        client = start_python(client_code, str(tmp_path / "requests.pkl"), env=env)
+        rc, out = wait_output(client, timeout=timeout)
+    finally:
+        node_out = stop(node)
+    assert rc == 0, out + node_out
+    answers = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
+    return answers, node_out
 
 
 def assert_same(a, b, path: str = "") -> None:

@@ -4,15 +4,13 @@ success=false + a message, and the node keeps serving."""
 
 from __future__ import annotations
 
-import json
-import pickle
 import textwrap
 
 import numpy as np
 import pytest
 
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
-from tests.rosutil import ros_env, start_node, start_python, stop, wait_output
+from tests.rosutil import call_service_node
 
 pytestmark = pytest.mark.ros
 
@@ -52,16 +50,7 @@ def test_labeler_service_answers_and_rejects(tmp_path):
     bad_trajs[1, 3, 0] = np.nan
     requests = [("good", scene, trajs, []), ("nan", scene, bad_trajs, []),
                 ("prev_size", scene, trajs, np.zeros(5)), ("good", scene, trajs, [])]
-    (tmp_path / "req.pkl").write_bytes(pickle.dumps(requests))
-    env = ros_env()
-    node = start_node("labeler_node", env=env)
-    try:
-        client = start_python(CLIENT, str(tmp_path / "req.pkl"), env=env)
-        rc, out = wait_output(client, timeout=180)
-    finally:
-        node_out = stop(node)
-    assert rc == 0, out + node_out
-    answers = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
+    answers, node_out = call_service_node("labeler_node", CLIENT, requests, tmp_path, timeout=180)
     assert [a["success"] for a in answers] == [True, False, False, True], answers
     assert "trajectories[1]" in answers[1]["message"] and "previous_states" in answers[2]["message"]
     want = label(scene, trajs)

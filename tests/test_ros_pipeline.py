@@ -13,6 +13,7 @@ Every process is stopped with SIGINT, a resend, then SIGKILL (tests/rosutil.py::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import json
@@ -37,8 +38,18 @@ def _inspector(env, summary, *extra):
     return start_node("pool_inspector_node", "--ros-args", "-p", f"summary_json:={summary}", *extra, env=env)
 
 
-def _stop_all(procs) -> dict[str, str]:
-    return {name: stop(proc) for name, proc in procs.items()}
+@contextlib.contextmanager
+def _services(env):
+    """labeler_node and rung_generator_node running; yields (procs, outs): add the other processes to
+    ``procs`` (pop the ones the test waits for itself). On exit every process left in ``procs`` is stopped
+    and its output is put in ``outs`` under the same name."""
+    procs, outs = {}, {}
+    try:
+        procs["labeler"] = start_node("labeler_node", env=env)
+        procs["rungs"] = start_node("rung_generator_node", env=env)
+        yield procs, outs
+    finally:
+        outs.update({name: stop(proc) for name, proc in procs.items()})
 
 
 def _expected(scenes):
@@ -70,10 +81,7 @@ def test_live_pipeline_summary_matches_the_core(tmp_path):
     scenes = list(itertools.islice(read_scenes(BAG), n))
     summary_path = tmp_path / "summary.json"
     env = ros_env()
-    procs = {}
-    try:
-        procs["labeler"] = start_node("labeler_node", env=env)
-        procs["rungs"] = start_node("rung_generator_node", env=env)
+    with _services(env) as (procs, outs):
         procs["planner"] = start_node("planner_node", "--ros-args", "-p", "profile:=dd20", env=env)
         procs["inspector"] = _inspector(env, summary_path, "-p", f"expect:={n}", "-p", "timeout_s:=90")
         procs["replay"] = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={BAG}", "-p",
@@ -81,8 +89,6 @@ def test_live_pipeline_summary_matches_the_core(tmp_path):
                                      "-p", "wait_timeout_s:=60.0", "-p", "linger_s:=1.0", env=env)
         rc, out = wait_output(procs.pop("inspector"), timeout=110)
         rc_replay, out_replay = wait_output(procs.pop("replay"), timeout=15)
-    finally:
-        outs = _stop_all(procs)
     logs = "\n".join([out, *outs.values()])
     assert rc == 0, logs
     assert rc_replay == 0, out_replay
@@ -176,16 +182,11 @@ def test_inspector_skips_bad_and_unmatched_messages_and_survives_a_rejected_call
     (tmp_path / "steps.pkl").write_bytes(pickle.dumps(steps))
     summary_path = tmp_path / "summary.json"
     env = ros_env()
-    procs = {}
-    try:
-        procs["labeler"] = start_node("labeler_node", env=env)
-        procs["rungs"] = start_node("rung_generator_node", env=env)
+    with _services(env) as (procs, outs):
         procs["inspector"] = _inspector(env, summary_path, "-p", "expect:=2", "-p", "timeout_s:=60",
                                         "-p", "buffer:=2")
         procs["publisher"] = start_python(PUBLISHER, str(tmp_path / "steps.pkl"), env=env)
         rc, out = wait_output(procs.pop("inspector"), timeout=80)
-    finally:
-        outs = _stop_all(procs)
     logs = "\n".join([out, *outs.values()])
     assert rc == 1, logs  # expect 2 scenes, only 1 inspected: the other was rejected by a service
     summary = json.loads(summary_path.read_text())

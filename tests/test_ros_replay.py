@@ -47,12 +47,10 @@ def _replay(bag, env, *extra):
                       "-p", "wait_for_subscribers:=1", "-p", "linger_s:=0.5", *extra, env=env)
 
 
-def test_replay_delivers_every_scene_in_order(tmp_path):
-    scenes, pools = sample_scenes(logs=3, per_log=5, seed=11)
-    bag = tmp_path / "fifteen"
-    write_scenes(bag, scenes, pools=pools)
-    env = ros_env()
-    receiver = start_python(RECEIVER, str(len(scenes)), str(tmp_path / "got.pkl"), "30", env=env)
+def _replay_to_receiver(bag, expect, got_path, env):
+    """Start the receiver (waiting for ``expect`` scenes, pickled to ``got_path``) and a replay of ``bag``;
+    wait for both to exit by themselves (40 s / 15 s), stop both. Returns (rc_recv, out_recv, rc_node, out_node)."""
+    receiver = start_python(RECEIVER, str(expect), str(got_path), "30", env=env)
     node = _replay(bag, env)
     try:
         rc_recv, out_recv = wait_output(receiver, timeout=40)
@@ -60,6 +58,14 @@ def test_replay_delivers_every_scene_in_order(tmp_path):
     finally:
         stop(receiver)
         stop(node)
+    return rc_recv, out_recv, rc_node, out_node
+
+
+def test_replay_delivers_every_scene_in_order(tmp_path):
+    scenes, pools = sample_scenes(logs=3, per_log=5, seed=11)
+    bag = tmp_path / "fifteen"
+    write_scenes(bag, scenes, pools=pools)
+    rc_recv, out_recv, rc_node, out_node = _replay_to_receiver(bag, len(scenes), tmp_path / "got.pkl", ros_env())
     assert rc_recv == 0, out_recv
     assert rc_node == 0, out_node  # stops by itself at the end of the bag
     assert "end of bag: published 15 scenes, skipped 0" in out_node
@@ -71,15 +77,7 @@ def test_replay_delivers_every_scene_in_order(tmp_path):
 
 def test_replay_skips_a_bad_message_and_keeps_going(tmp_path):
     scenes = _bag_with_bad_scene(tmp_path / "bad")
-    env = ros_env()
-    receiver = start_python(RECEIVER, "4", str(tmp_path / "got.pkl"), "30", env=env)
-    node = _replay(tmp_path / "bad", env)
-    try:
-        rc_recv, out_recv = wait_output(receiver, timeout=40)
-        rc_node, out_node = wait_output(node, timeout=15)
-    finally:
-        stop(receiver)
-        stop(node)
+    rc_recv, out_recv, rc_node, out_node = _replay_to_receiver(tmp_path / "bad", 4, tmp_path / "got.pkl", ros_env())
     assert rc_recv == 0 and rc_node == 0, out_recv + out_node
     assert "skipping scene message 2" in out_node and "ego.velocity" in out_node
     assert "published 4 scenes, skipped 1" in out_node

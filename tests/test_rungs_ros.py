@@ -7,12 +7,9 @@ serving. The answers are compared with the same core call made in-process.
 
 from __future__ import annotations
 
-import json
-import pickle
-
 import numpy as np
 import pytest
-from rosutil import ros_env, start_node, start_python, stop, wait_output
+from rosutil import call_service_node
 from test_rungs import pool_for, straight_scene
 
 from navscore_ros.core import rungs
@@ -83,16 +80,7 @@ def test_rung_service_answers_good_requests_and_rejects_bad_ones(tmp_path):
         ("nan_pool", curb, _pool(curb), []),
         ("good", lead, _pool(lead, 1.5), ["longitudinal", "random_longitudinal"]),
     ]
-    (tmp_path / "requests.pkl").write_bytes(pickle.dumps(requests))
-    env = ros_env()
-    node = start_node("rung_generator_node", env=env)
-    try:
-        client = start_python(CLIENT, str(tmp_path / "requests.pkl"), env=env)
-        rc, out = wait_output(client, timeout=120)
-    finally:
-        node_out = stop(node)
-    assert rc == 0, out + node_out
-    answers = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
+    answers, node_out = call_service_node("rung_generator_node", CLIENT, requests, tmp_path, timeout=120)
     assert [a["success"] for a in answers] == [True, False, False, False, True], answers
     assert "human_trajectory" in answers[1]["message"]
     assert "empty pool" in answers[2]["message"]
