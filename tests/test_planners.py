@@ -244,6 +244,24 @@ def test_checkpoint_roundtrip_gives_the_same_pools(saved, scenes):
     np.testing.assert_allclose(a.trajectories, b.trajectories, atol=1e-6)
 
 
+def test_checkpoint_stores_parameters_in_float16_and_buffers_exactly(scenes, tmp_path):
+    planner = untrained("mf8", scenes)
+    torch.manual_seed(1)
+    with torch.no_grad():  # make the output depend on every weight (the last layer starts at zero)
+        planner.model.velocity[-1].weight.normal_(0.0, 0.05)
+    path = tmp_path / "mf8.pt"
+    save_checkpoint(path, planner.model, planner.cfg, {})
+    stored = torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
+    params = {name for name, _ in planner.model.named_parameters()}
+    assert params and all(stored[k].dtype == torch.float16 for k in params)
+    for k, v in planner.model.state_dict().items():
+        if k not in params:  # anchors, scales, noise std: bit-exact
+            assert torch.equal(stored[k], v), k
+    a, b = planner.propose(scenes[0]), load_planner(path, "mf8").propose(scenes[0])
+    assert not np.array_equal(a.trajectories, b.trajectories)  # the rounding is real ...
+    np.testing.assert_allclose(a.trajectories, b.trajectories, atol=0.05)  # ... and centimetre-small
+
+
 def test_checkpoint_errors_are_clear(saved, tmp_path):
     path, _ = saved
     with pytest.raises(PlannerCheckpointError, match="not found"):

@@ -17,7 +17,7 @@ import torch
 from rosutil import ros_env, start_node, start_python, stop, wait_output
 from test_planners import make_scene, small_config
 
-from navscore_ros.core.planners.learned import LearnedPlanner, build_model, save_checkpoint
+from navscore_ros.core.planners.learned import build_model, load_planner, save_checkpoint
 from navscore_ros.core.planners.logged import read_npz_pools
 from navscore_ros.core.planners.train import fit_anchors
 
@@ -66,7 +66,7 @@ def tiny_checkpoint(tmp_path_factory):
     model = build_model(cfg, anchors)
     path = tmp_path_factory.mktemp("ckpt") / "dd20.pt"
     save_checkpoint(path, model, cfg, {})
-    return path, LearnedPlanner(model, cfg)
+    return path, load_planner(path, "dd20")  # the weights as stored (float16 parameters), which the node runs
 
 
 def test_planner_node_answers_each_scene_and_skips_a_bad_one(tmp_path, tiny_checkpoint):

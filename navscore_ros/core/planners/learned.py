@@ -6,6 +6,10 @@ A checkpoint (``checkpoints/planners/<profile>.pt``) is a ``torch.save`` dict::
      "anchors": (N, 8, 3) float32, "anchor_std": (N, 8, 3) float32 (mf8 only),
      "state_dict": the model's weights, "meta": the JSON sidecar's content}
 
+Learned parameters are stored in float16 (buffers such as anchors and scales stay float32) and loaded
+back into the float32 model: this halves the shipped files (dd20 ~4.7 MB) and is what the pool
+statistics in docs/PLANNERS.md were measured with, since every planner loaded from disk runs these weights.
+
 next to a JSON sidecar (``<profile>.json``) with the exact training command, seed, data hash, metric
 version and training statistics. :func:`load_planner` turns every way a checkpoint can be wrong (missing,
 corrupt, other profile, other shapes) into a :class:`PlannerCheckpointError` naming the file.
@@ -115,6 +119,13 @@ class LearnedPlanner:
         return (traj.double().cpu().numpy(), scores.double().cpu().numpy(), context.float().cpu().numpy())
 
 
+def _storage_state_dict(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """The state dict as stored: learned parameters in float16, buffers (anchors, scales) unchanged."""
+    params = {name for name, _ in model.named_parameters()}
+    return {k: (v.detach().cpu().to(torch.float16) if k in params and v.is_floating_point() else v.detach().cpu().clone())
+            for k, v in model.state_dict().items()}
+
+
 def save_checkpoint(path: Path, model: torch.nn.Module, cfg: PlannerConfig, meta: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -123,7 +134,7 @@ def save_checkpoint(path: Path, model: torch.nn.Module, cfg: PlannerConfig, meta
         "profile": cfg.profile,
         "config": cfg.to_dict(),
         "anchors": model.anchors.detach().cpu().clone(),
-        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "state_dict": _storage_state_dict(model),
         "meta": json.loads(json.dumps(meta, default=str)),  # plain JSON types only (weights_only loading)
     }
     if hasattr(model, "anchor_std"):
