@@ -26,7 +26,15 @@ import torch
 from torch import nn
 
 from navscore_ros.core.planners.config import PlannerConfig
-from navscore_ros.core.planners.encoder import SceneEncoder, anchor_frame_poses, from_local, mlp, to_local
+from navscore_ros.core.planners.encoder import (
+    SceneEncoder,
+    anchor_frame_poses,
+    from_local,
+    mlp,
+    pool_decoder,
+    to_local,
+    zero_output_layer,
+)
 from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
 from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients
 from navscore_ros.core.scene import TRAJ_STEPS
@@ -50,13 +58,9 @@ class DD20(nn.Module):
         self.query = mlp(TRAJ_STEPS * 3, d, d)
         self.mode = nn.Parameter(torch.zeros(n, d))
         self.step = nn.Parameter(torch.zeros(cfg.denoise_steps, d))
-        layer = nn.TransformerDecoderLayer(d, cfg.heads, cfg.ffn, dropout=0.0, activation="gelu",
-                                           batch_first=True, norm_first=True)
-        self.decoder = nn.TransformerDecoder(layer, cfg.decoder_layers)
-        self.delta = mlp(d, d, TRAJ_STEPS * 3)
+        self.decoder = pool_decoder(d, cfg.heads, cfg.ffn, cfg.decoder_layers)
+        self.delta = zero_output_layer(mlp(d, d, TRAJ_STEPS * 3))
         self.confidence = mlp(d, d, 1)
-        nn.init.zeros_(self.delta[-1].weight)
-        nn.init.zeros_(self.delta[-1].bias)
 
     def noise_shape(self, batch: int) -> tuple[int, ...]:
         """Shape of the standard-normal noise coefficients (see :mod:`.noise`)."""

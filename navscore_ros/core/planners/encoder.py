@@ -20,6 +20,20 @@ def mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
 
 
+def pool_decoder(d: int, heads: int, ffn: int, layers: int) -> nn.TransformerDecoder:
+    """The proposals' decoder of both planners: pre-norm layers, self-attention between the pool's
+    queries and cross-attention to the scene tokens, no dropout (inference is deterministic)."""
+    layer = nn.TransformerDecoderLayer(d, heads, ffn, dropout=0.0, activation="gelu", batch_first=True, norm_first=True)
+    return nn.TransformerDecoder(layer, layers)
+
+
+def zero_output_layer(head: nn.Sequential) -> nn.Sequential:
+    """Start a residual head at exactly zero, so an untrained model returns its anchors/samples unchanged."""
+    nn.init.zeros_(head[-1].weight)
+    nn.init.zeros_(head[-1].bias)
+    return head
+
+
 def anchor_frame_poses(f: dict[str, torch.Tensor], spec: FeatureSpec, anchor_frame: str) -> torch.Tensor:
     """Torch twin of ``features.anchor_frame_poses`` -> (B, 8, 3)."""
     if anchor_frame == "route":

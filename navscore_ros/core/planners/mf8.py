@@ -25,7 +25,15 @@ import torch
 from torch import nn
 
 from navscore_ros.core.planners.config import PlannerConfig
-from navscore_ros.core.planners.encoder import SceneEncoder, anchor_frame_poses, from_local, mlp, to_local
+from navscore_ros.core.planners.encoder import (
+    SceneEncoder,
+    anchor_frame_poses,
+    from_local,
+    mlp,
+    pool_decoder,
+    to_local,
+    zero_output_layer,
+)
 from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
 from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients
 from navscore_ros.core.scene import TRAJ_STEPS
@@ -47,13 +55,9 @@ class MF8(nn.Module):
         self.register_buffer("noise_basis", noise_basis(cfg.noise_basis, cfg.noise_order), persistent=False)
         self.sample = mlp(TRAJ_STEPS * 3, d, d)
         self.component = nn.Parameter(torch.zeros(n, d))
-        layer = nn.TransformerDecoderLayer(d, cfg.heads, cfg.ffn, dropout=0.0, activation="gelu",
-                                           batch_first=True, norm_first=True)
-        self.decoder = nn.TransformerDecoder(layer, cfg.decoder_layers)
-        self.velocity = mlp(d, d, TRAJ_STEPS * 3)
+        self.decoder = pool_decoder(d, cfg.heads, cfg.ffn, cfg.decoder_layers)
+        self.velocity = zero_output_layer(mlp(d, d, TRAJ_STEPS * 3))
         self.confidence = mlp(d, d, 1)
-        nn.init.zeros_(self.velocity[-1].weight)
-        nn.init.zeros_(self.velocity[-1].bias)
 
     def noise_shape(self, batch: int) -> tuple[int, ...]:
         """Shape of the standard-normal noise coefficients (see :mod:`.noise`)."""
