@@ -32,15 +32,14 @@ from navscore_ros.core.planners.encoder import (
     from_local,
     mlp,
     pool_decoder,
-    to_local,
     zero_output_layer,
 )
-from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
+from navscore_ros.core.planners.losses import ImitationPoolModel
 from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients
 from navscore_ros.core.scene import TRAJ_STEPS
 
 
-class DD20(nn.Module):
+class DD20(ImitationPoolModel):
     def __init__(self, cfg: PlannerConfig, anchors: torch.Tensor):
         super().__init__()
         n, d = cfg.num_proposals, cfg.d_model
@@ -62,10 +61,6 @@ class DD20(nn.Module):
         self.delta = zero_output_layer(mlp(d, d, TRAJ_STEPS * 3))
         self.confidence = mlp(d, d, 1)
 
-    def noise_shape(self, batch: int) -> tuple[int, ...]:
-        """Shape of the standard-normal noise coefficients (see :mod:`.noise`)."""
-        return (batch, self.cfg.num_proposals, self.noise_basis.shape[1], 3)
-
     def forward(self, f: dict[str, torch.Tensor], noise: torch.Tensor):
         """noise (B, N, K, 3) standard-normal coefficients -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
         tokens, mask = self.encoder(f)
@@ -77,11 +72,3 @@ class DD20(nn.Module):
             h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
             x = x + self.delta(h).reshape(b, n, TRAJ_STEPS, 3) * self.scale
         return x, self.confidence(h).squeeze(-1), tokens
-
-    def loss(self, f: dict[str, torch.Tensor], noise: torch.Tensor, human: torch.Tensor):
-        traj, logits, _ = self(f, noise)
-        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
-        distances = anchor_distances(self.anchors, to_local(frame, human))
-        loss, parts = imitation_loss(traj, logits, human, distances, self.scale, self.cfg.cls_weight,
-                                     self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma)
-        return loss, parts, traj, logits

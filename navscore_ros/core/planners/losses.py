@@ -14,7 +14,10 @@ For a scene with human trajectory h and N generated modes (trajectories y_m from
 from __future__ import annotations
 
 import torch
+from torch import nn
 from torch.nn import functional as F
+
+from navscore_ros.core.planners.encoder import anchor_frame_poses, to_local
 
 
 def anchor_distances(anchors: torch.Tensor, human_in_anchor_frame: torch.Tensor) -> torch.Tensor:
@@ -40,3 +43,23 @@ def imitation_loss(traj: torch.Tensor, logits: torch.Tensor, human: torch.Tensor
     cls = F.cross_entropy(logits, target)
     loss = reg + soft_weight * soft + cls_weight * cls
     return loss, {"reg": reg.item(), "soft": soft.item(), "cls": cls.item()}
+
+
+class ImitationPoolModel(nn.Module):
+    """What dd20 and mf8 share around their own generators: the noise they take and the loss they train with.
+
+    A subclass sets ``cfg``, ``anchors``, ``scale`` and ``noise_basis`` and defines
+    ``forward(features, noise) -> (trajectories (B, N, 8, 3), logits (B, N), tokens)``.
+    """
+
+    def noise_shape(self, batch: int) -> tuple[int, ...]:
+        """Shape of the standard-normal noise coefficients (see :mod:`.noise`)."""
+        return (batch, self.cfg.num_proposals, self.noise_basis.shape[1], 3)
+
+    def loss(self, f: dict[str, torch.Tensor], noise: torch.Tensor, human: torch.Tensor):
+        traj, logits, _ = self(f, noise)
+        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
+        distances = anchor_distances(self.anchors, to_local(frame, human))
+        loss, parts = imitation_loss(traj, logits, human, distances, self.scale, self.cfg.cls_weight,
+                                     self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma)
+        return loss, parts, traj, logits

@@ -31,15 +31,14 @@ from navscore_ros.core.planners.encoder import (
     from_local,
     mlp,
     pool_decoder,
-    to_local,
     zero_output_layer,
 )
-from navscore_ros.core.planners.losses import anchor_distances, imitation_loss
+from navscore_ros.core.planners.losses import ImitationPoolModel
 from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients
 from navscore_ros.core.scene import TRAJ_STEPS
 
 
-class MF8(nn.Module):
+class MF8(ImitationPoolModel):
     def __init__(self, cfg: PlannerConfig, anchors: torch.Tensor, anchor_std: torch.Tensor):
         super().__init__()
         n, d = cfg.num_proposals, cfg.d_model
@@ -59,10 +58,6 @@ class MF8(nn.Module):
         self.velocity = zero_output_layer(mlp(d, d, TRAJ_STEPS * 3))
         self.confidence = mlp(d, d, 1)
 
-    def noise_shape(self, batch: int) -> tuple[int, ...]:
-        """Shape of the standard-normal noise coefficients (see :mod:`.noise`)."""
-        return (batch, self.cfg.num_proposals, self.noise_basis.shape[1], 3)
-
     def forward(self, f: dict[str, torch.Tensor], noise: torch.Tensor):
         """noise (B, N, K, 3) standard-normal coefficients -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
         tokens, mask = self.encoder(f)
@@ -74,11 +69,3 @@ class MF8(nn.Module):
         h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
         u = self.velocity(h).reshape(b, n, TRAJ_STEPS, 3) * self.scale  # average velocity over t in [0, 1]
         return z - u, self.confidence(h).squeeze(-1), tokens
-
-    def loss(self, f: dict[str, torch.Tensor], noise: torch.Tensor, human: torch.Tensor):
-        traj, logits, _ = self(f, noise)
-        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
-        distances = anchor_distances(self.anchors, to_local(frame, human))
-        loss, parts = imitation_loss(traj, logits, human, distances, self.scale, self.cfg.cls_weight,
-                                     self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma)
-        return loss, parts, traj, logits
