@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ....core.geometry import global_to_local, rotate_vectors
-from ....core.scene import (
+from navscore_ros.core.geometry import global_to_local, rotate_vectors
+from navscore_ros.core.scene import (
     SIM_STEPS,
     AgentTracks,
     AgentType,
@@ -30,6 +30,7 @@ from ....core.scene import (
     SceneValidationError,
     TrafficLight,
 )
+
 from .config import SceneCutConfig
 from .road_map import FORWARD, RoadMap
 from .simulate import LogStates

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ....core.scene import MapType
+from navscore_ros.core.scene import MapType
+
 from .config import MapConfig
 from .corridor import Corridor
 

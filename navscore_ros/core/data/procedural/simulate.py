@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ....core.scene import AgentType
+from navscore_ros.core.scene import AgentType
+
 from .config import ScenesConfig
 from .road_map import FORWARD, RoadMap, smootherstep
 from .traffic import NUDGE_GRID_M, Movers, Pedestrians, Statics

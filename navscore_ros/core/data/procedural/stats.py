@@ -22,7 +22,7 @@ from collections.abc import Iterable
 import numpy as np
 import shapely
 
-from ....core.scene import AgentType, MapType, Scene
+from navscore_ros.core.scene import AgentType, MapType, Scene
 
 EGO_FRONT = 4.049
 
@@ -87,7 +87,7 @@ def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = 
     n_tracks, n_agents_t0 = [], []
     types: Counter = Counter()
     feats: Counter = Counter()
-    label_rows, label_time, reference_note = [], 0.0, "reference.reference_trajectory (PDM-Closed)"
+    label_rows, label_time = [], 0.0
     it = scenes
     if progress:
         from tqdm import tqdm
@@ -106,8 +106,7 @@ def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = 
         for k, v in scene_features(scene).items():
             feats[k] += int(v)
         if labels and scene.human_trajectory is not None:
-            row, note, dt = _human_labels(scene)
-            reference_note = note
+            row, dt = _human_labels(scene)
             label_rows.append(row)
             label_time += dt
     out: dict = {
@@ -117,14 +116,14 @@ def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = 
         "fraction": {k: round(feats[k] / max(n, 1), 4) for k in ("lead_vehicle_30m", "junction", "red_light", "curb_2m")},
     }
     if labels:
-        from ....core.epdms import SUBSCORES
+        from navscore_ros.core.epdms import SUBSCORES
 
         arr = np.array(label_rows, dtype=np.float64).reshape(-1, len(SUBSCORES))
         out["human"] = {
             "scenes_labeled": len(arr),
             "mean": {k: _r(np.nanmean(arr[:, i])) for i, k in enumerate(SUBSCORES) if k != "EC"},
             "fail_rate": {k: _r(np.mean(arr[:, i] < 1.0)) for i, k in enumerate(SUBSCORES) if k not in ("EC", "EP")},
-            "reference": reference_note,
+            "reference": "reference.reference_trajectory (PDM-Closed)",
             "ms_per_scene": round(1000.0 * label_time / max(len(arr), 1), 2),
         }
     return out
@@ -141,23 +140,11 @@ def _summary(values: list[int]) -> dict:
     return {"mean": round(float(a.mean()), 2), "median": float(np.median(a)), "min": int(a.min()), "max": int(a.max())}
 
 
-def _human_labels(scene: Scene) -> tuple[list[float], str, float]:
-    """The human trajectory's unfiltered sub-scores, the reference used, and the seconds it took."""
-    from ....core import labeling
-    from ....core.epdms import SUBSCORES
+def _human_labels(scene: Scene) -> tuple[list[float], float]:
+    """The human trajectory's unfiltered sub-scores (EP against the PDM-Closed reference) and the seconds it took."""
+    from navscore_ros.core import labeling
+    from navscore_ros.core.epdms import SUBSCORES
 
     t = time.perf_counter()
-    note = "reference.reference_trajectory (PDM-Closed)"
-    try:
-        from ....core import reference  # noqa: F401  (SIM's PDM-Closed; may not exist in this checkout yet)
-
-        lab = labeling.label(scene, scene.human_trajectory[None])
-    except ImportError:
-        from ....core import sim
-
-        note = "human trajectory (reference.py missing: EP is relative to the human itself)"
-        ref = sim.reference_poses(scene.human_trajectory[None])[0][:, :3]
-        lab = labeling.label(scene, scene.human_trajectory[None], reference=ref)
-    un = lab.unfiltered
-    row = [float(un[k][0]) if isinstance(un, dict) else float(getattr(un, k)[0]) for k in SUBSCORES]
-    return row, note, time.perf_counter() - t
+    unfiltered = labeling.label(scene, scene.human_trajectory[None]).unfiltered
+    return [float(unfiltered[k][0]) for k in SUBSCORES], time.perf_counter() - t

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ....core.scene import AgentType
+from navscore_ros.core.scene import AgentType
+
 from .config import DriverConfig, TrafficConfig
 from .road_map import EGO_HALF_WIDTH, FORWARD, ONCOMING, RoadMap, smootherstep
 
