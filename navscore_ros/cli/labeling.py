@@ -70,30 +70,24 @@ def bench_labeling(args: argparse.Namespace) -> int:
     import numpy as np
 
     from navscore_ros.core import labeling, sim
+    from navscore_ros.core import reference as reference_planner
 
     oracle = _oracle_module()
     if args.scenes < 1 or args.pool < 1 or args.repeats < 1 or args.passes < 1 or args.oracle_scenes < 0:
         raise ValueError("--scenes, --pool, --repeats and --passes must be >= 1, --oracle-scenes >= 0")
-    try:
-        from navscore_ros.core import reference as reference_planner
-    except ImportError:  # SIM's reference planner not in this checkout yet
-        reference_planner = None
-
     rng = np.random.default_rng(args.seed)
     work = []
     ref_seconds = 0.0
     for s in range(args.scenes):
-        scene, ref = oracle.random_scene(rng, f"bench{s}", n_agents=args.agents)
+        scene, _ = oracle.random_scene(rng, f"bench{s}", n_agents=args.agents)
         pool = oracle.random_pool(rng, args.pool, float(scene.ego.velocity[0]))
         previous = oracle.random_previous(rng, scene, pool[:1])[0]
-        if reference_planner is not None:
-            start = time.perf_counter()
-            ref = reference_planner.reference_trajectory(scene)
-            ref_seconds += time.perf_counter() - start
+        start = time.perf_counter()
+        ref = reference_planner.reference_trajectory(scene)
+        ref_seconds += time.perf_counter() - start
         work.append((scene, pool, ref, previous))
-    ref_source = "reference.reference_trajectory (cached per scene)" if reference_planner else "scene generator"
-    print(f"scenes: {args.scenes} x {args.agents} agents, pools of {args.pool}, threads: 1, reference: {ref_source}"
-          + (f", {ref_seconds / args.scenes * 1e3:.1f} ms/scene to compute once" if reference_planner else ""))
+    print(f"scenes: {args.scenes} x {args.agents} agents, pools of {args.pool}, threads: 1, reference: "
+          f"reference.reference_trajectory (cached per scene), {ref_seconds / args.scenes * 1e3:.1f} ms/scene to compute once")
 
     for scene, pool, ref, previous in work:  # warm-up: builds and caches the per-scene map structures
         labeling.label(scene, pool, reference=ref, previous=previous)

@@ -181,10 +181,8 @@ def _repo_relative(path: str | Path) -> str:
 
 
 def _metric_version() -> str:
-    try:
-        from navscore_ros.core.epdms import EPDMSConfig
-    except ImportError:
-        return "unavailable"
+    from navscore_ros.core.epdms import EPDMSConfig
+
     return EPDMSConfig().metric_version
 
 

@@ -53,7 +53,7 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
-from navscore_ros.core import sim
+from navscore_ros.core import epdms, sim
 from navscore_ros.core.scene import SIM_DT, SIM_STEPS, MapType, Scene
 
 REFERENCE_VERSION = "pdm-closed-ref-v1"
@@ -305,7 +305,6 @@ def _idm_unroll(paths: list[_Path], occupancy: list[tuple[np.ndarray, np.ndarray
 
 def plan_reference(scene: Scene) -> ReferencePlan:
     """Generate, simulate and score the 15 proposals of ``scene`` (no caching)."""
-    from navscore_ros.core import epdms  # METRIC's scorer (imports sim; keep the import local)
 
     limit = _speed_limit(scene)
     targets = np.array(SPEED_FRACTIONS) * limit
@@ -351,13 +350,7 @@ def scene_checksum(scene: Scene) -> str:
 
 
 def _version() -> str:
-    try:
-        from navscore_ros.core import epdms
-
-        metric = epdms.DEFAULT_CONFIG.metric_version
-    except (ImportError, AttributeError):
-        metric = "unknown-metric"
-    return f"{REFERENCE_VERSION}+{metric}"
+    return f"{REFERENCE_VERSION}+{epdms.DEFAULT_CONFIG.metric_version}"
 
 
 @dataclass
