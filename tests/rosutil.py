@@ -6,7 +6,8 @@ ROS environment (no ``source`` needed)::
                                          # + a private ROS_DOMAIN_ID + ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
     proc = start_node("scene_replay_node", "--ros-args", "-p", "bag:=...", env=env)
     out = stop(proc)                     # SIGINT, wait <= 5 s, resend SIGINT, then SIGKILL; returns output
-    run_python(code, env=env, timeout=30)  # a helper process (e.g. a subscriber) running a code string
+    helper = start_python(code, *args, env=env)  # a helper process (e.g. a subscriber) on a code string
+    rc, out = wait_output(helper, timeout=30)
     answers, node_out = call_service_node("labeler_node", CLIENT, requests, tmp_path, timeout=180)
                                          # a service node + a client process that prints "CLIENT <json>"
 
