@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
+from navscore_ros import names
 from navscore_ros.core.data import bags
 from navscore_ros.core.data.bags import BagError, BagWriter, read_pools, read_scenes, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes, synthetic_pool, synthetic_scene
@@ -78,9 +79,9 @@ def test_bag_is_readable_by_mcap_ros2_support(bag100):
     with mcap_file.open("rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         got = [(ch.topic, schema.name, msg) for schema, ch, _, msg in reader.iter_decoded_messages()]
-    scene_msgs = [m for t, _, m in got if t == bags.SCENE_TOPIC]
-    pool_msgs = [m for t, _, m in got if t == bags.POOL_TOPIC]
-    assert {n for _, n, _ in got} == {bags.SCENE_TYPE, bags.POOL_TYPE}
+    scene_msgs = [m for t, _, m in got if t == names.SCENE_TOPIC]
+    pool_msgs = [m for t, _, m in got if t == names.CANDIDATES_TOPIC]
+    assert {n for _, n, _ in got} == {names.SCENE_TYPE, names.POOL_TYPE}
     assert len(scene_msgs) == 100 and len(pool_msgs) == 100
     # decoded by an independent implementation into the same scenes
     assert_same(bags.msg_to_scene(scene_msgs[3]), next(s for i, s in enumerate(read_scenes(bag100)) if i == 3))
@@ -97,6 +98,24 @@ def test_typestore_hashes_match_rosidl_when_built(repo):
         desc = json.loads((share / f"{msg.stem}.json").read_text())
         rosidl_hash = next(h["hash_string"] for h in desc["type_hashes"] if h["type_name"] == f"navscore_msgs/msg/{msg.stem}")
         assert bags.typestore().hash_rihs01(f"navscore_msgs/msg/{msg.stem}") == rosidl_hash, msg.stem
+
+
+def test_msg_dir_lookup_order(monkeypatch, tmp_path):
+    """$NAVSCORE_MSG_DIR, else the checkout's msg_defs/msg, else share/navscore_msgs/msg on $AMENT_PREFIX_PATH."""
+    from navscore_ros.core.data.bags import msgtypes
+
+    assert bags.msg_dir() == REPO / "msg_defs" / "msg"
+    monkeypatch.setenv("NAVSCORE_MSG_DIR", str(tmp_path / "env"))
+    assert bags.msg_dir() == tmp_path / "env"
+    monkeypatch.delenv("NAVSCORE_MSG_DIR")
+    monkeypatch.setattr(msgtypes, "__file__", str(tmp_path / "a" / "b" / "c" / "d" / "msgtypes.py"))  # no checkout
+    installed = tmp_path / "second" / "share" / "navscore_msgs" / "msg"
+    installed.mkdir(parents=True)
+    monkeypatch.setenv("AMENT_PREFIX_PATH", f"{tmp_path / 'first'}:{tmp_path / 'second'}")
+    assert bags.msg_dir() == installed
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "first"))
+    with pytest.raises(BagError, match="no navscore_msgs message definitions"):
+        bags.msg_dir()
 
 
 def test_truncated_bag_is_a_clear_error(bag100, tmp_path):
@@ -142,7 +161,7 @@ def test_wrong_type_on_scene_topic(tmp_path):
 
     ts = get_typestore(Stores.ROS2_KILTED)
     String = ts.types["std_msgs/msg/String"]
-    _raw_bag(tmp_path / "wrong", bags.SCENE_TOPIC, "std_msgs/msg/String", ts, [String(data="x")])
+    _raw_bag(tmp_path / "wrong", names.SCENE_TOPIC, "std_msgs/msg/String", ts, [String(data="x")])
     with pytest.raises(BagError, match="holds 'std_msgs/msg/String', expected 'navscore_msgs/msg/Scene'"):
         list(read_scenes(tmp_path / "wrong"))
 
@@ -181,7 +200,7 @@ def _bag_with_bad_scene(path):
             msg = bags.scene_to_msg(scene, bags.rosbags_factory())
             if i == 2:
                 msg.ego.velocity[0] = np.nan
-            w._write(bags.SCENE_TOPIC, msg, scene.timestamp_us * 1000)
+            w._write(names.SCENE_TOPIC, msg, scene.timestamp_us * 1000)
     return scenes[:5]
 
 

@@ -11,6 +11,7 @@ import textwrap
 
 import pytest
 
+from navscore_ros import names
 from navscore_ros.core.data import bags
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
 from tests.rosutil import INSTALL, PYTHON, REPO, assert_same, ros_env
@@ -76,7 +77,7 @@ def test_round_trip_rclpy_and_rosbags(tmp_path):
     scenes, pools = sample_scenes()
     store = bags.typestore()
     make = bags.rosbags_factory()
-    rosbags_bytes = [bytes(store.serialize_cdr(bags.scene_to_msg(s, make), bags.SCENE_TYPE)) for s in scenes]
+    rosbags_bytes = [bytes(store.serialize_cdr(bags.scene_to_msg(s, make), names.SCENE_TYPE)) for s in scenes]
     (tmp_path / "in.pkl").write_bytes(pickle.dumps(rosbags_bytes))
     proc = subprocess.run([str(PYTHON), "-c", RCLPY_SIDE, str(tmp_path / "in.pkl"), str(tmp_path / "out.pkl")],
                           env=ros_env(), cwd=REPO, capture_output=True, text=True, timeout=120)
@@ -85,14 +86,14 @@ def test_round_trip_rclpy_and_rosbags(tmp_path):
     for i, scene in enumerate(scenes):
         assert_same(scene, out["scenes"][i])                      # dataclass -> rclpy -> bytes -> rclpy -> dataclass
         assert_same(scene, out["from_rosbags"][i])                # rosbags bytes decoded by rclpy
-        from_rclpy = bags.msg_to_scene(bags.deserialize(out["scene_bytes"][i], bags.SCENE_TYPE))
+        from_rclpy = bags.msg_to_scene(bags.deserialize(out["scene_bytes"][i], names.SCENE_TYPE))
         assert_same(scene, from_rclpy)                            # rclpy bytes decoded by rosbags
         # compare after decoding: re-encoding rclpy's bytes with rosbags gives rosbags' canonical bytes
-        canon = bytes(store.serialize_cdr(bags.deserialize(out["scene_bytes"][i], bags.SCENE_TYPE), bags.SCENE_TYPE))
+        canon = bytes(store.serialize_cdr(bags.deserialize(out["scene_bytes"][i], names.SCENE_TYPE), names.SCENE_TYPE))
         assert canon == rosbags_bytes[i]
     for i, pool in enumerate(pools):
         assert_same(pool, out["pools"][i])
-        assert_same(pool, bags.msg_to_pool(bags.deserialize(out["pool_bytes"][i], bags.POOL_TYPE)))
+        assert_same(pool, bags.msg_to_pool(bags.deserialize(out["pool_bytes"][i], names.POOL_TYPE)))
     n_traj, subscores, designs = out["srv"]
     assert n_traj == len(pools[0])
     assert subscores["NC"] == 1.0 and subscores["EP"] == 0.5 and subscores["TTC"] != subscores["TTC"]  # NaN

@@ -27,6 +27,7 @@ CLIENT = r"""
 import json, pickle, sys, time
 import rclpy
 from navscore_msgs.msg import CandidatePool, Scene
+from navscore_ros import names
 from navscore_ros.ros import common, convert
 from navscore_ros.core.planners.logged import write_npz_pools
 
@@ -35,11 +36,11 @@ scenes = pickle.load(open(scenes_path, "rb"))
 rclpy.init()
 node = rclpy.create_node("planner_test_client")
 got = []
-node.create_subscription(CandidatePool, common.TOPIC_CANDIDATES, lambda m: got.append(convert.msg_to_pool(m)),
+node.create_subscription(CandidatePool, names.CANDIDATES_TOPIC, lambda m: got.append(convert.msg_to_pool(m)),
                          common.reliable_qos(50))
-pub = node.create_publisher(Scene, common.TOPIC_SCENE, common.reliable_qos(50))
+pub = node.create_publisher(Scene, names.SCENE_TOPIC, common.reliable_qos(50))
 deadline = time.monotonic() + 60
-while time.monotonic() < deadline and (pub.get_subscription_count() < 1 or node.count_publishers(common.TOPIC_CANDIDATES) < 1):
+while time.monotonic() < deadline and (pub.get_subscription_count() < 1 or node.count_publishers(names.CANDIDATES_TOPIC) < 1):
     rclpy.spin_once(node, timeout_sec=0.1)
 bad = convert.scene_to_msg(scenes[0])
 bad.token = "broken-scene"

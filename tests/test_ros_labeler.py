@@ -19,11 +19,12 @@ CLIENT = textwrap.dedent("""
     import numpy as np
     import rclpy
     from navscore_msgs.srv import LabelCandidates
-    from navscore_ros.ros import common, convert
+    from navscore_ros import names
+    from navscore_ros.ros import convert
     requests = pickle.load(open(sys.argv[1], "rb"))
     rclpy.init()
     node = rclpy.create_node("test_label_client")
-    client = node.create_client(LabelCandidates, common.SERVICE_LABEL)
+    client = node.create_client(LabelCandidates, names.LABEL_SERVICE)
     assert client.wait_for_service(timeout_sec=30), "labeler service not available"
     answers = []
     for kind, scene, trajs, prev in requests:

@@ -130,12 +130,13 @@ PUBLISHER = textwrap.dedent("""
     import math, pickle, sys, time
     import rclpy
     from navscore_msgs.msg import CandidatePool, Scene
+    from navscore_ros import names
     from navscore_ros.ros import common, convert
     steps = pickle.load(open(sys.argv[1], "rb"))
     rclpy.init()
     node = rclpy.create_node("test_publisher")
-    pubs = {"scene": node.create_publisher(Scene, common.TOPIC_SCENE, common.reliable_qos(10)),
-            "pool": node.create_publisher(CandidatePool, common.TOPIC_CANDIDATES, common.reliable_qos(10))}
+    pubs = {"scene": node.create_publisher(Scene, names.SCENE_TOPIC, common.reliable_qos(10)),
+            "pool": node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, common.reliable_qos(10))}
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and min(p.get_subscription_count() for p in pubs.values()) < 1:
         rclpy.spin_once(node, timeout_sec=0.1)

@@ -24,12 +24,13 @@ RECEIVER = textwrap.dedent("""
     import pickle, sys, time
     import rclpy
     from navscore_msgs.msg import Scene
+    from navscore_ros import names
     from navscore_ros.ros import common, convert
     expect, out, timeout = int(sys.argv[1]), sys.argv[2], float(sys.argv[3])
     rclpy.init()
     node = rclpy.create_node("test_receiver")
     got = []
-    node.create_subscription(Scene, common.TOPIC_SCENE, lambda m: got.append(convert.msg_to_scene(m)),
+    node.create_subscription(Scene, names.SCENE_TOPIC, lambda m: got.append(convert.msg_to_scene(m)),
                              common.reliable_qos(10))
     start = time.monotonic()
     try:

@@ -21,12 +21,13 @@ CLIENT = r"""
 import json, math, pickle, sys, time
 import rclpy
 from navscore_msgs.srv import GenerateRungs
-from navscore_ros.ros import common, convert
+from navscore_ros import names
+from navscore_ros.ros import convert
 
 requests = pickle.load(open(sys.argv[1], "rb"))
 rclpy.init()
 node = rclpy.create_node("rungs_test_client")
-client = node.create_client(GenerateRungs, common.SERVICE_RUNGS)
+client = node.create_client(GenerateRungs, names.RUNGS_SERVICE)
 if not client.wait_for_service(timeout_sec=60):
     print("CLIENT " + json.dumps({"error": "service not available"}), flush=True)
     raise SystemExit(1)

@@ -8,6 +8,11 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from navscore_ros.core.data.bags import bag_info, read_pools, read_scenes, recover, write_scenes
+from navscore_ros.core.data.make_sample_tiny import synthetic_pool, synthetic_scene
+
 
 def register(subparsers, bench) -> None:
     bags = subparsers.add_parser("bags", help="scene bags (rosbag2 MCAP): info, recover")
@@ -31,8 +36,6 @@ def register(subparsers, bench) -> None:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from navscore_ros.core.data.bags import bag_info
-
     info = bag_info(args.path)
     if args.json:
         print(json.dumps(info.__dict__, sort_keys=True))
@@ -42,19 +45,12 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from navscore_ros.core.data.bags import recover
-
     n = recover(args.mcap, args.out)
     print(f"recovered {n} messages from {args.mcap} into {args.out}")
     return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from navscore_ros.core.data.bags import read_pools, read_scenes, write_scenes
-    from navscore_ros.core.data.make_sample_tiny import synthetic_pool, synthetic_scene
-
     rng = np.random.default_rng(args.seed)
     scenes = [synthetic_scene(rng, f"bench-{i:06d}", f"log-{i // 20}", timestamp_us=i * 500_000)
               for i in range(args.scenes)]

@@ -3,16 +3,12 @@
 Every node here is a thin adapter; this module holds what they all need, so each node file stays a
 parameter block, a callback and ``main``.
 
+Topic and service names are not here: they are defined once in ``navscore_ros.names``.
+
 API
 ---
-``TOPIC_SCENE``, ``TOPIC_CANDIDATES``, ``TOPIC_SELECTION``, ``SERVICE_LABEL``, ``SERVICE_RUNGS``
-    Default topic / service names (``/navscore/...``).
-
 ``reliable_qos(depth=10)``
     RELIABLE, VOLATILE, KEEP_LAST(depth): the profile of every navscore data topic.
-``latched_qos()``
-    RELIABLE, TRANSIENT_LOCAL, KEEP_LAST(1): a late subscriber still gets the last sample (while the
-    publisher lives). A subscriber must ask for TRANSIENT_LOCAL too to get it.
 
 ``declare(node, name, default, description="")``
     Declare a parameter with a description and return its value (typed like ``default``).
@@ -43,16 +39,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-TOPIC_SCENE = "/navscore/scene"
-TOPIC_CANDIDATES = "/navscore/candidates"
-TOPIC_SELECTION = "/navscore/selection"
-SERVICE_LABEL = "/navscore/label_candidates"
-SERVICE_RUNGS = "/navscore/generate_rungs"
 
 SPIN_TIMEOUT_S = 0.25
 
@@ -67,16 +58,8 @@ def reliable_qos(depth: int = 10) -> QoSProfile:
                       durability=DurabilityPolicy.VOLATILE)
 
 
-def latched_qos() -> QoSProfile:
-    """RELIABLE + TRANSIENT_LOCAL + KEEP_LAST(1): a 'latched' topic (late subscribers get the last sample)."""
-    return QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
 def declare(node: Node, name: str, default, description: str = ""):
     """Declare parameter ``name`` (type from ``default``) and return its current value."""
-    from rcl_interfaces.msg import ParameterDescriptor
-
     node.declare_parameter(name, default, ParameterDescriptor(description=description))
     return node.get_parameter(name).value
 

@@ -1,14 +1,16 @@
-"""rclpy messages (``navscore_msgs.msg``) <-> the core dataclasses of ``navscore_ros.core.scene``.
+"""rclpy messages (``navscore_msgs.msg``) <-> the core dataclasses of ``navscore_ros.core.scene`` and labels.
 
-The field mapping itself lives in ``navscore_ros.core.data.bags`` (shared with the rosbags bag layer, so a
-scene becomes the same message whether it goes to a bag or onto a topic); this module plugs in an rclpy
-message factory. Reading (``msg_to_*``) works on rclpy messages directly.
+The field mapping itself lives in ``navscore_ros.core.data.bags.mapping`` (shared with the rosbags bag layer,
+so a scene becomes the same message whether it goes to a bag or onto a topic); this module plugs in an
+rclpy message factory. Reading (``msg_to_*``) works on rclpy messages directly. The sub-score fields of
+``SubScores`` are the metric's ``SUBSCORES`` (NC..EC), lower-cased.
 
     msg = scene_to_msg(scene)              # navscore_msgs.msg.Scene
     scene = msg_to_scene(msg)              # validated Scene (SceneValidationError on bad input)
     pool_msg = pool_to_msg(pool, timestamp_us=scene.timestamp_us)
     pool = msg_to_pool(pool_msg)
     sub = subscores_to_msg(values)         # dict/sequence of the nine sub-scores + epdms + pdms
+    subs = labels_to_subscores(labels)     # labeling.Labels -> one SubScores per candidate
 
 ``msg_module`` arguments default to ``navscore_msgs.msg``; pass another module (with the same class names)
 only for tests.
@@ -16,33 +18,41 @@ only for tests.
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Mapping, Sequence
 from types import ModuleType
 
+import builtin_interfaces.msg
+import navscore_msgs.msg
 import numpy as np
+import std_msgs.msg
 
-from navscore_ros.core.data import bags
+from navscore_ros.core.data.bags import mapping
+from navscore_ros.core.labeling import SUBSCORES, Labels
 from navscore_ros.core.scene import CandidatePool, Scene
+from navscore_ros.names import MSG_PACKAGE, SUBSCORES_TYPE
 
-SUBSCORE_FIELDS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
+#: ``SubScores`` field names of the nine sub-scores, in NAVSIM order (nc, dac, ..., ec).
+SUBSCORE_FIELDS = tuple(name.lower() for name in SUBSCORES)
+
+#: Message modules of the other packages the mapping builds messages of (headers and stamps).
+_OTHER_MODULES = {"builtin_interfaces": builtin_interfaces.msg, "std_msgs": std_msgs.msg}
 
 
-def rclpy_factory(msg_module: ModuleType | None = None) -> bags.MessageFactory:
+def rclpy_factory(msg_module: ModuleType | None = None) -> mapping.MessageFactory:
     """A factory ``make(type_name, **fields)`` building rclpy messages.
 
-    ``navscore_msgs/msg/X`` -> ``msg_module.X`` (default ``navscore_msgs.msg``); other packages' types by
-    import (``std_msgs.msg.Header``, ``builtin_interfaces.msg.Time``). rclpy's generated setters want
-    Python bools in ``bool[]`` fields, so numpy bool arrays are passed as lists.
+    ``navscore_msgs/msg/X`` -> ``msg_module.X`` (default ``navscore_msgs.msg``); ``std_msgs/msg/Header``
+    and ``builtin_interfaces/msg/Time`` from those packages. rclpy's generated setters want Python bools
+    in ``bool[]`` fields, so numpy bool arrays are passed as lists.
     """
-    module = msg_module if msg_module is not None else importlib.import_module("navscore_msgs.msg")
+    module = msg_module if msg_module is not None else navscore_msgs.msg
     cache: dict[str, type] = {}
 
     def make(name: str, **fields):
         cls = cache.get(name)
         if cls is None:
             pkg, _, short = name.split("/")
-            cls = getattr(module if pkg == bags.PKG else importlib.import_module(f"{pkg}.msg"), short)
+            cls = getattr(module if pkg == MSG_PACKAGE else _OTHER_MODULES[pkg], short)
             cache[name] = cls
         for key, value in fields.items():
             if isinstance(value, np.ndarray) and value.dtype == bool:
@@ -54,32 +64,32 @@ def rclpy_factory(msg_module: ModuleType | None = None) -> bags.MessageFactory:
 
 def scene_to_msg(scene: Scene, msg_module: ModuleType | None = None):
     """A :class:`Scene` -> ``navscore_msgs.msg.Scene``."""
-    return bags.scene_to_msg(scene, rclpy_factory(msg_module))
+    return mapping.scene_to_msg(scene, rclpy_factory(msg_module))
 
 
 def msg_to_scene(msg) -> Scene:
     """``navscore_msgs.msg.Scene`` -> a validated :class:`Scene` (SceneValidationError names token and field)."""
-    return bags.msg_to_scene(msg)
+    return mapping.msg_to_scene(msg)
 
 
 def pool_to_msg(pool: CandidatePool, msg_module: ModuleType | None = None, timestamp_us: int = 0):
     """A :class:`CandidatePool` -> ``navscore_msgs.msg.CandidatePool`` (header stamp = ``timestamp_us``)."""
-    return bags.pool_to_msg(pool, rclpy_factory(msg_module), timestamp_us)
+    return mapping.pool_to_msg(pool, rclpy_factory(msg_module), timestamp_us)
 
 
 def msg_to_pool(msg) -> CandidatePool:
     """``navscore_msgs.msg.CandidatePool`` -> a validated :class:`CandidatePool`."""
-    return bags.msg_to_pool(msg)
+    return mapping.msg_to_pool(msg)
 
 
 def trajectories_to_msgs(trajectories: np.ndarray, msg_module: ModuleType | None = None) -> list:
     """(N, 8, 3) ego-frame poses -> N ``navscore_msgs.msg.Trajectory``."""
-    return bags.trajectories_to_msgs(rclpy_factory(msg_module), trajectories)
+    return mapping.trajectories_to_msgs(rclpy_factory(msg_module), trajectories)
 
 
 def msgs_to_trajectories(msgs: Sequence, token: str = "?", name: str = "trajectories") -> np.ndarray:
     """N ``Trajectory`` messages -> (N, 8, 3)."""
-    return bags.msgs_to_trajectories(msgs, token, name)
+    return mapping.msgs_to_trajectories(msgs, token, name)
 
 
 def subscores_to_msg(values: Mapping[str, float] | Sequence[float], metric_version: str = "",
@@ -100,7 +110,18 @@ def subscores_to_msg(values: Mapping[str, float] | Sequence[float], metric_versi
         if len(seq) not in (9, 11):
             raise ValueError(f"sub-scores: expected 9 or 11 values (NC..EC [, epdms, pdms]), got {len(seq)}")
         fields = {n: (seq[i] if i < len(seq) else float("nan")) for i, n in enumerate(names)}
-    return make(f"{bags.PKG}/msg/SubScores", metric_version=metric_version, **fields)
+    return make(SUBSCORES_TYPE, metric_version=metric_version, **fields)
+
+
+def labels_to_subscores(labels: Labels, msg_module: ModuleType | None = None) -> list:
+    """``labeling.Labels`` of N candidates -> N ``navscore_msgs.msg.SubScores`` (NaN kept, with the labels'
+    ``metric_version``)."""
+    version = str(labels.metric_version)
+    return [
+        subscores_to_msg({**{n: getattr(labels, n)[i] for n in SUBSCORES},
+                          "epdms": labels.epdms[i], "pdms": labels.pdms[i]}, version, msg_module)
+        for i in range(len(labels.epdms))
+    ]
 
 
 def msg_to_subscores(msg) -> dict[str, float]:

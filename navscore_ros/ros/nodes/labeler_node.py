@@ -19,9 +19,12 @@ Run: ``make run NODE=labeler_node`` (or ``ros2 run navscore_ros labeler_node``).
 from __future__ import annotations
 
 import numpy as np
+from navscore_msgs.srv import LabelCandidates
 from rclpy.node import Node
 
+from navscore_ros.core import labeling
 from navscore_ros.core.scene import SIM_STEPS
+from navscore_ros.names import LABEL_SERVICE
 from navscore_ros.ros import common, convert
 
 STATE_DIM = 11
@@ -30,12 +33,8 @@ STATE_DIM = 11
 class LabelerNode(Node):
     def __init__(self):
         super().__init__("labeler_node")
-        from navscore_msgs.srv import LabelCandidates
-
-        from navscore_ros.core import labeling  # import errors surface at startup, not per request
-
         self._label = labeling.label
-        self.service_name = str(common.declare(self, "service", common.SERVICE_LABEL, "service name"))
+        self.service_name = str(common.declare(self, "service", LABEL_SERVICE, "service name"))
         self.create_service(LabelCandidates, self.service_name, self._serve)
         self.get_logger().info(f"serving LabelCandidates on {self.service_name}")
 
@@ -56,13 +55,7 @@ class LabelerNode(Node):
                 raise ValueError(f"scene {token!r}: field 'previous_states': {prev.size} values, expected "
                                  f"{len(trajs)}*{SIM_STEPS}*{STATE_DIM}, {SIM_STEPS}*{STATE_DIM} or none")
             labels = self._label(scene, trajs, previous=previous)
-            names = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
-            response.scores = [
-                convert.subscores_to_msg({**{n: getattr(labels, n)[i] for n in names},
-                                          "epdms": labels.epdms[i], "pdms": labels.pdms[i]},
-                                         labels.metric_version)
-                for i in range(len(trajs))
-            ]
+            response.scores = convert.labels_to_subscores(labels)
             response.simulated_states = np.ascontiguousarray(labels.states, np.float64).ravel()
             response.success = True
             response.message = f"labeled {len(trajs)} trajectories"

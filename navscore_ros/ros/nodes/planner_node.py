@@ -20,8 +20,11 @@ Run: ``make run NODE=planner_node ARGS="--ros-args -p profile:=dd20"``.
 
 from __future__ import annotations
 
+from navscore_msgs.msg import CandidatePool, Scene
 from rclpy.node import Node
 
+from navscore_ros.core.planners import LoggedPoolPlanner, PlannerCheckpointError, PlannerInputError, load_planner
+from navscore_ros.names import CANDIDATES_TOPIC, SCENE_TOPIC
 from navscore_ros.ros import common, convert
 
 
@@ -33,11 +36,9 @@ class PlannerNode(Node):
         self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto"))
         self.pools = str(common.declare(self, "pools", "", "logged: bag or .npz with recorded pools"))
         self.pool_planner = str(common.declare(self, "pool_planner", "", "logged: planner name to replay"))
-        in_topic = str(common.declare(self, "input_topic", common.TOPIC_SCENE, "scene topic"))
-        out_topic = str(common.declare(self, "output_topic", common.TOPIC_CANDIDATES, "candidate pool topic"))
+        in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic"))
+        out_topic = str(common.declare(self, "output_topic", CANDIDATES_TOPIC, "candidate pool topic"))
         self.planner = self._load_planner()
-        from navscore_msgs.msg import CandidatePool, Scene
-
         self.publisher = self.create_publisher(CandidatePool, out_topic, common.reliable_qos(10))
         self.subscription = self.create_subscription(Scene, in_topic, self._on_scene, common.reliable_qos(10))
         self.planned = 0
@@ -46,8 +47,6 @@ class PlannerNode(Node):
                                f"{self.planner.context_dim}-wide context): {in_topic} -> {out_topic}")
 
     def _load_planner(self):
-        from navscore_ros.core.planners import LoggedPoolPlanner, PlannerCheckpointError, PlannerInputError
-
         try:
             if self.profile == "logged":
                 if not self.pools:
@@ -58,8 +57,7 @@ class PlannerNode(Node):
                 return LoggedPoolPlanner.from_bag(self.pools, planner_name)
             if self.profile not in ("dd20", "mf8"):
                 raise common.NodeStartupError(f"parameter 'profile' must be dd20, mf8 or logged, got {self.profile!r}")
-            from navscore_ros.core.planners.learned import load_planner
-
+            # core.planners.load_planner imports torch (core.planners.learned) only now
             return load_planner(self.checkpoint or None, self.profile, self.device)
         except (PlannerCheckpointError, PlannerInputError, ValueError, RuntimeError) as exc:
             if isinstance(exc, common.NodeStartupError):

@@ -63,11 +63,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+import navscore_msgs.msg
 import numpy as np
+from navscore_msgs.srv import GenerateRungs, LabelCandidates
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from navscore_ros.core.planners.stats import PoolStats
 from navscore_ros.core.scene import SIM_STEPS, CandidatePool
+from navscore_ros.names import CANDIDATES_TOPIC, LABEL_SERVICE, RUNGS_SERVICE, SCENE_TOPIC
 from navscore_ros.ros import common, convert
 
 STATE_DIM = 11
@@ -141,8 +145,6 @@ def _finite_or_none(value: float) -> float | None:
 
 def _declare_seconds(node: Node, name: str, default: float, description: str) -> float:
     """A float parameter that also accepts an integer (``-p timeout_s:=60`` as well as ``60.0``)."""
-    from rcl_interfaces.msg import ParameterDescriptor
-
     node.declare_parameter(name, float(default), ParameterDescriptor(description=description, dynamic_typing=True))
     value = node.get_parameter(name).value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -160,10 +162,10 @@ class PoolInspectorNode(Node):
         designs = str(common.declare(self, "designs", "", "rung designs, comma-separated ('' = configured)"))
         self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "scene pairs labeled at once"))
         self.buffer = int(common.declare(self, "buffer", 64, "unmatched scenes/pools kept"))
-        scene_topic = str(common.declare(self, "scene_topic", common.TOPIC_SCENE, "Scene topic"))
-        pool_topic = str(common.declare(self, "candidates_topic", common.TOPIC_CANDIDATES, "CandidatePool topic"))
-        label_service = str(common.declare(self, "label_service", common.SERVICE_LABEL, "LabelCandidates service"))
-        rungs_service = str(common.declare(self, "rungs_service", common.SERVICE_RUNGS, "GenerateRungs service"))
+        scene_topic = str(common.declare(self, "scene_topic", SCENE_TOPIC, "Scene topic"))
+        pool_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC, "CandidatePool topic"))
+        label_service = str(common.declare(self, "label_service", LABEL_SERVICE, "LabelCandidates service"))
+        rungs_service = str(common.declare(self, "rungs_service", RUNGS_SERVICE, "GenerateRungs service"))
         for name, value in (("expect", self.expect), ("timeout_s", self.timeout_s),
                             ("service_timeout_s", self.service_timeout_s)):
             if value < 0:
@@ -173,14 +175,10 @@ class PoolInspectorNode(Node):
                 raise common.NodeStartupError(f"parameter {name!r} must be >= 1, got {value}")
         self.designs = [d.strip() for d in designs.split(",") if d.strip()]
 
-        from navscore_msgs.msg import CandidatePool, Scene
-        from navscore_msgs.srv import GenerateRungs, LabelCandidates
-
-        self._label_cls, self._rungs_cls = LabelCandidates, GenerateRungs
         self.label_client = self.create_client(LabelCandidates, label_service)
         self.rungs_client = self.create_client(GenerateRungs, rungs_service)
-        self.create_subscription(Scene, scene_topic, self._on_scene, common.reliable_qos(10))
-        self.create_subscription(CandidatePool, pool_topic, self._on_pool, common.reliable_qos(10))
+        self.create_subscription(navscore_msgs.msg.Scene, scene_topic, self._on_scene, common.reliable_qos(10))
+        self.create_subscription(navscore_msgs.msg.CandidatePool, pool_topic, self._on_pool, common.reliable_qos(10))
         self.totals = Totals()
         self.exit_code = 0
         self._scenes: OrderedDict[str, tuple] = OrderedDict()  # token -> (Scene msg, Scene) waiting for its pool
@@ -280,14 +278,14 @@ class PoolInspectorNode(Node):
             self._send(pair)
 
     def _send(self, pair: Pair) -> None:
-        request = self._label_cls.Request()
+        request = LabelCandidates.Request()
         request.scene = pair.scene_msg
         request.trajectories = list(pair.pool_msg.trajectories)
         previous = self._previous.get(pair.previous_token) if pair.previous_token else None
         if previous is not None:
             request.previous_states = np.ascontiguousarray(previous, np.float64).ravel()
             pair.used_previous = True
-        rungs_request = self._rungs_cls.Request()
+        rungs_request = GenerateRungs.Request()
         rungs_request.scene = pair.scene_msg
         rungs_request.pool = pair.pool_msg
         rungs_request.designs = list(self.designs)

@@ -29,8 +29,13 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+from ament_index_python.packages import get_package_share_directory
+from navscore_msgs.msg import Rung
+from navscore_msgs.srv import GenerateRungs
 from rclpy.node import Node
 
+from navscore_ros.core import rungs
+from navscore_ros.names import PACKAGE, RUNGS_SERVICE
 from navscore_ros.ros import common, convert
 
 
@@ -40,9 +45,7 @@ def _default_config_path() -> Path:
     if repo.is_file():
         return repo
     try:
-        from ament_index_python.packages import get_package_share_directory
-
-        return Path(get_package_share_directory("navscore_ros")) / "config" / "rungs.yaml"
+        return Path(get_package_share_directory(PACKAGE)) / "config" / "rungs.yaml"
     except Exception:  # noqa: BLE001 - no ament index: report the repo path in the startup error
         return repo
 
@@ -50,14 +53,12 @@ def _default_config_path() -> Path:
 class RungGeneratorNode(Node):
     def __init__(self):
         super().__init__("rung_generator_node")
-        from navscore_ros.core import rungs
-
         config = str(common.declare(self, "config", "", "rung config YAML ('' = config/rungs.yaml)"))
         evaluator = str(common.declare(self, "evaluator", "", "'' = config | sim | identity"))
         n_grid = int(common.declare(self, "n_grid", 0, "0 = config; N_Delta trial magnitudes"))
         n_bisect = int(common.declare(self, "n_bisect", -1, "-1 = config; bisection iterations"))
         self.label = bool(common.declare(self, "label", True, "label emitted rungs (EPDMS sub-scores)"))
-        service = str(common.declare(self, "service", common.SERVICE_RUNGS, "service name"))
+        service = str(common.declare(self, "service", RUNGS_SERVICE, "service name"))
         path = Path(config) if config else _default_config_path()
         try:
             cfg = rungs.load_config(path)
@@ -71,8 +72,6 @@ class RungGeneratorNode(Node):
             self.cfg = replace(cfg, **overrides) if overrides else cfg
         except (OSError, ValueError) as exc:
             raise common.NodeStartupError(f"rung config {path}: {exc}") from None
-        from navscore_msgs.srv import GenerateRungs
-
         self.service = self.create_service(GenerateRungs, service, self._on_request)
         self.served = 0
         self.rejected = 0
@@ -80,8 +79,6 @@ class RungGeneratorNode(Node):
                                f"{self.cfg.evaluator}, n_grid {self.cfg.n_grid}, n_bisect {self.cfg.n_bisect})")
 
     def _on_request(self, request, response):
-        from navscore_ros.core import rungs
-
         token = getattr(request.scene, "token", "?")
         try:
             scene = convert.msg_to_scene(request.scene)
@@ -105,25 +102,21 @@ class RungGeneratorNode(Node):
 
     @staticmethod
     def _to_msgs(result) -> list:
-        from navscore_msgs.msg import Rung
-
-        labels = result.labels
-        names = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
+        """The rungs as ``Rung`` messages; emitted rungs carry their labels (in ``emitted`` order), masked
+        ones (and all, with ``label`` false) NaN sub-scores."""
+        emitted_labels = convert.labels_to_subscores(result.labels) if result.labels is not None else []
         out, j = [], 0
         for rung in result.rungs:
-            if labels is not None and not rung.masked:
-                values = {n: float(getattr(labels, n)[j]) for n in names}
-                values["epdms"] = float(labels.epdms[j])
-                values["pdms"] = float(labels.pdms[j])
-                version = str(labels.metric_version)
+            if result.labels is not None and not rung.masked:
+                labels = emitted_labels[j]
                 j += 1
             else:
-                values, version = {}, ""
+                labels = convert.subscores_to_msg({}, "")
             out.append(Rung(
                 design=rung.design, index=int(rung.index), target_margin=float(rung.target_margin),
                 achieved_margin=float(rung.achieved_margin), delta=float(rung.delta), masked=bool(rung.masked),
                 reason=rung.reason, trajectory=convert.trajectories_to_msgs(rung.trajectory[None])[0],
-                labels=convert.subscores_to_msg(values, version),
+                labels=labels,
             ))
         return out
 

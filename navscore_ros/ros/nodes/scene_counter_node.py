@@ -11,19 +11,19 @@ from __future__ import annotations
 
 import time
 
+from navscore_msgs.msg import Scene
 from rclpy.node import Node
 
+from navscore_ros.names import SCENE_TOPIC
 from navscore_ros.ros import common, convert
 
 
 class SceneCounterNode(Node):
     def __init__(self):
         super().__init__("scene_counter_node")
-        self.topic = str(common.declare(self, "topic", common.TOPIC_SCENE, "Scene topic"))
+        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "Scene topic"))
         self.expect = int(common.declare(self, "expect", 0, "exit 0 after this many scenes (0 = never)"))
         self.timeout_s = float(common.declare(self, "timeout_s", 30.0, "exit 1 after this long"))
-        from navscore_msgs.msg import Scene
-
         self.count = 0
         self.bad = 0
         self.exit_code = 0

@@ -27,9 +27,11 @@ from __future__ import annotations
 
 import time
 
+from navscore_msgs.msg import Scene
 from rclpy.node import Node
 
 from navscore_ros.core.data.bags import BagError, ReadStats, read_scenes
+from navscore_ros.names import SCENE_TOPIC
 from navscore_ros.ros import common, convert
 
 
@@ -39,7 +41,7 @@ class SceneReplayNode(Node):
         self.bag = str(common.declare(self, "bag", "", "rosbag2 directory or .mcap file with /navscore/scene"))
         self.rate_hz = float(common.declare(self, "rate_hz", 2.0, "scenes per second"))
         self.loop = bool(common.declare(self, "loop", False, "start over at the end of the bag"))
-        self.topic = str(common.declare(self, "topic", common.TOPIC_SCENE, "output topic"))
+        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "output topic"))
         self.wait_for_subscribers = int(common.declare(self, "wait_for_subscribers", 0,
                                                        "subscribers to wait for before the first scene"))
         self.wait_timeout_s = float(common.declare(self, "wait_timeout_s", 10.0, "max wait for subscribers"))
@@ -63,19 +65,13 @@ class SceneReplayNode(Node):
             raise common.NodeStartupError(str(exc)) from None
         if self._pending is None:
             raise common.NodeStartupError(f"bag {self.bag!r} holds no valid scene ({self.stats.skipped} bad)")
-        self.publisher = self.create_publisher(self._msg_class(), self.topic, common.reliable_qos(10))
+        self.publisher = self.create_publisher(Scene, self.topic, common.reliable_qos(10))
         self._started = time.monotonic()
         self._waiting = self.wait_for_subscribers > 0
         self.timer = self.create_timer(1.0 / self.rate_hz, self._tick)
         self.get_logger().info(f"replaying {self.bag} on {self.topic} at {self.rate_hz:g} Hz"
                                f"{' (looping)' if self.loop else ''}"
                                f"{f' (first {self.max_scenes} scenes)' if self.max_scenes else ''}")
-
-    @staticmethod
-    def _msg_class():
-        from navscore_msgs.msg import Scene
-
-        return Scene
 
     def _open(self):
         def on_skip(index: int, exc: Exception) -> None:

@@ -1,0 +1,43 @@
+"""Scene bags: rosbag2 directories (``metadata.yaml`` + one zstd-chunked ``.mcap``) of navscore_msgs messages,
+written and read with ``rosbags`` only (no ROS runtime). Import from here; each job has its own module:
+
+- ``errors.py``     :class:`BagError`, the one exception (names the bag path and the problem)
+- ``msgtypes.py``   :func:`msg_dir`, :func:`typestore` (built from ``msg_defs/msg``), :func:`deserialize`,
+  :func:`rosbags_factory`
+- ``mapping.py``    the one Scene / CandidatePool / trajectory <-> message field mapping, through a
+  :data:`MessageFactory` (also used by ``navscore_ros.ros.convert`` for rclpy messages)
+- ``writer.py``     :class:`BagWriter` (streaming), :func:`write_scenes`, ``TOPIC_TYPES`` (the bag's topics)
+- ``reader.py``     :func:`read_scenes`, :func:`read_pools` (streaming), :class:`ReadStats`, connection checks
+- ``recovery.py``   :func:`recover` (the ``.mcap`` of a writer that died -> a new bag)
+- ``info.py``       :class:`BagInfo`, :func:`bag_info` (``navscore bags info``)
+
+Topic, type and frame names come from ``navscore_ros.names`` (the old ``PKG`` is ``names.MSG_PACKAGE``,
+``POOL_TOPIC`` is ``names.CANDIDATES_TOPIC``).
+"""
+
+from navscore_ros.core.data.bags.errors import BagError
+from navscore_ros.core.data.bags.info import BagInfo, bag_info
+from navscore_ros.core.data.bags.mapping import (
+    MessageFactory,
+    msg_to_pool,
+    msg_to_scene,
+    msg_to_trajectory,
+    msgs_to_trajectories,
+    pool_to_msg,
+    scene_to_msg,
+    trajectories_to_msgs,
+    trajectory_to_msg,
+)
+from navscore_ros.core.data.bags.msgtypes import deserialize, msg_dir, rosbags_factory, typestore
+from navscore_ros.core.data.bags.reader import ReadStats, read_pools, read_scenes
+from navscore_ros.core.data.bags.recovery import recover
+from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, write_scenes
+from navscore_ros.names import CANDIDATES_TOPIC, FRAME_ID, POOL_TYPE, SCENE_TOPIC, SCENE_TYPE
+
+__all__ = [
+    "CANDIDATES_TOPIC", "FRAME_ID", "POOL_TYPE", "SCENE_TOPIC", "SCENE_TYPE", "TOPIC_TYPES",
+    "BagError", "BagInfo", "BagWriter", "MessageFactory", "ReadStats",
+    "bag_info", "deserialize", "msg_dir", "msg_to_pool", "msg_to_scene", "msg_to_trajectory", "msgs_to_trajectories",
+    "pool_to_msg", "read_pools", "read_scenes", "recover", "rosbags_factory", "scene_to_msg", "trajectories_to_msgs",
+    "trajectory_to_msg", "typestore", "write_scenes",
+]

@@ -1,0 +1,241 @@
+"""The one field mapping between the core dataclasses and ``navscore_msgs`` messages, for any message kind.
+
+``Scene`` / ``CandidatePool`` / trajectories (``navscore_ros.core.scene``) <-> ``navscore_msgs/msg/Scene``,
+``CandidatePool``, ``Trajectory`` and the messages they nest. Building goes through a
+:data:`MessageFactory` (``make(type_name, **fields) -> message``): ``msgtypes.rosbags_factory`` builds
+rosbags messages for bags, ``navscore_ros.ros.convert.rclpy_factory`` rclpy messages for topics, so a
+scene becomes the same message either way. Reading (``msg_to_*``) works on rosbags and rclpy messages
+alike and validates: a bad value or shape raises SceneValidationError naming the scene token and field.
+
+Arrays are flat and row-major in the messages (e.g. ``Trajectory.poses``: 8 x (x, y, heading)); every
+header carries the scene's t0 and frame ``ego_t0``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from navscore_ros.core.scene import (
+    SIM_STEPS,
+    TRAJ_STEPS,
+    AgentTracks,
+    CandidatePool,
+    EgoStatus,
+    MapLayers,
+    MapPolygon,
+    Scene,
+    SceneValidationError,
+    TrafficLight,
+)
+from navscore_ros.names import (
+    AGENT_TRACK_TYPE,
+    EGO_STATUS_TYPE,
+    FRAME_ID,
+    MAP_POLYGON_TYPE,
+    POOL_TYPE,
+    SCENE_TYPE,
+    TRAFFIC_LIGHT_TYPE,
+    TRAJECTORY_TYPE,
+)
+
+#: A message factory: ``make(type_name, **fields) -> message``. One for rosbags (``msgtypes.py``) and one
+#: for rclpy (``navscore_ros.ros.convert``) let the same mapping code build both kinds of message.
+MessageFactory = Callable[..., Any]
+
+
+def _header(make: MessageFactory, timestamp_us: int):
+    sec, usec = divmod(int(timestamp_us), 1_000_000)
+    stamp = make("builtin_interfaces/msg/Time", sec=sec, nanosec=usec * 1000)
+    return make("std_msgs/msg/Header", stamp=stamp, frame_id=FRAME_ID)
+
+
+def trajectory_to_msg(make: MessageFactory, poses: np.ndarray):
+    """(8, 3) ego-frame poses -> ``navscore_msgs/msg/Trajectory``."""
+    return make(TRAJECTORY_TYPE, poses=np.ascontiguousarray(poses, np.float64).reshape(TRAJ_STEPS * 3))
+
+
+def msg_to_trajectory(msg, token: str = "?", name: str = "trajectory") -> np.ndarray:
+    """``navscore_msgs/msg/Trajectory`` -> (8, 3) poses."""
+    return _rows(token, name, msg.poses, 3, TRAJ_STEPS)
+
+
+def trajectories_to_msgs(make: MessageFactory, trajectories: np.ndarray) -> list:
+    """(N, 8, 3) -> N Trajectory messages."""
+    return [trajectory_to_msg(make, t) for t in np.asarray(trajectories, np.float64)]
+
+
+def msgs_to_trajectories(msgs, token: str = "?", name: str = "trajectories") -> np.ndarray:
+    """N Trajectory messages -> (N, 8, 3) (N may be 0)."""
+    if len(msgs) == 0:
+        return np.zeros((0, TRAJ_STEPS, 3))
+    return np.stack([msg_to_trajectory(m, token, f"{name}[{i}]") for i, m in enumerate(msgs)])
+
+
+def _rows(token: str, name: str, flat, cols: int, rows: int | None = None, dtype=np.float64) -> np.ndarray:
+    """A row-major flat message array -> (rows, cols), or SceneValidationError naming the field."""
+    arr = np.asarray(flat, dtype=dtype).ravel()
+    if arr.size % cols or (rows is not None and arr.size != rows * cols):
+        want = f"{rows} x {cols}" if rows is not None else f"a multiple of {cols}"
+        raise SceneValidationError(token, name, f"flat array of {arr.size} values, expected {want}")
+    return arr.reshape(-1, cols)
+
+
+def scene_to_msg(scene: Scene, make: MessageFactory):
+    """A validated :class:`Scene` -> ``navscore_msgs/msg/Scene`` built with ``make``."""
+    ego = scene.ego
+    ego_msg = make(
+        EGO_STATUS_TYPE,
+        velocity=np.asarray(ego.velocity, np.float64),
+        acceleration=np.asarray(ego.acceleration, np.float64),
+        driving_command=int(ego.driving_command),
+        history_times=np.asarray(ego.history_times, np.float64),
+        history_poses=np.asarray(ego.history_poses, np.float64).ravel(),
+        history_velocities=np.asarray(ego.history_velocities, np.float64).ravel(),
+        history_accelerations=np.asarray(ego.history_accelerations, np.float64).ravel(),
+    )
+    ag = scene.agents
+    agents = [
+        make(
+            AGENT_TRACK_TYPE,
+            id=ag.ids[i],
+            type=int(ag.types[i]),
+            length=float(ag.length[i]),
+            width=float(ag.width[i]),
+            height=float(ag.height[i]),
+            states=np.ascontiguousarray(ag.states[i], np.float64).reshape(SIM_STEPS * 5),
+            valid=np.asarray(ag.valid[i], bool),
+        )
+        for i in range(len(ag))
+    ]
+    polygons = [
+        make(
+            MAP_POLYGON_TYPE,
+            id=p.id,
+            type=int(p.type),
+            exterior=np.asarray(p.exterior, np.float64).ravel(),
+            holes=np.concatenate([np.asarray(h, np.float64).ravel() for h in p.holes]) if p.holes else np.zeros(0),
+            hole_sizes=np.array([len(h) for h in p.holes], np.uint32),
+            speed_limit=float(p.speed_limit),
+        )
+        for p in scene.map.polygons
+    ]
+    lights = [
+        make(TRAFFIC_LIGHT_TYPE, lane_connector_id=t.lane_connector_id, red=np.asarray(t.red, bool))
+        for t in scene.map.traffic_lights
+    ]
+    human = scene.human_trajectory
+    return make(
+        SCENE_TYPE,
+        header=_header(make, scene.timestamp_us),
+        token=scene.token,
+        log_name=scene.log_name,
+        previous_token=scene.previous_token,
+        split=scene.split,
+        map_name=scene.map_name,
+        timestamp_us=int(scene.timestamp_us),
+        ego_pose_global=np.asarray(scene.ego_pose_global, np.float64),
+        ego=ego_msg,
+        has_human_trajectory=human is not None,
+        human_trajectory=trajectory_to_msg(make, human if human is not None else np.zeros((TRAJ_STEPS, 3))),
+        agents=agents,
+        map_polygons=polygons,
+        route_lane_ids=sorted(scene.map.route_lane_ids),
+        centerline=np.asarray(scene.map.centerline, np.float64).ravel(),
+        traffic_lights=lights,
+    )
+
+
+def msg_to_scene(msg) -> Scene:
+    """``navscore_msgs/msg/Scene`` (rosbags or rclpy) -> a validated :class:`Scene`.
+
+    Raises SceneValidationError naming the scene token and the field for any bad value or shape.
+    """
+    token = str(msg.token) or "<empty>"
+    e = msg.ego
+    ego = EgoStatus(
+        velocity=np.asarray(e.velocity, np.float64),
+        acceleration=np.asarray(e.acceleration, np.float64),
+        driving_command=int(e.driving_command),
+        history_times=np.asarray(e.history_times, np.float64),
+        history_poses=_rows(token, "ego.history_poses", e.history_poses, 3),
+        history_velocities=_rows(token, "ego.history_velocities", e.history_velocities, 2),
+        history_accelerations=_rows(token, "ego.history_accelerations", e.history_accelerations, 2),
+    )
+    tracks = list(msg.agents)
+    if tracks:
+        states = np.stack([_rows(token, f"agents[{t.id}].states", t.states, 5, SIM_STEPS) for t in tracks])
+        valid = np.stack([np.asarray(t.valid, bool) for t in tracks])
+        agents = AgentTracks(
+            ids=tuple(str(t.id) for t in tracks),
+            types=np.array([int(t.type) for t in tracks], np.int64),
+            length=np.array([t.length for t in tracks], np.float64),
+            width=np.array([t.width for t in tracks], np.float64),
+            height=np.array([t.height for t in tracks], np.float64),
+            states=states,
+            valid=valid,
+        )
+    else:
+        agents = AgentTracks.empty()
+    polygons = []
+    for p in msg.map_polygons:
+        name = f"map.polygons[{p.id}]"
+        holes_flat = _rows(token, f"{name}.holes", p.holes, 2)
+        sizes = np.asarray(p.hole_sizes, np.int64)
+        if sizes.sum() != len(holes_flat):
+            raise SceneValidationError(token, f"{name}.hole_sizes", f"sum {sizes.sum()} != {len(holes_flat)} hole points")
+        holes = tuple(np.split(holes_flat, np.cumsum(sizes)[:-1])) if len(sizes) else ()
+        polygons.append(MapPolygon(str(p.id), int(p.type), _rows(token, f"{name}.exterior", p.exterior, 2),
+                                   holes, float(p.speed_limit)))
+    lights = tuple(TrafficLight(str(t.lane_connector_id), np.asarray(t.red, bool)) for t in msg.traffic_lights)
+    layers = MapLayers(tuple(polygons), frozenset(str(i) for i in msg.route_lane_ids),
+                       _rows(token, "map.centerline", msg.centerline, 2), lights)
+    human = msg_to_trajectory(msg.human_trajectory, token, "human_trajectory") if msg.has_human_trajectory else None
+    return Scene(
+        token=str(msg.token),
+        log_name=str(msg.log_name),
+        ego=ego,
+        agents=agents,
+        map=layers,
+        human_trajectory=human,
+        previous_token=str(msg.previous_token),
+        split=str(msg.split),
+        timestamp_us=int(msg.timestamp_us),
+        ego_pose_global=np.asarray(msg.ego_pose_global, np.float64),
+        map_name=str(msg.map_name),
+    )
+
+
+def pool_to_msg(pool: CandidatePool, make: MessageFactory, timestamp_us: int = 0):
+    """A :class:`CandidatePool` -> ``navscore_msgs/msg/CandidatePool`` (header stamp = the scene's t0)."""
+    ctx = np.ascontiguousarray(pool.context, np.float32)
+    return make(
+        POOL_TYPE,
+        header=_header(make, timestamp_us),
+        scene_token=pool.scene_token,
+        planner=pool.planner,
+        trajectories=trajectories_to_msgs(make, pool.trajectories),
+        planner_scores=np.asarray(pool.planner_scores, np.float64),
+        context_rows=int(ctx.shape[0]),
+        context_cols=int(ctx.shape[1]),
+        context=ctx.ravel(),
+    )
+
+
+def msg_to_pool(msg) -> CandidatePool:
+    """``navscore_msgs/msg/CandidatePool`` (rosbags or rclpy) -> a validated :class:`CandidatePool`."""
+    token = str(msg.scene_token) or "<empty>"
+    rows, cols = int(msg.context_rows), int(msg.context_cols)
+    ctx = np.asarray(msg.context, np.float32)
+    if ctx.size != rows * cols:
+        raise SceneValidationError(token, "pool.context", f"{ctx.size} values, expected {rows} x {cols}")
+    return CandidatePool(
+        scene_token=str(msg.scene_token),
+        planner=str(msg.planner),
+        trajectories=msgs_to_trajectories(msg.trajectories, token, "pool.trajectories"),
+        planner_scores=np.asarray(msg.planner_scores, np.float64),
+        context=ctx.reshape(rows, cols),
+    )
+
