@@ -1,0 +1,124 @@
+"""Batch import of ScenarioNet files into a scene bag, and the ``python -m`` command line.
+
+This module owns the many-files side: :func:`iter_import` streams the scenes of files and directories,
+skipping (and recording in an :class:`ImportReport`) every bad file or window; :func:`import_scenarionet`
+writes them to one bag with :class:`navscore_ros.core.data.bags.BagWriter`; :func:`regenerate_bag`
+refreshes an existing bag directory in place (its README.md / NOTICE kept); :func:`main` is
+``python -m navscore_ros.core.data.scenarionet``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from navscore_ros.core.data.bags import BagWriter
+from navscore_ros.core.data.scenarionet.reading import (
+    DEFAULT_OPTIONS,
+    ImportOptions,
+    ScenarioNetError,
+    SkippedItem,
+    iter_scenario_files,
+    load_scenario,
+)
+from navscore_ros.core.data.scenarionet.scenes import convert_scenario
+from navscore_ros.core.scene import Scene
+
+
+@dataclass
+class ImportReport:
+    """What :func:`import_scenarionet` did: files read, scenes written, every skipped item with its reason."""
+
+    out_dir: Path | None = None
+    files: int = 0
+    files_read: int = 0
+    scenes_written: int = 0
+    scenes_per_file: dict[str, int] = field(default_factory=dict)
+    skipped: list[SkippedItem] = field(default_factory=list)
+
+    @property
+    def skipped_count(self) -> int:
+        return len(self.skipped)
+
+    def summary(self) -> str:
+        lines = [f"import-scenarionet: {self.files} file(s), {self.files_read} read, "
+                 f"{self.scenes_written} scene(s) written to {self.out_dir}, {self.skipped_count} item(s) skipped"]
+        lines += [f"  skipped {s.source} {s.item}: {s.reason}" for s in self.skipped]
+        return "\n".join(lines)
+
+
+def iter_import(paths: Sequence[str | Path], report: ImportReport, options: ImportOptions = DEFAULT_OPTIONS
+                ) -> Iterator[Scene]:
+    """Stream the scenes of many files; bad files and windows are skipped and recorded in ``report``."""
+    files = iter_scenario_files(paths)
+    report.files = len(files)
+    for path in files:
+        try:
+            scenario = load_scenario(path)
+            scenes, skipped = convert_scenario(scenario, str(path), options)
+        except ScenarioNetError as exc:
+            report.skipped.append(SkippedItem(str(path), exc.item, f"field {exc.field!r}: {exc.problem}"))
+            continue
+        except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+            report.skipped.append(SkippedItem(str(path), "file", f"cannot read: {exc}"))
+            continue
+        report.files_read += 1
+        report.skipped += skipped
+        report.scenes_per_file[str(path)] = len(scenes)
+        yield from scenes
+
+
+def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, stride_s: float = 1.0,
+                       **options) -> ImportReport:
+    """Convert ScenarioNet files (or directories of them) into one scene bag at ``out_dir``.
+
+    Skips and counts bad files / windows (see :class:`ImportReport`); never silently. ``options`` are
+    :class:`ImportOptions` fields. The bag is written with ``navscore_ros.core.data.bags.BagWriter``.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    opts = ImportOptions(stride_s=stride_s, **options)
+    report = ImportReport(out_dir=Path(out_dir))
+    with BagWriter(out_dir) as writer:
+        for scene in iter_import(paths, report, opts):
+            writer.write_scene(scene)
+            report.scenes_written += 1
+    return report
+
+
+def regenerate_bag(paths: Sequence[str | Path], out_dir: str | Path, stride_s: float = 1.0, **options) -> ImportReport:
+    """Import into ``out_dir``, replacing only its bag files (``metadata.yaml``, ``*.mcap``): other files
+    there (README.md, NOTICE) are kept. The bag is first written beside it, then moved in."""
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}_build_", dir=out.parent) as tmp:
+        staged = Path(tmp) / out.name
+        report = import_scenarionet(paths, staged, stride_s, **options)
+        out.mkdir(exist_ok=True)
+        for old in [out / "metadata.yaml", *out.glob("*.mcap")]:
+            old.unlink(missing_ok=True)
+        for new in staged.iterdir():
+            shutil.move(str(new), out / new.name)
+    report.out_dir = out
+    return report
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m navscore_ros.core.data.scenarionet FILE_OR_DIR... --out DIR [--stride S]``.
+
+    The same conversion as ``navscore scenes import-scenarionet``; prints the report, exit code 0 when
+    at least one scene was written, 1 otherwise.
+    """
+    parser = argparse.ArgumentParser(prog="python -m navscore_ros.core.data.scenarionet", description=main.__doc__)
+    parser.add_argument("paths", nargs="+", help="ScenarioNet .pkl files or directories of them")
+    parser.add_argument("--out", required=True, help="output bag directory (its bag files are replaced)")
+    parser.add_argument("--stride", type=float, default=1.0, help="seconds between windows (0.5 = NAVSIM)")
+    parser.add_argument("--split", default="test", choices=("train", "val", "test", ""))
+    args = parser.parse_args(argv)
+    report = regenerate_bag(args.paths, args.out, args.stride, split=args.split)
+    print(report.summary())
+    return 0 if report.scenes_written else 1
