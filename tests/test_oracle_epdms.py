@@ -1,4 +1,4 @@
-"""Differential test: the fast batched labeler against the plain oracle (``tests/oracle_epdms.py``).
+"""Differential test: the fast batched labeler against the plain oracle (``navscore_ros.core.oracle``).
 
 The oracle shares no code with the fast path beyond the scene dataclasses (its own simulator, shapely
 polygons, per-candidate and per-step loops). On 200 random scenes x small pools plus a few big ones
@@ -9,16 +9,19 @@ exactly, filtered and unfiltered, and EP / EPDMS within 1e-6.
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 
-from navscore_ros.core import epdms, labeling
-from tests import oracle_epdms as oracle
+from navscore_ros.core import labeling, metric, oracle
 
 KEYS = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")
 CONTINUOUS = {"EP"}
 
 
-def _check(tag: str, fast: epdms.Labels, slow: dict) -> None:
+def _check(tag: str, fast: metric.Labels, slow: dict) -> None:
     assert np.abs(fast.states - slow["states"]).max() < 1e-9, f"{tag}: simulated states differ"
     for k in KEYS:
         for name, a, b in ((k, getattr(fast, k), slow[k]), (f"unfiltered {k}", fast.unfiltered[k], slow["unfiltered"][k])):
@@ -40,7 +43,7 @@ def test_fast_path_matches_oracle_on_random_scenes():
         previous = oracle.random_previous(rng, scene, pool) if rng.random() < 0.5 else None
         prefix = rng.random() < 0.25
         n_prefix += prefix
-        config = epdms.EPDMSConfig(filter_recomputes_score=not prefix)
+        config = metric.EPDMSConfig(filter_recomputes_score=not prefix)
         fast = labeling.label(scene, pool, reference=ref, previous=previous, config=config)
         slow = oracle.label(scene, pool, ref, previous, filter_recomputes_score=not prefix)
         _check(f"scene {s}", fast, slow)
@@ -66,3 +69,14 @@ def test_fast_path_matches_oracle_on_big_pools():
         fast = labeling.label(scene, pool, reference=ref, previous=previous)
         slow = oracle.label(scene, pool, ref, previous)
         _check(f"big scene {s}", fast, slow)
+
+
+def test_oracle_imports_nothing_of_the_fast_path():
+    # in a fresh interpreter: which navscore_ros modules the oracle pulls in (only the scene model may be shared)
+    code = ("import sys; from navscore_ros.core import oracle; oracle.label, oracle.random_scene, oracle.simulate_one; "
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('navscore_ros'))))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert set(out) == {"navscore_ros", "navscore_ros.core", "navscore_ros.core.scene", "navscore_ros.core.oracle",
+                        "navscore_ros.core.oracle.sim", "navscore_ros.core.oracle.metric",
+                        "navscore_ros.core.oracle.scenes"}, out

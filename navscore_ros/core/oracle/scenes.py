@@ -1,0 +1,195 @@
+"""The oracle's random scene / pool generator (differential tests and ``navscore bench labeling``).
+
+:func:`random_scene` builds a scene in the scene model (two-lane route + oncoming lane, optional
+junction with red lights, car park, agents of every type) and a reference trajectory;
+:func:`random_pool` draws candidate pools; :func:`random_previous` previous-frame simulated states for
+EC. Everything is drawn from the caller's ``numpy.random.Generator``, in a fixed order, so a seed gives
+the same scenes every time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from navscore_ros.core.oracle.sim import resample, simulate_one, wrap
+from navscore_ros.core.scene import AgentTracks, EgoStatus, MapLayers, MapPolygon, MapType, Scene, TrafficLight
+
+
+# ------------------------------------------------------------------------------ random scenes + pools
+def _rect(x0, y0, x1, y1):
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+
+
+def _to_ego(xy: np.ndarray, rot: float, off: np.ndarray) -> np.ndarray:
+    """Road-frame points -> ego frame (the ego sits at road (off) with heading rot)."""
+    c, s = math.cos(rot), math.sin(rot)
+    d = xy - off
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
+
+
+def random_scene(rng: np.random.Generator, token: str, n_agents: int = 8,
+                 with_history: bool = True) -> tuple[Scene, np.ndarray]:
+    """A random scene in the scene model: a two-lane eastbound route + a westbound lane, optionally a
+    junction (INTERSECTION, on-route lane connector with a random red light, an off-route connector),
+    a car park, and agents of every type (moving, stopped, static, late/early tracks, one possibly
+    overlapping the ego at t0). Returns (scene, reference (41, 3))."""
+    rot = float(rng.uniform(-0.15, 0.15))  # road heading in the ego frame is -rot
+    off = np.array([0.0, float(rng.uniform(-0.6, 0.6))])  # ego position in the road frame
+    x_min, x_max = -60.0, 160.0
+    junction = rng.random() < 0.5
+    xi = float(rng.uniform(8.0, 30.0))
+    polys = []
+
+    def add(pid, kind, pts):
+        polys.append(MapPolygon(pid, kind, _to_ego(pts, rot, off)))
+
+    segments = [(x_min, xi), (xi + 20.0, x_max)] if junction else [(x_min, x_max)]
+    for si, (a, b) in enumerate(segments):
+        add(f"rb_e{si}", MapType.ROADBLOCK, _rect(a, -5.25, b, 1.75))
+        add(f"lane_e1_{si}", MapType.LANE, _rect(a, -1.75, b, 1.75))
+        add(f"lane_e2_{si}", MapType.LANE, _rect(a, -5.25, b, -1.75))
+        add(f"rb_w{si}", MapType.ROADBLOCK, _rect(a, 1.75, b, 5.25))
+        add(f"lane_w{si}", MapType.LANE, _rect(a, 1.75, b, 5.25))
+    route = {f"lane_e1_{i}" for i in range(len(segments))} | {f"lane_e2_{i}" for i in range(len(segments))}
+    lights = []
+    if junction:
+        add("isec", MapType.INTERSECTION, _rect(xi, -12.0, xi + 20.0, 12.0))
+        add("rbc", MapType.ROADBLOCK_CONNECTOR, _rect(xi, -5.25, xi + 20.0, 1.75))
+        add("lc_straight", MapType.LANE_CONNECTOR, _rect(xi, -1.75, xi + 20.0, 1.75))
+        add("lc_right", MapType.LANE_CONNECTOR, np.array([[xi, -5.25], [xi + 8.0, -12.0], [xi + 12.0, -12.0], [xi, -1.75]]))
+        route.add("lc_straight")
+        k = int(rng.integers(0, 42))
+        red = np.arange(41) < k if rng.random() < 0.5 else np.arange(41) >= k
+        lights.append(TrafficLight("lc_straight", red))
+        lights.append(TrafficLight("lc_right", np.ones(41, bool)))
+    if rng.random() < 0.3:
+        add("carpark", MapType.CARPARK_AREA, _rect(-10.0, 5.25, 40.0, 20.0))
+    centerline = _to_ego(np.stack([np.arange(x_min, x_max, 2.0), np.zeros(len(np.arange(x_min, x_max, 2.0)))], -1), rot, off)
+
+    # ego
+    v0 = float(rng.choice([0.0, rng.uniform(0.0, 3.0), rng.uniform(3.0, 15.0), rng.uniform(3.0, 15.0)]))
+    a0 = float(rng.uniform(-2.0, 1.5))
+    if with_history and rng.random() < 0.85:
+        times = np.array([-1.5, -1.0, -0.5, 0.0])
+        hist_v = np.clip(v0 - a0 * times + rng.normal(0, 0.3, 4), 0, None)
+        hist_v[-1] = v0
+        xs = -np.cumsum(np.r_[0.0, (hist_v[1:][::-1] + hist_v[:-1][::-1]) * 0.25])[::-1]
+        hist_pose = np.stack([xs, rng.normal(0, 0.05, 4) * (times != 0), rng.normal(0, 0.02, 4) * (times != 0)], -1)
+        hist_acc = np.stack([np.full(4, a0) + rng.normal(0, rng.choice([0.1, 2.0]), 4), rng.normal(0, 0.3, 4)], -1)
+        hist_acc[-1] = [a0, 0.0]
+        ego = EgoStatus(np.array([v0, 0.0]), np.array([a0, 0.0]), history_times=times, history_poses=hist_pose,
+                        history_velocities=np.stack([hist_v, np.zeros(4)], -1), history_accelerations=hist_acc)
+    else:
+        ego = EgoStatus(np.array([v0, 0.0]), np.array([a0, 0.0]))
+
+    # agents (road frame, then to ego frame)
+    types = rng.integers(0, 7, n_agents)
+    states = np.zeros((n_agents, 41, 5))
+    valid = np.zeros((n_agents, 41), bool)
+    length = np.zeros(n_agents)
+    width = np.zeros(n_agents)
+    t = 0.1 * np.arange(41)
+    for i in range(n_agents):
+        kind = int(types[i])
+        lane_y = float(rng.choice([0.0, -3.5, 3.5]))
+        x0 = float(rng.uniform(-25.0, 70.0))
+        y0 = lane_y + float(rng.normal(0, 0.4))
+        if kind == 0:  # vehicle
+            length[i], width[i] = rng.uniform(4.0, 5.5), rng.uniform(1.8, 2.2)
+            speed = float(rng.choice([0.0, 0.03, rng.uniform(1.0, 14.0)]))
+            direction = -1.0 if lane_y > 0 else 1.0
+            vx, vy, h = direction * speed, 0.0, 0.0 if direction > 0 else math.pi
+            if rng.random() < 0.2:  # lane-changing / cutting in
+                vy = float(rng.uniform(-1.0, 1.0))
+        elif kind == 1:  # pedestrian crossing
+            length[i] = width[i] = rng.uniform(0.5, 0.8)
+            vx, vy = 0.0, float(rng.choice([-1.0, 1.0]) * rng.uniform(0.0, 1.8))
+            h = math.pi / 2 if vy >= 0 else -math.pi / 2
+        elif kind == 2:  # bicycle
+            length[i], width[i] = 1.8, 0.6
+            vx, vy, h = float(rng.uniform(0.0, 6.0)), 0.0, 0.0
+        else:  # static objects
+            length[i], width[i] = rng.uniform(0.4, 2.5), rng.uniform(0.4, 1.0)
+            vx = vy = 0.0
+            h = float(rng.uniform(-math.pi, math.pi))
+        if rng.random() < 0.08:  # overlapping the ego at t0 (v2 log replay drops it)
+            x0, y0 = off[0] + float(rng.uniform(-1.0, 3.0)), off[1] + float(rng.uniform(-1.0, 1.0))
+        xs, ys = x0 + vx * t, y0 + vy * t
+        road = _to_ego(np.stack([xs, ys], -1), rot, off)
+        states[i, :, 0:2] = road
+        states[i, :, 2] = wrap(h - rot)
+        c, s = math.cos(-rot), math.sin(-rot)
+        states[i, :, 3] = c * vx - s * vy
+        states[i, :, 4] = s * vx + c * vy
+        start, end = 0, 41
+        r = rng.random()
+        if r < 0.15:
+            start = int(rng.integers(1, 30))
+        elif r < 0.3:
+            end = int(rng.integers(5, 40))
+        valid[i, start:end] = True
+    agents = AgentTracks(tuple(f"agent{i}" for i in range(n_agents)), types, length, width, np.full(n_agents, 1.5),
+                         states, valid)
+    human = random_pool(rng, 1, v0, rot, off, calm=rng.random() < 0.7)[0] if rng.random() < 0.9 else None
+    scene = Scene(token=token, log_name="random", ego=ego, agents=agents,
+                  map=MapLayers(tuple(polys), frozenset(route), centerline, tuple(lights)), human_trajectory=human)
+    # reference: constant acceleration along the road centre line
+    a_ref = float(rng.uniform(-1.5, 1.0))
+    s_ref = np.maximum(v0 * t + 0.5 * a_ref * t * t, 0.0) if v0 > 0 else 0.5 * abs(a_ref) * t * t
+    ref_xy = _to_ego(np.stack([off[0] + s_ref, np.zeros(41)], -1), rot, off)
+    ref_xy[0] = 0.0
+    ref = np.concatenate([ref_xy, np.full((41, 1), -rot)], -1)
+    ref[0, 2] = 0.0
+    return scene, ref
+
+
+def random_pool(rng: np.random.Generator, n: int, v0: float, rot: float = 0.0, off=None,
+                calm: bool = False) -> np.ndarray:
+    """(n, 8, 3) ego-frame candidates: cruising, accelerating, braking hard, lane changes both ways,
+    swerves off the road, curves, stops, small reversals (calm: cruising only)."""
+    off = np.zeros(2) if off is None else off
+    t = 0.5 * np.arange(1, 9)
+    out = np.zeros((n, 8, 3))
+    for i in range(n):
+        mode = 0 if calm else int(rng.integers(0, 7))
+        v = max(0.0, v0 + float(rng.normal(0, 2.0)))
+        acc = float(rng.uniform(-2.0, 2.0))
+        if mode == 1:
+            acc = float(rng.uniform(-8.0, -3.0))
+        s = np.maximum(v * t + 0.5 * acc * t * t, 0.0)
+        if mode == 1:
+            s = np.maximum.accumulate(s)
+        lat = np.zeros(8)
+        if mode in (2, 3):  # lane change
+            lat = float(rng.choice([-3.5, 3.5])) * np.clip(t / float(rng.uniform(1.5, 4.0)), 0, 1)
+        elif mode == 4:  # swerve / off road
+            lat = float(rng.uniform(-9.0, 9.0)) * (t / 4.0) ** 2
+        elif mode == 5:  # stay put or reverse slightly
+            s = -float(rng.uniform(0.0, 1.5)) * t / 4.0 if rng.random() < 0.3 else np.zeros(8)
+        lat = lat + float(rng.normal(0, 0.3)) * (t / 4.0)
+        if rng.random() < 0.5:  # drift back to the lane centre
+            lat = lat - off[1] * (t / 4.0)
+        road = np.stack([off[0] + s, off[1] + lat], -1)
+        xy = _to_ego(road, rot, off)
+        d = np.diff(np.concatenate([np.zeros((1, 2)), xy]), axis=0)
+        heading = np.where(np.hypot(d[:, 0], d[:, 1]) > 0.05, np.arctan2(d[:, 1], d[:, 0]), -rot)
+        if mode == 5:
+            heading = np.full(8, -rot)
+        if mode == 6:  # arc
+            kappa = float(rng.uniform(-0.08, 0.08))
+            arc = np.maximum(v * t + 0.5 * acc * t * t, 0.0)
+            heading = kappa * arc
+            xy = np.stack([np.sin(heading) / (kappa + 1e-12), (1 - np.cos(heading)) / (kappa + 1e-12)], -1)
+        out[i, :, :2] = xy
+        out[i, :, 2] = [wrap(h) for h in heading]
+    return out
+
+
+def random_previous(rng: np.random.Generator, scene: Scene, pool: np.ndarray) -> np.ndarray:
+    """Previous-frame simulated states (N, 41, 11) for EC: perturbed pools simulated from a nearby state."""
+    vel = scene.ego.velocity + np.array([rng.normal(0, 0.5), 0.0])
+    acc = scene.ego.acceleration + np.array([rng.normal(0, 0.5), 0.0])
+    noise = rng.normal(0, rng.choice([0.05, 0.6]), pool.shape) * np.array([1.0, 1.0, 0.05])
+    return np.stack([simulate_one(resample(p), vel, acc) for p in pool + noise])
