@@ -4,7 +4,7 @@ Scenes are built directly in the ego frame: an eastbound route lane y in [-1.75,
 roadblock) and a westbound, off-route lane y in [1.75, 5.25] (its own roadblock), centerline y = 0.
 End-to-end cases go through ``labeling.label`` (simulator + metric); cases that need an exact
 kinematic profile (LK run lengths, HC/EC accelerations, DDC distances) score hand-made states with
-``epdms.score_states``.
+``labeling.score_states``.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from navscore_ros.core import epdms, labeling
+from navscore_ros.core import labeling, metric
 from navscore_ros.core.scene import (
     AgentTracks,
     AgentType,
@@ -128,7 +128,7 @@ def test_driving_direction_thresholds():
     sc = scene(speed=3.0, history=False)
     for speed, expected in ((1.5, 1.0), (3.0, 0.5), (6.5, 0.0)):
         st = states_from(speed * T, 3.5, speed)
-        lab = epdms.score_states(sc, st[None], reference_states=None)
+        lab = labeling.score_states(sc, st[None], reference_states=None)
         assert lab.DDC[0] == expected, (speed, lab.DDC[0])
 
 
@@ -149,10 +149,10 @@ def test_stopped_car_five_metres_ahead_fails_ttc():
     lead = (AgentType.VEHICLE, 4.8, 2.0, 4.049 + 5.0 + 2.4, 0.0, 0.0, 0.0, 0.0)
     sc = scene(tracks=[lead])
     st = states_from(np.zeros(41), 0.0, 0.0)  # parked: a stopped ego skips TTC
-    lab_stop = epdms.score_states(sc, st[None], reference_states=None)
+    lab_stop = labeling.score_states(sc, st[None], reference_states=None)
     assert lab_stop.TTC[0] == 1.0 and lab_stop.NC[0] == 1.0
     moving = states_from(10.0 * np.minimum(T, 0.05), 0.0, np.where(T < 0.05, 10.0, 0.0))  # 10 m/s at t0 only
-    lab = epdms.score_states(sc, moving[None], reference_states=None)
+    lab = labeling.score_states(sc, moving[None], reference_states=None)
     assert lab.TTC[0] == 0.0 and lab.NC[0] == 1.0  # 0.9 s * 10 m/s reaches the car; no contact
 
 
@@ -160,7 +160,7 @@ def test_stopped_car_five_metres_ahead_fails_ttc():
 def test_lane_keeping_offset_duration(seconds, expected):
     y = np.where((T >= 1.0) & (T < 1.0 + seconds - 1e-9), 0.6, 0.0)
     st = states_from(10 * T, y, 10.0)
-    lab = epdms.score_states(scene(), st[None], reference_states=None)
+    lab = labeling.score_states(scene(), st[None], reference_states=None)
     assert lab.LK[0] == expected
 
 
@@ -168,29 +168,29 @@ def test_lane_keeping_skips_intersection_steps():
     m = road(extra=(MapPolygon("isec", MapType.INTERSECTION, rect(15, -10, 30, 10)),))
     y = np.where((T >= 0.5) & (T < 3.0), 0.6, 0.0)  # 2.5 s off, 1.5 s of it inside the intersection
     st = states_from(10 * T, y, 10.0)
-    assert epdms.score_states(scene(map_=m), st[None], reference_states=None).LK[0] == 1.0
+    assert labeling.score_states(scene(map_=m), st[None], reference_states=None).LK[0] == 1.0
 
 
 def test_history_comfort_harsh_stop():
     gentle = states_from(10 * T - 0.5 * T * T, 0.0, 10 - T, a=-1.0)
     harsh = states_from(np.maximum(10 * T - 2.5 * T * T, 0), 0.0, np.maximum(10 - 5 * T, 0), a=-5.0)
-    lab = epdms.score_states(scene(), np.stack([gentle, harsh]), reference_states=None)
+    lab = labeling.score_states(scene(), np.stack([gentle, harsh]), reference_states=None)
     assert lab.HC.tolist() == [1.0, 0.0]
     # without a history HC is 1, as in NAVSIM's human-filter and PDM-Closed runs
-    assert epdms.score_states(scene(history=False), harsh[None], reference_states=None).HC[0] == 1.0
+    assert labeling.score_states(scene(history=False), harsh[None], reference_states=None).HC[0] == 1.0
 
 
 def test_extended_comfort_with_and_without_previous_frame():
     sc = scene()
     st = states_from(10 * T, 0.0, 10.0)
-    none = epdms.score_states(sc, st[None], reference_states=None)
+    none = labeling.score_states(sc, st[None], reference_states=None)
     assert np.isnan(none.EC[0])
     assert none.epdms[0] == pytest.approx((5 + 5 + 2 + 2) / 14)
     prev_same = states_from(10 * (T - 0.5), 0.0, 10.0)
-    same = epdms.score_states(sc, st[None], reference_states=None, previous_states=prev_same)
+    same = labeling.score_states(sc, st[None], reference_states=None, previous_states=prev_same)
     assert same.EC[0] == 1.0 and same.epdms[0] == pytest.approx(1.0)
     prev_brake = states_from(10 * (T - 0.5), 0.0, 10.0, a=np.where(T > 1.0, -3.0, 0.0))
-    diff = epdms.score_states(sc, st[None], reference_states=None, previous_states=prev_brake)
+    diff = labeling.score_states(sc, st[None], reference_states=None, previous_states=prev_brake)
     assert diff.EC[0] == 0.0 and diff.epdms[0] == pytest.approx((5 + 5 + 2 + 2) / 16)
     assert diff.unfiltered["EC"][0] == 0.0  # EC is never filtered
 
@@ -199,14 +199,14 @@ def test_ego_progress_five_metre_rule_and_reference():
     sc = scene(speed=1.0, history=False)
     slow, half = states_from(1.0 * T, 0.0, 1.0), states_from(0.5 * T, 0.0, 0.5)
     short_ref = states_from(1.0 * T, 0.0, 1.0)  # 4 m: below the 5 m rule -> EP 1 for everyone
-    lab = epdms.score_states(sc, np.stack([slow, half]), reference_states=short_ref)
+    lab = labeling.score_states(sc, np.stack([slow, half]), reference_states=short_ref)
     assert lab.EP.tolist() == [1.0, 1.0]
     long_ref = states_from(3.0 * T, 0.0, 3.0)  # 12 m
-    lab = epdms.score_states(sc, np.stack([slow, half]), reference_states=long_ref)
+    lab = labeling.score_states(sc, np.stack([slow, half]), reference_states=long_ref)
     assert lab.EP == pytest.approx([4.0 / 12.0, 2.0 / 12.0])
     # a masked reference (off the road) does not count: each candidate then normalises by itself
     off_ref = states_from(3.0 * T, -20.0, 3.0)
-    assert epdms.score_states(sc, np.stack([slow, half]), reference_states=off_ref).EP.tolist() == [1.0, 1.0]
+    assert labeling.score_states(sc, np.stack([slow, half]), reference_states=off_ref).EP.tolist() == [1.0, 1.0]
 
 
 def test_ep_is_normalised_per_candidate_not_per_pool():
@@ -218,7 +218,7 @@ def test_ep_is_normalised_per_candidate_not_per_pool():
     alone = np.array([labeling.label(sc, p[None], reference=ref).EP[0] for p in pool])
     assert together.EP == pytest.approx(alone, abs=1e-12)
     assert together.EP[0] == pytest.approx(1.0)  # the slow plan is not penalised by its faster siblings
-    batch = epdms.pdm_closed_scores(sc, together.states)  # PDM-Closed's batch-wide variant does penalise it
+    batch = metric.pdm_closed_scores(metric.build_scene_maps(sc), together.states)  # PDM-Closed's batch-wide variant does penalise it
     assert batch[0] < batch[2]
 
 
@@ -230,13 +230,13 @@ def test_human_filter_flips_a_column_post_and_pre_fix():
     drift[:, 1] = -3.0 * (T8 / 4.0)
     post = labeling.label(sc, drift[None], reference=ref_straight(10.0))
     assert post.human["DAC"] == 0.0 and post.unfiltered["DAC"][0] == 0.0
-    assert post.DAC[0] == 1.0 and post.filtered_by_human[0, epdms.HUMAN_FILTERED.index("DAC")]
+    assert post.DAC[0] == 1.0 and post.filtered_by_human[0, metric.HUMAN_FILTERED.index("DAC")]
     assert post.epdms[0] > 0.0 and post.unfiltered["EPDMS"][0] == 0.0
     pre = labeling.label(sc, drift[None], reference=ref_straight(10.0),
-                         config=epdms.EPDMSConfig(filter_recomputes_score=False))
+                         config=metric.EPDMSConfig(filter_recomputes_score=False))
     assert pre.DAC[0] == 1.0 and pre.epdms[0] == 0.0
     assert pre.metric_version == "epdms-navsim-v2.2-prefix" and post.metric_version == "epdms-navsim-v2.2-postfix"
-    off = labeling.label(sc, drift[None], reference=ref_straight(10.0), config=epdms.EPDMSConfig(human_filter=False))
+    off = labeling.label(sc, drift[None], reference=ref_straight(10.0), config=metric.EPDMSConfig(human_filter=False))
     assert off.DAC[0] == 0.0 and off.human is None and "+no-human-filter" in off.metric_version
 
 
@@ -244,9 +244,9 @@ def test_initial_overlap_removal_option():
     cone_at_t0 = (AgentType.TRAFFIC_CONE, 0.5, 0.5, 3.0, 0.0, 0.0, 0.0, 0.0)
     sc = scene(tracks=[cone_at_t0])
     st = states_from(10 * T, 0.0, 10.0)
-    assert epdms.score_states(sc, st[None], reference_states=None).NC[0] == 1.0  # v2 log replay drops it
-    v1 = epdms.EPDMSConfig(remove_initial_overlap=False)
-    lab = epdms.score_states(sc, st[None], reference_states=None, config=v1)
+    assert labeling.score_states(sc, st[None], reference_states=None).NC[0] == 1.0  # v2 log replay drops it
+    v1 = metric.EPDMSConfig(remove_initial_overlap=False)
+    lab = labeling.score_states(sc, st[None], reference_states=None, config=v1)
     assert lab.NC[0] == 0.5 and lab.metric_version.endswith("+keep-t0-overlap")
 
 
@@ -274,7 +274,7 @@ def test_input_validation_names_the_candidate():
     with pytest.raises(SceneValidationError, match="previous"):
         labeling.label(sc, pool[:2], reference=ref_straight(10.0), previous=np.zeros((3, 41, 11)))
     with pytest.raises(ValueError, match="ep_variant"):
-        epdms.EPDMSConfig(ep_variant="v3")
+        metric.EPDMSConfig(ep_variant="v3")
 
 
 def test_default_reference_comes_from_the_reference_planner():

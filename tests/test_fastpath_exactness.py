@@ -1,20 +1,24 @@
 """The fast path's shortcuts give exactly the answers of the plain computations they replace.
 
-Each shortcut of ``epdms`` / ``sim`` (rectangle certificates for point-in-polygon, the centerline
-segment grid for LK, the numpy projection for EP, the one-pass contact test for NC/TTC, the tridiagonal
-curvature solve, the per-scene caches) is compared here with the direct shapely / dense computation on
+Each shortcut of ``geometry`` / ``metric`` / ``sim`` (rectangle certificates for point-in-polygon, the
+centerline segment grid for LK, the numpy projection for EP, the one-pass contact test for NC/TTC, the
+tridiagonal curvature solve, the per-scene context) is compared here with the direct shapely / dense computation on
 adversarial inputs: points exactly on boundaries, at exactly 0.5 m from the centerline, touching boxes.
 The end-to-end agreement with NAVSIM and the oracle is in test_golden_epdms.py / test_oracle_epdms.py.
 """
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import shapely
 
-from navscore_ros.core import epdms, labeling, sim
+from navscore_ros.core import geometry, labeling, metric, oracle, sim
+from navscore_ros.core.context import SceneContext
+from navscore_ros.core.metric.areas import ego_areas
+from navscore_ros.core.metric.contacts import box_contacts
 from navscore_ros.core.scene import AgentTracks, EgoStatus, MapLayers, MapPolygon, MapType, Scene
-from tests import oracle_epdms as oracle
 
 
 def _polygons(rng: np.random.Generator) -> list[MapPolygon]:
@@ -59,7 +63,7 @@ def _boundary_points(rng: np.random.Generator, polys: list[MapPolygon]) -> np.nd
 def test_polygon_certificates_give_shapely_strict_containment():
     rng = np.random.default_rng(11)
     polys = _polygons(rng)
-    pset = epdms.PolygonSet.build(polys)
+    pset = geometry.PolygonSet.build(polys)
     assert np.isfinite(pset.sure_below).sum() >= 9  # the rectangles are certified, the rest is not
     pts = _boundary_points(rng, polys)
     got = pset.contains(pts)
@@ -71,7 +75,7 @@ def test_polygon_certificates_give_shapely_strict_containment():
     x0, y0 = rect.exterior.min(0)
     x1, y1 = rect.exterior.max(0)
     on_edge = np.array([[x0, (y0 + y1) / 2], [(x0 + x1) / 2, y1], [x1, y1], [x0 + 0.5, y0]])
-    single = epdms.PolygonSet.build([rect])
+    single = geometry.PolygonSet.build([rect])
     assert not single.contains(on_edge).any()
     assert single.contains(np.array([[(x0 + x1) / 2, (y0 + y1) / 2]])).all()
 
@@ -79,7 +83,7 @@ def test_polygon_certificates_give_shapely_strict_containment():
 def _scene_maps(seed: int, n_agents: int = 30):
     rng = np.random.default_rng(seed)
     scene, ref = oracle.random_scene(rng, f"fastpath{seed}", n_agents=n_agents)
-    return rng, scene, ref, epdms.scene_maps(scene)
+    return rng, scene, ref, metric.build_scene_maps(scene)
 
 
 def test_lane_keeping_distance_test_matches_shapely_dwithin():
@@ -94,9 +98,8 @@ def test_lane_keeping_distance_test_matches_shapely_dwithin():
         for r in (0.5, 0.5 + 1e-12, 0.5 - 1e-12, 0.5 + 1e-8, 0.49, 0.51):
             pts += [a + t * e + r * normal, a + t * e - r * normal, a + r * normal]
         xy = np.concatenate(pts)
-        got = epdms._near_centerline(maps, xy, 0.5)
-        want = np.zeros(len(xy), bool)
-        want[maps.centerline_segments.query(shapely.points(xy), predicate="dwithin", distance=0.5)[0]] = True
+        got = maps.lk_grid.within(xy)
+        want = shapely.dwithin(maps.centerline_geom, shapely.points(xy), 0.5)
         assert np.array_equal(got, want)
     # a horizontal integer centerline: points at exactly 0.5 m are near, the next double beyond is not
     line = np.stack([np.arange(-10.0, 30.0), np.zeros(40)], -1)
@@ -104,12 +107,12 @@ def test_lane_keeping_distance_test_matches_shapely_dwithin():
                      frozenset({"lane"}), line, ())
     flat = Scene(token="flat", log_name="flat", ego=EgoStatus(np.zeros(2), np.zeros(2)),
                  agents=AgentTracks.empty(), map=road, human_trajectory=None)
-    flat_maps = epdms.scene_maps(flat)
+    flat_maps = metric.build_scene_maps(flat)
     beyond = np.nextafter(0.5, 1.0)
     xy = np.array([[3.25, 0.5], [3.25, -0.5], [3.0, beyond], [-10.5, 0.0], [np.nextafter(-10.5, -11.0), 0.0], [7.0, 0.25]])
-    got = epdms._near_centerline(flat_maps, xy, 0.5)
+    got = flat_maps.lk_grid.within(xy)
     assert got.tolist() == [True, True, False, True, False, True]
-    assert got.tolist() == shapely.dwithin(flat_maps.centerline, shapely.points(xy), 0.5).tolist()
+    assert got.tolist() == shapely.dwithin(flat_maps.centerline_geom, shapely.points(xy), 0.5).tolist()
 
 
 def test_progress_projection_matches_shapely_line_locate_point():
@@ -117,15 +120,18 @@ def test_progress_projection_matches_shapely_line_locate_point():
     line = scene.map.centerline
     xy = np.concatenate([rng.uniform(line.min(0) - 30, line.max(0) + 30, (3000, 2)), line,
                          (line[1:] + line[:-1]) / 2 + [0.0, 3.0]])
-    got = epdms._Polyline.build(maps.centerline_coords).locate(xy)
-    want = shapely.line_locate_point(maps.centerline, shapely.points(xy))
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    got = maps.polyline.project(xy)
+    want = shapely.line_locate_point(maps.centerline_geom, shapely.points(xy))
+    np.testing.assert_allclose(got.arc_length, want, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.distance, shapely.distance(maps.centerline_geom, shapely.points(xy)), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.hypot(*(got.foot - xy).T), got.distance, rtol=0, atol=1e-9)
 
 
-def _brute_force_contacts(maps, ego, config):
+def _brute_force_contacts(maps, ego):
     """Every touching (proposal, track, step, offset index) by the corner-based SAT, in order."""
-    valid = maps.agent_valid(config)
-    offsets = epdms._contact_offsets(config)
+    config = maps.config
+    valid = maps.tracks.valid
+    offsets = config.contact_offsets
     k_nc = offsets.index(0)
     b, t_steps = ego.speed.shape
     rows = []
@@ -140,22 +146,21 @@ def _brute_force_contacts(maps, ego, config):
             if not len(bi):
                 continue
             box = ego.corners[bi, t] + (o * ego.step_motion[bi, t])[:, None, :]
-            hit = epdms.boxes_intersect(box, maps.corners[ai, t + o])
+            hit = geometry.boxes_intersect(box, maps.tracks.corners[ai, t + o])
             rows += [(x, y, t, k) for x, y in zip(bi[hit], ai[hit], strict=True)]
     return sorted(rows)
 
 
 def test_contact_pass_matches_brute_force_separating_axis_test():
-    config = epdms.DEFAULT_CONFIG
     total = 0
     for seed in range(3):
         rng, scene, _, maps = _scene_maps(10 + seed, n_agents=50)
         pool = oracle.random_pool(rng, 8, float(scene.ego.velocity[0]))
         states = sim.simulate(pool, scene.ego.velocity, scene.ego.acceleration)
-        ego = epdms._ego_areas(maps, states)
-        contacts = epdms._box_contacts(maps, ego, config)
+        ego = ego_areas(maps, states)
+        contacts = box_contacts(maps, ego)
         got = list(zip(contacts.b.tolist(), contacts.a.tolist(), contacts.t.tolist(), contacts.k.tolist(), strict=True))
-        want = [tuple(int(v) for v in row) for row in _brute_force_contacts(maps, ego, config)]
+        want = [tuple(int(v) for v in row) for row in _brute_force_contacts(maps, ego)]
         assert got == want  # same set, in (proposal, track, step, offset) order
         total += len(want)
     assert total > 100, "the scenes should produce contacts"
@@ -178,21 +183,35 @@ def test_tridiagonal_curvature_solve_matches_dense_solve():
     np.testing.assert_allclose(fast, dense, rtol=1e-9, atol=1e-12)
 
 
-def test_scene_constant_caches_follow_the_scene_object():
+def _same_labels(a, b) -> None:
+    for k in (*metric.SUBSCORES, "epdms", "pdms", "pdm_score", "states", "filtered_by_human"):
+        assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), k
+    assert a.human == b.human and a.metric_version == b.metric_version
+
+
+def test_scene_context_gives_what_a_plain_scene_gives_and_survives_pickling():
     rng, scene, ref, _ = _scene_maps(21)
     pool = oracle.random_pool(rng, 5, float(scene.ego.velocity[0]))
-    first = labeling.label(scene, pool, reference=ref)
-    again = labeling.label(scene, pool, reference=ref)
-    for k in epdms.SUBSCORES:
-        assert np.array_equal(getattr(first, k), getattr(again, k), equal_nan=True)
-    # another Scene object under the same token (a faster ego) must not reuse the cached reference/human
-    faster = type(scene)(token=scene.token, log_name=scene.log_name,
-                         ego=type(scene.ego)(scene.ego.velocity + [3.0, 0.0], scene.ego.acceleration),
-                         agents=scene.agents, map=scene.map, human_trajectory=scene.human_trajectory)
-    cached = labeling.label(faster, pool, reference=ref)
-    labeling._CONSTANT_STATES.clear()
-    epdms._CACHE.clear()
-    fresh = labeling.label(faster, pool, reference=ref)
-    for k in epdms.SUBSCORES:
-        assert np.array_equal(getattr(cached, k), getattr(fresh, k), equal_nan=True)
-    assert cached.human == fresh.human
+    previous = oracle.random_previous(rng, scene, pool)
+    ctx = SceneContext.build(scene, reference=ref)
+    first = labeling.label(scene, pool, reference=ref, previous=previous)
+    _same_labels(first, labeling.label(ctx, pool, previous=previous))
+    # one candidate labeled alone gets what it gets in the pool (rows never interact)
+    alone = labeling.label(ctx, pool[2:3], previous=previous[2:3])
+    for k in metric.SUBSCORES:
+        assert np.array_equal(getattr(alone, k), getattr(first, k)[2:3], equal_nan=True), k
+    # a pickled context (a process pool or a Ray worker receives it whole) labels the same
+    revived = pickle.loads(pickle.dumps(ctx))
+    assert revived.drivable.area.equals(ctx.drivable.area)
+    _same_labels(first, labeling.label(revived, pool, previous=previous))
+    # the context does not change when used
+    before = pickle.dumps(ctx)
+    labeling.label(ctx, pool)
+    assert pickle.dumps(ctx) == before
+    # a context built for one config refuses another
+    try:
+        labeling.label(ctx, pool, config=metric.EPDMSConfig(ep_variant="v1"))
+    except ValueError as exc:
+        assert "built for metric epdms-navsim-v2.2-postfix" in str(exc)
+    else:
+        raise AssertionError("a context must not be reused under another config")

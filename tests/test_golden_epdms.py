@@ -1,7 +1,7 @@
 """NAVSIM golden cases: our labeler against NAVSIM's own scores (``../shared/spec/navsim_golden``).
 
 Two levels, on every candidate of every case:
-- metric alone: NAVSIM's own simulated candidate and human states fed to ``epdms.score_states``
+- metric alone: NAVSIM's own simulated candidate and human states fed to ``labeling.score_states``
   (the reference, whose states the golden file does not hold, is simulated by our simulator);
 - full label: ``labeling.label`` from the raw candidate poses (our simulator + our metric).
 Discrete sub-scores must match exactly, EP / EPDMS / pdm_score within 1e-3, filtered and unfiltered,
@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from navscore_ros.core import epdms, labeling, sim
+from navscore_ros.core import labeling, metric, sim
 from tests.golden import load_all
 
 DISCRETE = ("NC", "DAC", "DDC", "TLC", "TTC", "LK", "HC")
@@ -26,7 +26,7 @@ def cases(golden_dir):
     return load_all(golden_dir)
 
 
-def _compare(case, labels: epdms.Labels, tag: str) -> None:
+def _compare(case, labels: metric.Labels, tag: str) -> None:
     for i, row in enumerate(case.expected):
         where = f"{case.name} cand {i} ({tag})"
         for k in DISCRETE:
@@ -40,7 +40,7 @@ def _compare(case, labels: epdms.Labels, tag: str) -> None:
         assert np.isnan(labels.EC[i]) == np.isnan(row["EC"]), f"{where}: EC {labels.EC[i]} vs {row['EC']}"
         if not np.isnan(row["EC"]):
             assert labels.EC[i] == row["EC"], f"{where}: EC"
-        changed = [k for j, k in enumerate(epdms.HUMAN_FILTERED) if labels.filtered_by_human[i, j]]
+        changed = [k for j, k in enumerate(metric.HUMAN_FILTERED) if labels.filtered_by_human[i, j]]
         assert changed == row["filtered_by_human"], f"{where}: filtered_by_human"
     assert labels.metric_version == "epdms-navsim-v2.2-postfix"
     if case.human is not None:
@@ -64,7 +64,7 @@ def test_metric_alone_on_navsim_states(cases):
         sc = case.scene
         ref_states = sim.simulate_poses(case.reference[None], sc.ego.velocity, sc.ego.acceleration)[0]
         states = np.stack([row["states"] for row in case.expected])
-        labels = epdms.score_states(sc, states, reference_states=ref_states,
+        labels = labeling.score_states(sc, states, reference_states=ref_states,
                                     human_states=None if case.human is None else case.human["states"])
         _compare(case, labels, "NAVSIM states")
 
@@ -82,7 +82,7 @@ def test_full_label_with_our_simulator(cases):
 
 def test_golden_prefix_option_changes_only_the_filtered_score(cases):
     """Pre-#151 mode: columns identical, EPDMS = NAVSIM's unfiltered EPDMS (the old final score)."""
-    cfg = epdms.EPDMSConfig(filter_recomputes_score=False)
+    cfg = metric.EPDMSConfig(filter_recomputes_score=False)
     for case in cases[:3]:
         labels = labeling.label(case.scene, case.candidates, reference=case.reference, config=cfg)
         assert labels.metric_version == "epdms-navsim-v2.2-prefix"

@@ -1,12 +1,14 @@
-"""Tests of the PDM-Closed style reference planner and its cache (navscore_ros.core.reference)."""
+"""Tests of the PDM-Closed style reference planner and its on-disk cache (navscore_ros.core.reference)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from navscore_ros.core import labeling, sim
 from navscore_ros.core import reference as ref_planner
-from navscore_ros.core import sim
+from navscore_ros.core.context import SceneContext
+from navscore_ros.core.metric import EPDMSConfig, build_scene_maps, proposal_metrics
 from navscore_ros.core.scene import (
     SIM_STEPS,
     AgentTracks,
@@ -65,11 +67,22 @@ def parked_car(x: float, y: float = 0.0, speed: float = 0.0) -> AgentTracks:
 
 
 @pytest.fixture(autouse=True)
-def fresh_cache(monkeypatch):
+def no_disk_cache(monkeypatch):
     monkeypatch.delenv("NAVSCORE_CACHE", raising=False)
-    ref_planner.clear_memory_cache()
-    yield
-    ref_planner.clear_memory_cache()
+
+
+@pytest.fixture
+def plans(monkeypatch) -> list:
+    """Counts the reference plans computed (``plan_reference`` calls)."""
+    calls = []
+    real = ref_planner.plan_reference
+
+    def counting(scene, maps=None):
+        calls.append(scene.token)
+        return real(scene, maps)
+
+    monkeypatch.setattr(ref_planner, "plan_reference", counting)
+    return calls
 
 
 def test_empty_straight_road_follows_centerline_at_speed_limit():
@@ -135,76 +148,72 @@ def test_object_overlapping_ego_at_t0_is_ignored():
     assert traj[-1, 0] > 35.0
 
 
-def test_memory_cache_hit_returns_same_array_and_changed_scene_misses():
+def test_checksum_covers_what_the_planner_reads_and_no_memory_cache(plans):
     scene = road_scene("cache", speed=10.0, agents=parked_car(40.0))
     first = ref_planner.reference_trajectory(scene)
-    assert ref_planner.STATS.computed == 1
-    again = ref_planner.reference_trajectory(scene)
-    assert again is first and ref_planner.STATS.memory_hits == 1
     assert not first.flags.writeable
-    # an equal scene built anew (same inputs) hits too
-    twin = road_scene("cache", speed=10.0, agents=parked_car(40.0))
-    assert ref_planner.reference_trajectory(twin) is first
-    # a changed scene (the lead moved) misses and gives another answer
+    again = ref_planner.reference_trajectory(scene)
+    assert len(plans) == 2 and again is not first  # no hidden in-memory cache: a SceneContext holds it
+    np.testing.assert_array_equal(again, first)
+    # an equal scene built anew has the same checksum; a changed one (the lead moved) another
+    assert ref_planner.scene_checksum(road_scene("cache", speed=10.0, agents=parked_car(40.0))) == \
+        ref_planner.scene_checksum(scene)
     moved = road_scene("cache", speed=10.0, agents=parked_car(25.0))
     assert ref_planner.scene_checksum(moved) != ref_planner.scene_checksum(scene)
-    other = ref_planner.reference_trajectory(moved)
-    assert ref_planner.STATS.computed == 2
-    assert not np.allclose(other, first)
+    assert not np.allclose(ref_planner.reference_trajectory(moved), first)
     # ego speed and the speed limit are inputs too
     assert ref_planner.scene_checksum(road_scene("cache", 9.0, agents=parked_car(40.0))) != ref_planner.scene_checksum(scene)
     assert ref_planner.scene_checksum(road_scene("cache", 10.0, speed_limit=11.0, agents=parked_car(40.0))) != \
         ref_planner.scene_checksum(scene)
 
 
-def test_disk_cache_roundtrip_version_mismatch_and_corruption(tmp_path, monkeypatch):
+def test_disk_cache_roundtrip_version_mismatch_and_corruption(tmp_path, monkeypatch, plans):
     scene = road_scene("disk", speed=10.0)
     traj = ref_planner.reference_trajectory(scene, cache_dir=tmp_path)
     path = tmp_path / "reference" / f"{ref_planner.scene_checksum(scene)}.npz"
-    assert path.is_file() and ref_planner.STATS.computed == 1
+    assert path.is_file() and len(plans) == 1
     with np.load(path) as data:
-        assert str(data["version"]).startswith(ref_planner.REFERENCE_VERSION)
+        assert str(data["version"]) == f"{ref_planner.REFERENCE_VERSION}+epdms-navsim-v2.2-postfix"
         assert str(data["checksum"]) == ref_planner.scene_checksum(scene)
         np.testing.assert_array_equal(data["trajectory"], traj)
-    # a fresh process (empty memory cache) reads it back through the environment variable
-    ref_planner.clear_memory_cache()
+    # another process reads it back through the environment variable, computing nothing
     monkeypatch.setenv("NAVSCORE_CACHE", str(tmp_path))
     np.testing.assert_array_equal(ref_planner.reference_trajectory(scene), traj)
-    assert ref_planner.STATS.disk_hits == 1 and ref_planner.STATS.computed == 0
-    # another version's file is recomputed and rewritten
-    np.savez(path, version=np.array("old-version"), checksum=np.array(ref_planner.scene_checksum(scene)),
-             trajectory=np.zeros((41, 3)))
-    ref_planner.clear_memory_cache()
-    np.testing.assert_array_equal(ref_planner.reference_trajectory(scene), traj)
-    assert ref_planner.STATS.computed == 1
+    assert len(plans) == 1
+    # another metric version keys another entry: the file is recomputed and rewritten
+    v1 = build_scene_maps(scene, EPDMSConfig(ep_variant="v1"))
+    ref_planner.reference_trajectory(scene, v1)
+    assert len(plans) == 2
     with np.load(path) as data:
-        assert str(data["version"]) != "old-version"
+        assert str(data["version"]).endswith("+ep-v1")
+    np.testing.assert_array_equal(ref_planner.reference_trajectory(scene), traj)
+    assert len(plans) == 3
     # a corrupt file is recomputed
     path.write_bytes(b"not an npz")
-    ref_planner.clear_memory_cache()
     np.testing.assert_array_equal(ref_planner.reference_trajectory(scene), traj)
-    assert ref_planner.STATS.computed == 1 and path.stat().st_size > 100
+    assert len(plans) == 4 and path.stat().st_size > 100
 
 
-def test_use_cache_false_recomputes_and_returns_a_copy():
-    scene = road_scene("nocache", speed=10.0)
-    a = ref_planner.reference_trajectory(scene, use_cache=False)
-    b = ref_planner.reference_trajectory(scene, use_cache=False)
-    assert a is not b and a.flags.writeable
-    np.testing.assert_array_equal(a, b)
-    assert ref_planner.STATS.computed == 0 and ref_planner.STATS.memory_hits == 0
+def test_scene_context_computes_the_reference_once(plans):
+    scene = road_scene("context", speed=10.0, agents=parked_car(40.0))
+    ctx = SceneContext.build(scene)
+    assert len(plans) == 1
+    np.testing.assert_array_equal(ctx.reference, ref_planner.reference_trajectory(scene))
+    pool = np.stack([ctx.reference[5::5]] * 3)
+    labeling.label(ctx, pool)
+    labeling.label(ctx, pool[:1])
+    assert len(plans) == 2  # the explicit call above; labeling through the context plans nothing
 
 
 def test_reference_is_safe_on_every_golden_scene(golden_dir):
     """On NAVSIM's hand-made scenes (stopped lead, cone, red lights, rear-ender, ...) the kept proposal
     passes every multiplier and TTC, and it is the best-scored of the 15."""
-    from navscore_ros.core import epdms
     from tests.golden import load_all
 
     for case in load_all(golden_dir):
         plan = ref_planner.plan_reference(case.scene)
         assert plan.scores[plan.best] == plan.scores.max()
-        m = epdms.proposal_metrics(epdms.scene_maps(case.scene), plan.states[plan.best][None])
+        m = proposal_metrics(build_scene_maps(case.scene), plan.states[plan.best][None])
         for name in ("NC", "DAC", "DDC", "TLC", "TTC"):
             assert getattr(m, name)[0] == 1.0, (case.name, name)
         np.testing.assert_array_equal(ref_planner.reference_trajectory(case.scene), plan.trajectory)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from navscore_ros.core import rungs, sim
+from navscore_ros.core.metric import drivable_area
 from navscore_ros.core.scene import (
     SIM_STEPS,
     AgentTracks,
@@ -122,7 +123,7 @@ def test_longitudinal_family_holds_the_path_and_extends_along_the_final_heading(
 
 def test_lateral_margin_is_the_signed_corner_distance_to_the_curb():
     scene = straight_scene(left=1.8)
-    area = rungs.DrivableArea(scene)
+    area = drivable_area(scene)
     ev = rungs.identity_evaluator()(scene.human_trajectory[None])
     assert rungs.lateral_margin(ev, area)[0] == pytest.approx(1.8 - HALF_WIDTH)
     shifted = scene.human_trajectory.copy()
@@ -199,7 +200,7 @@ def test_lateral_rungs_reach_their_targets_on_the_rollout(curb_sim):
     assert all(d < 0 for d in deltas) and np.all(np.diff(deltas) < 0)  # graded steps toward the curb
     # re-measure independently: simulate the emitted rungs and measure the margin again
     states = sim.simulate(np.stack([r.trajectory for r in lat]), scene.ego.velocity, scene.ego.acceleration)
-    again = rungs.lateral_margin(rungs.Evaluated(states[..., :3], rungs.ALL_STEPS), rungs.DrivableArea(scene))
+    again = rungs.lateral_margin(rungs.Evaluated(states[..., :3], rungs.ALL_STEPS), drivable_area(scene))
     np.testing.assert_allclose(again, [r.achieved_margin for r in lat], atol=1e-9)
     assert np.all(np.array([r.trajectory[-1, 1] for r in lat]) > 0.3)  # toward the left curb (+y)
 
@@ -269,7 +270,7 @@ def test_sim_and_identity_give_different_deltas_where_tracking_matters(curb_sim)
     # waypoint-solved rungs miss their targets once tracked: the reason the solver simulates
     trajs = np.stack([r.trajectory for r in by_design(by_id, "lateral")])
     states = sim.simulate(trajs, scene.ego.velocity, scene.ego.acceleration)
-    tracked = rungs.lateral_margin(rungs.Evaluated(states[..., :3], rungs.ALL_STEPS), rungs.DrivableArea(scene))
+    tracked = rungs.lateral_margin(rungs.Evaluated(states[..., :3], rungs.ALL_STEPS), drivable_area(scene))
     targets = np.array([r.target_margin for r in by_design(by_id, "lateral")])
     assert np.abs(tracked - targets).max() > 0.02
 
@@ -375,7 +376,7 @@ def test_drivable_area_with_a_degenerate_spike_keeps_its_polygon():
     spiked = MapPolygon("rb", MapType.ROADBLOCK, np.array(
         [[-30, -6.0], [200, -6.0], [200, 1.8], [50, 1.8], [50, 8.0], [50, 1.8], [-30, 1.8]]))
     scene = dataclasses.replace(scene, map=dataclasses.replace(scene.map, polygons=(spiked,) + scene.map.polygons[1:]))
-    area = rungs.DrivableArea(scene)
+    area = drivable_area(scene)
     assert area.area.geom_type == "Polygon" and area.boundary is not None
     np.testing.assert_allclose(area.signed_distance(np.array([[0.0, 0.0], [0.0, 2.8]])), [1.8, -1.0])
     result = rungs.generate_rungs(scene, pool_for(scene), evaluator="identity", designs=("lateral",))

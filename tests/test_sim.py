@@ -376,6 +376,8 @@ def test_bad_input_names_the_candidate():
 
 
 def test_bench_simulate_reports_rates():
-    out = sim.bench_simulate(n_candidates=4, repeats=2)
+    from navscore_ros.cli.labeling import bench_simulate
+
+    out = bench_simulate(n_candidates=4, repeats=2)
     assert out["n_candidates"] == 4 and out["repeats"] == 2
     assert out["sims_per_s"] > 0 and out["cpu_ms_per_pool_min"] >= 0

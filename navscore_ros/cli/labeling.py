@@ -1,28 +1,32 @@
 """`navscore bench labeling`: candidates/s of the EPDMS labeler, fast path vs the plain oracle.
 
-Scenes are random (``tests/oracle_epdms.random_scene``: two-lane route + oncoming lane, junctions with
-red lights, ~50 agents of every type), pools of 28 candidates. The fast path is ``labeling.label``
-(simulation + the 9 sub-metrics + human filter + EC + EPDMS/PDMS) on one core, timed over ``--passes``
-passes of every scene x ``--repeats`` pools, the best pass reported (wall clock; the CPU-time figure
-beside it is less sensitive to other processes on a shared machine); the oracle is
-``tests/oracle_epdms.label`` (per-candidate, per-step Python loops with shapely objects), run on the
-same scenes in the same process. The reference trajectory is computed once per scene before timing
-(``reference.reference_trajectory`` caches it per scene; without that module the generator's
-reference is used), so the timed loop is what labeling a pool of an already-seen scene costs.
-The per-scene map structures (``epdms.scene_maps``) are built in the first, untimed warm-up call.
-The simulator's own figure (``sim.bench_simulate``) is printed on its own line.
-The last printed line is JSON: ``{"fast_cps": ..., "fast_cpu_cps": ..., "oracle_cps": ..., "ratio": ..., "sim_per_s": ...}``.
+Scenes are random (``oracle.random_scene``: two-lane route + oncoming lane, junctions with red lights,
+~50 agents of every type), pools of 28 candidates. The fast path is ``labeling.label`` (simulation + the
+9 sub-metrics + human filter + EC + EPDMS/PDMS) on one core, timed over ``--passes`` passes of every
+scene x ``--repeats`` pools, the best pass reported (wall clock; the CPU-time figure beside it is less
+sensitive to other processes on a shared machine); the oracle is ``oracle.label`` (per-candidate,
+per-step Python loops with shapely objects), run on the same scenes in the same process. Each scene's
+``SceneContext`` (map tables, reference trajectory, simulated reference and human) is built once before
+timing, so the timed loop is what labeling one more pool of a scene costs; building the contexts is
+timed on its own line. The simulator alone (:func:`bench_simulate`) is printed on its own line.
+BLAS runs on one thread (``threadpoolctl``). The last printed line is JSON:
+``{"fast_cps": ..., "fast_cpu_cps": ..., "oracle_cps": ..., "ratio": ..., "sim_per_s": ...}``.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import json
-import os
-import sys
-from pathlib import Path
+import pstats
+import time
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from navscore_ros.core import labeling, oracle, sim
+from navscore_ros.core.context import SceneContext
 
 
 def register(subparsers, bench) -> None:
@@ -38,65 +42,62 @@ def register(subparsers, bench) -> None:
     p.set_defaults(func=bench_labeling)
 
 
-def _single_core() -> None:
-    """Pin BLAS/OpenMP to one thread. The variables only act before numpy loads its BLAS, so if numpy
-    is already imported without them, re-execute this command with them set."""
-    if all(os.environ.get(v) == "1" for v in _THREAD_VARS):
-        return
-    env = dict(os.environ, **{v: "1" for v in _THREAD_VARS})
-    if "numpy" in sys.modules:
-        os.execve(sys.executable, [sys.executable, "-m", "navscore_ros", *sys.argv[1:]], env)
-    os.environ.update(env)
+def bench_simulate(n_candidates: int = 28, repeats: int = 200, seed: int = 0) -> dict:
+    """Time ``sim.simulate`` on one pool of ``n_candidates`` (``sim.random_trajectories``), single thread.
 
-
-def _oracle_module():
-    root = Path(__file__).resolve().parents[2]
-    if not (root / "tests" / "oracle_epdms.py").is_file():
-        raise FileNotFoundError(f"the oracle tests/oracle_epdms.py is not in {root}: run from a source checkout")
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
-    from tests import oracle_epdms
-
-    return oracle_epdms
+    Returns the median and best wall-clock ms per pool, the best CPU ms per pool (``time.thread_time``,
+    less sensitive to other processes on a shared machine) and simulated candidates per second from the
+    median wall time.
+    """
+    trajs = sim.random_trajectories(n_candidates, seed)
+    vel, acc = np.array([10.0, 0.0]), np.array([0.5, 0.0])
+    sim.simulate(trajs, vel, acc)  # warm the constant matrices
+    wall, cpu = [], []
+    for _ in range(max(1, repeats)):
+        start_wall, start_cpu = time.perf_counter(), time.thread_time()
+        sim.simulate(trajs, vel, acc)
+        cpu.append(time.thread_time() - start_cpu)
+        wall.append(time.perf_counter() - start_wall)
+    median = float(np.median(wall))
+    return {
+        "n_candidates": n_candidates,
+        "repeats": len(wall),
+        "ms_per_pool_median": median * 1e3,
+        "ms_per_pool_min": float(np.min(wall)) * 1e3,
+        "cpu_ms_per_pool_min": float(np.min(cpu)) * 1e3,
+        "sims_per_s": n_candidates / median,
+    }
 
 
 def bench_labeling(args: argparse.Namespace) -> int:
-    _single_core()
-    import cProfile
-    import io
-    import pstats
-    import time
-
-    import numpy as np
-
-    from navscore_ros.core import labeling, sim
-    from navscore_ros.core import reference as reference_planner
-
-    oracle = _oracle_module()
     if args.scenes < 1 or args.pool < 1 or args.repeats < 1 or args.passes < 1 or args.oracle_scenes < 0:
         raise ValueError("--scenes, --pool, --repeats and --passes must be >= 1, --oracle-scenes >= 0")
+    with threadpool_limits(1):
+        return _bench(args)
+
+
+def _bench(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     work = []
-    ref_seconds = 0.0
+    context_seconds = 0.0
     for s in range(args.scenes):
         scene, _ = oracle.random_scene(rng, f"bench{s}", n_agents=args.agents)
         pool = oracle.random_pool(rng, args.pool, float(scene.ego.velocity[0]))
         previous = oracle.random_previous(rng, scene, pool[:1])[0]
         start = time.perf_counter()
-        ref = reference_planner.reference_trajectory(scene)
-        ref_seconds += time.perf_counter() - start
-        work.append((scene, pool, ref, previous))
-    print(f"scenes: {args.scenes} x {args.agents} agents, pools of {args.pool}, threads: 1, reference: "
-          f"reference.reference_trajectory (cached per scene), {ref_seconds / args.scenes * 1e3:.1f} ms/scene to compute once")
-
-    for scene, pool, ref, previous in work:  # warm-up: builds and caches the per-scene map structures
-        labeling.label(scene, pool, reference=ref, previous=previous)
+        ctx = SceneContext.build(scene)
+        context_seconds += time.perf_counter() - start
+        work.append((ctx, pool, previous))
+    print(f"scenes: {args.scenes} x {args.agents} agents, pools of {args.pool}, threads: 1; SceneContext.build "
+          f"(maps, PDM-Closed reference, reference + human): {context_seconds / args.scenes * 1e3:.1f} ms/scene, once")
 
     def run_fast():
-        for scene, pool, ref, previous in work:
+        for ctx, pool, previous in work:
             for _ in range(args.repeats):
-                labeling.label(scene, pool, reference=ref, previous=previous)
+                labeling.label(ctx, pool, previous=previous)
 
+    for ctx, pool, previous in work:  # warm-up (constant matrices of the simulator and the comfort filters)
+        labeling.label(ctx, pool, previous=previous)
     n_pools = args.scenes * args.repeats
     walls, cpus = [], []
     for _ in range(args.passes):  # best of several passes: other processes on a shared core only slow one down
@@ -110,16 +111,16 @@ def bench_labeling(args: argparse.Namespace) -> int:
     print(f"fast path : {fast_cps:10.0f} candidates/s  ({fast_s / n_pools * 1e3:.2f} ms per pool of {args.pool}, "
           f"best of {args.passes} passes; median pass {n_pools * args.pool / float(np.median(walls)):.0f}/s)")
     print(f"fast (cpu): {cpu_cps:10.0f} candidates/s  ({cpu_s / n_pools * 1e3:.2f} CPU ms per pool, time.thread_time)")
-    sim_bench = sim.bench_simulate(n_candidates=args.pool)
+    sim_bench = bench_simulate(n_candidates=args.pool)
     print(f"simulator : {sim_bench['sims_per_s']:10.0f} simulations/s ({sim_bench['ms_per_pool_median']:.2f} ms median, "
-          f"{sim_bench['cpu_ms_per_pool_min']:.2f} CPU ms best per pool of {args.pool}; sim.bench_simulate)")
+          f"{sim_bench['cpu_ms_per_pool_min']:.2f} CPU ms best per pool of {args.pool})")
 
     oracle_cps = float("nan")
     if args.oracle_scenes:
         start = time.perf_counter()
         n = 0
-        for scene, pool, ref, previous in work[: args.oracle_scenes]:
-            oracle.label(scene, pool, ref, previous)
+        for ctx, pool, previous in work[: args.oracle_scenes]:
+            oracle.label(ctx.scene, pool, ctx.reference, previous)
             n += len(pool)
         oracle_s = time.perf_counter() - start
         oracle_cps = n / oracle_s
@@ -139,5 +140,5 @@ def bench_labeling(args: argparse.Namespace) -> int:
                       "oracle_cps": round(oracle_cps, 2), "ratio": round(ratio, 1),
                       "sim_per_s": round(sim_bench["sims_per_s"], 1), "passes": args.passes,
                       "pool": args.pool, "agents": args.agents, "scenes": args.scenes, "threads": 1,
-                      "reference_cached": True}))
+                      "context_ms_per_scene": round(context_seconds / args.scenes * 1e3, 2)}))
     return 0

@@ -181,7 +181,7 @@ def _repo_relative(path: str | Path) -> str:
 
 
 def _metric_version() -> str:
-    from navscore_ros.core.epdms import EPDMSConfig
+    from navscore_ros.core.metric import EPDMSConfig
 
     return EPDMSConfig().metric_version
 

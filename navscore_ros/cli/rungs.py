@@ -396,7 +396,7 @@ def plot_profile(scene, pool, mine, design, cfg, png: Path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from navscore_ros.core import rungs, sim
+    from navscore_ros.core import metric, rungs, sim
 
     human = scene.human_trajectory
     s = rungs.arc_lengths(human)
@@ -404,27 +404,27 @@ def plot_profile(scene, pool, mine, design, cfg, png: Path) -> None:
     R = rungs.headroom(human, pool)
     len_max = float(rungs.path_length(pool).max())
     if design == "lateral":
-        area = rungs.DrivableArea(scene)
+        area = metric.drivable_area(scene)
         n, _ = rungs.lateral_normal(human, area)
 
         def family(d):
             return rungs.lateral_family(human, w, n, d)
 
-        cap = rungs._length_cap(family, -1.0, cfg.lateral.delta_max, len_max)
+        cap = rungs.length_cap(family, -1.0, cfg.lateral.delta_max, len_max)
         deltas = -np.linspace(0, cap, 200)
 
         def margin(ev):
             return rungs.lateral_margin(ev, area, cfg.lateral.boundary_pad)
 
         def per_step(ev):
-            corners = rungs.footprint_corners(ev.poses)
+            corners = sim.footprint_corners(ev.poses)
             return area.signed_distance(corners, cfg.lateral.boundary_pad).min(axis=-1)
         ylabel = "lateral margin M_lat [m]"
     else:
         def family(d):
             return rungs.longitudinal_family(human, s, w, d)
 
-        cap = rungs._length_cap(family, 1.0, cfg.longitudinal.delta_max, len_max)
+        cap = rungs.length_cap(family, 1.0, cfg.longitudinal.delta_max, len_max)
         lead = rungs.choose_lead(scene, human, cap, cfg.longitudinal)
         deltas = np.linspace(0, cap, 200)
 

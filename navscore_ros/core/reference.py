@@ -2,7 +2,7 @@
 
 ``reference_trajectory(scene) -> (41, 3)``: ego-frame poses at t = 0, 0.1, ..., 4.0 s of the best of
 15 proposals = 3 lateral paths x 5 IDM longitudinal policies, each simulated with ``sim.simulate_poses``
-and scored with ``epdms.pdm_closed_scores`` (NAVSIM's internal ``pdm_score`` of the 15 scored together:
+and scored with ``metric.pdm_closed_scores`` (NAVSIM's internal ``pdm_score`` of the 15 scored together:
 batch-wide EP, no history, no human filter). Index 0 is the path pose at the ego's projection; the
 labeler re-simulates the poses from the logged ego state next to the candidates, as NAVSIM does with the
 metric cache's trajectory.
@@ -32,12 +32,12 @@ Simplified against PDM-Closed (deliberately; the reference only normalises EP):
   updates the lead's progress is held (as PDM's lead state is);
 - forecasts are evaluated at the 0.2 s update times only.
 
-Cache: an in-memory LRU keyed on (``REFERENCE_VERSION``, the metric version, a blake2b checksum of what
-the planner reads: ego velocity and acceleration, agents, map polygons with speed limits, route,
-centerline, traffic lights), plus an optional on-disk cache (``cache_dir`` argument or the
-``NAVSCORE_CACHE`` environment variable) of ``reference/<checksum>.npz`` files holding the version,
-the checksum and the poses; a file whose version or checksum does not match, or that cannot be read,
-is recomputed and rewritten.
+Cache: none in memory (a ``SceneContext`` holds its scene's reference). An optional on-disk cache
+(``cache_dir`` argument, default the ``NAVSCORE_CACHE`` environment variable; none when neither is set)
+keeps ``reference/<checksum>.npz`` files keyed by content: the blake2b checksum of what the planner reads
+(ego velocity and acceleration, agents, map polygons with speed limits, route, centerline, traffic
+lights), checked against the version (``REFERENCE_VERSION`` + the metric version) stored in the file; a
+file whose version or checksum does not match, or that cannot be read, is recomputed and rewritten.
 """
 
 from __future__ import annotations
@@ -45,7 +45,6 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
-from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,8 +52,10 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
-from navscore_ros.core import epdms, sim
-from navscore_ros.core.scene import SIM_DT, SIM_STEPS, MapType, Scene
+from navscore_ros.core import sim
+from navscore_ros.core.geometry import Polyline
+from navscore_ros.core.metric import SceneMaps, build_scene_maps, pdm_closed_scores
+from navscore_ros.core.scene import SIM_DT, SIM_STEPS, Scene, is_agent
 
 REFERENCE_VERSION = "pdm-closed-ref-v1"
 
@@ -71,7 +72,6 @@ OBSTACLE_RADIUS = 100.0  # m: objects farther from the ego at t0 are ignored; le
 PATH_STEP = 0.5  # m between path samples
 CORRIDOR_SAMPLES = 5  # lateral samples across the ego width
 OBSTACLE_MARGIN = 0.15  # m added to each half side of obstacle boxes (sampling slack)
-MEMORY_CACHE_SIZE = 512
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class ReferencePlan:
 
     proposals: np.ndarray  # (15, 41, 3) ego-frame poses, path-major (LATERAL_OFFSETS x SPEED_FRACTIONS)
     states: np.ndarray  # (15, 41, 11) simulated
-    scores: np.ndarray  # (15,) epdms.pdm_closed_scores
+    scores: np.ndarray  # (15,) metric.pdm_closed_scores
     best: int
     speed_limit: float
 
@@ -104,19 +104,6 @@ class _Path:
         return np.stack([x, y, (h + np.pi) % (2 * np.pi) - np.pi], axis=-1)
 
 
-def _project(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
-    """Arc length along ``polyline`` (M, 2) of the nearest point to each of ``points`` (P, 2)."""
-    seg = np.diff(polyline, axis=0)
-    seg_len2 = np.maximum((seg**2).sum(-1), 1e-12)
-    cum = np.concatenate([[0.0], np.cumsum(np.sqrt(seg_len2))])
-    rel = points[:, None, :] - polyline[None, :-1, :]
-    t = np.clip((rel * seg[None]).sum(-1) / seg_len2[None], 0.0, 1.0)
-    foot = polyline[None, :-1] + t[..., None] * seg[None]
-    d2 = ((points[:, None, :] - foot) ** 2).sum(-1)
-    j = np.argmin(d2, axis=1)
-    return cum[j] + t[np.arange(len(points)), j] * np.sqrt(seg_len2[j])
-
-
 def _base_path(centerline: np.ndarray, length_ahead: float) -> _Path:
     """The centerline from the ego's projection, every PATH_STEP m, extended straight past its end."""
     pts = np.asarray(centerline, float)
@@ -126,7 +113,7 @@ def _base_path(centerline: np.ndarray, length_ahead: float) -> _Path:
         pts = np.array([[0.0, 0.0], [1.0, 0.0]])
     seg = np.diff(pts, axis=0)
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
-    s0 = float(_project(np.zeros((1, 2)), pts)[0])
+    s0 = float(Polyline.build(pts).locate(np.zeros((1, 2)))[0])
     s = s0 + PATH_STEP * np.arange(int(np.ceil(length_ahead / PATH_STEP)) + 1)
     heading_seg = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
     # extend: straight lines along the first / last segment beyond the ends
@@ -165,41 +152,21 @@ def _update_times() -> np.ndarray:
     return SIM_DT * np.arange(0, SIM_STEPS - 1, LEAD_UPDATE_STEPS)
 
 
-def _obstacles(scene: Scene) -> _Obstacles:
+def _obstacles(scene: Scene, maps: SceneMaps) -> _Obstacles:
+    """The objects present at t0 within ``OBSTACLE_RADIUS`` (minus those overlapping the ego box at t0,
+    ``maps.tracks.t0_overlap``) with their constant-velocity forecasts, and the lights red at t0."""
     ag = scene.agents
     present = ag.valid[:, 0] if len(ag) else np.zeros(0, bool)
     st = ag.states[:, 0] if len(ag) else np.zeros((0, 5))
     near = np.hypot(st[:, 0], st[:, 1]) <= OBSTACLE_RADIUS
-    keep = present & near
-    if keep.any():
-        ego_box = sim.footprint_corners(np.zeros(3))
-        boxes = _box_corners(st[:, :2], st[:, 2], ag.length / 2, ag.width / 2)
-        overlap = np.array([shapely.Polygon(b).intersects(shapely.Polygon(ego_box)) for b in boxes[keep]])
-        keep[np.flatnonzero(keep)[overlap]] = False
+    keep = present & near & ~maps.tracks.t0_overlap
     st = st[keep]
-    is_agent = np.isin(ag.types[keep], [0, 1, 2])
-    velocity = np.where(is_agent[:, None], st[:, 3:5], 0.0)
+    velocity = np.where(is_agent(ag.types[keep])[:, None], st[:, 3:5], 0.0)
     times = _update_times()
     centers = st[None, :, :2] + times[:, None, None] * velocity[None]
-    connectors = {p.id: p for p in scene.map.polygons if p.type == MapType.LANE_CONNECTOR}
-    lights = []
-    for light in scene.map.traffic_lights:
-        poly = connectors.get(light.lane_connector_id)
-        if poly is not None and light.lane_connector_id in scene.map.route_lane_ids and bool(light.red[0]):
-            geom = shapely.Polygon(poly.exterior, list(poly.holes))
-            shapely.prepare(geom)
-            lights.append(geom)
+    lights = [light.geom for light in maps.red_lights if light.red[0]]
     return _Obstacles(centers, st[:, 2], ag.length[keep] / 2 + OBSTACLE_MARGIN, ag.width[keep] / 2 + OBSTACLE_MARGIN,
                       velocity, lights)
-
-
-def _box_corners(center: np.ndarray, heading: np.ndarray, half_length, half_width) -> np.ndarray:
-    c, s = np.cos(heading), np.sin(heading)
-    sl = np.array([1.0, -1.0, -1.0, 1.0])
-    sw = np.array([1.0, 1.0, -1.0, -1.0])
-    x = center[:, 0, None] + sl * (half_length * c)[:, None] - sw * (half_width * s)[:, None]
-    y = center[:, 1, None] + sl * (half_length * s)[:, None] + sw * (half_width * c)[:, None]
-    return np.stack([x, y], axis=-1)
 
 
 def _corridor_occupancy(path: _Path, obs: _Obstacles, half_width: float) -> tuple[np.ndarray, np.ndarray]:
@@ -240,15 +207,14 @@ def _corridor_occupancy(path: _Path, obs: _Obstacles, half_width: float) -> tupl
 
 
 # ------------------------------------------------------------------------------------------------- IDM
-def _speed_limit(scene: Scene) -> float:
-    route = [p for p in scene.map.polygons
-             if p.type in (MapType.LANE, MapType.LANE_CONNECTOR) and p.id in scene.map.route_lane_ids]
-    if not route:
+def _speed_limit(scene: Scene, maps: SceneMaps) -> float:
+    """The speed limit of the route lane that contains the ego rear axle (else the nearest route lane)."""
+    route = maps.route_lanes
+    if not len(route):
         return FALLBACK_SPEED_LIMIT
-    geoms = [shapely.Polygon(p.exterior, list(p.holes)) for p in route]
-    inside = [i for i, g in enumerate(geoms) if shapely.contains_xy(g, 0.0, 0.0)]
-    pick = inside[0] if inside else int(np.argmin([g.distance(shapely.Point(0.0, 0.0)) for g in geoms]))
-    limit = route[pick].speed_limit
+    inside = np.flatnonzero(route.contains(np.zeros((1, 2)))[:, 0])
+    pick = inside[0] if len(inside) else int(np.argmin(shapely.distance(route.geoms, shapely.Point(0.0, 0.0))))
+    limit = {p.id: p.speed_limit for p in scene.map.polygons}[route.ids[pick]]
     return float(limit) if np.isfinite(limit) and limit > 0 else FALLBACK_SPEED_LIMIT
 
 
@@ -303,22 +269,23 @@ def _idm_unroll(paths: list[_Path], occupancy: list[tuple[np.ndarray, np.ndarray
     return progress
 
 
-def plan_reference(scene: Scene) -> ReferencePlan:
-    """Generate, simulate and score the 15 proposals of ``scene`` (no caching)."""
-
-    limit = _speed_limit(scene)
+def plan_reference(scene: Scene, maps: SceneMaps | None = None) -> ReferencePlan:
+    """Generate, simulate and score the 15 proposals of ``scene`` (``maps``: its metric tables, built
+    with the default config when not given; the proposals are scored with ``maps.config``)."""
+    maps = build_scene_maps(scene) if maps is None else maps
+    limit = _speed_limit(scene, maps)
     targets = np.array(SPEED_FRACTIONS) * limit
     v0 = float(scene.ego.velocity[0])
     length_ahead = OBSTACLE_RADIUS + 4.0 * (max(v0, limit) + IDM_ACCEL_MAX * 4.0) + 20.0
     base = _base_path(scene.map.centerline, length_ahead)
     paths = [_offset_path(base, off) for off in LATERAL_OFFSETS]
-    obstacles = _obstacles(scene)
+    obstacles = _obstacles(scene, maps)
     occupancy = [_corridor_occupancy(p, obstacles, sim.PACIFICA.half_width) for p in paths]
     progress = _idm_unroll(paths, occupancy, v0, targets)
     path_of = np.repeat(np.arange(len(paths)), len(targets))
     proposals = np.stack([paths[path_of[i]].pose_at(progress[i]) for i in range(len(progress))])
     states = sim.simulate_poses(proposals, scene.ego.velocity, scene.ego.acceleration, token=scene.token)
-    scores = np.asarray(epdms.pdm_closed_scores(scene, states), float)
+    scores = np.asarray(pdm_closed_scores(maps, states), float)
     best = int(np.argmax(scores))
     return ReferencePlan(proposals, states, scores, best, limit)
 
@@ -349,24 +316,8 @@ def scene_checksum(scene: Scene) -> str:
     return h.hexdigest()
 
 
-def _version() -> str:
-    return f"{REFERENCE_VERSION}+{epdms.DEFAULT_CONFIG.metric_version}"
-
-
-@dataclass
-class CacheStats:
-    memory_hits: int = 0
-    disk_hits: int = 0
-    computed: int = 0
-
-
-_MEMORY: OrderedDict[tuple[str, str], np.ndarray] = OrderedDict()
-STATS = CacheStats()
-
-
-def clear_memory_cache() -> None:
-    _MEMORY.clear()
-    STATS.memory_hits = STATS.disk_hits = STATS.computed = 0
+def _version(maps: SceneMaps) -> str:
+    return f"{REFERENCE_VERSION}+{maps.config.metric_version}"
 
 
 def _disk_path(cache_dir: Path, checksum: str) -> Path:
@@ -398,36 +349,24 @@ def _write_disk(path: Path, version: str, checksum: str, traj: np.ndarray) -> No
         raise
 
 
-def reference_trajectory(scene: Scene, *, cache_dir: str | os.PathLike | None = None,
-                         use_cache: bool = True) -> np.ndarray:
-    """(41, 3) ego-frame poses of the PDM-Closed style reference of ``scene`` (read-only array), cached.
+def reference_trajectory(scene: Scene, maps: SceneMaps | None = None, *,
+                         cache_dir: str | os.PathLike | None = None) -> np.ndarray:
+    """(41, 3) ego-frame poses of the PDM-Closed style reference of ``scene`` (read-only array).
 
-    cache_dir: on-disk cache directory (default: ``$NAVSCORE_CACHE`` if set, else memory only).
-    use_cache=False recomputes and touches no cache.
+    maps: the scene's metric tables (built with the default config when not given). cache_dir: on-disk
+    cache directory (default: ``$NAVSCORE_CACHE`` if set, else no cache: the plan is computed).
     """
-    if not use_cache:
-        return plan_reference(scene).trajectory.copy()
-    version = _version()
-    checksum = scene_checksum(scene)
-    key = (version, checksum)
-    hit = _MEMORY.get(key)
-    if hit is not None:
-        _MEMORY.move_to_end(key)
-        STATS.memory_hits += 1
-        return hit
+    maps = build_scene_maps(scene) if maps is None else maps
     directory = cache_dir if cache_dir is not None else os.environ.get("NAVSCORE_CACHE") or None
+    path = version = checksum = None
     traj = None
     if directory is not None:
-        traj = _read_disk(_disk_path(Path(directory), checksum), version, checksum)
-        if traj is not None:
-            STATS.disk_hits += 1
+        version, checksum = _version(maps), scene_checksum(scene)
+        path = _disk_path(Path(directory), checksum)
+        traj = _read_disk(path, version, checksum)
     if traj is None:
-        traj = plan_reference(scene).trajectory.copy()
-        STATS.computed += 1
-        if directory is not None:
-            _write_disk(_disk_path(Path(directory), checksum), version, checksum, traj)
+        traj = plan_reference(scene, maps).trajectory.copy()
+        if path is not None:
+            _write_disk(path, version, checksum, traj)
     traj.setflags(write=False)
-    _MEMORY[key] = traj
-    while len(_MEMORY) > MEMORY_CACHE_SIZE:
-        _MEMORY.popitem(last=False)
     return traj

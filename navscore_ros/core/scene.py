@@ -56,6 +56,11 @@ class AgentType(IntEnum):
         return self <= AgentType.BICYCLE
 
 
+def is_agent(types: np.ndarray) -> np.ndarray:
+    """:attr:`AgentType.is_agent` of an array of type values (vehicles, pedestrians and bicycles)."""
+    return np.asarray(types) <= AgentType.BICYCLE
+
+
 class MapType(IntEnum):
     """Map polygon layers (nuPlan). ROADBLOCK_CONNECTOR is accepted and dropped by the metric, as in NAVSIM."""
 
@@ -221,6 +226,9 @@ class MapPolygon:
             raise SceneValidationError(token, f"{name}.exterior", f"a polygon needs >= 3 points, got {len(ext)}")
         _check_coords(token, f"{name}.exterior", ext)
         holes = tuple(_array(token, f"{name}.holes", h, (-1, 2)) for h in self.holes)
+        for h in holes:
+            if len(h) < 3:
+                raise SceneValidationError(token, f"{name}.holes", f"a hole needs >= 3 points, got {len(h)}")
         return MapPolygon(str(self.id), kind, ext, holes, float(self.speed_limit))
 
 

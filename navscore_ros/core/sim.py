@@ -48,18 +48,18 @@ for all 40 steps before the loop (``_lateral_polynomials``) and evaluated at the
 ``tests/test_sim.py`` checks the whole simulator against a plain step-by-step implementation with
 explicit matrices (1e-9).
 
-Speed: ``bench_simulate`` (28 candidates per pool) and ``navscore bench labeling``.
+Speed: ``navscore bench labeling`` (its simulator line: 28 candidates per pool).
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 import scipy.linalg
 
+from navscore_ros.core.geometry import box_corners
 from navscore_ros.core.scene import SIM_DT, SIM_STEPS, SceneValidationError, validate_trajectories
 
 STATE_COLUMNS = (
@@ -159,17 +159,7 @@ def footprint_corners(states: np.ndarray, vehicle: VehicleParameters = PACIFICA)
     heading = states[..., HEADING]
     c, s = np.cos(heading), np.sin(heading)
     d = vehicle.rear_axle_to_center
-    cx, cy = states[..., X] + d * c, states[..., Y] + d * s
-    lx, ly = vehicle.half_length * c, vehicle.half_length * s  # along the heading
-    wx, wy = -vehicle.half_width * s, vehicle.half_width * c  # to the left
-    out = np.empty(heading.shape + (4, 2))
-    for axis, centre, along, left in ((0, cx, lx, wx), (1, cy, ly, wy)):
-        front, rear = centre + along, centre - along  # (centre +- along) +- left, in that order
-        out[..., 0, axis] = front + left  # FL
-        out[..., 1, axis] = rear + left  # RL
-        out[..., 2, axis] = rear - left  # RR
-        out[..., 3, axis] = front - left  # FR
-    return out
+    return box_corners(states[..., X] + d * c, states[..., Y] + d * s, c, s, vehicle.half_length, vehicle.half_width)
 
 
 # ------------------------------------------------------------------------------------------ input checks
@@ -575,7 +565,7 @@ def simulate(trajectories: np.ndarray, velocity, acceleration, interval: float =
                                velocity_penalty)
 
 
-# ------------------------------------------------------------------------------------------- benchmark
+# ----------------------------------------------------------------------------------------- test plans
 def random_trajectories(n: int, seed: int = 0, speed: float = 10.0) -> np.ndarray:
     """Deterministic plausible pools (n, 8, 3): random speeds, curvatures and accelerations."""
     rng = np.random.default_rng(seed)
@@ -590,30 +580,3 @@ def random_trajectories(n: int, seed: int = 0, speed: float = 10.0) -> np.ndarra
     x = np.sin(heading) / safe
     y = (1.0 - np.cos(heading)) / safe
     return np.stack([x, y, heading], axis=-1)
-
-
-def bench_simulate(n_candidates: int = 28, repeats: int = 200, seed: int = 0) -> dict:
-    """Time ``simulate`` on one pool of ``n_candidates`` (random plausible plans), single thread.
-
-    Returns the median and best wall-clock ms per pool, the best CPU ms per pool (``time.thread_time``,
-    less sensitive to other processes on a shared machine) and simulated candidates per second from the
-    median wall time. For ``navscore bench labeling``.
-    """
-    trajs = random_trajectories(n_candidates, seed)
-    vel, acc = np.array([10.0, 0.0]), np.array([0.5, 0.0])
-    simulate(trajs, vel, acc)  # warm the constant caches
-    wall, cpu = [], []
-    for _ in range(max(1, repeats)):
-        start_wall, start_cpu = time.perf_counter(), time.thread_time()
-        simulate(trajs, vel, acc)
-        cpu.append(time.thread_time() - start_cpu)
-        wall.append(time.perf_counter() - start_wall)
-    median = float(np.median(wall))
-    return {
-        "n_candidates": n_candidates,
-        "repeats": len(wall),
-        "ms_per_pool_median": median * 1e3,
-        "ms_per_pool_min": float(np.min(wall)) * 1e3,
-        "cpu_ms_per_pool_min": float(np.min(cpu)) * 1e3,
-        "sims_per_s": n_candidates / median,
-    }

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navscore_ros.core.geometry import Polyline
 from navscore_ros.core.scene import AgentType, DrivingCommand, MapType, Scene
 
 HISTORY_TIMES = np.array([-1.5, -1.0, -0.5, 0.0])
@@ -216,17 +217,13 @@ def _polygon_features(scene: Scene, spec: FeatureSpec) -> tuple[np.ndarray, np.n
 
 def _project_on_route(line: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Arc lengths (M,) of the centerline vertices, the ego's arc length on it and signed lateral offset."""
-    seg = np.diff(line, axis=0)
-    seg_len2 = np.maximum((seg * seg).sum(1), 1e-12)
-    t = np.clip(-(line[:-1] * seg).sum(1) / seg_len2, 0.0, 1.0)
-    foot = line[:-1] + t[:, None] * seg
-    k = int(np.argmin(np.hypot(*foot.T)))
-    s = np.concatenate([[0.0], np.cumsum(np.sqrt(seg_len2))])
-    s_ego = s[k] + t[k] * np.sqrt(seg_len2[k])
+    polyline = Polyline.build(line)
+    ego = polyline.project(np.zeros((1, 2)))
+    k, foot = int(ego.segment[0]), ego.foot[0]
     # ego (the origin) relative to the foot point: positive = left of the driving direction
-    tx, ty = seg[k] / np.sqrt(seg_len2[k])
-    lateral = float(tx * -foot[k, 1] - ty * -foot[k, 0])
-    return s, float(s_ego), lateral
+    tx, ty = polyline.direction[k] / polyline.length[k]
+    lateral = float(tx * -foot[1] - ty * -foot[0])
+    return polyline.vertex_measures(), float(ego.arc_length[0]), lateral
 
 
 def _along(line: np.ndarray, s: np.ndarray, s_new: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

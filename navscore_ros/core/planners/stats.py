@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from navscore_ros.core.context import SceneContext
+from navscore_ros.core.labeling import label
 from navscore_ros.core.scene import CandidatePool, Scene
 
 NEAR_HUMAN_ADE = 2.0  # m
@@ -116,17 +118,10 @@ class PoolStats:
 
 
 def pool_statistics(scenes: Iterable[Scene], propose: Callable[[list[Scene]], list[CandidatePool]],
-                    label: Callable | None = None, batch_size: int = 64, with_human: bool = True,
+                    batch_size: int = 64, with_human: bool = True,
                     progress: Callable[[int], None] | None = None) -> dict:
-    """Label every scene's pool and summarise (see the module docstring).
-
-    propose: scenes -> pools (a planner's ``propose_batch``); label: METRIC's ``labeling.label``
-    (default), called as ``label(scene, trajectories, previous=...)``.
-    """
-    if label is None:
-        from navscore_ros.core.labeling import label as label_fn
-    else:
-        label_fn = label
+    """Label every scene's pool (and human trajectory) with ``labeling.label`` and summarise (see the
+    module docstring). propose: scenes -> pools (a planner's ``propose_batch``)."""
     stats = PoolStats()
     prev_token, prev_states = None, None
     batch: list[Scene] = []
@@ -135,10 +130,11 @@ def pool_statistics(scenes: Iterable[Scene], propose: Callable[[list[Scene]], li
         nonlocal prev_token, prev_states
         for scene, pool in zip(batch, propose(batch), strict=False):
             previous = prev_states if (scene.previous_token and scene.previous_token == prev_token) else None
-            labels = label_fn(scene, pool.trajectories, previous=previous)
+            ctx = SceneContext.build(scene)  # pool and human share the scene's reference and map tables
+            labels = label(ctx, pool.trajectories, previous=previous)
             human_epdms = None
             if with_human and scene.human_trajectory is not None:
-                human_epdms = float(np.asarray(label_fn(scene, scene.human_trajectory[None]).epdms)[0])
+                human_epdms = float(np.asarray(label(ctx, scene.human_trajectory[None]).epdms)[0])
             stats.add(pool, labels, scene.human_trajectory, human_epdms)
             pick = int(np.argmax(pool.planner_scores))
             prev_token, prev_states = scene.token, np.asarray(labels.states)[pick]

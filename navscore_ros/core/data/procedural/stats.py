@@ -116,7 +116,7 @@ def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = 
         "fraction": {k: round(feats[k] / max(n, 1), 4) for k in ("lead_vehicle_30m", "junction", "red_light", "curb_2m")},
     }
     if labels:
-        from navscore_ros.core.epdms import SUBSCORES
+        from navscore_ros.core.metric import SUBSCORES
 
         arr = np.array(label_rows, dtype=np.float64).reshape(-1, len(SUBSCORES))
         out["human"] = {
@@ -143,7 +143,7 @@ def _summary(values: list[int]) -> dict:
 def _human_labels(scene: Scene) -> tuple[list[float], float]:
     """The human trajectory's unfiltered sub-scores (EP against the PDM-Closed reference) and the seconds it took."""
     from navscore_ros.core import labeling
-    from navscore_ros.core.epdms import SUBSCORES
+    from navscore_ros.core.metric import SUBSCORES
 
     t = time.perf_counter()
     unfiltered = labeling.label(scene, scene.human_trajectory[None]).unfiltered

@@ -1,0 +1,258 @@
+"""The metric's per-scene tables (:class:`SceneMaps`): everything that depends on the scene and the config
+only, built once per scene by :func:`build_scene_maps` and never changed afterwards.
+
+- map tests: :class:`~navscore_ros.core.geometry.PolygonSet` per role (lanes, route lanes, intersections)
+  and the :class:`DrivableArea` (one representation of the drivable area for DAC *and* the lateral rung
+  margin, so that "margin < 0" and "DAC = 0" are the same test on the same polygons);
+- the route centerline (:class:`~navscore_ros.core.geometry.Polyline` for EP's projections, a
+  :class:`~navscore_ros.core.geometry.SegmentGrid` for LK's distance test);
+- red lights: the on-route lane connectors with a light that is red at some step;
+- tracks: boxes at every step, NAVSIM's first-seen "stopped" test, at-fault scores, the t0-overlap mask
+  and the contact pass's window bounds (:class:`TrackTable`);
+- HC's history states.
+
+Roadblock connectors are dropped, as NAVSIM does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+
+from navscore_ros.core import geometry
+from navscore_ros.core.geometry import PolygonSet, Polyline, SegmentGrid
+from navscore_ros.core.metric.comfort import history_states
+from navscore_ros.core.metric.config import DEFAULT_CONFIG, EPDMSConfig
+from navscore_ros.core.scene import MapType, Scene, is_agent
+from navscore_ros.core.sim import footprint_corners
+
+WINDOW = 4  # ego steps per window of the contact pass's dense prefilter
+PREFILTER_MARGIN = 1e-6  # [m] slack of the conservative prefilters (>> coordinate rounding)
+
+
+def _polygonal(geom):
+    """The polygonal part of a geometry: a union can come back as a GeometryCollection holding stray
+    line pieces (e.g. from ``make_valid`` of a polygon with a collapsed spike), whose ``boundary`` is
+    undefined (None) in shapely 2; the lines have no area, so dropping them leaves the area."""
+    if geom.geom_type in ("Polygon", "MultiPolygon"):
+        return geom
+    parts = [g for g in shapely.get_parts(geom) if g.geom_type in ("Polygon", "MultiPolygon")]
+    return shapely.union_all(parts) if parts else shapely.Polygon()
+
+
+@dataclass(frozen=True)
+class DrivableArea:
+    """The drivable area: ROADBLOCK, INTERSECTION and CARPARK_AREA polygons.
+
+    ``polygons`` decides containment for both DAC and the rung margins: a point is on the drivable area
+    when it is strictly inside one of the polygons (NAVSIM's test). :meth:`signed_distance` takes its
+    magnitude from the boundary of the polygons' union (built on first use) and its sign from that same
+    containment, so a margin is negative exactly where DAC's corner test fails (-0 for a point exactly on
+    the boundary)."""
+
+    polygons: PolygonSet
+
+    @cached_property
+    def area(self):
+        """The union of the polygons (invalid ones repaired with ``make_valid``), prepared."""
+        geoms = [g if g.is_valid else shapely.make_valid(g) for g in self.polygons.geoms]
+        area = _polygonal(shapely.union_all(geoms)) if geoms else shapely.Polygon()
+        shapely.prepare(area)
+        return area
+
+    @cached_property
+    def boundary(self):
+        return self.area.boundary
+
+    @property
+    def empty(self) -> bool:
+        return self.area.is_empty
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """(M,) whether each point (M, 2) is on the drivable area (strictly inside one polygon)."""
+        return self.polygons.contains_any(xy)
+
+    def signed_distance(self, points: np.ndarray, pad: float = 10.0) -> np.ndarray:
+        """Signed distance (...,) of points (..., 2) to the boundary, positive on the drivable area.
+
+        The boundary is clipped to the points' bounding box +- pad first (speed): distances up to pad
+        are exact, larger ones are reported as pad."""
+        flat = points.reshape(-1, 2)
+        if self.empty:
+            return np.full(points.shape[:-1], -np.inf)
+        lo, hi = flat.min(axis=0) - pad, flat.max(axis=0) + pad
+        local = shapely.clip_by_rect(self.boundary, lo[0], lo[1], hi[0], hi[1])
+        inside = self.contains(flat)
+        if local.is_empty:
+            dist = np.full(len(flat), pad)
+        else:
+            dist = np.minimum(shapely.distance(local, shapely.points(flat)), pad)
+        return np.where(inside, dist, -dist).reshape(points.shape[:-1])
+
+    def nearest_boundary_point(self, point: np.ndarray) -> np.ndarray:
+        return np.asarray(shapely.get_coordinates(shapely.shortest_line(self.boundary, shapely.Point(point)))[0])
+
+    def __setstate__(self, state: dict) -> None:  # an unpickled union loses its prepared index
+        self.__dict__.update(state)
+        if "area" in state:
+            shapely.prepare(self.area)
+
+
+def drivable_area(scene: Scene) -> DrivableArea:
+    """The drivable area of ``scene`` (what :func:`build_scene_maps` holds as ``drivable``)."""
+    return DrivableArea(PolygonSet.build([p for p in scene.map.polygons if p.type.is_drivable]))
+
+
+@dataclass(frozen=True)
+class RedLight:
+    """An on-route lane connector with a traffic light: prepared polygon, bounds (4,), red (41,) bool."""
+
+    geom: object
+    bounds: np.ndarray
+    red: np.ndarray
+
+
+@dataclass(frozen=True)
+class TrackTable:
+    """The tracks (A of them) at the 41 steps, as the metric reads them.
+
+    corners (A, 41, 4, 2), centers (A, 41, 2), headings (A, 41), half_length / half_width (A,), valid
+    (A, 41) with the config's t0-overlap removal applied (``t0_overlap`` (A,): the track's box touches the
+    ego box at t0); stopped (A,): NAVSIM's first-seen test (static objects always; agents whose first-seen
+    speed <= 0.05 m/s); at_fault_score (A,): 0 for vehicles/pedestrians/bicycles, 0.5 for static objects.
+
+    Contact-pass tables: rows (7, A * 41) per (track, step) cx, cy, cos, sin, half length, half width,
+    valid (one contiguous row per quantity, so that a gather of N tuples gives 7 contiguous (N,) arrays);
+    window_lo / window_hi (A * W, K, 2): bounds of the track's box over the observation steps
+    [4w + o_k, 4w + o_k + 4) of window w and contact offset o_k (+inf / -inf where the track is absent);
+    union_lo / union_hi (A, W, 2): the same over all offsets.
+    """
+
+    corners: np.ndarray
+    centers: np.ndarray
+    headings: np.ndarray
+    half_length: np.ndarray
+    half_width: np.ndarray
+    valid: np.ndarray
+    t0_overlap: np.ndarray
+    stopped: np.ndarray
+    at_fault_score: np.ndarray
+    rows: np.ndarray
+    window_lo: np.ndarray
+    window_hi: np.ndarray
+    union_lo: np.ndarray
+    union_hi: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.half_length)
+
+
+def window_starts(t_steps: int) -> np.ndarray:
+    return np.arange(0, t_steps, WINDOW)
+
+
+def _track_table(scene: Scene, config: EPDMSConfig) -> TrackTable:
+    ag = scene.agents
+    st = ag.states
+    a = len(ag)
+    headings = st[..., 2].copy()
+    cos, sin = np.cos(headings), np.sin(headings)
+    half_length, half_width = ag.length / 2.0, ag.width / 2.0
+    corners = geometry.box_corners(st[..., 0], st[..., 1], cos, sin, half_length[:, None], half_width[:, None])
+    centers = st[..., :2].copy()
+    logged_valid = ag.valid.copy()
+    first = np.argmax(logged_valid, axis=1) if a else np.zeros(0, np.int64)
+    first_speed = np.hypot(st[np.arange(a), first, 3], st[np.arange(a), first, 4]) if a else np.zeros(0)
+    agent = is_agent(ag.types)
+    t0 = np.flatnonzero(logged_valid[:, 0]) if a else np.zeros(0, np.int64)
+    t0_overlap = np.zeros(a, bool)
+    if len(t0):
+        ego0 = footprint_corners(np.zeros(3))
+        t0_overlap[t0] = geometry.boxes_intersect(np.broadcast_to(ego0, (len(t0), 4, 2)), corners[t0, 0])
+    valid = logged_valid & ~t0_overlap[:, None] if config.remove_initial_overlap else logged_valid
+
+    offsets = config.contact_offsets
+    t_steps = valid.shape[1]
+    hl, hw = half_length[:, None], half_width[:, None]
+    rows = np.stack([centers[..., 0], centers[..., 1], cos, sin, np.broadcast_to(hl, cos.shape),
+                     np.broadcast_to(hw, cos.shape), valid.astype(float)]).reshape(7, -1)
+    ex, ey = geometry.box_extent(cos, sin, hl, hw)
+    extent = np.where(valid[..., None], np.stack([ex, ey], -1) + PREFILTER_MARGIN, -np.inf)  # empty box where absent
+    tail = np.full((a, max(offsets) + WINDOW, 2), -np.inf)  # no observation past the last step
+    extent = np.concatenate([extent, tail], 1)
+    padded = np.concatenate([centers, np.zeros_like(tail)], 1)
+    lo, hi = padded - extent, padded + extent
+    starts = window_starts(t_steps)
+    window_lo = np.stack([np.minimum.reduceat(lo[:, o:o + t_steps], starts, axis=1) for o in offsets], 2)
+    window_hi = np.stack([np.maximum.reduceat(hi[:, o:o + t_steps], starts, axis=1) for o in offsets], 2)
+    return TrackTable(corners, centers, headings, half_length, half_width, valid, t0_overlap,
+                      ~agent | (first_speed <= 5e-2), np.where(agent, 0.0, 0.5), rows,
+                      window_lo.reshape(-1, len(offsets), 2), window_hi.reshape(-1, len(offsets), 2),
+                      window_lo.min(2), window_hi.max(2))
+
+
+def _red_lights(scene: Scene, kept) -> tuple[RedLight, ...]:
+    m = scene.map
+    connectors = {p.id: p for p in kept if p.type == MapType.LANE_CONNECTOR}
+    out = []
+    for light in m.traffic_lights:
+        poly = connectors.get(light.lane_connector_id)
+        if poly is None or light.lane_connector_id not in m.route_lane_ids or not light.red.any():
+            continue
+        geom = shapely.Polygon(poly.exterior, list(poly.holes))
+        shapely.prepare(geom)
+        out.append(RedLight(geom, np.asarray(shapely.bounds(geom), float), np.asarray(light.red, bool)))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class SceneMaps:
+    """Everything the metric needs from one scene under one :class:`EPDMSConfig` (see the module doc).
+
+    ``centerline`` (L, 2) is the route centerline; ``centerline_geom`` its shapely line (projections of
+    points beyond 1e5 m, where the numpy :class:`Polyline` formula is not used); ``lk_grid`` answers LK's
+    "within 0.5 m of the centerline"."""
+
+    token: str
+    config: EPDMSConfig
+    lanes: PolygonSet
+    route_lanes: PolygonSet
+    drivable: DrivableArea
+    intersections: PolygonSet
+    centerline: np.ndarray
+    centerline_geom: shapely.LineString
+    polyline: Polyline
+    lk_grid: SegmentGrid
+    red_lights: tuple[RedLight, ...]
+    tracks: TrackTable
+    history: np.ndarray | None
+
+    def __setstate__(self, state: dict) -> None:  # unpickled geometries lose their prepared index
+        self.__dict__.update(state)
+        shapely.prepare(self.centerline_geom)
+        for light in self.red_lights:
+            shapely.prepare(light.geom)
+
+
+def build_scene_maps(scene: Scene, config: EPDMSConfig = DEFAULT_CONFIG) -> SceneMaps:
+    """Build the per-scene tables of ``scene`` for ``config``."""
+    m = scene.map
+    kept = [p for p in m.polygons if p.type != MapType.ROADBLOCK_CONNECTOR]  # dropped, as NAVSIM does
+    lanes = [p for p in kept if p.type in (MapType.LANE, MapType.LANE_CONNECTOR)]
+    centerline = np.asarray(m.centerline, dtype=np.float64).reshape(-1, 2)
+    centerline_geom = shapely.LineString(centerline)
+    shapely.prepare(centerline_geom)
+    return SceneMaps(
+        token=scene.token, config=config,
+        lanes=PolygonSet.build(lanes),
+        route_lanes=PolygonSet.build([p for p in lanes if p.id in m.route_lane_ids]),
+        drivable=drivable_area(scene),
+        intersections=PolygonSet.build([p for p in kept if p.type == MapType.INTERSECTION]),
+        centerline=centerline, centerline_geom=centerline_geom, polyline=Polyline.build(centerline),
+        lk_grid=SegmentGrid.build(centerline, config.lk_max_deviation),
+        red_lights=_red_lights(scene, kept), tracks=_track_table(scene, config), history=history_states(scene),
+    )
+
