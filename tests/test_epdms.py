@@ -13,64 +13,35 @@ import numpy as np
 import pytest
 
 from navscore_ros.core import labeling, metric
-from navscore_ros.core.scene import (
-    AgentTracks,
-    AgentType,
-    EgoStatus,
-    MapLayers,
-    MapPolygon,
-    MapType,
-    Scene,
-    SceneValidationError,
-    TrafficLight,
-)
-
-T = 0.1 * np.arange(41)
-T8 = 0.5 * np.arange(1, 9)
-
-
-def rect(x0, y0, x1, y1):
-    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+from navscore_ros.core.scene import AgentType, MapPolygon, MapType, SceneValidationError, TrafficLight
+from tests.scenes import SIM_TIMES as T
+from tests.scenes import TRAJ_TIMES as T8
+from tests.scenes import Car, build_scene, car, rect, straight_road
+from tests.scenes import straight_trajectory as straight
 
 
 def road(extra=(), route=("lane_e",), lights=()):
-    polys = [
-        MapPolygon("rb_e", MapType.ROADBLOCK, rect(-60, -1.75, 200, 1.75)),
-        MapPolygon("lane_e", MapType.LANE, rect(-60, -1.75, 200, 1.75)),
-        MapPolygon("rb_w", MapType.ROADBLOCK, rect(-60, 1.75, 200, 5.25)),
-        MapPolygon("lane_w", MapType.LANE, rect(-60, 1.75, 200, 5.25)),
+    return straight_road(
+        MapPolygon("rb_e", MapType.ROADBLOCK, rect(-60, 200, -1.75, 1.75)),
+        MapPolygon("lane_e", MapType.LANE, rect(-60, 200, -1.75, 1.75)),
+        MapPolygon("rb_w", MapType.ROADBLOCK, rect(-60, 200, 1.75, 5.25)),
+        MapPolygon("lane_w", MapType.LANE, rect(-60, 200, 1.75, 5.25)),
         *extra,
-    ]
-    centerline = np.stack([np.arange(-60, 200, 1.0), np.zeros(260)], -1)
-    return MapLayers(tuple(polys), frozenset(route), centerline, tuple(lights))
+        route=route, centerline_x=np.arange(-60, 200, 1.0), lights=lights,
+    )
 
 
-def agents(*tracks):
-    """tracks: (type, length, width, x(t), y(t), heading, vx, vy) with arrays over the 41 steps."""
-    if not tracks:
-        return AgentTracks.empty()
-    states = np.zeros((len(tracks), 41, 5))
-    for i, (_, _, _, x, y, h, vx, vy) in enumerate(tracks):
-        states[i] = np.stack(np.broadcast_arrays(x, y, h, vx, vy, T), -1)[:, :5]
-    return AgentTracks(tuple(f"a{i}" for i in range(len(tracks))), np.array([t[0] for t in tracks]),
-                       np.array([t[1] for t in tracks], float), np.array([t[2] for t in tracks], float),
-                       np.full(len(tracks), 1.5), states, np.ones((len(tracks), 41), bool))
+def vehicle(x, y=0.0, **motion) -> Car:
+    return car(x, y, length=4.8, width=2.0, height=1.5, **motion)
 
 
-def scene(speed=10.0, acc=0.0, tracks=(), map_=None, human=None, history=True, token="hand"):
-    ego = EgoStatus(np.array([speed, 0.0]), np.array([acc, 0.0]))
-    if history:
-        times = np.array([-1.5, -1.0, -0.5, 0.0])
-        ego = EgoStatus(np.array([speed, 0.0]), np.array([acc, 0.0]), history_times=times,
-                        history_poses=np.stack([speed * times, 0 * times, 0 * times], -1),
-                        history_velocities=np.stack([np.full(4, speed), np.zeros(4)], -1),
-                        history_accelerations=np.zeros((4, 2)))
-    return Scene(token=token, log_name="hand", ego=ego, agents=agents(*tracks), map=map_ or road(),
-                 human_trajectory=human)
+def cone(x, y=0.0) -> Car:
+    return car(x, y, length=0.5, width=0.5, height=1.5, kind=AgentType.TRAFFIC_CONE)
 
 
-def straight(speed, lateral=0.0):
-    return np.stack([speed * T8, np.full(8, lateral), np.zeros(8)], -1)
+def scene(speed=10.0, acc=0.0, agents=(), map_=None, human=None, history=True, token="hand"):
+    return build_scene(token, speed=speed, acc=acc, agents=agents, map=map_ or road(), human=human, history=history,
+                       log_name="hand")
 
 
 def ref_straight(speed):
@@ -88,13 +59,13 @@ def states_from(x, y, v, a=0.0, heading=None):
 
 
 def test_head_on_collision_is_at_fault():
-    sc = scene(tracks=[(AgentType.VEHICLE, 4.8, 2.0, 40.0 - 10.0 * T, 0.0, np.pi, -10.0, 0.0)])
+    sc = scene(agents=[vehicle(40.0, heading=np.pi, vx=-10.0)])
     lab = labeling.label(sc, straight(10.0)[None], reference=ref_straight(10.0))
     assert lab.NC[0] == 0.0 and lab.TTC[0] == 0.0 and lab.epdms[0] == 0.0
 
 
 def test_touching_a_cone_gives_half():
-    sc = scene(tracks=[(AgentType.TRAFFIC_CONE, 0.5, 0.5, 25.0, -0.9, 0.0, 0.0, 0.0)])
+    sc = scene(agents=[cone(25.0, -0.9)])
     lab = labeling.label(sc, np.stack([straight(10.0), straight(1.0)]), reference=ref_straight(10.0))
     assert lab.NC[0] == 0.5
     assert lab.NC[1] == 1.0  # the slow plan stops short of the cone
@@ -103,13 +74,13 @@ def test_touching_a_cone_gives_half():
 
 
 def test_rear_ended_while_stopped_is_not_at_fault():
-    follower = (AgentType.VEHICLE, 4.8, 2.0, -12.0 + 5.0 * T, 0.0, 0.0, 5.0, 0.0)
-    sc = scene(speed=0.0, tracks=[follower], history=False)
+    follower = vehicle(-12.0, vx=5.0)
+    sc = scene(speed=0.0, agents=[follower], history=False)
     lab = labeling.label(sc, np.zeros((1, 8, 3)), reference=np.zeros((41, 3)))
     assert lab.NC[0] == 1.0
     # the same contact while the ego drives ahead of a faster follower: active rear, also not at fault
-    fast = (AgentType.VEHICLE, 4.8, 2.0, -12.0 + 9.0 * T, 0.0, 0.0, 9.0, 0.0)
-    sc2 = scene(speed=2.0, tracks=[fast], history=False)
+    fast = vehicle(-12.0, vx=9.0)
+    sc2 = scene(speed=2.0, agents=[fast], history=False)
     lab2 = labeling.label(sc2, straight(2.0)[None], reference=ref_straight(2.0))
     assert lab2.NC[0] == 1.0
 
@@ -133,8 +104,8 @@ def test_driving_direction_thresholds():
 
 
 def test_crossing_a_red_light():
-    extra = (MapPolygon("isec", MapType.INTERSECTION, rect(30, -10, 45, 10)),
-             MapPolygon("lc", MapType.LANE_CONNECTOR, rect(30, -1.75, 45, 1.75)))
+    extra = (MapPolygon("isec", MapType.INTERSECTION, rect(30, 45, -10, 10)),
+             MapPolygon("lc", MapType.LANE_CONNECTOR, rect(30, 45, -1.75, 1.75)))
     red = TrafficLight("lc", np.ones(41, bool))
     m = road(extra=extra, route=("lane_e", "lc"), lights=(red,))
     lab = labeling.label(scene(map_=m), np.stack([straight(10.0), straight(1.0)]), reference=ref_straight(10.0))
@@ -146,8 +117,8 @@ def test_crossing_a_red_light():
 
 def test_stopped_car_five_metres_ahead_fails_ttc():
     # front bumper at 4.049 m; the stopped car's rear bumper 5 m ahead of it
-    lead = (AgentType.VEHICLE, 4.8, 2.0, 4.049 + 5.0 + 2.4, 0.0, 0.0, 0.0, 0.0)
-    sc = scene(tracks=[lead])
+    lead = vehicle(4.049 + 5.0 + 2.4)
+    sc = scene(agents=[lead])
     st = states_from(np.zeros(41), 0.0, 0.0)  # parked: a stopped ego skips TTC
     lab_stop = labeling.score_states(sc, st[None], reference_states=None)
     assert lab_stop.TTC[0] == 1.0 and lab_stop.NC[0] == 1.0
@@ -165,7 +136,7 @@ def test_lane_keeping_offset_duration(seconds, expected):
 
 
 def test_lane_keeping_skips_intersection_steps():
-    m = road(extra=(MapPolygon("isec", MapType.INTERSECTION, rect(15, -10, 30, 10)),))
+    m = road(extra=(MapPolygon("isec", MapType.INTERSECTION, rect(15, 30, -10, 10)),))
     y = np.where((T >= 0.5) & (T < 3.0), 0.6, 0.0)  # 2.5 s off, 1.5 s of it inside the intersection
     st = states_from(10 * T, y, 10.0)
     assert labeling.score_states(scene(map_=m), st[None], reference_states=None).LK[0] == 1.0
@@ -241,8 +212,8 @@ def test_human_filter_flips_a_column_post_and_pre_fix():
 
 
 def test_initial_overlap_removal_option():
-    cone_at_t0 = (AgentType.TRAFFIC_CONE, 0.5, 0.5, 3.0, 0.0, 0.0, 0.0, 0.0)
-    sc = scene(tracks=[cone_at_t0])
+    cone_at_t0 = cone(3.0)
+    sc = scene(agents=[cone_at_t0])
     st = states_from(10 * T, 0.0, 10.0)
     assert labeling.score_states(sc, st[None], reference_states=None).NC[0] == 1.0  # v2 log replay drops it
     v1 = metric.EPDMSConfig(remove_initial_overlap=False)
@@ -251,7 +222,7 @@ def test_initial_overlap_removal_option():
 
 
 def test_pdms_v1_aggregation():
-    sc = scene(tracks=[(AgentType.TRAFFIC_CONE, 0.5, 0.5, 25.0, 0.0, 0.0, 0.0, 0.0)])
+    sc = scene(agents=[cone(25.0)])
     lab = labeling.label(sc, np.stack([straight(10.0), straight(2.0)]), reference=ref_straight(10.0))
     # cone: NC 0.5 -> v1 EP masked by NC*DAC; pdms = NC*DAC*(5 TTC + 5 EP_v1 + 2 C)/12
     assert lab.NC[0] == 0.5 and lab.TTC[0] == 0.0

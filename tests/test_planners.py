@@ -17,18 +17,8 @@ from navscore_ros.core.planners.features import FeatureSpec, featurize
 from navscore_ros.core.planners.learned import LearnedPlanner, build_model, load_planner, save_checkpoint
 from navscore_ros.core.planners.logged import LoggedPoolPlanner, read_npz_pools, write_npz_pools
 from navscore_ros.core.planners.train import fit_anchors, train_planner
-from navscore_ros.core.scene import (
-    SIM_STEPS,
-    AgentTracks,
-    CandidatePool,
-    DrivingCommand,
-    EgoStatus,
-    MapLayers,
-    MapPolygon,
-    MapType,
-    Scene,
-    TrafficLight,
-)
+from navscore_ros.core.scene import SIM_STEPS, CandidatePool, MapLayers, MapPolygon, MapType, Scene, TrafficLight
+from tests.scenes import HISTORY_TIMES, SIM_TIMES, build_scene, car, rect, straight_road, straight_trajectory
 
 
 def arc(speed: float, curvature: float, times: np.ndarray) -> np.ndarray:
@@ -51,27 +41,20 @@ def make_scene(seed: int, n_agents: int = 2, token: str | None = None, red: bool
     left, right = center[:, :2] + 5.0 * normal, center[:, :2] - 2.0 * normal
     road = MapPolygon("road", MapType.ROADBLOCK, np.vstack([right, left[::-1]]), speed_limit=15.0)
     lane = MapPolygon("lane", MapType.LANE, np.vstack([center[:, :2] - 1.7 * normal, (center[:, :2] + 1.7 * normal)[::-1]]))
-    conn = MapPolygon("conn", MapType.LANE_CONNECTOR, np.array([[60, -2.0], [70, -2.0], [70, 2.0], [60, 2.0]]))
+    conn = MapPolygon("conn", MapType.LANE_CONNECTOR, rect(60, 70, -2.0, 2.0))
     times = np.arange(1, 9) * 0.5
     human = arc(speed, curvature, times)
-    t41 = np.arange(SIM_STEPS) * 0.1
-    ids, states = [], []
+    agents = []
     for a in range(n_agents):
         gap = float(rng.uniform(8.0, 60.0))
         v = float(rng.uniform(0.0, 12.0))
-        poses = arc(1.0, curvature, gap + v * t41)
-        vel = v * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
-        states.append(np.concatenate([poses, vel], axis=1))
-        ids.append(f"car{a}")
-    agents = AgentTracks(tuple(ids), np.zeros(n_agents, np.int64), np.full(n_agents, 4.5), np.full(n_agents, 1.9),
-                         np.full(n_agents, 1.6), np.array(states).reshape(n_agents, SIM_STEPS, 5),
-                         np.ones((n_agents, SIM_STEPS), bool)) if n_agents else AgentTracks.empty()
-    hist_t = np.array([-1.5, -1.0, -0.5, 0.0])
-    ego = EgoStatus(np.array([speed, 0.0]), np.zeros(2), DrivingCommand.STRAIGHT, hist_t, arc(speed, curvature, hist_t),
-                    np.tile([speed, 0.0], (4, 1)), np.zeros((4, 2)))
+        poses = arc(1.0, curvature, gap + v * SIM_TIMES)
+        agents.append(car(poses[:, 0], poses[:, 1], heading=poses[:, 2], vx=v * np.cos(poses[:, 2]),
+                          vy=v * np.sin(poses[:, 2]), id=f"car{a}"))
     lights = (TrafficLight("conn", np.full(SIM_STEPS, red)),)
     layers = MapLayers((road, lane, conn), frozenset({"lane", "conn"}), center[:, :2], lights)
-    return Scene(token or f"scene{seed}", f"log{seed // 10}", ego, agents, layers, human, split="train")
+    return build_scene(token or f"scene{seed}", speed=speed, map=layers, agents=agents, human=human,
+                       history_poses=arc(speed, curvature, HISTORY_TIMES), log_name=f"log{seed // 10}", split="train")
 
 
 SMALL = FeatureSpec(max_agents=4, max_polygons=4, polygon_points=8, centerline_points=8)
@@ -422,25 +405,15 @@ def test_cli_bench_planner_prints_json_last(tmp_path, scene_bag, scenes, capsys)
 
 def blocked_road_scene() -> Scene:
     """A straight road with a parked car 20 m ahead; the human brakes to a stop 10 m ahead."""
-    base = make_scene(0, n_agents=0)
-    t41 = np.arange(SIM_STEPS) * 0.1
-    car = np.zeros((1, SIM_STEPS, 5))
-    car[0, :, 0] = 20.0 + 0 * t41
-    agents = AgentTracks(("parked",), np.zeros(1, np.int64), np.array([4.5]), np.array([1.9]), np.array([1.6]),
-                         car, np.ones((1, SIM_STEPS), bool))
     speed = 5.0
     t = np.arange(1, 9) * 0.5
     x = np.minimum(speed * t - 0.5 * 1.25 * t**2, 10.0)  # brake at 1.25 m/s^2 -> stops at 10 m
     human = np.stack([x, np.zeros(8), np.zeros(8)], axis=1)
-    hist_t = base.ego.history_times
-    ego = EgoStatus(np.array([speed, 0.0]), np.zeros(2), DrivingCommand.STRAIGHT, hist_t,
-                    np.stack([speed * hist_t, 0 * hist_t, 0 * hist_t], axis=1), np.tile([speed, 0.0], (4, 1)),
-                    np.zeros((4, 2)))
-    straight = arc(1.0, 0.0, np.linspace(-30.0, 120.0, 76))
-    road = MapPolygon("road", MapType.ROADBLOCK, np.array([[-30, -2.0], [120, -2.0], [120, 5.0], [-30, 5.0]]), speed_limit=15.0)
-    lane = MapPolygon("lane", MapType.LANE, np.array([[-30, -1.7], [120, -1.7], [120, 1.7], [-30, 1.7]]))
-    layers = MapLayers((road, lane), frozenset({"lane"}), straight[:, :2])
-    return Scene("blocked", "log-blocked", ego, agents, layers, human, split="test")
+    road = MapPolygon("road", MapType.ROADBLOCK, rect(-30, 120, -2.0, 5.0), speed_limit=15.0)
+    lane = MapPolygon("lane", MapType.LANE, rect(-30, 120, -1.7, 1.7))
+    layers = straight_road(road, lane, route=["lane"], centerline_x=np.linspace(-30.0, 120.0, 76))
+    return build_scene("blocked", speed=speed, map=layers, agents=[car(20.0, id="parked")], human=human,
+                       log_name="log-blocked", split="test")
 
 
 def test_pool_statistics_count_failures_and_the_pick_gap():
@@ -449,7 +422,7 @@ def test_pool_statistics_count_failures_and_the_pick_gap():
     scene = blocked_road_scene()
     t = np.arange(1, 9) * 0.5
     human = scene.human_trajectory
-    crash = np.stack([6.0 * t, np.zeros(8), np.zeros(8)], axis=1)  # drives into the parked car
+    crash = straight_trajectory(6.0)  # drives into the parked car
     off_road = np.stack([5.0 * t, np.linspace(1.0, 9.0, 8), np.full(8, 0.4)], axis=1)  # leaves the road to the left
     trajs = np.stack([human, crash, off_road, human + [0.3, 0.0, 0.0]])
     scores = np.array([0.1, 0.2, 0.6, 0.1])  # the planner prefers the off-road proposal

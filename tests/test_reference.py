@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 import pytest
 
@@ -9,26 +11,13 @@ from navscore_ros.core import labeling, sim
 from navscore_ros.core import reference as ref_planner
 from navscore_ros.core.context import SceneContext
 from navscore_ros.core.metric import EPDMSConfig, build_scene_maps, proposal_metrics
-from navscore_ros.core.scene import (
-    SIM_STEPS,
-    AgentTracks,
-    AgentType,
-    EgoStatus,
-    MapLayers,
-    MapPolygon,
-    MapType,
-    Scene,
-    TrafficLight,
-)
+from navscore_ros.core.scene import SIM_STEPS, MapPolygon, MapType, Scene, TrafficLight
+from tests.scenes import Car, build_scene, car, rect, straight_road
 
 FRONT = sim.PACIFICA.front_length
 
 
-def rect(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
-    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
-
-
-def road_scene(token: str, speed: float, *, speed_limit: float = 12.0, agents: AgentTracks | None = None,
+def road_scene(token: str, speed: float, *, speed_limit: float = 12.0, agents: Iterable[Car] = (),
                light_red: bool | None = None) -> Scene:
     """A straight eastbound route lane y in [-1.75, 1.75] (x -50..200) in a roadblock that also holds a
     westbound lane y in [1.75, 5.25]. With ``light_red`` set, the route is cut at x = 20..40 by a lane
@@ -46,24 +35,8 @@ def road_scene(token: str, speed: float, *, speed_limit: float = 12.0, agents: A
                   MapPolygon("isec", MapType.INTERSECTION, rect(20, 40, -1.75, 5.25))]
         route = {"east", "lc", "east2"}
         lights = (TrafficLight("lc", np.full(SIM_STEPS, light_red)),)
-    centerline = np.stack([np.linspace(-50, 200, 251), np.zeros(251)], axis=-1)
-    return Scene(
-        token=token, log_name="test",
-        ego=EgoStatus(velocity=np.array([speed, 0.0]), acceleration=np.zeros(2)),
-        agents=agents if agents is not None else AgentTracks.empty(),
-        map=MapLayers(tuple(polys), frozenset(route), centerline, lights),
-        human_trajectory=None,
-    )
-
-
-def parked_car(x: float, y: float = 0.0, speed: float = 0.0) -> AgentTracks:
-    t = 0.1 * np.arange(SIM_STEPS)
-    states = np.zeros((1, SIM_STEPS, 5))
-    states[0, :, 0] = x + speed * t
-    states[0, :, 1] = y
-    states[0, :, 3] = speed
-    return AgentTracks(("car",), np.array([int(AgentType.VEHICLE)]), np.array([4.5]), np.array([1.9]),
-                       np.array([1.6]), states, np.ones((1, SIM_STEPS), bool))
+    road = straight_road(*polys, route=route, centerline_x=np.linspace(-50, 200, 251), lights=lights)
+    return build_scene(token, speed=speed, map=road, agents=agents, history=False)
 
 
 @pytest.fixture(autouse=True)
@@ -112,7 +85,7 @@ def test_speed_limit_fallback_and_slower_ego_accelerates():
 
 def test_stops_behind_a_stopped_lead():
     lead_x = 30.0
-    scene = road_scene("lead", speed=10.0, agents=parked_car(lead_x))
+    scene = road_scene("lead", speed=10.0, agents=[car(lead_x)])
     traj = ref_planner.reference_trajectory(scene)
     lead_rear = lead_x - 4.5 / 2
     assert traj[-1, 0] + FRONT < lead_rear  # front bumper stays behind the lead
@@ -123,12 +96,12 @@ def test_stops_behind_a_stopped_lead():
     plan = ref_planner.plan_reference(scene)
     assert np.all(plan.proposals[:5, -1, 0] + FRONT < lead_rear)
     # the same car in the other lane does not stop the reference
-    free = ref_planner.reference_trajectory(road_scene("lead-other-lane", speed=10.0, agents=parked_car(lead_x, 3.5)))
+    free = ref_planner.reference_trajectory(road_scene("lead-other-lane", speed=10.0, agents=[car(lead_x, 3.5)]))
     assert free[-1, 0] > 35.0
 
 
 def test_follows_a_moving_lead_without_stopping():
-    scene = road_scene("moving-lead", speed=10.0, agents=parked_car(25.0, speed=8.0))
+    scene = road_scene("moving-lead", speed=10.0, agents=[car(25.0, vx=8.0)])
     traj = ref_planner.reference_trajectory(scene)
     assert traj[-1, 0] > 25.0  # keeps moving behind it
     assert traj[-1, 0] + FRONT < 25.0 + 8.0 * 4.0 - 2.25  # and stays behind its rear
@@ -144,26 +117,26 @@ def test_stops_before_a_red_light_and_passes_a_green_one():
 
 def test_object_overlapping_ego_at_t0_is_ignored():
     # a box on top of the ego at t0 is dropped (as NAVSIM's log replay does): the reference drives on
-    traj = ref_planner.reference_trajectory(road_scene("overlap", speed=10.0, agents=parked_car(2.0)))
+    traj = ref_planner.reference_trajectory(road_scene("overlap", speed=10.0, agents=[car(2.0)]))
     assert traj[-1, 0] > 35.0
 
 
 def test_checksum_covers_what_the_planner_reads_and_no_memory_cache(plans):
-    scene = road_scene("cache", speed=10.0, agents=parked_car(40.0))
+    scene = road_scene("cache", speed=10.0, agents=[car(40.0)])
     first = ref_planner.reference_trajectory(scene)
     assert not first.flags.writeable
     again = ref_planner.reference_trajectory(scene)
     assert len(plans) == 2 and again is not first  # no hidden in-memory cache: a SceneContext holds it
     np.testing.assert_array_equal(again, first)
     # an equal scene built anew has the same checksum; a changed one (the lead moved) another
-    assert ref_planner.scene_checksum(road_scene("cache", speed=10.0, agents=parked_car(40.0))) == \
+    assert ref_planner.scene_checksum(road_scene("cache", speed=10.0, agents=[car(40.0)])) == \
         ref_planner.scene_checksum(scene)
-    moved = road_scene("cache", speed=10.0, agents=parked_car(25.0))
+    moved = road_scene("cache", speed=10.0, agents=[car(25.0)])
     assert ref_planner.scene_checksum(moved) != ref_planner.scene_checksum(scene)
     assert not np.allclose(ref_planner.reference_trajectory(moved), first)
     # ego speed and the speed limit are inputs too
-    assert ref_planner.scene_checksum(road_scene("cache", 9.0, agents=parked_car(40.0))) != ref_planner.scene_checksum(scene)
-    assert ref_planner.scene_checksum(road_scene("cache", 10.0, speed_limit=11.0, agents=parked_car(40.0))) != \
+    assert ref_planner.scene_checksum(road_scene("cache", 9.0, agents=[car(40.0)])) != ref_planner.scene_checksum(scene)
+    assert ref_planner.scene_checksum(road_scene("cache", 10.0, speed_limit=11.0, agents=[car(40.0)])) != \
         ref_planner.scene_checksum(scene)
 
 
@@ -195,7 +168,7 @@ def test_disk_cache_roundtrip_version_mismatch_and_corruption(tmp_path, monkeypa
 
 
 def test_scene_context_computes_the_reference_once(plans):
-    scene = road_scene("context", speed=10.0, agents=parked_car(40.0))
+    scene = road_scene("context", speed=10.0, agents=[car(40.0)])
     ctx = SceneContext.build(scene)
     assert len(plans) == 1
     np.testing.assert_array_equal(ctx.reference, ref_planner.reference_trajectory(scene))

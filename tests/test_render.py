@@ -10,17 +10,8 @@ import pytest
 
 from navscore_ros.core.data.scenarionet import load_scenario, scenario_to_scenes
 from navscore_ros.core.render import COLORS, render_scene
-from navscore_ros.core.scene import (
-    AgentTracks,
-    AgentType,
-    CandidatePool,
-    EgoStatus,
-    MapLayers,
-    MapPolygon,
-    MapType,
-    Scene,
-    TrafficLight,
-)
+from navscore_ros.core.scene import AgentType, CandidatePool, MapPolygon, MapType, Scene, TrafficLight
+from tests.scenes import SIM_TIMES, build_scene, car, rect, straight_road
 
 
 @dataclass
@@ -31,10 +22,6 @@ class Rung:
     masked: bool = False
 
 
-def _rect(x0, x1, y0, y1):
-    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
-
-
 def _straight(speed: float, lateral: float = 0.0, n: int = 8) -> np.ndarray:
     t = 0.5 * np.arange(1, n + 1)
     return np.column_stack([speed * t, lateral * t / t[-1], np.zeros(n)])
@@ -43,31 +30,23 @@ def _straight(speed: float, lateral: float = 0.0, n: int = 8) -> np.ndarray:
 def hand_made_scene() -> Scene:
     """A two-lane road with an oncoming lane, a junction connector with a red light, a lead car, a cone."""
     polys = (
-        MapPolygon("road", MapType.ROADBLOCK, _rect(-30, 80, -5.25, 5.25), holes=(_rect(60, 70, 3, 5),)),
-        MapPolygon("junction", MapType.INTERSECTION, _rect(80, 100, -10, 10)),
-        MapPolygon("lane_ego", MapType.LANE, _rect(-30, 80, -1.75, 1.75)),
-        MapPolygon("lane_left", MapType.LANE, _rect(-30, 80, 1.75, 5.25)),
-        MapPolygon("lane_oncoming", MapType.LANE, _rect(-30, 80, -5.25, -1.75)),
-        MapPolygon("conn_straight", MapType.LANE_CONNECTOR, _rect(80, 100, -1.75, 1.75)),
+        MapPolygon("road", MapType.ROADBLOCK, rect(-30, 80, -5.25, 5.25), holes=(rect(60, 70, 3, 5),)),
+        MapPolygon("junction", MapType.INTERSECTION, rect(80, 100, -10, 10)),
+        MapPolygon("lane_ego", MapType.LANE, rect(-30, 80, -1.75, 1.75)),
+        MapPolygon("lane_left", MapType.LANE, rect(-30, 80, 1.75, 5.25)),
+        MapPolygon("lane_oncoming", MapType.LANE, rect(-30, 80, -5.25, -1.75)),
+        MapPolygon("conn_straight", MapType.LANE_CONNECTOR, rect(80, 100, -1.75, 1.75)),
     )
-    states = np.zeros((3, 41, 5))
-    t = np.arange(41) * 0.1
-    states[0, :, 0] = 20 + 6 * t - 0.5 * t**2  # lead car braking
-    states[0, :, 3] = 6 - t
-    states[1, :, 0], states[1, :, 1], states[1, :, 2], states[1, :, 3] = 70 - 8 * t, -3.5, np.pi, -8.0  # oncoming
-    states[2, :, 0], states[2, :, 1] = 35, 1.2  # cone
-    agents = AgentTracks(("lead", "oncoming", "cone"),
-                         np.array([AgentType.VEHICLE, AgentType.VEHICLE, AgentType.TRAFFIC_CONE]),
-                         np.array([4.5, 4.8, 0.4]), np.array([1.9, 2.0, 0.4]), np.array([1.6, 1.7, 0.7]),
-                         states, np.ones((3, 41), bool))
-    ego = EgoStatus(np.array([7.0, 0.0]), np.zeros(2), history_times=np.array([-1.5, -1.0, -0.5, 0.0]),
-                    history_poses=np.column_stack([[-10.5, -7, -3.5, 0], np.zeros(4), np.zeros(4)]),
-                    history_velocities=np.tile([7.0, 0.0], (4, 1)), history_accelerations=np.zeros((4, 2)))
+    t = SIM_TIMES
+    agents = [car(20 + 6 * t - 0.5 * t**2, vx=6 - t, id="lead"),  # braking
+              car(70.0, -3.5, heading=np.pi, vx=-8.0, length=4.8, width=2.0, height=1.7, id="oncoming"),
+              car(35.0, 1.2, length=0.4, width=0.4, height=0.7, kind=AgentType.TRAFFIC_CONE, id="cone")]
     red = np.zeros(41, bool)
     red[:25] = True
-    lmap = MapLayers(polys, frozenset({"lane_ego", "conn_straight"}), np.column_stack([np.linspace(-30, 100, 50), np.zeros(50)]),
-                     (TrafficLight("conn_straight", red),))
-    return Scene("handmade0000001", "handmade_log", ego, agents, lmap, _straight(6.5), split="test")
+    lmap = straight_road(*polys, route=["lane_ego", "conn_straight"], centerline_x=np.linspace(-30, 100, 50),
+                         lights=[TrafficLight("conn_straight", red)])
+    return build_scene("handmade0000001", speed=7.0, map=lmap, agents=agents, human=_straight(6.5),
+                       log_name="handmade_log", split="test")
 
 
 def _colours(path) -> np.ndarray:

@@ -15,16 +15,8 @@ import pytest
 
 from navscore_ros.core import rungs, sim
 from navscore_ros.core.metric import drivable_area
-from navscore_ros.core.scene import (
-    SIM_STEPS,
-    AgentTracks,
-    AgentType,
-    EgoStatus,
-    MapLayers,
-    MapPolygon,
-    MapType,
-    Scene,
-)
+from navscore_ros.core.scene import SIM_STEPS, MapPolygon, MapType, Scene
+from tests.scenes import TRAJ_TIMES, build_scene, car, rect, straight_road
 
 HALF_WIDTH = sim.PACIFICA.half_width
 FRONT = sim.PACIFICA.front_length
@@ -40,27 +32,17 @@ def straight_scene(left: float = 1.8, right: float = 6.0, speed: float = 10.0, l
     """A straight road (ROADBLOCK y in [-right, left]) and a human at constant speed; optional lead car
     whose rear is ``lead_gap`` ahead of the ego front bumper at t0. ``curve`` bends the human path
     (y = curve * x^2) for family tests."""
-    road = MapPolygon("rb", MapType.ROADBLOCK, np.array([[-30, -right], [200, -right], [200, left], [-30, left]], float))
-    lane = MapPolygon("lane", MapType.LANE, np.array([[-30, -1.8], [200, -1.8], [200, 1.8], [-30, 1.8]], float))
-    t = np.arange(1, 9) * 0.5
-    x = speed * t
+    road = straight_road(MapPolygon("rb", MapType.ROADBLOCK, rect(-30, 200, -right, left)),
+                         MapPolygon("lane", MapType.LANE, rect(-30, 200, -1.8, 1.8)),
+                         route=["lane"], centerline_x=[-30, 200])
+    x = speed * TRAJ_TIMES
     human = np.stack([x, curve * x**2, np.arctan(2 * curve * x)], axis=1)
-    agents = AgentTracks.empty()
+    agents = []
     if lead_gap is not None:
         v = speed if lead_speed is None else lead_speed
-        length = 4.5
-        st = np.zeros((1, SIM_STEPS, 5))
-        st[0, :, 0] = FRONT + lead_gap + length / 2 + v * np.arange(SIM_STEPS) * 0.1
-        st[0, :, 1] = lead_y
-        st[0, :, 3] = v
-        agents = AgentTracks(("lead",), np.array([AgentType.VEHICLE]), np.array([length]), np.array([2.0]),
-                             np.array([1.6]), st, np.ones((1, SIM_STEPS), bool))
-    hist_t = np.array([-1.5, -1.0, -0.5, 0.0])
-    ego = EgoStatus(np.array([speed, 0.0]), np.zeros(2), history_times=hist_t,
-                    history_poses=np.stack([speed * hist_t, np.zeros(4), np.zeros(4)], 1),
-                    history_velocities=np.tile([speed, 0.0], (4, 1)), history_accelerations=np.zeros((4, 2)))
-    layers = MapLayers((road, lane), frozenset({"lane"}), np.array([[-30, 0.0], [200, 0.0]]))
-    return Scene(token, "log", ego, agents, layers, human)
+        x_lead = FRONT + lead_gap + 4.5 / 2 + v * np.arange(SIM_STEPS) * 0.1  # the 4.5 m car's centre
+        agents.append(car(x_lead, lead_y, vx=v, width=2.0, id="lead"))
+    return build_scene(token, speed=speed, map=road, agents=agents, human=human, log_name="log")
 
 
 def pool_for(scene: Scene, longest: float = 1.2) -> np.ndarray:
