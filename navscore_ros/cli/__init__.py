@@ -2,8 +2,10 @@
 
 Each command group lives in its own module under ``navscore_ros.cli`` and exposes
 ``register(subparsers, bench)``: it adds its top-level subcommands to ``subparsers`` and its
-benchmarks to ``bench`` (the ``navscore bench ...`` group). Heavy imports (torch, matplotlib,
-shapely) happen inside the command functions, so ``navscore --help`` stays fast.
+benchmarks to ``bench`` (the ``navscore bench ...`` group). Command modules import the numeric core at
+module top; only torch and matplotlib (and the modules that import them: the learned planners, training,
+``core.render``) are imported inside the command functions that need them, so ``navscore --help`` never
+loads either.
 """
 
 from __future__ import annotations

@@ -14,15 +14,25 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import shlex
 import sys
 import time
 from pathlib import Path
 
+import yaml
+
+from navscore_ros.core.data.bags import BagWriter, read_scenes
+from navscore_ros.core.data.procedural import generate_scenes, load_config
+from navscore_ros.core.metric import EPDMSConfig
+from navscore_ros.core.planners import LoggedPoolPlanner, load_planner
+from navscore_ros.core.planners.config import PROFILES, profile_config
+from navscore_ros.core.planners.stats import pool_statistics
+
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO / "config" / "planners.yaml"
-PROFILE_CHOICES = ("dd20", "mf8")
+PROFILE_CHOICES = tuple(PROFILES)  # the built-in learned planners: dd20, mf8
 
 
 def register(subparsers, bench) -> None:
@@ -88,8 +98,6 @@ def _planner_args(p: argparse.ArgumentParser) -> None:
 
 def make_planner(args):
     """A FrozenPlanner from --planner / --checkpoint / --pools."""
-    from navscore_ros.core.planners import LoggedPoolPlanner, load_planner
-
     if args.planner == "logged":
         src = args.pools or args.scenes
         if str(src).endswith(".npz"):
@@ -101,10 +109,6 @@ def make_planner(args):
 
 
 def _scenes(path: str, max_scenes: int | None):
-    import itertools
-
-    from navscore_ros.core.data.bags import read_scenes
-
     it = read_scenes(path)
     return itertools.islice(it, max_scenes) if max_scenes else it
 
@@ -112,8 +116,6 @@ def _scenes(path: str, max_scenes: int | None):
 def _load_overrides(config: str, profile: str) -> dict:
     if not config:
         return {}
-    import yaml
-
     path = Path(config)
     if not path.is_file():
         raise FileNotFoundError(f"planner config {config!r} not found")
@@ -122,10 +124,10 @@ def _load_overrides(config: str, profile: str) -> dict:
 
 
 def cmd_train(args) -> int:
+    # torch (and the modules that import it) only for the commands that run a model
     import torch
 
-    from navscore_ros.core.planners.config import profile_config
-    from navscore_ros.core.planners.learned import default_checkpoint, save_checkpoint
+    from navscore_ros.core.planners.learned import default_checkpoint, pick_device, save_checkpoint
     from navscore_ros.core.planners.train import train_planner
 
     if args.threads:
@@ -140,15 +142,11 @@ def cmd_train(args) -> int:
         scenes = list(_scenes(args.scenes, args.max_scenes))
         source = _repo_relative(args.scenes)
     else:
-        from navscore_ros.core.data.procedural import generate_scenes, load_config
-
         scenes_cfg = load_config(args.procedural_config or None)
         scenes = list(generate_scenes("train", args.procedural_logs, args.procedural_seed, scenes_cfg))
         scenes = scenes[: args.max_scenes] if args.max_scenes else scenes
         source = (f"procedural train split: {args.procedural_logs} logs, seed {args.procedural_seed}, "
                   f"config {_repo_relative(args.procedural_config) if args.procedural_config else 'defaults'}")
-    from navscore_ros.core.planners.learned import pick_device
-
     planner, stats = train_planner(scenes, cfg, pick_device(args.device))
     out = Path(args.out) if args.out else default_checkpoint(args.profile)
     meta = {
@@ -181,14 +179,10 @@ def _repo_relative(path: str | Path) -> str:
 
 
 def _metric_version() -> str:
-    from navscore_ros.core.metric import EPDMSConfig
-
     return EPDMSConfig().metric_version
 
 
 def cmd_stats(args) -> int:
-    from navscore_ros.core.planners.stats import pool_statistics
-
     planner = make_planner(args)
     t0 = time.perf_counter()
     summary = pool_statistics(_scenes(args.scenes, args.max_scenes), planner.propose_batch)
@@ -204,8 +198,6 @@ def cmd_stats(args) -> int:
 
 
 def cmd_propose(args) -> int:
-    from navscore_ros.core.data.bags import BagWriter
-
     planner = make_planner(args)
     n = 0
     batch = []
@@ -228,9 +220,6 @@ def cmd_propose(args) -> int:
 
 
 def cmd_import(args) -> int:
-    from navscore_ros.core.data.bags import BagWriter
-    from navscore_ros.core.planners.logged import LoggedPoolPlanner
-
     logged = LoggedPoolPlanner.from_npz(args.npz, args.name)
     n = missing = 0
     with BagWriter(args.out) as writer:
@@ -249,23 +238,17 @@ def cmd_import(args) -> int:
 
 
 def _bench_scenes(path: str | None, procedural_logs: int) -> tuple[list, str]:
-    from navscore_ros.core.data.bags import read_scenes
-
     default = REPO / "bags" / "procedural_test"
     if path is None and default.is_dir():
         path = str(default)
     if path is not None:
         return list(read_scenes(path)), path
-    from navscore_ros.core.data.procedural import generate_scenes, load_config
-
     scenes = list(generate_scenes("val", procedural_logs, 0, load_config(REPO / "config" / "scenes.yaml")))
     return scenes, f"procedural val split, {procedural_logs} logs, seed 0"
 
 
 def cmd_bench(args) -> int:
-    import torch
-
-    from navscore_ros.core.planners import load_planner
+    import torch  # deferred: torch only when a model runs
 
     torch.set_num_threads(1)
     scenes, source = _bench_scenes(args.scenes, args.procedural_logs)

@@ -32,7 +32,27 @@ import os
 import sys
 import time
 from collections import Counter, defaultdict
+from dataclasses import asdict, replace
 from pathlib import Path
+
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from navscore_ros.core import metric, rungs, sim
+from navscore_ros.core.data.bags import read_pools, read_scenes
+from navscore_ros.core.planners import load_planner
+from navscore_ros.core.scene import (
+    SIM_STEPS,
+    AgentTracks,
+    AgentType,
+    CandidatePool,
+    EgoStatus,
+    MapLayers,
+    MapPolygon,
+    MapType,
+    Scene,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_BENCH_SCENES = REPO / "bags" / "nuscenes_mini"
@@ -97,12 +117,6 @@ def _common_args(p: argparse.ArgumentParser) -> None:
 def apply_overrides(cfg, items):
     """``--set KEY=VALUE`` overrides on a RungConfig: KEY is ``name`` or ``lateral.name`` /
     ``longitudinal.name``, VALUE is read as YAML (numbers, strings, [lists]); the result is validated."""
-    from dataclasses import asdict
-
-    import yaml
-
-    from navscore_ros.core import rungs
-
     if not items:
         return cfg
     data = asdict(cfg)
@@ -123,10 +137,6 @@ def apply_overrides(cfg, items):
 
 
 def _config(args):
-    from dataclasses import replace
-
-    from navscore_ros.core import rungs
-
     cfg = rungs.load_config(args.config)
     if getattr(args, "evaluator", None):
         cfg = replace(cfg, evaluator=args.evaluator)
@@ -136,19 +146,6 @@ def _config(args):
 def builtin_scenes(n: int = 20):
     """Straight roads (curb 1.8..2.75 m left, 1.8 m right), a human at 4 m/s and a same-speed lead car
     1.0..1.95 m ahead of the bumper: scenes where both designs solve all four rungs under E = sim."""
-    import numpy as np
-
-    from navscore_ros.core.scene import (
-        SIM_STEPS,
-        AgentTracks,
-        AgentType,
-        EgoStatus,
-        MapLayers,
-        MapPolygon,
-        MapType,
-        Scene,
-    )
-
     out = []
     for i in range(n):
         left, gap, speed = 1.8 + 0.05 * i, 1.0 + 0.05 * i, 4.0
@@ -169,9 +166,6 @@ def builtin_scenes(n: int = 20):
 
 def scenes_with_pools(args):
     """Yield (scene, pool trajectories (N, 8, 3)) for scenes with a human trajectory."""
-    from navscore_ros.core import rungs
-    from navscore_ros.core.data.bags import read_pools, read_scenes
-
     if args.scenes == "builtin":
         for scene in builtin_scenes()[: args.max_scenes]:
             yield scene, rungs.fallback_pool(scene.human_trajectory, (0.9, 1.0, 1.5))
@@ -180,11 +174,10 @@ def scenes_with_pools(args):
     planner = None
     pools = {}
     if args.planner in ("dd20", "mf8"):
-        from navscore_ros.core.planners import load_planner
-
         planner = load_planner(args.checkpoint, args.planner, "cpu")
     elif args.planner == "logged":
         pools = {p.scene_token: p.trajectories for p in read_pools(args.pools or args.scenes)}
+
     def wanted():
         n = 0
         for scene in read_scenes(args.scenes):
@@ -212,8 +205,6 @@ def scenes_with_pools(args):
 
 # ------------------------------------------------------------------------------------------ stats
 def _percentiles(values) -> dict:
-    import numpy as np
-
     v = np.asarray(values, dtype=float)
     if not len(v):
         return {}
@@ -223,8 +214,6 @@ def _percentiles(values) -> dict:
 
 def rung_statistics(records: list[dict]) -> dict:
     """Aggregate per-rung records (design, index, masked, reason, target, achieved, DAC, NC, TTC)."""
-    import numpy as np
-
     groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
     for r in records:
         groups[(r["design"], r["index"])].append(r)
@@ -257,8 +246,6 @@ def rung_statistics(records: list[dict]) -> dict:
 
 
 def _records(result) -> list[dict]:
-    import numpy as np
-
     labels = result.labels
     rows, j = [], 0
     for r in result.rungs:
@@ -273,10 +260,6 @@ def _records(result) -> list[dict]:
 
 
 def cmd_stats(args) -> int:
-    from tqdm import tqdm
-
-    from navscore_ros.core import rungs
-
     cfg = _config(args)
     base = tuple(d for d in args.designs.split(",") if d)
     unknown = [d for d in base if d not in rungs.DESIGNS]
@@ -321,7 +304,7 @@ def cmd_stats(args) -> int:
 
 # ------------------------------------------------------------------------------------------ figure
 def cmd_figure(args) -> int:
-    from navscore_ros.core import render, rungs
+    from navscore_ros.core import render  # imports matplotlib: only when drawing
 
     cfg = _config(args)
     out = Path(args.out)
@@ -366,15 +349,7 @@ def _candidate_pool(args, scene, pool):
     """The pool to draw, with the planner's own scores (so render's "planner pick" is the planner's):
     dd20 / mf8 re-propose the scene (deterministic: the same trajectories), logged pools come from
     the bag, the fallback pool prefers its 1.0x re-timing (tau_h itself)."""
-    import numpy as np
-
-    from navscore_ros.core import rungs
-    from navscore_ros.core.data.bags import read_pools
-    from navscore_ros.core.scene import CandidatePool
-
     if args.scenes != "builtin" and args.planner in ("dd20", "mf8"):
-        from navscore_ros.core.planners import load_planner
-
         cand = load_planner(args.checkpoint, args.planner, "cpu").propose(scene)
         if np.allclose(cand.trajectories, pool, atol=1e-4):
             return cand
@@ -390,13 +365,10 @@ def plot_profile(scene, pool, mine, design, cfg, png: Path) -> None:
     """The solver's view of one scene: M(delta) over the design's range on the rollout (E = sim) and on
     the waypoints (E = identity), the targets and the solved rungs (left); the per-step margin of each
     simulated rung over the horizon (right: corner clearance for lateral, bumper gap for longitudinal)."""
-    import matplotlib
+    import matplotlib  # deferred: matplotlib only when drawing
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
-
-    from navscore_ros.core import metric, rungs, sim
 
     human = scene.human_trajectory
     s = rungs.arc_lengths(human)
@@ -484,10 +456,7 @@ def _one_core() -> None:
 
 def cmd_bench(args) -> int:
     _one_core()
-    from navscore_ros.core import rungs
-
     cfg = _config(args)
-    args.max_scenes = args.max_scenes
     items = list(scenes_with_pools(args))
     if not items:
         raise ValueError(f"{args.scenes}: no scene with a human trajectory")

@@ -12,12 +12,20 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from navscore_ros.core.data.bags import BagWriter, read_pools, read_scenes
+from navscore_ros.core.data.procedural import GenerationReport, generate_scenes, load_config
+from navscore_ros.core.data.procedural.stats import scene_stats
+from navscore_ros.core.data.scenarionet import import_scenarionet
+from navscore_ros.core.planners import load_planner
+from navscore_ros.core.planners.config import PROFILES
 
 
 def register(subparsers, bench) -> None:
@@ -68,16 +76,8 @@ def register(subparsers, bench) -> None:
     b.set_defaults(func=_bench)
 
 
-def _load_cfg(path: Path | None):
-    from navscore_ros.core.data.procedural import load_config
-
-    return load_config(path)
-
-
 def _write_bag(out: Path, scenes, replace: bool) -> int:
     """Write ``scenes`` as a bag at ``out``; with ``replace`` swap only the bag files of an existing DIR."""
-    from navscore_ros.core.data.bags import BagWriter
-
     if out.exists() and not replace:
         raise FileExistsError(f"{out} exists; pass --replace to swap its bag files (other files are kept)")
     target = out
@@ -100,9 +100,7 @@ def _write_bag(out: Path, scenes, replace: bool) -> int:
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from navscore_ros.core.data.procedural import GenerationReport, generate_scenes
-
-    cfg = _load_cfg(args.config)
+    cfg = load_config(args.config)
     report = GenerationReport()
     t = time.perf_counter()
     scenes = generate_scenes(args.split, args.logs, args.seed, cfg, report, first_log=args.first_log,
@@ -117,8 +115,6 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from navscore_ros.core.data.scenarionet import import_scenarionet
-
     report = import_scenarionet(args.paths, args.out, stride_s=args.stride)
     print(report.summary())
     print(json.dumps({"files": report.files, "scenes": report.scenes_written, "skipped": report.skipped_count,
@@ -141,11 +137,6 @@ def find_bags(path: Path) -> list[Path]:
 
 
 def _stats(args: argparse.Namespace) -> int:
-    import itertools
-
-    from navscore_ros.core.data.bags import read_scenes
-    from navscore_ros.core.data.procedural.stats import scene_stats
-
     bags = find_bags(args.dir)
     scenes = itertools.chain.from_iterable(read_scenes(b) for b in bags)
     if args.max_scenes > 0:
@@ -165,8 +156,7 @@ def _stats(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from navscore_ros.core.data.bags import read_pools, read_scenes
-    from navscore_ros.core.render import render_scene
+    from navscore_ros.core.render import render_scene  # imports matplotlib: only when drawing
 
     scene = None
     for s in read_scenes(args.bag):
@@ -194,9 +184,6 @@ def _render(args: argparse.Namespace) -> int:
 
 def _propose_builtin(planner: str, scene, bag):
     """The pool of a shipped built-in planner (dd20, mf8) for a scene whose bag holds no such pool."""
-    from navscore_ros.core.planners import load_planner
-    from navscore_ros.core.planners.config import PROFILES
-
     if planner not in PROFILES:
         raise ValueError(f"{bag}: no {planner!r} pool for scene {scene.token!r}, and {planner!r} is not a built-in "
                          f"planner ({', '.join(sorted(PROFILES))}) that could propose one")
@@ -204,9 +191,7 @@ def _propose_builtin(planner: str, scene, bag):
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from navscore_ros.core.data.procedural import GenerationReport, generate_scenes
-
-    cfg = _load_cfg(args.config)
+    cfg = load_config(args.config)
     report = GenerationReport()
     t = time.perf_counter()
     if args.write:

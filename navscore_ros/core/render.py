@@ -30,6 +30,7 @@ from matplotlib.patches import Polygon as MplPolygon
 from matplotlib.path import Path as MplPath  # noqa: E402
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar  # noqa: E402
 
+from navscore_ros.core.geometry import oriented_box_corners  # noqa: E402
 from navscore_ros.core.scene import AgentType, CandidatePool, MapType, Scene, validate_trajectories  # noqa: E402
 
 # nuPlan Chrysler Pacifica about the rear axle (the metric's ego footprint): front 4.049 m, rear 1.127 m,
@@ -71,16 +72,6 @@ def _polygon_path(exterior: np.ndarray, holes=()) -> MplPath:
         verts += [*ring, ring[0]]
         codes += [MplPath.MOVETO] + [MplPath.LINETO] * (len(ring) - 1) + [MplPath.CLOSEPOLY]
     return MplPath(np.asarray(verts), codes)
-
-
-def box_corners(x, y, heading, length, width) -> np.ndarray:
-    """Corners (..., 4, 2) of boxes centred at (x, y) with heading, length and width (broadcast)."""
-    x, y, heading, length, width = np.broadcast_arrays(*(np.asarray(v, float) for v in (x, y, heading, length, width)))
-    dl = np.array([0.5, 0.5, -0.5, -0.5])
-    dw = np.array([0.5, -0.5, -0.5, 0.5])
-    c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
-    lx, wy = length[..., None] * dl, width[..., None] * dw
-    return np.stack([x[..., None] + c * lx - s * wy, y[..., None] + s * lx + c * wy], axis=-1)
 
 
 def _trajectory_of(obj) -> np.ndarray:
@@ -164,13 +155,14 @@ def render_scene(scene: Scene, out_png: str | Path, *, pool: CandidatePool | Non
     if len(ag):
         for step, alpha in ((s, 0.5 * (1 - s / 50.0)) for s in GHOST_STEPS[::-1]):
             sel_a = ag.valid[:, step]
-            corners = box_corners(ag.states[sel_a, step, 0], ag.states[sel_a, step, 1], ag.states[sel_a, step, 2],
-                                  ag.length[sel_a], ag.width[sel_a])
+            corners = oriented_box_corners(ag.states[sel_a, step, :2], ag.states[sel_a, step, 2],
+                                           ag.length[sel_a] / 2, ag.width[sel_a] / 2)
             for c, t in zip(corners, ag.types[sel_a], strict=True):
                 ax.add_patch(MplPolygon(c, closed=True, facecolor="none", edgecolor=AGENT_COLORS[AgentType(int(t))],
                                         lw=0.6, alpha=alpha, zorder=5))
         now = ag.valid[:, 0]
-        corners = box_corners(ag.states[now, 0, 0], ag.states[now, 0, 1], ag.states[now, 0, 2], ag.length[now], ag.width[now])
+        corners = oriented_box_corners(ag.states[now, 0, :2], ag.states[now, 0, 2], ag.length[now] / 2,
+                                       ag.width[now] / 2)
         for c, t in zip(corners, ag.types[now], strict=True):
             ax.add_patch(MplPolygon(c, closed=True, facecolor=AGENT_COLORS[AgentType(int(t))], edgecolor="black",
                                     lw=0.5, alpha=0.85, zorder=6))

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from navscore_ros.core.data.bags import write_scenes
 from navscore_ros.core.scene import (
     SIM_DT,
     SIM_STEPS,
@@ -175,8 +176,6 @@ def sample_scenes(logs: int = 2, per_log: int = 3, seed: int = 7) -> tuple[list[
 
 
 def main(argv: list[str] | None = None) -> int:
-    from navscore_ros.core.data.bags import write_scenes
-
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("out", nargs="?", type=Path, default=DEFAULT_OUT, help=f"bag directory (default {DEFAULT_OUT})")
     parser.add_argument("--force", action="store_true", help="replace an existing bag")

@@ -11,15 +11,12 @@ of the protocol or the logged planner stays light.
 from navscore_ros.core.planners.base import FrozenPlanner, PlannerCheckpointError, PlannerInputError
 from navscore_ros.core.planners.logged import LoggedPoolPlanner
 
-PROFILE_NAMES = ("dd20", "mf8")
-
 
 def load_planner(path=None, profile=None, device="cpu", name=None):
     """Load a built-in planner checkpoint (see :func:`navscore_ros.core.planners.learned.load_planner`)."""
-    from navscore_ros.core.planners.learned import load_planner as _load
+    from navscore_ros.core.planners.learned import load_planner as _load  # deferred: learned imports torch
 
     return _load(path, profile, device, name)
 
 
-__all__ = ["FrozenPlanner", "PlannerCheckpointError", "PlannerInputError", "LoggedPoolPlanner", "load_planner",
-           "PROFILE_NAMES"]
+__all__ = ["FrozenPlanner", "PlannerCheckpointError", "PlannerInputError", "LoggedPoolPlanner", "load_planner"]

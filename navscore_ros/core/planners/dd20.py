@@ -26,16 +26,8 @@ import torch
 from torch import nn
 
 from navscore_ros.core.planners.config import PlannerConfig
-from navscore_ros.core.planners.encoder import (
-    SceneEncoder,
-    anchor_frame_poses,
-    from_local,
-    mlp,
-    pool_decoder,
-    zero_output_layer,
-)
+from navscore_ros.core.planners.encoder import from_local, mlp
 from navscore_ros.core.planners.losses import ImitationPoolModel
-from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients
 from navscore_ros.core.scene import TRAJ_STEPS
 
 
@@ -43,32 +35,20 @@ class DD20(ImitationPoolModel):
     def __init__(self, cfg: PlannerConfig, anchors: torch.Tensor):
         super().__init__()
         n, d = cfg.num_proposals, cfg.d_model
-        if anchors.shape != (n, TRAJ_STEPS, 3):
-            raise ValueError(f"dd20: anchors shape {tuple(anchors.shape)}, expected ({n}, {TRAJ_STEPS}, 3)")
-        self.cfg = cfg
-        self.encoder = SceneEncoder(cfg.features, d, cfg.encoder_layers, cfg.heads, cfg.ffn)
-        s = cfg.features.pos_scale
-        self.register_buffer("anchors", anchors.float().clone())
-        self.register_buffer("scale", torch.tensor([s, s, 1.0]))
-        self.register_buffer("noise_basis", noise_basis(cfg.noise_basis, cfg.noise_order), persistent=False)
+        self._build_scene_inputs(cfg, anchors=anchors)
         ramp = torch.arange(1, TRAJ_STEPS + 1, dtype=torch.float32) / TRAJ_STEPS
         std = torch.stack([ramp, ramp, ramp * cfg.heading_noise], dim=1) * cfg.noise_scale
         self.register_buffer("noise_std", std)  # (8, 3)
         self.query = mlp(TRAJ_STEPS * 3, d, d)
         self.mode = nn.Parameter(torch.zeros(n, d))
         self.step = nn.Parameter(torch.zeros(cfg.denoise_steps, d))
-        self.decoder = pool_decoder(d, cfg.heads, cfg.ffn, cfg.decoder_layers)
-        self.delta = zero_output_layer(mlp(d, d, TRAJ_STEPS * 3))
-        self.confidence = mlp(d, d, 1)
+        self.decoder, self.delta, self.confidence = self._build_pool_heads(cfg)
 
     def forward(self, f: dict[str, torch.Tensor], noise: torch.Tensor):
         """noise (B, N, K, 3) standard-normal coefficients -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
-        tokens, mask = self.encoder(f)
-        b, n = noise.shape[:2]
-        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
-        x = from_local(frame, self.anchors + poses_from_coefficients(self.noise_basis, noise) * self.noise_std)
+        tokens, mask, frame, eps = self._encode(f, noise)
+        x = from_local(frame, self.anchors + eps * self.noise_std)
         for step in range(self.cfg.denoise_steps):
-            q = self.query((x / self.scale).reshape(b, n, -1)) + self.mode + self.step[step] + tokens[:, :1]
-            h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
-            x = x + self.delta(h).reshape(b, n, TRAJ_STEPS, 3) * self.scale
+            dx, h = self._decode(x, tokens, mask, self.query, (self.mode, self.step[step]), self.delta)
+            x = x + dx
         return x, self.confidence(h).squeeze(-1), tokens

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from navscore_ros.core.data.bags import read_pools
 from navscore_ros.core.planners.base import PlannerCheckpointError, PlannerInputError
 from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError
 
@@ -76,8 +77,6 @@ class LoggedPoolPlanner:
 
     @classmethod
     def from_bag(cls, bag_dir: str | Path, planner: str | None = None) -> LoggedPoolPlanner:
-        from navscore_ros.core.data.bags import read_pools
-
         return cls(read_pools(bag_dir), planner, source=str(bag_dir))
 
     @classmethod

@@ -25,16 +25,8 @@ import torch
 from torch import nn
 
 from navscore_ros.core.planners.config import PlannerConfig
-from navscore_ros.core.planners.encoder import (
-    SceneEncoder,
-    anchor_frame_poses,
-    from_local,
-    mlp,
-    pool_decoder,
-    zero_output_layer,
-)
+from navscore_ros.core.planners.encoder import from_local, mlp
 from navscore_ros.core.planners.losses import ImitationPoolModel
-from navscore_ros.core.planners.noise import noise_basis, poses_from_coefficients
 from navscore_ros.core.scene import TRAJ_STEPS
 
 
@@ -42,30 +34,15 @@ class MF8(ImitationPoolModel):
     def __init__(self, cfg: PlannerConfig, anchors: torch.Tensor, anchor_std: torch.Tensor):
         super().__init__()
         n, d = cfg.num_proposals, cfg.d_model
-        for name, arr in (("anchors", anchors), ("anchor_std", anchor_std)):
-            if arr.shape != (n, TRAJ_STEPS, 3):
-                raise ValueError(f"mf8: {name} shape {tuple(arr.shape)}, expected ({n}, {TRAJ_STEPS}, 3)")
-        self.cfg = cfg
-        self.encoder = SceneEncoder(cfg.features, d, cfg.encoder_layers, cfg.heads, cfg.ffn)
-        s = cfg.features.pos_scale
-        self.register_buffer("anchors", anchors.float().clone())
-        self.register_buffer("anchor_std", anchor_std.float().clone())
-        self.register_buffer("scale", torch.tensor([s, s, 1.0]))
-        self.register_buffer("noise_basis", noise_basis(cfg.noise_basis, cfg.noise_order), persistent=False)
+        self._build_scene_inputs(cfg, anchors=anchors, anchor_std=anchor_std)
         self.sample = mlp(TRAJ_STEPS * 3, d, d)
         self.component = nn.Parameter(torch.zeros(n, d))
-        self.decoder = pool_decoder(d, cfg.heads, cfg.ffn, cfg.decoder_layers)
-        self.velocity = zero_output_layer(mlp(d, d, TRAJ_STEPS * 3))
-        self.confidence = mlp(d, d, 1)
+        self.decoder, self.velocity, self.confidence = self._build_pool_heads(cfg)
 
     def forward(self, f: dict[str, torch.Tensor], noise: torch.Tensor):
         """noise (B, N, K, 3) standard-normal coefficients -> trajectories (B, N, 8, 3) [m, rad], logits (B, N), tokens."""
-        tokens, mask = self.encoder(f)
-        b, n = noise.shape[:2]
-        frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
-        eps = poses_from_coefficients(self.noise_basis, noise)  # (B, N, 8, 3), unit variance per pose
+        tokens, mask, frame, eps = self._encode(f, noise)  # eps (B, N, 8, 3): unit variance per pose
         z = from_local(frame, self.anchors + self.cfg.noise_scale * self.anchor_std * eps)
-        q = self.sample((z / self.scale).reshape(b, n, -1)) + self.component + tokens[:, :1]
-        h = self.decoder(q, tokens, memory_key_padding_mask=~mask)
-        u = self.velocity(h).reshape(b, n, TRAJ_STEPS, 3) * self.scale  # average velocity over t in [0, 1]
+        # u: the average velocity over t in [0, 1]
+        u, h = self._decode(z, tokens, mask, self.sample, (self.component,), self.velocity)
         return z - u, self.confidence(h).squeeze(-1), tokens

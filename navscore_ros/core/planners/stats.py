@@ -1,6 +1,6 @@
 """Pool realism statistics: does a planner's pool look like the paper's planners' pools?
 
-For every scene, the pool is labeled with the project's EPDMS (METRIC's ``labeling.label``), then:
+For every scene, the pool is labeled with the project's EPDMS (``labeling.label``), then:
 
 - ``nc_fail_rate`` / ``dac_fail_rate``: fraction of all proposals with NC == 0 / DAC == 0 (the paper's
   DiffusionDrive and MeanFuser: 8-17 % on navtrain); ``nc_below_one_rate`` also counts NC = 0.5;

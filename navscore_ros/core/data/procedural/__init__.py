@@ -17,10 +17,11 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm import tqdm
 
 from .config import ConfigError, ScenesConfig, load_config
 from .cutting import CutReport, Log, cut_scenes, scene_token
-from .road_map import FORWARD, build_map
+from .road_map import build_map
 from .simulate import DT, simulate_log
 from .traffic import nudge_profiles, spawn_movers, spawn_pedestrians, spawn_statics
 
@@ -96,8 +97,6 @@ def generate_scenes(split: str, n_logs: int, seed: int, cfg: ScenesConfig | None
     report = report if report is not None else GenerationReport()
     indices = range(first_log, first_log + n_logs)
     if progress:
-        from tqdm import tqdm
-
         indices = tqdm(indices, desc=f"logs ({split})", unit="log")
     for i in indices:
         log = generate_log(seed, split, i, cfg)
@@ -106,7 +105,3 @@ def generate_scenes(split: str, n_logs: int, seed: int, cfg: ScenesConfig | None
         report.logs += 1
         report.scenes += cut.scenes
         report.skipped_no_route += cut.skipped_no_route
-
-
-# keep FORWARD importable for callers that inspect maps
-_ = FORWARD

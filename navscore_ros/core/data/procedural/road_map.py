@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 
 from navscore_ros.core.scene import MapType
 
@@ -93,11 +94,6 @@ class Junction:
     yellow_s: float
     offset_s: float
     stub_arms: tuple[float, ...] = ()  # headings (map frame) of side streets leaving the square
-
-    def phase(self, t: np.ndarray) -> np.ndarray:
-        """0 = green, 1 = yellow, 2 = red for the corridor direction at log times t [s]."""
-        p = (np.asarray(t, dtype=np.float64) + self.offset_s) % self.cycle_s
-        return np.where(p < self.green_s, 0, np.where(p < self.green_s + self.yellow_s, 1, 2))
 
 
 @dataclass(frozen=True)
@@ -336,8 +332,6 @@ def _junction_ring(jn: Junction, before: Road, after: Road) -> np.ndarray:
     """The junction square plus a flare on every arm: from the full square width at its edge down to
     the arm's road width (+0.5 m) ``JUNCTION_FLARE_M`` out, like the rounded curbs of a real junction,
     so vehicles that leave a turn still slightly angled stay on drivable area."""
-    import shapely
-
     h = jn.half_size
     cx, cy = jn.center
     # arms as (heading, width right of the arm's outward axis, width left of it)

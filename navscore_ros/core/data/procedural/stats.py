@@ -9,7 +9,7 @@ Works on any scenes (procedural, imported, bags): per scene it checks
 - ``curb_2m``: the drivable-area boundary (union of ROADBLOCK / INTERSECTION / CARPARK_AREA) comes
   within 2 m of the human path (the rear-axle polyline from t0 through the 8 poses);
 
-and, with ``labels=True``, the human trajectory's EPDMS sub-scores (unfiltered, from METRIC's
+and, with ``labels=True``, the human trajectory's EPDMS sub-scores (unfiltered, from
 ``labeling.label``; EC is NaN without the previous frame's states and is left out).
 """
 
@@ -21,7 +21,10 @@ from collections.abc import Iterable
 
 import numpy as np
 import shapely
+from tqdm import tqdm
 
+from navscore_ros.core import labeling
+from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.scene import AgentType, MapType, Scene
 
 EGO_FRONT = 4.049
@@ -90,8 +93,6 @@ def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = 
     label_rows, label_time = [], 0.0
     it = scenes
     if progress:
-        from tqdm import tqdm
-
         it = tqdm(scenes, desc="scenes", unit="scene")
     for scene in it:
         n += 1
@@ -116,8 +117,6 @@ def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = 
         "fraction": {k: round(feats[k] / max(n, 1), 4) for k in ("lead_vehicle_30m", "junction", "red_light", "curb_2m")},
     }
     if labels:
-        from navscore_ros.core.metric import SUBSCORES
-
         arr = np.array(label_rows, dtype=np.float64).reshape(-1, len(SUBSCORES))
         out["human"] = {
             "scenes_labeled": len(arr),
@@ -142,9 +141,6 @@ def _summary(values: list[int]) -> dict:
 
 def _human_labels(scene: Scene) -> tuple[list[float], float]:
     """The human trajectory's unfiltered sub-scores (EP against the PDM-Closed reference) and the seconds it took."""
-    from navscore_ros.core import labeling
-    from navscore_ros.core.metric import SUBSCORES
-
     t = time.perf_counter()
     unfiltered = labeling.label(scene, scene.human_trajectory[None]).unfiltered
     return [float(unfiltered[k][0]) for k in SUBSCORES], time.perf_counter() - t
