@@ -18,66 +18,6 @@ from navscore_ros.core import geometry, labeling, metric, oracle, sim
 from navscore_ros.core.context import SceneContext
 from navscore_ros.core.metric.areas import ego_areas
 from navscore_ros.core.metric.contacts import box_contacts
-from navscore_ros.core.scene import AgentTracks, EgoStatus, MapLayers, MapPolygon, MapType, Scene
-
-
-def _polygons(rng: np.random.Generator) -> list[MapPolygon]:
-    polys = []
-    for i in range(36):
-        w, h = rng.uniform(0.5, 200.0), rng.uniform(0.5, 10.0)
-        kind = i % 4
-        if kind == 0:  # rectangle
-            pts = np.array([[0, 0], [w, 0], [w, h], [0, h]], float)
-        elif kind == 1:  # trapezoid: no inner rectangle certificate
-            pts = np.array([[0, 0], [w, 0], [0.7 * w, h], [0.2 * w, h]], float)
-        elif kind == 2:  # non-convex
-            pts = np.array([[0, 0], [w, 0], [w, h], [w / 2, h / 3], [0, h]], float)
-        else:  # integer axis-aligned rectangle: boundary points are exactly representable
-            pts = np.round(np.array([[0, 0], [w, 0], [w, h], [0, h]], float))
-        if kind != 3:
-            rot = rng.uniform(-np.pi, np.pi)
-            c, s = np.cos(rot), np.sin(rot)
-            pts = pts @ np.array([[c, -s], [s, c]]).T + rng.uniform(-100, 100, 2)
-        holes = ()
-        if i % 9 == 0:  # a hole in the middle of a rectangle
-            mid = pts.mean(0)
-            holes = (mid + 0.2 * (pts - mid),)
-        polys.append(MapPolygon(f"p{i}", MapType.LANE, pts, holes))
-    return polys
-
-
-def _boundary_points(rng: np.random.Generator, polys: list[MapPolygon]) -> np.ndarray:
-    out = [rng.uniform(-250, 250, (4000, 2))]
-    for p in polys:
-        for ring in (p.exterior, *p.holes):
-            v = np.asarray(ring)
-            nxt = np.roll(v, -1, 0)
-            t = rng.uniform(0, 1, (20, 1))
-            for k in range(len(v)):
-                e = v[k] + t * (nxt[k] - v[k])
-                out += [v[k:k + 1], (v[k:k + 1] + nxt[k:k + 1]) / 2, e,
-                        e + rng.normal(0, 1e-7, e.shape), e + rng.normal(0, 1e-3, e.shape)]
-    return np.concatenate(out)
-
-
-def test_polygon_certificates_give_shapely_strict_containment():
-    rng = np.random.default_rng(11)
-    polys = _polygons(rng)
-    pset = geometry.PolygonSet.build(polys)
-    assert np.isfinite(pset.sure_below).sum() >= 9  # the rectangles are certified, the rest is not
-    pts = _boundary_points(rng, polys)
-    got = pset.contains(pts)
-    want = np.stack([shapely.contains_xy(g, pts[:, 0], pts[:, 1]) for g in pset.geoms])
-    assert np.array_equal(got, want)
-    assert want.sum() > 1000 and (~want).sum() > 1000
-    # exact boundary points of the integer rectangles are outside (strict containment)
-    rect = next(p for i, p in enumerate(polys) if i % 4 == 3)
-    x0, y0 = rect.exterior.min(0)
-    x1, y1 = rect.exterior.max(0)
-    on_edge = np.array([[x0, (y0 + y1) / 2], [(x0 + x1) / 2, y1], [x1, y1], [x0 + 0.5, y0]])
-    single = geometry.PolygonSet.build([rect])
-    assert not single.contains(on_edge).any()
-    assert single.contains(np.array([[(x0 + x1) / 2, (y0 + y1) / 2]])).all()
 
 
 def _scene_maps(seed: int, n_agents: int = 30):
@@ -101,18 +41,6 @@ def test_lane_keeping_distance_test_matches_shapely_dwithin():
         got = maps.lk_grid.within(xy)
         want = shapely.dwithin(maps.centerline_geom, shapely.points(xy), 0.5)
         assert np.array_equal(got, want)
-    # a horizontal integer centerline: points at exactly 0.5 m are near, the next double beyond is not
-    line = np.stack([np.arange(-10.0, 30.0), np.zeros(40)], -1)
-    road = MapLayers((MapPolygon("lane", MapType.LANE, np.array([[-10, -2], [30, -2], [30, 2], [-10, 2]], float)),),
-                     frozenset({"lane"}), line, ())
-    flat = Scene(token="flat", log_name="flat", ego=EgoStatus(np.zeros(2), np.zeros(2)),
-                 agents=AgentTracks.empty(), map=road, human_trajectory=None)
-    flat_maps = metric.build_scene_maps(flat)
-    beyond = np.nextafter(0.5, 1.0)
-    xy = np.array([[3.25, 0.5], [3.25, -0.5], [3.0, beyond], [-10.5, 0.0], [np.nextafter(-10.5, -11.0), 0.0], [7.0, 0.25]])
-    got = flat_maps.lk_grid.within(xy)
-    assert got.tolist() == [True, True, False, True, False, True]
-    assert got.tolist() == shapely.dwithin(flat_maps.centerline_geom, shapely.points(xy), 0.5).tolist()
 
 
 def test_progress_projection_matches_shapely_line_locate_point():

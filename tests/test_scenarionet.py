@@ -247,7 +247,7 @@ def test_shipped_bag_is_the_current_import(repo, converted):
 
 
 def test_logged_human_passes_the_metric(converted):
-    """METRIC's labeler on the logged human: inside the drivable area, on route, no at-fault collision.
+    """The labeler on the logged human: inside the drivable area, on route, no at-fault collision.
 
     The PDM-Closed reference only normalises EP; the human's own resampled poses stand in for it here.
     """

@@ -168,37 +168,53 @@ CERTIFICATE_MARGIN = 1e-6  # [m] slack of PolygonSet's rectangle certificates (>
 CERTIFICATE_MAX_COORD = 1e5  # [m] the certificates (and Polyline / SegmentGrid) are used within this range only
 
 
-def _frame_rectangle(frame: np.ndarray, hu: float, hv: float) -> shapely.Polygon:
-    """The rectangle {p : |p.a - ku| <= hu, |p.b - kv| <= hv} of a frame (ax, ay, ku, kv), b = (-ay, ax)."""
-    ax, ay, ku, kv = frame
+def _frame_rectangles(frames: np.ndarray, hu: np.ndarray, hv: np.ndarray) -> np.ndarray:
+    """The rectangles {p : |p.a - ku| <= hu, |p.b - kv| <= hv} of frames (P, 4) = (ax, ay, ku, kv),
+    b = (-ay, ax), as shapely polygons (P,)."""
+    ax, ay, ku, kv = (frames[:, k, None] for k in range(4))
+    su, sv = np.array([1.0, -1.0, -1.0, 1.0]), np.array([1.0, 1.0, -1.0, -1.0])
+    u, v = ku + su * hu[:, None], kv + sv * hv[:, None]  # (P, 4) corners in the frame
     n2 = ax * ax + ay * ay
-    corners = [((ku + su * hu) * ax - (kv + sv * hv) * ay, (ku + su * hu) * ay + (kv + sv * hv) * ax)
-               for su, sv in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
-    return shapely.Polygon([(x / n2, y / n2) for x, y in corners])
+    return shapely.polygons(np.stack([(u * ax - v * ay) / n2, (u * ay + v * ax) / n2], -1))
 
 
-def _rectangle_certificates(geom) -> tuple[np.ndarray, float, float, float, float]:
-    """Frame (ax, ay, ku, kv), half sizes (hu, hv) and the certified thresholds (sure_below,
-    unsure_below) of one polygon (see PolygonSet)."""
+def _rectangle_certificates(geoms: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Frames (P, 4) = (ax, ay, ku, kv), half sizes hu, hv (P,) and the certified thresholds sure_below,
+    unsure_below (P,) of polygons (P,) (see PolygonSet): the minimum rotated rectangle's frame where it
+    certifies, else the bounds' frame, else none (shapely decides every point)."""
     m = CERTIFICATE_MARGIN
-    x0, y0, x1, y1 = shapely.bounds(geom)
-    frames = []
-    env = shapely.oriented_envelope(geom)  # the minimum rotated rectangle
-    if env.geom_type == "Polygon":
-        q = np.asarray(env.exterior.coords)[:4]
-        edge = q[1] - q[0]
-        length = float(np.hypot(edge[0], edge[1]))
-        if length > 0:
-            a = edge / length
-            u, v = q @ a, q[:, 1] * a[0] - q[:, 0] * a[1]
-            ku, kv = float(u.mean()), float(v.mean())
-            frames.append((np.array([a[0], a[1], ku, kv]), float(np.abs(u - ku).max()), float(np.abs(v - kv).max())))
-    frames.append((np.array([1.0, 0.0, (x0 + x1) / 2, (y0 + y1) / 2]), (x1 - x0) / 2, (y1 - y0) / 2))  # bounds
-    for frame, hu, hv in frames:
-        if shapely.covers(_frame_rectangle(frame, hu + m / 4, hv + m / 4), geom):
-            inner = min(hu, hv) > m and shapely.contains_properly(geom, _frame_rectangle(frame, hu - m / 4, hv - m / 4))
-            return frame, hu, hv, (-m if inner else -np.inf), m
-    return np.array([1.0, 0.0, 0.0, 0.0]), 0.0, 0.0, -np.inf, np.inf  # no certificate: shapely decides
+    n = len(geoms)
+    bounds = shapely.bounds(geoms).reshape(n, 4)
+    x0, y0, x1, y1 = bounds.T
+    box = np.stack([np.ones(n), np.zeros(n), (x0 + x1) / 2, (y0 + y1) / 2], 1), (x1 - x0) / 2, (y1 - y0) / 2
+    env = shapely.oriented_envelope(geoms)  # the minimum rotated rectangle (a line or point when degenerate)
+    rotated = shapely.get_type_id(env) == shapely.GeometryType.POLYGON
+    q = np.zeros((n, 4, 2))
+    if rotated.any():
+        q[rotated] = shapely.get_coordinates(shapely.get_exterior_ring(env[rotated])).reshape(-1, 5, 2)[:, :4]
+    edge = q[:, 1] - q[:, 0]
+    length = np.hypot(edge[:, 0], edge[:, 1])
+    rotated &= length > 0
+    a = edge / np.where(length > 0, length, 1.0)[:, None]
+    u = q[..., 0] * a[:, None, 0] + q[..., 1] * a[:, None, 1]
+    v = q[..., 1] * a[:, None, 0] - q[..., 0] * a[:, None, 1]
+    ku, kv = u.mean(1), v.mean(1)
+    env_frame = np.stack([a[:, 0], a[:, 1], ku, kv], 1), np.abs(u - ku[:, None]).max(1), np.abs(v - kv[:, None]).max(1)
+    frames, hu, hv = (np.where(rotated[:, None] if x.ndim == 2 else rotated, x, y) for x, y in zip(env_frame, box, strict=True))
+    covered = shapely.covers(_frame_rectangles(frames, hu + m / 4, hv + m / 4), geoms)
+    # where the rotated rectangle does not certify, try the bounds
+    retry = ~covered & rotated
+    if retry.any():
+        frames[retry], hu[retry], hv[retry] = box[0][retry], box[1][retry], box[2][retry]
+        covered[retry] = shapely.covers(_frame_rectangles(frames[retry], hu[retry] + m / 4, hv[retry] + m / 4),
+                                        geoms[retry])
+    inner = covered & (np.minimum(hu, hv) > m)
+    if inner.any():
+        inner[inner] = shapely.contains_properly(geoms[inner],
+                                                 _frame_rectangles(frames[inner], hu[inner] - m / 4, hv[inner] - m / 4))
+    frames[~covered] = [1.0, 0.0, 0.0, 0.0]
+    hu, hv = np.where(covered, hu, 0.0), np.where(covered, hv, 0.0)
+    return frames, hu, hv, np.where(inner, -m, -np.inf), np.where(covered, m, np.inf)
 
 
 @dataclass
@@ -235,19 +251,15 @@ class PolygonSet:
     def build(polygons) -> PolygonSet:
         """From objects with ``id``, ``exterior`` (N, 2) and ``holes`` (``scene.MapPolygon``)."""
         geoms = np.array([shapely.Polygon(p.exterior, list(p.holes)) for p in polygons], dtype=object)
-        if len(geoms):
-            shapely.prepare(geoms)
-        bounds = shapely.bounds(geoms) if len(geoms) else np.zeros((0, 4))
-        certs = [_rectangle_certificates(g) for g in geoms]
-        frames = np.array([c[0] for c in certs]).reshape(-1, 4)
+        if not len(geoms):
+            empty = np.zeros((0, 1))
+            return PolygonSet((), geoms, np.zeros((0, 4)), np.zeros((0, 2)), empty, empty, empty, empty)
+        shapely.prepare(geoms)
+        frames, hu, hv, sure_below, unsure_below = _rectangle_certificates(geoms)
         axes = np.concatenate([frames[:, :2], np.stack([-frames[:, 1], frames[:, 0]], 1)])
-
-        def column(values) -> np.ndarray:
-            return np.array(values, dtype=np.float64).reshape(-1, 1)
-
-        return PolygonSet(tuple(p.id for p in polygons), geoms, np.asarray(bounds, dtype=np.float64).reshape(-1, 4),
-                          axes, column([*frames[:, 2], *frames[:, 3]]), column([c[1] for c in certs] + [c[2] for c in certs]),
-                          column([c[3] for c in certs]), column([c[4] for c in certs]))
+        return PolygonSet(tuple(p.id for p in polygons), geoms, np.asarray(shapely.bounds(geoms), dtype=np.float64),
+                          axes, np.concatenate([frames[:, 2], frames[:, 3]])[:, None],
+                          np.concatenate([hu, hv])[:, None], sure_below[:, None], unsure_below[:, None])
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -257,28 +269,44 @@ class PolygonSet:
         if len(self.geoms):
             shapely.prepare(self.geoms)
 
+    def _rectangle_distance(self, xy: np.ndarray) -> np.ndarray:
+        """(P, M) s = max(|u| - hu, |v| - hv) of every point in every polygon's frame (see the class doc)."""
+        uv = np.abs(self.axes @ xy.T - self.shift) - self.half  # (2P, M): |u| - hu, then |v| - hv
+        p = len(self)
+        return np.maximum(uv[:p], uv[p:])
+
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """(P, M) strict containment of points xy (M, 2) in each polygon (boundary points are outside)."""
         x, y = xy[:, 0], xy[:, 1]
-        p = len(self)
-        if len(x) == 0 or p == 0:
-            return np.zeros((p, len(x)), bool)
+        if len(x) == 0 or len(self) == 0:
+            return np.zeros((len(self), len(x)), bool)
         if np.abs(xy).max() >= CERTIFICATE_MAX_COORD:  # beyond the certificates' rounding analysis
             return np.stack([shapely.contains_xy(g, x, y) for g in self.geoms])
-        uv = np.abs(self.axes @ xy.T - self.shift) - self.half  # (2P, M): |u| - hu, then |v| - hv
-        s = np.maximum(uv[:p], uv[p:])
+        s = self._rectangle_distance(xy)
         sure = s < self.sure_below
-        pi, mi = np.nonzero((s < self.unsure_below) & ~sure)
-        if len(pi):
-            cuts = np.flatnonzero(np.diff(pi)) + 1
-            for chunk in np.split(np.arange(len(pi)), cuts):
-                i, idx = pi[chunk[0]], mi[chunk]
-                sure[i, idx] = shapely.contains_xy(self.geoms[i], x[idx], y[idx])
+        unsure = (s < self.unsure_below) & ~sure
+        for i in np.flatnonzero(unsure.any(1)):
+            idx = np.flatnonzero(unsure[i])
+            sure[i, idx] = shapely.contains_xy(self.geoms[i], x[idx], y[idx])
         return sure
 
     def contains_any(self, xy: np.ndarray) -> np.ndarray:
-        """(M,) whether each point is strictly inside at least one polygon."""
-        return self.contains(xy).any(axis=0) if len(self) else np.zeros(len(xy), bool)
+        """(M,) whether each point is strictly inside at least one polygon (= ``contains(xy).any(0)``; a
+        point found inside one polygon is not asked about the others)."""
+        x, y = xy[:, 0], xy[:, 1]
+        if len(x) == 0 or len(self) == 0:
+            return np.zeros(len(x), bool)
+        if np.abs(xy).max() >= CERTIFICATE_MAX_COORD:
+            return self.contains(xy).any(0)
+        s = self._rectangle_distance(xy)
+        sure = s < self.sure_below
+        inside = sure.any(0)
+        unsure = (s < self.unsure_below) & ~sure
+        for i in np.flatnonzero(unsure.any(1)):
+            idx = np.flatnonzero(unsure[i] & ~inside)
+            if len(idx):
+                inside[idx] = shapely.contains_xy(self.geoms[i], x[idx], y[idx])
+        return inside
 
 
 # ---------------------------------------------------------------------------------------------------- polylines
@@ -329,14 +357,22 @@ class Polyline:
         and the foot start + t direction; the first segment of least squared distance wins; its arc length
         is the segment's start measure + t x its length (shapely ``line_locate_point`` up to rounding)."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        rel = xy[:, None, :] - self.start[None]  # (M, S, 2)
-        t = np.clip((rel * self.direction[None]).sum(-1) / np.where(self.length2 > 0, self.length2, 1.0), 0.0, 1.0)
-        foot = self.start[None] + t[..., None] * self.direction[None]
-        d2 = ((xy[:, None, :] - foot) ** 2).sum(-1)
+        x, y = xy[:, 0, None], xy[:, 1, None]
+        sx, sy = self.start[:, 0], self.start[:, 1]
+        dx, dy = self.direction[:, 0], self.direction[:, 1]
+        t = (x - sx) * dx
+        t += (y - sy) * dy
+        t /= np.where(self.length2 > 0, self.length2, 1.0)
+        np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)  # (M, S)
+        fx, fy = sx + t * dx, sy + t * dy  # feet
+        ex, ey = x - fx, y - fy
+        d2 = ex * ex
+        d2 += ey * ey
         j = np.argmin(d2, axis=1)
         rows = np.arange(len(xy))
         tj = t[rows, j]
-        return Projection(self.start_measure[j] + tj * self.length[j], np.sqrt(d2[rows, j]), j, tj, foot[rows, j])
+        return Projection(self.start_measure[j] + tj * self.length[j], np.sqrt(d2[rows, j]), j, tj,
+                          np.stack([fx[rows, j], fy[rows, j]], -1))
 
     def locate(self, xy: np.ndarray) -> np.ndarray:
         """(M,) arc length of the nearest point of the line to each point (shapely ``line_locate_point``)."""

@@ -20,16 +20,19 @@ from navscore_ros.core.metric.maps import SceneMaps
 def raw_progress(maps: SceneMaps, ego: EgoAreas) -> np.ndarray:
     """max(0, projection of the last centre - projection of the first) along the centerline [m].
 
-    Projections in numpy (``Polyline.locate``, the formula of GEOS's ``line_locate_point``; equal up to
-    rounding, and EP is a continuous score) for centerlines within 1e5 m, else with shapely."""
-    b = ego.centers.shape[0]
-    xy = ego.centers[:, [0, -1]].reshape(-1, 2)
+    Projections in numpy (``Polyline.locate``; equal to shapely's ``line_locate_point`` up to rounding, and
+    EP is a continuous score) for centerlines within 1e5 m, else with shapely. Simulated proposals all
+    start at the same state, so a first centre shared by every proposal is projected once."""
+    first, last = ego.centers[:, 0], ego.centers[:, -1]
+    if (first == first[0]).all():
+        first = first[:1]
+    xy = np.concatenate([first, last])
     if max(np.abs(maps.centerline).max(), np.abs(xy).max()) < CERTIFICATE_MAX_COORD:
         proj = maps.polyline.locate(xy)
     else:
         proj = shapely.line_locate_point(maps.centerline_geom, shapely.points(xy))
-    proj = proj.reshape(b, 2)
-    return np.maximum(0.0, proj[:, 1] - proj[:, 0])
+    start, end = proj[: len(first)], proj[len(first):]
+    return np.maximum(0.0, end - start)
 
 
 def ego_progress(progress: np.ndarray, mask: np.ndarray, reference_masked: float | None,

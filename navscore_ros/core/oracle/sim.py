@@ -70,9 +70,9 @@ def fit_profiles(ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a_mat[2 * k + 1] = s * row
         y[2 * k] = ref[k + 1, 0] - ref[k, 0]
         y[2 * k + 1] = ref[k + 1, 1] - ref[k, 1]
-    # The regulariser NAVSIM actually computes (identified from its simulated states by the SIM room; the
-    # spec's text reads "first differences of the accelerations"): the accelerations a_0 .. a_{m-4}
-    # themselves, plus the difference of the last two.
+    # The regulariser NAVSIM actually computes (identified from its golden simulated states; the spec's
+    # text reads "first differences of the accelerations"): the accelerations a_0 .. a_{m-4} themselves,
+    # plus the difference of the last two.
     r = np.zeros((m - 2, m))
     for i in range(m - 3):
         r[i, 1 + i] = 1.0

@@ -130,7 +130,8 @@ class Lead:
 
 
 def choose_lead(scene: Scene, human: np.ndarray, extension: float,
-                cfg: LongitudinalConfig = DEFAULT_RUNG_CONFIG.longitudinal, vehicle: sim.VehicleParameters = sim.PACIFICA) -> Lead | None:
+                cfg: LongitudinalConfig = DEFAULT_RUNG_CONFIG.longitudinal,
+                vehicle: sim.VehicleParameters = sim.PACIFICA) -> Lead | None:
     """Nearest track ahead whose box overlaps the human path corridor at some step: the smallest
     along-path distance (its centre's station minus the human's own station at the same step, > 0)."""
     agents = scene.agents
@@ -149,16 +150,22 @@ def choose_lead(scene: Scene, human: np.ndarray, extension: float,
     line = shapely.LineString(path[keep])
     corridor = line.buffer(vehicle.half_width + cfg.corridor_margin, cap_style="flat")
     shapely.prepare(corridor)
-    boxes = shapely.polygons(corners)  # (A, 41)
-    overlap = shapely.intersects(corridor, boxes) & agents.valid[idx]
+    # boxes whose bounds miss the corridor's cannot overlap it: only the others are asked to shapely
+    x0, y0, x1, y1 = corridor.bounds
+    lo, hi = corners.min(axis=-2), corners.max(axis=-2)  # (A, 41, 2)
+    near = agents.valid[idx] & (hi[..., 0] >= x0) & (lo[..., 0] <= x1) & (hi[..., 1] >= y0) & (lo[..., 1] <= y1)
+    overlap = np.zeros(near.shape, bool)
+    overlap[near] = shapely.intersects(corridor, shapely.polygons(corners[near]))
     ego0 = np.broadcast_to(sim.footprint_corners(np.zeros(3), vehicle), (len(idx), 4, 2))
     touching_t0 = geometry.boxes_intersect(ego0, corners[:, 0]) & agents.valid[idx, 0]  # NAVSIM drops these
-    station = shapely.line_locate_point(line, shapely.points(st[..., :2]))  # (A, 41)
+    ok = overlap & ~touching_t0[:, None]
     # the human's own rear-axle station at each 10 Hz step (linear in time between its poses)
     human_station = np.interp(ALL_STEPS * SIM_DT, np.arange(TRAJ_STEPS + 1) * TRAJ_DT,
                               np.concatenate([[0.0], arc_lengths(human)]))
-    ahead = station - human_station[None, :]  # > 0: centre ahead of the human's rear axle at that step
-    ok = overlap & (ahead > 1e-6) & ~touching_t0[:, None]
+    ahead = np.full(ok.shape, -np.inf)  # the centre's station minus the human's own at that step
+    steps = np.nonzero(ok)[1]
+    ahead[ok] = shapely.line_locate_point(line, shapely.points(st[..., :2][ok])) - human_station[steps]
+    ok &= ahead > 1e-6
     score = np.where(ok, ahead, np.inf).min(axis=1)
     if not np.isfinite(score).any():
         return None
