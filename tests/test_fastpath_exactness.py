@@ -18,6 +18,7 @@ from navscore_ros.core import geometry, labeling, metric, oracle, sim
 from navscore_ros.core.context import SceneContext
 from navscore_ros.core.metric.areas import ego_areas
 from navscore_ros.core.metric.contacts import box_contacts
+from tests.test_geometry import points_around_line
 
 
 def _scene_maps(seed: int, n_agents: int = 30):
@@ -29,15 +30,7 @@ def _scene_maps(seed: int, n_agents: int = 30):
 def test_lane_keeping_distance_test_matches_shapely_dwithin():
     for seed in range(3):
         rng, scene, _, maps = _scene_maps(seed)
-        line = scene.map.centerline
-        a, b = line[:-1], line[1:]
-        e = b - a
-        normal = np.stack([-e[:, 1], e[:, 0]], 1) / np.hypot(e[:, 0], e[:, 1])[:, None]
-        t = rng.uniform(0, 1, (len(a), 1))
-        pts = [rng.uniform(line.min(0) - 5, line.max(0) + 5, (5000, 2))]
-        for r in (0.5, 0.5 + 1e-12, 0.5 - 1e-12, 0.5 + 1e-8, 0.49, 0.51):
-            pts += [a + t * e + r * normal, a + t * e - r * normal, a + r * normal]
-        xy = np.concatenate(pts)
+        xy = points_around_line(rng, scene.map.centerline, 0.5)
         got = maps.lk_grid.within(xy)
         want = shapely.dwithin(maps.centerline_geom, shapely.points(xy), 0.5)
         assert np.array_equal(got, want)

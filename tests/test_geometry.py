@@ -155,18 +155,24 @@ def test_polyline_projection_matches_shapely_locate_and_distance():
     assert np.all((got.t >= 0) & (got.t <= 1)) and got.segment.max() < len(line) - 1
 
 
-def test_segment_grid_within_is_shapely_dwithin_at_the_radius():
-    rng = np.random.default_rng(4)
-    line = np.cumsum(rng.uniform(-1, 3, (40, 2)), axis=0)
-    grid = geometry.SegmentGrid.build(line, 0.5)
+def points_around_line(rng: np.random.Generator, line: np.ndarray, radius: float) -> np.ndarray:
+    """Random points around a polyline (L, 2) plus points at, just inside and just outside ``radius`` of
+    its segments (on both sides) and of its vertices: where a "within radius" test is decided by rounding."""
     a, b = line[:-1], line[1:]
     e = b - a
     normal = np.stack([-e[:, 1], e[:, 0]], 1) / np.hypot(e[:, 0], e[:, 1])[:, None]
     t = rng.uniform(0, 1, (len(a), 1))
     pts = [rng.uniform(line.min(0) - 5, line.max(0) + 5, (5000, 2))]
-    for r in (0.5, 0.5 + 1e-12, 0.5 - 1e-12, 0.5 + 1e-8, 0.49, 0.51):
+    for r in (radius, radius + 1e-12, radius - 1e-12, radius + 1e-8, radius - 0.01, radius + 0.01):
         pts += [a + t * e + r * normal, a + t * e - r * normal, a + r * normal]
-    xy = np.concatenate(pts)
+    return np.concatenate(pts)
+
+
+def test_segment_grid_within_is_shapely_dwithin_at_the_radius():
+    rng = np.random.default_rng(4)
+    line = np.cumsum(rng.uniform(-1, 3, (40, 2)), axis=0)
+    grid = geometry.SegmentGrid.build(line, 0.5)
+    xy = points_around_line(rng, line, 0.5)
     assert np.array_equal(grid.within(xy), shapely.dwithin(shapely.LineString(line), shapely.points(xy), 0.5))
     # a horizontal integer line: points at exactly 0.5 m are near, the next double beyond is not
     flat = geometry.SegmentGrid.build(np.stack([np.arange(-10.0, 30.0), np.zeros(40)], -1), 0.5)

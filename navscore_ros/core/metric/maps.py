@@ -27,7 +27,7 @@ from navscore_ros.core.geometry import PolygonSet, Polyline, SegmentGrid
 from navscore_ros.core.metric.comfort import history_states
 from navscore_ros.core.metric.config import DEFAULT_CONFIG, EPDMSConfig
 from navscore_ros.core.scene import MapType, Scene, is_agent
-from navscore_ros.core.sim import footprint_corners
+from navscore_ros.core.sim import PACIFICA, VehicleParameters, footprint_corners
 
 WINDOW = 4  # ego steps per window of the contact pass's dense prefilter
 PREFILTER_MARGIN = 1e-6  # [m] slack of the conservative prefilters (>> coordinate rounding)
@@ -154,6 +154,18 @@ def window_starts(t_steps: int) -> np.ndarray:
     return np.arange(0, t_steps, WINDOW)
 
 
+def overlaps_ego_at_t0(corners: np.ndarray, valid: np.ndarray, vehicle: VehicleParameters = PACIFICA) -> np.ndarray:
+    """(A,) which tracks' boxes (corners (A, 4, 2) at t0, present where ``valid`` (A,)) touch the ego box
+    at t0: the tracks NAVSIM v2's log replay drops (the metric, the reference planner and the rungs' lead
+    choice all ignore them)."""
+    out = np.zeros(len(valid), bool)
+    present = np.flatnonzero(valid)
+    if len(present):
+        ego0 = np.broadcast_to(footprint_corners(np.zeros(3), vehicle), (len(present), 4, 2))
+        out[present] = geometry.boxes_intersect(ego0, corners[present])
+    return out
+
+
 def _track_table(scene: Scene, config: EPDMSConfig) -> TrackTable:
     ag = scene.agents
     st = ag.states
@@ -167,11 +179,7 @@ def _track_table(scene: Scene, config: EPDMSConfig) -> TrackTable:
     first = np.argmax(logged_valid, axis=1) if a else np.zeros(0, np.int64)
     first_speed = np.hypot(st[np.arange(a), first, 3], st[np.arange(a), first, 4]) if a else np.zeros(0)
     agent = is_agent(ag.types)
-    t0 = np.flatnonzero(logged_valid[:, 0]) if a else np.zeros(0, np.int64)
-    t0_overlap = np.zeros(a, bool)
-    if len(t0):
-        ego0 = footprint_corners(np.zeros(3))
-        t0_overlap[t0] = geometry.boxes_intersect(np.broadcast_to(ego0, (len(t0), 4, 2)), corners[t0, 0])
+    t0_overlap = overlaps_ego_at_t0(corners[:, 0], logged_valid[:, 0])
     valid = logged_valid & ~t0_overlap[:, None] if config.remove_initial_overlap else logged_valid
 
     offsets = config.contact_offsets

@@ -14,7 +14,8 @@ one of them is a field of :class:`RungConfig`, loaded from ``config/rungs.yaml``
 
    - ``lateral_margin``: the signed distance of the swept ego footprint (its four corners) to the
      boundary of the drivable area (the union of ROADBLOCK, INTERSECTION and CARPARK_AREA polygons),
-     positive inside, minimised over corners and steps. With the evaluator ``E = sim`` the corners are
+     positive inside, minimised over corners and steps. The area is the metric's own
+     (``metric.DrivableArea``): the sign is DAC's test (strictly inside one of those polygons). With the evaluator ``E = sim`` the corners are
      those of **all 41 simulated states** (t = 0 .. 4 s), exactly what DAC tests; with ``E = identity``
      they are the corners at the 8 waypoints (the paper's wording). ``sim_steps: waypoints`` restricts
      E = sim to the 8 waypoint times instead. Because DAC tests exactly these corners, margin < 0 <=>
@@ -85,6 +86,10 @@ always holds; |achieved - target| shrinks with ``n_bisect`` (measured in the tes
 **Random baseline** (:func:`random_baseline`): the same families, magnitudes drawn uniformly over the
 same ranges ``[0, cap]`` (not solved), as many per design as the designed rungs the scene emits,
 seeded by ``random_seed`` and the scene token.
+
+Modules: ``config`` (RungConfig, design and mask-reason names), ``families`` (steps 2-3 and 5: path
+geometry, ramp, families, targets, headroom), ``margins`` (step 1: evaluators, both margins, the lead
+vehicle), ``solver`` (Algorithm 1), ``generate`` (:func:`generate_rungs`, the random baseline, labeling).
 """
 
 from navscore_ros.core.rungs.config import (

@@ -13,6 +13,7 @@ import shapely
 
 from navscore_ros.core import geometry, sim
 from navscore_ros.core.metric import DrivableArea
+from navscore_ros.core.metric.maps import overlaps_ego_at_t0
 from navscore_ros.core.rungs.config import (
     ALL_STEPS,
     DEFAULT_RUNG_CONFIG,
@@ -156,8 +157,7 @@ def choose_lead(scene: Scene, human: np.ndarray, extension: float,
     near = agents.valid[idx] & (hi[..., 0] >= x0) & (lo[..., 0] <= x1) & (hi[..., 1] >= y0) & (lo[..., 1] <= y1)
     overlap = np.zeros(near.shape, bool)
     overlap[near] = shapely.intersects(corridor, shapely.polygons(corners[near]))
-    ego0 = np.broadcast_to(sim.footprint_corners(np.zeros(3), vehicle), (len(idx), 4, 2))
-    touching_t0 = geometry.boxes_intersect(ego0, corners[:, 0]) & agents.valid[idx, 0]  # NAVSIM drops these
+    touching_t0 = overlaps_ego_at_t0(corners[:, 0], agents.valid[idx, 0], vehicle)
     ok = overlap & ~touching_t0[:, None]
     # the human's own rear-axle station at each 10 Hz step (linear in time between its poses)
     human_station = np.interp(ALL_STEPS * SIM_DT, np.arange(TRAJ_STEPS + 1) * TRAJ_DT,
