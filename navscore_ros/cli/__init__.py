@@ -21,6 +21,8 @@ COMMAND_MODULES = (
     "navscore_ros.cli.labeling",
     "navscore_ros.cli.rungs",
     "navscore_ros.cli.planners",
+    "navscore_ros.cli.dataset",
+    "navscore_ros.cli.scorer",
 )
 
 

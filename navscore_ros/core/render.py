@@ -107,19 +107,60 @@ def render_scene(scene: Scene, out_png: str | Path, *, pool: CandidatePool | Non
     """Draw ``scene`` (and overlays) to ``out_png``; returns the path. See the module docstring."""
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    rungs = list(rungs or ())
-    sel = _trajectory_of(selection) if selection is not None else None
     if pool is not None and pool.scene_token != scene.token:
         raise ValueError(f"render: pool is for scene {pool.scene_token!r}, not {scene.token!r}")
+    sel = [(_trajectory_of(selection), "selection", COLORS["selection"])] if selection is not None else []
+    xmin, xmax, ymin, ymax = extent if extent is not None else _scene_extent(scene, pool, rungs, sel)
+    fig, ax = plt.subplots(figsize=(9, 9 * (ymax - ymin) / max(xmax - xmin, 1e-6) + 0.8))
+    draw_scene(ax, scene, pool=pool, rungs=rungs, selections=sel, title=title, extent=(xmin, xmax, ymin, ymax))
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=dpi)
+    plt.close(fig)
+    return out_png
+
+
+def render_panels(panels, out_png: str | Path, *, columns: int = 2, dpi: int = 100) -> Path:
+    """Several scenes side by side in one PNG (e.g. the paper's Fig. 4): ``panels`` is a sequence of
+    (scene, pool trajectories (N, 8, 3) or None, selections [(trajectory (8, 3), label, color)], title)."""
+    panels = list(panels)
+    if not panels:
+        raise ValueError("render_panels: no panel to draw")
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    cols = min(columns, len(panels))
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(8 * cols, 6 * rows), squeeze=False)
+    for ax, (scene, trajs, selections, title) in zip(axes.flat, panels, strict=False):
+        pool = None
+        if trajs is not None:
+            pool = CandidatePool(scene.token, "pool", np.asarray(trajs), np.zeros(len(trajs)), np.zeros((1, 1)))
+        draw_scene(ax, scene, pool=pool, selections=selections, title=title, show_pick=False)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=dpi)
+    plt.close(fig)
+    return out_png
+
+
+def _scene_extent(scene: Scene, pool, rungs, selections) -> tuple[float, float, float, float]:
     extra = []
     if pool is not None:
         extra.append(pool.trajectories[..., :2])
-    extra += [_trajectory_of(r)[:, :2] for r in rungs]
-    if sel is not None:
-        extra.append(sel[:, :2])
-    xmin, xmax, ymin, ymax = extent if extent is not None else _default_extent(scene, extra)
+    extra += [_trajectory_of(r)[:, :2] for r in (rungs or ())]
+    extra += [np.asarray(t)[:, :2] for t, _, _ in selections]
+    return _default_extent(scene, extra)
 
-    fig, ax = plt.subplots(figsize=(9, 9 * (ymax - ymin) / max(xmax - xmin, 1e-6) + 0.8))
+
+def draw_scene(ax, scene: Scene, *, pool: CandidatePool | None = None, rungs=None, selections=(),
+               title: str | None = None, extent: tuple[float, float, float, float] | None = None,
+               show_pick: bool = True) -> None:
+    """Draw ``scene`` and its overlays on the matplotlib axes ``ax`` (what :func:`render_scene` saves).
+    selections: [(trajectory (8, 3), label, color)] drawn bold on top; show_pick: highlight the planner's
+    own pick of ``pool``."""
+    rungs = list(rungs or ())
+    selections = [(validate_trajectories(scene.token, t, "selection")[0], label, color) for t, label, color in selections]
+    xmin, xmax, ymin, ymax = extent if extent is not None else _scene_extent(scene, pool, rungs, selections)
     legend: list = []
 
     # map
@@ -186,10 +227,11 @@ def render_scene(scene: Scene, out_png: str | Path, *, pool: CandidatePool | Non
         for t in trajs:
             p = _with_origin(t)
             ax.plot(p[:, 0], p[:, 1], color=COLORS["pool"], lw=0.5, alpha=0.35, zorder=7)
-        pick = _with_origin(trajs[int(np.argmax(pool.planner_scores))])
-        ax.plot(pick[:, 0], pick[:, 1], color=COLORS["pick"], lw=2.0, zorder=8)
-        legend += [Line2D([], [], color=COLORS["pool"], lw=0.6, label=f"pool ({len(trajs)}, {pool.planner})"),
-                   Line2D([], [], color=COLORS["pick"], lw=2.0, label="planner pick")]
+        legend.append(Line2D([], [], color=COLORS["pool"], lw=0.6, label=f"pool ({len(trajs)}, {pool.planner})"))
+        if show_pick:
+            pick = _with_origin(trajs[int(np.argmax(pool.planner_scores))])
+            ax.plot(pick[:, 0], pick[:, 1], color=COLORS["pick"], lw=2.0, zorder=8)
+            legend.append(Line2D([], [], color=COLORS["pick"], lw=2.0, label="planner pick"))
     if rungs:
         indices = np.array([float(getattr(r, "index", k)) for k, r in enumerate(rungs)])
         span = max(np.ptp(indices), 1.0)
@@ -209,10 +251,10 @@ def render_scene(scene: Scene, out_png: str | Path, *, pool: CandidatePool | Non
         h = _with_origin(scene.human_trajectory)
         ax.plot(h[:, 0], h[:, 1], color=COLORS["human"], lw=1.6, marker="o", ms=3.5, zorder=10)
         legend.append(Line2D([], [], color=COLORS["human"], lw=1.6, marker="o", ms=3.5, label="human (logged)"))
-    if sel is not None:
-        p = _with_origin(sel)
-        ax.plot(p[:, 0], p[:, 1], color=COLORS["selection"], lw=3.2, zorder=11, solid_capstyle="round")
-        legend.append(Line2D([], [], color=COLORS["selection"], lw=3.2, label="selection"))
+    for k, (t, label, color) in enumerate(selections):
+        p = _with_origin(t)
+        ax.plot(p[:, 0], p[:, 1], color=color, lw=3.2 - 0.8 * k, zorder=11 + k, solid_capstyle="round")
+        legend.append(Line2D([], [], color=color, lw=3.2 - 0.8 * k, label=label))
 
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
@@ -224,7 +266,3 @@ def render_scene(scene: Scene, out_png: str | Path, *, pool: CandidatePool | Non
     speed = float(np.hypot(*scene.ego.velocity))
     ax.set_title(title if title is not None else
                  f"{scene.log_name}  token {scene.token}  split {scene.split or '-'}  v0 {speed:.1f} m/s", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=dpi)
-    plt.close(fig)
-    return out_png

@@ -22,7 +22,13 @@ Geometry (boxes, separating axes, polygon sets, polylines) comes from ``navscore
 ``docs/METRIC.md`` (implementation notes) lists each fast-path shortcut and why it is exact.
 """
 
-from navscore_ros.core.metric.comfort import comfortable, extended_comfort, history_comfort, history_states
+from navscore_ros.core.metric.comfort import (
+    comfortable,
+    extended_comfort,
+    extended_comfort_pairs,
+    history_comfort,
+    history_states,
+)
 from navscore_ros.core.metric.config import DEFAULT_CONFIG, HUMAN_FILTERED, SUBSCORES, EPDMSConfig
 from navscore_ros.core.metric.maps import DrivableArea, SceneMaps, build_scene_maps, drivable_area
 from navscore_ros.core.metric.progress import batch_ego_progress, ego_progress
@@ -41,5 +47,5 @@ __all__ = [
     "DEFAULT_CONFIG", "HUMAN_FILTERED", "SUBSCORES", "EPDMSConfig", "DrivableArea", "SceneMaps", "build_scene_maps",
     "drivable_area", "Labels", "ProposalMetrics", "check_states", "epdms_score", "pdm_closed_scores", "pdm_score",
     "proposal_metrics", "score", "batch_ego_progress", "ego_progress", "comfortable", "extended_comfort",
-    "history_comfort", "history_states",
+    "extended_comfort_pairs", "history_comfort", "history_states",
 ]

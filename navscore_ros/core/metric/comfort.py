@@ -121,3 +121,19 @@ def extended_comfort(states: np.ndarray, previous: np.ndarray, config: EPDMSConf
     prev = _ec_features(previous[:, o:])
     rms = np.sqrt(np.mean((cur - prev) ** 2, axis=-1))  # (4, N)
     return (rms <= _EC_BOUNDS).all(0).astype(float)
+
+
+def extended_comfort_pairs(states: np.ndarray, previous: np.ndarray,
+                           config: EPDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """EC of every (candidate, previous candidate) pair, (N, M): entry [i, j] is EC of this frame's
+    candidate i had the previous frame's candidate j been deployed, i.e. ``extended_comfort(states[i:i+1],
+    previous[j:j+1])``. states: (N, 41, 11), previous: (M, 41, 11). The four EC series are computed once
+    per row of each input (N + M filters), then compared for all N x M pairs."""
+    if states.ndim != 3 or previous.ndim != 3:
+        raise ValueError(f"extended_comfort_pairs: states {states.shape} and previous {previous.shape} "
+                         "must both be (rows, 41, 11)")
+    o = int(round(config.ec_frame_interval / SIM_DT))
+    cur = _ec_features(states[:, : states.shape[1] - o])  # (4, N, T)
+    prev = _ec_features(previous[:, o:])  # (4, M, T)
+    rms = np.sqrt(np.mean((cur[:, :, None, :] - prev[:, None, :, :]) ** 2, axis=-1))  # (4, N, M)
+    return (rms <= _EC_BOUNDS[:, :, None]).all(0).astype(float)

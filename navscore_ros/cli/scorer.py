@@ -1,0 +1,258 @@
+"""`navscore train-scorer`, `navscore eval`, `navscore experiment` and `navscore bench scorer`.
+
+- ``train-scorer --config config/scorer/<name>.yaml``: train one scorer on built datasets
+  (``navscore dataset build``), checkpoint = the epoch with the best realised EPDMS on the val logs.
+- ``eval --planner P --scorer CKPT --scenes BAG``: realised EPDMS of the planner's own pick, the
+  scorer's pick (and a second scorer's) and best-of-N on consecutive scenes; last line JSON.
+- ``experiment --config config/experiments/<name>.yaml --out runs/NAME``: the paper's Tables 2-5.
+- ``bench scorer``: single-pool latency (one thread) and training rows/s; last line JSON.
+
+torch is imported inside the command functions (``navscore --help`` does not load it).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
+from navscore_ros.core.scorer.experiment import ExperimentConfig, jsonable, run_experiment
+
+REPO = Path(__file__).resolve().parents[2]
+SCORER_DIR = REPO / "checkpoints" / "scorers"
+CPU_CONFIG = REPO / "config" / "scorer" / "cpu.yaml"
+PAPER_CONFIG = REPO / "config" / "scorer" / "paper.yaml"
+
+
+def default_scorer(planner: str) -> Path:
+    """The shipped design scorer of a built-in planner."""
+    return SCORER_DIR / f"{planner}_design.pt"
+
+
+def register(subparsers, bench) -> None:
+    t = subparsers.add_parser("train-scorer", help="train a scorer on built datasets (config/scorer/*.yaml)")
+    t.add_argument("--config", default=str(CPU_CONFIG), help="YAML with a 'scorer:' mapping (TrainConfig)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one config value (YAML value; repeatable), e.g. --set planner=mf8 --set epochs=5")
+    t.add_argument("--out", required=True, help="checkpoint path (.pt; .json sidecar and .epochs.csv beside it)")
+    t.add_argument("--quiet", action="store_true", help="no progress bars")
+    t.set_defaults(func=cmd_train)
+
+    e = subparsers.add_parser("eval", help="realised EPDMS: own pick vs scorer pick vs best-of-N on a scene bag")
+    e.add_argument("--planner", required=True, choices=("dd20", "mf8"))
+    e.add_argument("--scorer", default=None, help="scorer checkpoint (default checkpoints/scorers/<planner>_design.pt)")
+    e.add_argument("--against", default=None,
+                   help="a second scorer (e.g. the plain one): adds (scorer - against) / (ceiling - against)")
+    e.add_argument("--scenes", required=True, nargs="+", help="scene bag(s), consecutive scenes of whole logs")
+    e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped one)")
+    e.add_argument("--dataset", default=None,
+                   help="keep the pools + labels in this dataset directory (resumable); default: a temporary one")
+    e.add_argument("--max-scenes", type=int, default=None)
+    e.add_argument("--workers", type=int, default=1)
+    e.add_argument("--csv", default=None, help="per-scene CSV (picks, realised EPDMS and components)")
+    e.add_argument("--device", default="cpu")
+    e.set_defaults(func=cmd_eval)
+
+    x = subparsers.add_parser("experiment", help="the paper's Tables 2-5 on our scenes (config/experiments/*.yaml)")
+    x.add_argument("--config", required=True)
+    x.add_argument("--out", required=True, help="run directory (resumable: finished steps are reused)")
+    x.add_argument("--export", default=None,
+                   help="copy each planner's plain and design scorer (first seed) to this directory, e.g. "
+                        "checkpoints/scorers")
+    x.add_argument("--quiet", action="store_true")
+    x.set_defaults(func=cmd_experiment)
+
+    b = bench.add_parser("scorer", help="scorer inference latency (pool of 20, one thread) and training rows/s")
+    b.add_argument("--seconds", type=float, default=3.0, help="measuring time per figure")
+    b.add_argument("--configs", default="cpu,paper", help="cpu (config/scorer/cpu.yaml) and/or paper")
+    b.add_argument("--context-dim", type=int, default=256, help="context width (256 dd20, 128 mf8)")
+    b.add_argument("--eager", action="store_true", help="also time nine eager nn.TransformerDecoders (the baseline)")
+    b.set_defaults(func=cmd_bench)
+
+
+# ------------------------------------------------------------------------------------------ train
+def load_train_config(path: str | Path, overrides: list[str]):
+    from navscore_ros.core.scorer.train import TrainConfig
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"scorer config {str(path)!r} not found")
+    data = yaml.safe_load(path.read_text()) or {}
+    data = dict(data.get("scorer", data))
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        *parents, leaf = key.split(".")
+        node = data
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"--set {item!r}: {part!r} is not a mapping")
+        node[leaf] = yaml.safe_load(raw)
+    for k in ("train", "val"):  # dataset paths may name the planner: runs/datasets/{planner}_train
+        if isinstance(data.get(k), str):
+            data[k] = data[k].format(planner=data.get("planner", ""))
+    return TrainConfig.from_dict(data)
+
+
+def _command() -> str:
+    return "navscore " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else ""
+
+
+def cmd_train(args) -> int:
+    from navscore_ros.core.scorer.dataset import load_dataset
+    from navscore_ros.core.scorer.train import train_scorer
+
+    cfg = load_train_config(args.config, args.set)
+    train = load_dataset(_repo_path(cfg.train), sources=cfg.sources)
+    val = load_dataset(_repo_path(cfg.val), sources=())
+    res = train_scorer(train, val, cfg, args.out, progress=not args.quiet, command=_command())
+    size = Path(args.out).stat().st_size / 1e6
+    print(f"wrote {args.out} ({size:.2f} MB): epoch {res.best_epoch} of {cfg.epochs}, val EPDMS {res.best_val_epdms:.4f}")
+    print(json.dumps(jsonable({"checkpoint": args.out, "best_epoch": res.best_epoch,
+                               "best_val_epdms": round(res.best_val_epdms, 5), "size_mb": round(size, 2),
+                               "train_seconds": round(res.meta["train_seconds"], 1)})))
+    return 0
+
+
+def _repo_path(p: str | Path) -> Path:
+    q = Path(p)
+    return q if q.is_absolute() or q.exists() else REPO / q
+
+
+# ------------------------------------------------------------------------------------------ eval
+def load_checked_scorer(path: str | Path, planner: str, context_dim: int, device: str = "cpu"):
+    """A scorer checkpoint that fits ``planner`` (same planner name and context width), or ValueError."""
+    from navscore_ros.core.scorer.model import ScorerCheckpointError, load_scorer
+
+    model, cfg, meta = load_scorer(path, device)
+    if meta.get("planner") not in (None, planner):
+        raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} was trained on {meta.get('planner')!r} pools, "
+                                    f"not {planner!r}")
+    if cfg.context_dim != context_dim:
+        raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} reads {cfg.context_dim}-wide context tokens; "
+                                    f"the {planner} pools carry {context_dim}")
+    return model, cfg, meta
+
+
+def cmd_eval(args) -> int:
+    import numpy as np
+
+    from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
+    from navscore_ros.core.scorer.evaluate import realise, scorer_picks, scorer_predictions
+
+    scorer_path = Path(args.scorer) if args.scorer else default_scorer(args.planner)
+    tmp = None
+    out = Path(args.dataset) if args.dataset else Path(tmp := tempfile.mkdtemp(prefix="navscore-eval-"))
+    try:
+        t0 = time.perf_counter()
+        build_dataset(args.scenes, args.planner, out, design="none", checkpoint=args.checkpoint,
+                      workers=args.workers, max_scenes=args.max_scenes, progress=True)
+        data = load_dataset(out)
+        model, _, meta = load_checked_scorer(scorer_path, args.planner, int(data.context.shape[-1]), args.device)
+        ev = evaluate(data, scorer_predictions(model, data, device=args.device), meta.get("composition", "epdms"))
+        rows = [("planner own pick", ev.own.summary()), (f"scorer {scorer_path.name}", ev.scorer.summary())]
+        extra = {}
+        if args.against:
+            m2, _, meta2 = load_checked_scorer(args.against, args.planner, int(data.context.shape[-1]), args.device)
+            picks2, _ = scorer_picks(scorer_predictions(m2, data, device=args.device), meta2.get("composition", "epdms"))
+            r2 = realise("against", picks2, data.pool_labels, data.pool_ec_pairs, data.previous).summary()
+            rows.append((f"against {Path(args.against).name}", r2))
+            extra["against_epdms"] = r2["EPDMS"]
+            extra["gap_closed_vs_against"] = gap_closed(ev.scorer.summary()["EPDMS"], r2["EPDMS"],
+                                                        ev.best.summary()["EPDMS"])
+        rows.append(("best-of-N (ceiling)", ev.best.summary()))
+        s = ev.summary()
+        print(f"{ev.scenes} scenes of {', '.join(args.scenes)} ({len(np.unique(data.log_name))} logs), planner "
+              f"{args.planner}, scorer {scorer_path} (trained on {', '.join(meta.get('sources') or ['pools only'])}); "
+              "EC of each policy against its own previous pick; percent")
+        print(component_table(rows))
+        for name, r in rows:
+            print(f"{name:>28}: EPDMS {100 * r['EPDMS']:.2f}  deployed NC-failing {100 * r['fail_NC']:.2f} %  "
+                  f"DAC-failing {100 * r['fail_DAC']:.2f} %")
+        print(f"gap closed (scorer - own pick) / (ceiling - own pick): {100 * s['gap_closed']:+.1f} %"
+              + (f"; (scorer - against) / (ceiling - against): {100 * extra['gap_closed_vs_against']:+.1f} %"
+                 if extra else "") + f"; {time.perf_counter() - t0:.1f} s")
+        if args.csv:
+            write_scene_csv(args.csv, ev)
+            print(f"per-scene CSV: {args.csv}")
+        print(json.dumps(jsonable({**ev.last_line(), **extra})))
+    finally:
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ experiment
+def cmd_experiment(args) -> int:
+    cfg = ExperimentConfig.load(args.config)
+    res = run_experiment(cfg, args.out, progress=not args.quiet)
+    print((Path(args.out) / "tables.md").read_text())
+    if args.export:
+        export_scorers(res, cfg, Path(args.out), Path(args.export))
+    last = {}
+    for planner, rows in res["aggregate"].items():
+        for test, r in rows.items():
+            for v in ("own_pick", "best_of_n", *cfg.variants):
+                if v in r:
+                    last[f"{planner}/{test}/{v}"] = round(r[v]["EPDMS"]["mean"], 5)
+    print(json.dumps(jsonable({"out": args.out, "seconds": res["seconds"], "epdms": last})))
+    return 0
+
+
+def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path) -> None:
+    """Copy the plain and the design scorer of each planner (first seed) with their sidecars to ``dest``."""
+    dest.mkdir(parents=True, exist_ok=True)
+    seed = cfg.seeds[0]
+    for planner in cfg.planners:
+        for variant in ("plain", "design"):
+            src = out / "scorers" / f"{planner}_{variant}_s{seed}.pt"
+            if not src.is_file():
+                continue
+            for suffix in (".pt", ".json", ".epochs.csv"):
+                s = src.with_suffix(suffix)
+                if s.is_file():
+                    shutil.copyfile(s, dest / f"{planner}_{variant}{suffix}")
+            print(f"exported {src} -> {dest / f'{planner}_{variant}.pt'}")
+
+
+# ------------------------------------------------------------------------------------------ bench
+def cmd_bench(args) -> int:
+    from navscore_ros.core.scorer.bench import bench_eager_reference, bench_scorer
+    from navscore_ros.core.scorer.model import ScorerConfig
+
+    results = {}
+    for name in [c.strip() for c in args.configs.split(",") if c.strip()]:
+        path = {"cpu": CPU_CONFIG, "paper": PAPER_CONFIG}.get(name)
+        if path is None:
+            raise ValueError(f"--configs: unknown config {name!r} (cpu, paper)")
+        model = dict((yaml.safe_load(path.read_text()) or {}).get("scorer", {}).get("model", {}))
+        if model.get("width") == "context":
+            model["width"] = args.context_dim
+        cfg = ScorerConfig(context_dim=args.context_dim, **model)
+        r = bench_scorer(cfg, seconds=args.seconds)
+        line = (f"{name}: width {cfg.width}, ffn {cfg.ffn}, {cfg.layers} layers, {r['parameters'] / 1e6:.2f} M "
+                f"parameters: pool of {r['pool']} with {r['tokens']} context tokens on 1 thread: p50 {r['p50_ms']:.2f} ms, "
+                f"p99 {r['p99_ms']:.2f} ms; training {r['train_rows_per_s']:.0f} rows/s on 2 threads")
+        if args.eager:
+            eager = bench_eager_reference(cfg, r["pool"], r["tokens"], args.seconds)
+            line += f"; nine eager decoders p50 {eager:.2f} ms ({eager / r['p50_ms']:.1f}x the grouped form)"
+            r["eager_p50_ms"] = eager
+        print(line)
+        results[name] = r
+    first = results[next(iter(results))]
+    last = {"p50_ms": round(first["p50_ms"], 3), "p99_ms": round(first["p99_ms"], 3),
+            "train_rows_per_s": round(first["train_rows_per_s"], 1)}
+    for name, r in list(results.items())[1:]:
+        last[f"{name}_p50_ms"] = round(r["p50_ms"], 3)
+        last[f"{name}_train_rows_per_s"] = round(r["train_rows_per_s"], 1)
+    print(json.dumps(last))
+    return 0

@@ -1,0 +1,149 @@
+"""Micro-benchmarks of the scorer: single-pool inference latency, training throughput, eager baseline.
+
+``bench_scorer`` times the grouped :class:`~navscore_ros.core.scorer.model.Scorer` (randomly initialised;
+timings do not depend on the weights): one scene x ``pool`` candidates on ONE thread, as a deployed
+scorer runs beside the planner, and AdamW steps of :func:`scorer_loss` on ``train_threads`` threads.
+``bench_eager_reference`` times the same architecture written as nine separate eager networks
+(``nn.TransformerDecoder`` + MLPs, called in a Python loop): the baseline that motivates the grouped form.
+Absolute numbers depend on the machine; compare the two in the same process (ratios).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from navscore_ros.core.metric.config import SUBSCORES
+from navscore_ros.core.scorer.loss import EP_INDEX, scorer_loss
+from navscore_ros.core.scorer.model import POSES, TRAJ_DIM, Scorer, ScorerConfig
+
+WARMUP_CALLS = 10  # inference calls before timing
+WARMUP_STEPS = 2  # training steps before timing (allocator, AdamW state)
+
+
+def _time_calls(fn: Callable[[], object], seconds: float, warmup: int = WARMUP_CALLS,
+                min_calls: int = 5) -> np.ndarray:
+    """Per-call wall times (s) of ``fn`` after ``warmup`` calls, repeated for ``seconds`` (>= min_calls)."""
+    for _ in range(warmup):
+        fn()
+    times: list[float] = []
+    end = time.perf_counter() + seconds
+    while len(times) < min_calls or time.perf_counter() < end:
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return np.asarray(times)
+
+
+def _pool_inputs(cfg: ScorerConfig, scenes: int, pool: int, tokens: int, gen: torch.Generator):
+    traj = torch.randn(scenes, pool, POSES, 3, generator=gen) * 5.0
+    context = torch.randn(scenes, tokens, cfg.context_dim, generator=gen)
+    return (traj, torch.ones(scenes, pool, dtype=torch.bool), context, torch.ones(scenes, tokens, dtype=torch.bool))
+
+
+def _with_threads(threads: int, fn: Callable[[], object]):
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return fn()
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _latency_ms(model: nn.Module, inputs: tuple, seconds: float) -> np.ndarray:
+    """Per-call single-thread inference times (ms) of model(*inputs)."""
+    model.eval()
+
+    def run() -> np.ndarray:
+        with torch.inference_mode():
+            return _time_calls(lambda: model(*inputs), seconds) * 1e3
+
+    return _with_threads(1, run)
+
+
+def _train_rows_per_s(model: Scorer, cfg: ScorerConfig, scenes: int, rows: int, tokens: int, threads: int,
+                      seconds: float, gen: torch.Generator) -> float:
+    batches = []
+    for _ in range(4):  # a few pre-made random batches: data generation is not timed
+        inputs = _pool_inputs(cfg, scenes, rows, tokens, gen)
+        labels = (torch.rand(scenes, rows, len(SUBSCORES), generator=gen) < 0.8).float()
+        labels[..., EP_INDEX] = torch.rand(scenes, rows, generator=gen)
+        batches.append((inputs, labels))
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    model.train()
+    step = [0]
+
+    def train_step() -> None:
+        inputs, labels = batches[step[0] % len(batches)]
+        step[0] += 1
+        total, _ = scorer_loss(model(*inputs), labels, inputs[1])
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        opt.step()
+
+    times = _with_threads(threads, lambda: _time_calls(train_step, seconds, WARMUP_STEPS, min_calls=2))
+    return scenes * rows * len(times) / float(times.sum())
+
+
+def bench_scorer(cfg: ScorerConfig, pool: int = 20, tokens: int = 42, seconds: float = 3.0,
+                 train_batch_scenes: int = 32, train_rows_per_scene: int = 36, train_threads: int = 2,
+                 seed: int = 0) -> dict:
+    """Latency p50/p99 (ms, one thread, one pool) and training rows/s of a randomly initialised scorer."""
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    model = Scorer(cfg)
+    lat = _latency_ms(model, _pool_inputs(cfg, 1, pool, tokens, gen), seconds)
+    rows_per_s = _train_rows_per_s(model, cfg, train_batch_scenes, train_rows_per_scene, tokens, train_threads,
+                                   seconds, gen)
+    return {"p50_ms": float(np.percentile(lat, 50)), "p99_ms": float(np.percentile(lat, 99)),
+            "train_rows_per_s": float(rows_per_s), "parameters": model.num_parameters(), "width": cfg.width,
+            "ffn": cfg.ffn, "layers": cfg.layers, "context_dim": cfg.context_dim, "pool": pool, "tokens": tokens}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the eager baseline: nine separate networks in a Python loop
+
+
+def _mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
+
+
+class EagerNetwork(nn.Module):
+    """One of the nine networks as ordinary modules (same architecture as one slice of Scorer)."""
+
+    def __init__(self, cfg: ScorerConfig):
+        super().__init__()
+        w = cfg.width
+        self.embed = _mlp(TRAJ_DIM, w, w)
+        self.context_proj = nn.Linear(cfg.context_dim, w)
+        layer = nn.TransformerDecoderLayer(w, cfg.heads, cfg.ffn, dropout=cfg.dropout, activation="gelu",
+                                           batch_first=True, norm_first=True)
+        self.decoder = nn.TransformerDecoder(layer, cfg.layers, norm=nn.LayerNorm(w))
+        self.head = _mlp(w, w, 1)
+
+    def forward(self, traj, cand_mask, context, ctx_mask):
+        x = self.embed(traj.flatten(2))
+        x = self.decoder(x, self.context_proj(context), tgt_key_padding_mask=~cand_mask,
+                         memory_key_padding_mask=~ctx_mask)
+        return self.head(x)[..., 0]
+
+
+class EagerScorer(nn.Module):
+    def __init__(self, cfg: ScorerConfig):
+        super().__init__()
+        self.nets = nn.ModuleList(EagerNetwork(cfg) for _ in SUBSCORES)
+
+    def forward(self, traj, cand_mask, context, ctx_mask):
+        return torch.stack([net(traj, cand_mask, context, ctx_mask) for net in self.nets], dim=-1)
+
+
+def bench_eager_reference(cfg: ScorerConfig, pool: int = 20, tokens: int = 42, seconds: float = 3.0,
+                          seed: int = 0) -> float:
+    """p50 single-thread latency (ms) of one pool through nine eager networks in a Python loop."""
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    return float(np.percentile(_latency_ms(EagerScorer(cfg), _pool_inputs(cfg, 1, pool, tokens, gen), seconds), 50))

@@ -1,0 +1,227 @@
+"""Realised EPDMS of a deployment policy on consecutive scenes (paper §5, Tables 2-5).
+
+A *policy* picks one candidate of every scene's pool. Its realised score is what NAVSIM would give the
+picked candidates: the eight per-candidate sub-scores are the stored labels of the pick (human filter
+applied), and EC compares the pick with **the policy's own previous pick** (NAVSIM scores consecutive
+frames of a deployed policy), read from the dataset's ``pool_ec_pairs[s, i, j]`` (EC of candidate i when
+candidate j of the previous scene was deployed). A scene without a previous scene has EC undefined and
+the metric's /14 form.
+
+Policies evaluated here:
+- ``own pick``: the planner's argmax of its own confidence;
+- ``scorer``: the argmax of the scorer's composed prediction (``compose.select_batch``);
+- ``best-of-N``: the ceiling, greedy over time: in every scene the candidate with the best realised
+  EPDMS given the ceiling's own previous pick (a per-scene oracle; EC couples consecutive scenes, so a
+  joint optimum over a whole log could be marginally higher: documented in docs/SCORER.md).
+
+Everything is numpy over (scenes, candidates); nothing here depends on torch except :func:`scorer_picks`.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from navscore_ros.core.metric import SUBSCORES
+from navscore_ros.core.metric.score import epdms_score
+
+GATES = ("NC", "DAC", "DDC", "TLC")
+_EC = SUBSCORES.index("EC")
+
+
+@dataclass(frozen=True)
+class Realised:
+    """What a policy's picks score: picks (S,), components (S, 9) in SUBSCORES order (EC from the
+    policy's own previous picks, NaN without a previous scene), epdms (S,)."""
+
+    name: str
+    picks: np.ndarray
+    components: np.ndarray
+    epdms: np.ndarray
+
+    def summary(self) -> dict[str, float]:
+        """Mean of every component over the scenes where it is defined, EPDMS, and the rates at which a
+        candidate failing NC or DAC (score 0) is deployed."""
+        out = {k: float(np.nanmean(self.components[:, j])) if np.isfinite(self.components[:, j]).any()
+               else float("nan") for j, k in enumerate(SUBSCORES)}
+        out["EPDMS"] = float(np.mean(self.epdms))
+        nc = self.components[:, SUBSCORES.index("NC")] == 0
+        dac = self.components[:, SUBSCORES.index("DAC")] == 0
+        out["fail_NC"] = float(np.mean(nc))
+        out["fail_DAC"] = float(np.mean(dac))
+        out["fail_NC_or_DAC"] = float(np.mean(nc | dac))
+        return out
+
+
+def candidate_scores(labels: np.ndarray, ec: np.ndarray) -> np.ndarray:
+    """EPDMS (...,) of candidates with labels (..., 9) and the EC values ``ec`` (...,) substituted."""
+    cols = {k: labels[..., j] for j, k in enumerate(SUBSCORES)}
+    cols["EC"] = ec
+    return epdms_score(cols)
+
+
+def _check_order(previous: np.ndarray) -> None:
+    s = np.arange(len(previous))
+    if np.any(previous >= s):
+        bad = int(np.argmax(previous >= s))
+        raise ValueError(f"evaluation: scene {bad} has previous scene {int(previous[bad])}: scenes must be in "
+                         "time order (a previous scene before its successor)")
+
+
+def realise(name: str, picks: np.ndarray, pool_labels: np.ndarray, pool_ec_pairs: np.ndarray,
+            previous: np.ndarray) -> Realised:
+    """Realised components and EPDMS of ``picks`` (S,) with EC from the same picks' previous scenes.
+
+    pool_labels (S, N, 9), pool_ec_pairs (S, N, N), previous (S,) global index of the previous scene or -1.
+    """
+    picks = np.asarray(picks, dtype=np.int64)
+    s = np.arange(len(picks))
+    comps = pool_labels[s, picks].astype(np.float64)
+    has_prev = previous >= 0
+    ec = np.full(len(picks), np.nan)
+    ec[has_prev] = pool_ec_pairs[s[has_prev], picks[has_prev], picks[previous[has_prev]]]
+    comps[:, _EC] = ec
+    return Realised(name, picks, comps, candidate_scores(comps, ec))
+
+
+def own_picks(planner_scores: np.ndarray) -> np.ndarray:
+    """The planner's own pick per scene: argmax of its confidence (lowest index on ties)."""
+    return np.argmax(planner_scores, axis=1)
+
+
+def best_of_n_picks(pool_labels: np.ndarray, pool_ec_pairs: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """The greedy ceiling: per scene, in time order, the candidate with the best realised EPDMS given the
+    ceiling's own previous pick (lowest index on ties)."""
+    _check_order(previous)
+    picks = np.zeros(len(pool_labels), dtype=np.int64)
+    for s in range(len(pool_labels)):
+        p = previous[s]
+        ec = pool_ec_pairs[s, :, picks[p]] if p >= 0 else np.full(pool_labels.shape[1], np.nan)
+        picks[s] = int(np.argmax(candidate_scores(pool_labels[s].astype(np.float64), ec)))
+    return picks
+
+
+def scorer_predictions(model, data, batch_scenes: int = 64, device: str = "cpu") -> np.ndarray:
+    """Predicted sub-scores (S, N, 9) (probabilities; EP the regressed value) of every pool candidate."""
+    import torch
+
+    from navscore_ros.core.scorer.model import context_mask
+
+    model.eval()
+    out = []
+    with torch.inference_mode():
+        for start in range(0, data.num_scenes, batch_scenes):
+            sl = slice(start, start + batch_scenes)
+            traj = torch.from_numpy(np.ascontiguousarray(data.pool_traj[sl], dtype=np.float32)).to(device)
+            ctx = torch.from_numpy(np.ascontiguousarray(data.context[sl], dtype=np.float32)).to(device)
+            mask = torch.ones(traj.shape[:2], dtype=torch.bool, device=device)
+            out.append(model.probabilities(traj, mask, ctx, context_mask(ctx)).double().cpu().numpy())
+    return np.concatenate(out) if out else np.zeros((0, data.pool_traj.shape[1], len(SUBSCORES)))
+
+
+def scorer_picks(predictions: np.ndarray, composition: str = "epdms") -> tuple[np.ndarray, np.ndarray]:
+    """(picks (S,), composed (S, N)) from predictions (S, N, 9) with the metric's formula."""
+    from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select_batch
+
+    if composition not in COMPOSITIONS:
+        raise ValueError(f"composition {composition!r}: expected one of {', '.join(COMPOSITIONS)}")
+    composed = compose_epdms_np(predictions, with_ec=composition == "epdms")
+    return select_batch(composed, np.ones(composed.shape, bool)), composed
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The three policies on one scene set, plus the scorer's composed scores for tracing."""
+
+    own: Realised
+    scorer: Realised | None
+    best: Realised
+    tokens: np.ndarray
+    logs: np.ndarray
+    composed: np.ndarray | None = None
+
+    @property
+    def scenes(self) -> int:
+        return len(self.tokens)
+
+    def summary(self) -> dict:
+        own, best = self.own.summary(), self.best.summary()
+        out = {"scenes": self.scenes, "own_pick": own, "best_of_n": best}
+        if self.scorer is not None:
+            sc = self.scorer.summary()
+            out["scorer"] = sc
+            out["gap_closed"] = gap_closed(sc["EPDMS"], own["EPDMS"], best["EPDMS"])
+            out["agreement_with_own_pick"] = float(np.mean(self.scorer.picks == self.own.picks))
+        return out
+
+    def last_line(self) -> dict:
+        s = self.summary()
+        return {"own_pick_epdms": round(s["own_pick"]["EPDMS"], 5),
+                "scorer_epdms": round(s["scorer"]["EPDMS"], 5) if "scorer" in s else None,
+                "best_of_n_epdms": round(s["best_of_n"]["EPDMS"], 5),
+                "gap_closed": _round(s.get("gap_closed")), "scenes": self.scenes}
+
+
+def _round(x, nd: int = 5):
+    return None if x is None or not np.isfinite(x) else round(float(x), nd)
+
+
+def gap_closed(value: float, base: float, ceiling: float) -> float:
+    """(value - base) / (ceiling - base); NaN when there is no headroom."""
+    head = ceiling - base
+    return float((value - base) / head) if abs(head) > 1e-12 else float("nan")
+
+
+def evaluate(data, predictions: np.ndarray | None = None, composition: str = "epdms") -> Evaluation:
+    """Own pick, best-of-N and (given the scorer's predictions (S, N, 9)) the scorer's pick on ``data``."""
+    _check_order(data.previous)
+    labels, pairs, prev = data.pool_labels, data.pool_ec_pairs, data.previous
+    own = realise("own pick", own_picks(data.pool_planner_scores), labels, pairs, prev)
+    best = realise("best-of-N", best_of_n_picks(labels, pairs, prev), labels, pairs, prev)
+    scorer = composed = None
+    if predictions is not None:
+        picks, composed = scorer_picks(predictions, composition)
+        scorer = realise("scorer", picks, labels, pairs, prev)
+    return Evaluation(own, scorer, best, np.asarray(data.token), np.asarray(data.log_name), composed)
+
+
+def component_table(rows: Sequence[tuple[str, dict]], digits: int = 2) -> str:
+    """A markdown table: one row per (name, summary) with the nine components and EPDMS in percent."""
+    cols = [*SUBSCORES, "EPDMS"]
+    lines = ["| policy | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+    for name, s in rows:
+        lines.append(f"| {name} | " + " | ".join(_pct(s.get(c), digits) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def _pct(x, digits: int) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{100 * x:.{digits}f}"
+
+
+def write_scene_csv(path: str | Path, ev: Evaluation) -> Path:
+    """One row per scene: token, log, the three picks and their realised EPDMS and components."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    policies = [("own", ev.own), ("best", ev.best)] + ([("scorer", ev.scorer)] if ev.scorer is not None else [])
+    header = ["token", "log"]
+    for tag, _ in policies:
+        header += [f"{tag}_pick", f"{tag}_epdms"] + [f"{tag}_{k}" for k in SUBSCORES]
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        for s in range(ev.scenes):
+            row = [str(ev.tokens[s]), str(ev.logs[s])]
+            for _, r in policies:
+                row += [int(r.picks[s]), _fmt(r.epdms[s])] + [_fmt(v) for v in r.components[s]]
+            w.writerow(row)
+    tmp.replace(path)
+    return path
+
+
+def _fmt(x: float) -> str:
+    return "" if not np.isfinite(x) else f"{float(x):.6g}"

@@ -1,0 +1,367 @@
+"""The experiment runner (paper §5): every row of Tables 2-5 on our scenes, from one YAML file.
+
+``run_experiment(cfg, out)`` does, for each planner of the config:
+
+1. **scenes**: the procedural train and val splits are generated into ``OUT/scenes/`` (skipped when the
+   bags exist); the test sets are scene bags (``bags/procedural_test``, ``bags/nuscenes_mini``: never
+   trained on);
+2. **datasets** (``dataset.build_dataset``, resumable shards): train with design ``all`` (pool + designed
+   rungs + matched random samples, built once, every variant selects its rows by source), val and every
+   test set with design ``none`` (pools only: deployment reverts to the planner's candidates);
+3. **scorers**: one per variant and seed (``VARIANTS``: plain, random, design, lateral, longitudinal),
+   ``train.train_scorer`` with the epoch chosen on the val logs; a scorer whose sidecar records the same
+   configuration is reused (a rerun resumes);
+4. **evaluation** on every test set: the planner's own pick, each scorer's pick, best-of-N
+   (``evaluate.evaluate``), one per-scene CSV per scorer and test set;
+5. **report**: ``results.json`` (every number), ``tables.md`` (mean +- std over seeds, shaped like the
+   paper's Tables 2-5) and ``fig_plain_vs_design_<planner>.png`` (scenes where the plain and the design
+   scorer pick differently, like the paper's Fig. 4).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from navscore_ros.core.metric import SUBSCORES
+from navscore_ros.core.scorer.evaluate import evaluate, gap_closed, write_scene_csv
+
+REPO = Path(__file__).resolve().parents[3]
+
+VARIANTS: dict[str, tuple[str, ...]] = {
+    "plain": (),
+    "random": ("random_lateral", "random_longitudinal"),
+    "design": ("lateral", "longitudinal"),
+    "lateral": ("lateral",),
+    "longitudinal": ("longitudinal",),
+}
+LABELS = {"plain": "+ plain scorer", "random": "+ random samples", "design": "+ design (both)",
+          "lateral": "+ lateral only", "longitudinal": "+ longitudinal only"}
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """``config/experiments/<name>.yaml`` (key ``experiment``)."""
+
+    name: str
+    planners: tuple[str, ...] = ("dd20", "mf8")
+    variants: tuple[str, ...] = ("plain", "random", "design")
+    seeds: tuple[int, ...] = (0,)
+    train_logs: int = 30
+    val_logs: int = 8
+    procedural_seed: int = 0
+    procedural_config: str = "config/scenes.yaml"
+    tests: dict = field(default_factory=lambda: {"procedural_test": "bags/procedural_test",
+                                                  "nuscenes": "bags/nuscenes_mini"})
+    max_test_scenes: int = 0  # 0 = all
+    workers: int = 2
+    rungs: dict = field(default_factory=dict)  # overrides of config/rungs.yaml (nested like the file)
+    train: dict = field(default_factory=dict)  # TrainConfig fields (epochs, batch_scenes, model, ...)
+
+    @staticmethod
+    def load(path: str | Path) -> ExperimentConfig:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"experiment config {str(path)!r} not found")
+        data = yaml.safe_load(path.read_text()) or {}
+        data = data.get("experiment", data)
+        known = set(ExperimentConfig.__dataclass_fields__)
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{path}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        for k in ("planners", "variants", "seeds"):
+            if k in data:
+                data[k] = tuple(data[k])
+        bad = [v for v in data.get("variants", ()) if v not in VARIANTS]
+        if bad:
+            raise ValueError(f"{path}: unknown variant(s) {bad}; known: {', '.join(VARIANTS)}")
+        data.setdefault("name", path.stem)
+        return ExperimentConfig(**data)
+
+
+def rung_config(overrides: dict):
+    """The shipped rung config with the experiment's nested overrides applied (validated)."""
+    from navscore_ros.core.rungs import config_from_dict, load_config
+
+    data = asdict(load_config())
+    for key, value in (overrides or {}).items():
+        if isinstance(value, dict):
+            if not isinstance(data.get(key), dict):
+                raise ValueError(f"experiment rungs: {key!r} is not a config section")
+            data[key].update(value)
+        else:
+            data[key] = value
+    return config_from_dict(data, "experiment rungs")
+
+
+def _repo_path(p: str) -> Path:
+    q = Path(p)
+    return q if q.is_absolute() else REPO / q
+
+
+def generate_split(split: str, logs: int, seed: int, config: str, out: Path) -> Path:
+    """Write the procedural ``split`` (``logs`` logs) to the bag ``out`` unless it exists already."""
+    from navscore_ros.core.data.bags import BagWriter
+    from navscore_ros.core.data.procedural import generate_scenes, load_config
+
+    if (out / "metadata.yaml").is_file():
+        return out
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    n = 0
+    with BagWriter(tmp) as writer:
+        for scene in generate_scenes(split, logs, seed, load_config(_repo_path(config)), progress=True):
+            writer.write_scene(scene)
+            n += 1
+    if n == 0:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise ValueError(f"procedural {split} split with {logs} logs produced no scene")
+    tmp.replace(out)
+    return out
+
+
+def _train_config(cfg: ExperimentConfig, planner: str, variant: str, seed: int, train_dir: Path, val_dir: Path):
+    from navscore_ros.core.scorer.train import TrainConfig
+
+    d = copy.deepcopy(cfg.train)
+    d.update(planner=planner, train=str(train_dir), val=str(val_dir), sources=VARIANTS[variant], seed=seed)
+    return TrainConfig.from_dict(d)
+
+
+def _reusable(ckpt: Path, tcfg) -> bool:
+    side = ckpt.with_suffix(".json")
+    if not (ckpt.is_file() and side.is_file()):
+        return False
+    try:
+        return json.loads(side.read_text()).get("config") == tcfg.to_dict()
+    except (OSError, ValueError):
+        return False
+
+
+def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True, log=print) -> dict:
+    """Run the whole experiment into ``out``; returns the results dict (also written as results.json)."""
+    import torch  # noqa: F401  (fail early when torch is missing)
+
+    from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
+    from navscore_ros.core.scorer.evaluate import scorer_predictions
+    from navscore_ros.core.scorer.model import load_scorer
+    from navscore_ros.core.scorer.train import train_scorer
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def lap(name: str, since: float) -> None:
+        timings[name] = round(time.perf_counter() - since, 1)
+        log(f"[{time.perf_counter() - t0:7.1f} s] {name}: {timings[name]} s")
+
+    t = time.perf_counter()
+    train_bag = generate_split("train", cfg.train_logs, cfg.procedural_seed, cfg.procedural_config,
+                               out / "scenes" / "train")
+    val_bag = generate_split("val", cfg.val_logs, cfg.procedural_seed, cfg.procedural_config, out / "scenes" / "val")
+    lap("scenes", t)
+    rcfg = rung_config(cfg.rungs)
+    tests = {name: _repo_path(p) for name, p in cfg.tests.items()}
+
+    results: dict = {"experiment": cfg.name, "config": asdict(cfg), "planners": {}}
+    for planner in cfg.planners:
+        t = time.perf_counter()
+        ds = out / "datasets"
+        common = dict(workers=cfg.workers, progress=progress)
+        build_dataset([train_bag], planner, ds / f"{planner}_train", design="all", rung_config=rcfg, **common)
+        build_dataset([val_bag], planner, ds / f"{planner}_val", design="none", rung_config=rcfg, **common)
+        for name, bag in tests.items():
+            build_dataset([bag], planner, ds / f"{planner}_{name}", design="none", rung_config=rcfg,
+                          max_scenes=cfg.max_test_scenes or None, **common)
+        lap(f"{planner} datasets", t)
+        test_data = {name: load_dataset(ds / f"{planner}_{name}") for name in tests}
+        val = load_dataset(ds / f"{planner}_val")
+
+        runs: dict = {}
+        for variant in cfg.variants:
+            for seed in cfg.seeds:
+                t = time.perf_counter()
+                tcfg = _train_config(cfg, planner, variant, seed, ds / f"{planner}_train", ds / f"{planner}_val")
+                ckpt = out / "scorers" / f"{planner}_{variant}_s{seed}.pt"
+                if _reusable(ckpt, tcfg):
+                    log(f"{ckpt.name}: reused (same configuration)")
+                else:
+                    train = load_dataset(ds / f"{planner}_train", sources=VARIANTS[variant])
+                    train_scorer(train, val, tcfg, ckpt, progress=progress,
+                                 command=f"navscore experiment (variant {variant}, seed {seed})")
+                model, _, meta = load_scorer(ckpt)
+                evals = {}
+                for name, data in test_data.items():
+                    ev = evaluate(data, scorer_predictions(model, data), tcfg.composition)
+                    write_scene_csv(out / "eval" / f"{planner}_{variant}_s{seed}_{name}.csv", ev)
+                    evals[name] = {"summary": ev.summary(), "picks": ev.scorer.picks.tolist()}
+                runs[f"{variant}/s{seed}"] = {"variant": variant, "seed": seed, "checkpoint": str(ckpt),
+                                              "best_epoch": meta.get("best_epoch"),
+                                              "best_val_epdms": meta.get("best_val_epdms"),
+                                              "train_seconds": meta.get("train_seconds"), "eval": evals}
+                lap(f"{planner} {variant} seed {seed}", t)
+        base = {name: evaluate(data).summary() for name, data in test_data.items()}
+        results["planners"][planner] = {"base": base, "runs": runs,
+                                        "tokens": {n: d.token.tolist() for n, d in test_data.items()}}
+    results["seconds"] = round(time.perf_counter() - t0, 1)
+    results["timings"] = timings
+    results["aggregate"] = aggregate(results, cfg)
+    (out / "results.json").write_text(json.dumps(jsonable(results), indent=1) + "\n")
+    (out / "tables.md").write_text(tables_markdown(results, cfg))
+    for planner in cfg.planners:
+        try:
+            figure_plain_vs_design(results, planner, out, tests)
+        except (KeyError, ValueError) as exc:
+            log(f"figure for {planner}: skipped ({exc})")
+    return results
+
+
+def jsonable(obj):
+    """NaN and inf become null (JSON has no NaN); numpy scalars become Python numbers."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+METRICS = (*SUBSCORES, "EPDMS", "fail_NC", "fail_DAC", "fail_NC_or_DAC")
+
+
+def aggregate(results: dict, cfg: ExperimentConfig) -> dict:
+    """Mean and std over seeds of every metric, per planner, test set and variant, plus base and ceiling."""
+    agg: dict = {}
+    for planner, pr in results["planners"].items():
+        agg[planner] = {}
+        for test, base in pr["base"].items():
+            rows = {"own_pick": {m: {"mean": base["own_pick"][m], "std": 0.0} for m in METRICS},
+                    "best_of_n": {m: {"mean": base["best_of_n"][m], "std": 0.0} for m in METRICS}}
+            for variant in cfg.variants:
+                runs = [r for r in pr["runs"].values() if r["variant"] == variant]
+                if not runs:
+                    continue
+                vals = {m: np.array([r["eval"][test]["summary"]["scorer"][m] for r in runs], float) for m in METRICS}
+                rows[variant] = {m: {"mean": float(np.nanmean(v)) if np.isfinite(v).any() else float("nan"),
+                                     "std": float(np.nanstd(v)) if np.isfinite(v).any() else float("nan")}
+                                 for m, v in vals.items()}
+                rows[variant]["gap_closed"] = {"mean": gap_closed(rows[variant]["EPDMS"]["mean"],
+                                                                  base["own_pick"]["EPDMS"],
+                                                                  base["best_of_n"]["EPDMS"]), "std": 0.0}
+            agg[planner][test] = rows
+    return agg
+
+
+def _cell(row: dict, metric: str, scale: float = 100.0, digits: int = 2, std: bool = True) -> str:
+    m = row.get(metric, {}).get("mean")
+    if m is None or not np.isfinite(m):
+        return "-"
+    s = row[metric].get("std", 0.0)
+    txt = f"{scale * m:.{digits}f}"
+    return txt + (f" ± {scale * s:.{digits}f}" if std and s and np.isfinite(s) else "")
+
+
+def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
+    """The paper's tables on our scenes (percent; mean ± std over seeds where there are several)."""
+    agg = results["aggregate"]
+    lines = [f"# Experiment `{cfg.name}`", "",
+             f"Seeds {list(cfg.seeds)}; variants {list(cfg.variants)}; train {cfg.train_logs} procedural logs, "
+             f"checkpoint selected on {cfg.val_logs} val logs; {results.get('seconds', 0):.0f} s in all. "
+             "Scores in percent. EC of every policy against its own previous pick.", ""]
+    for test in cfg.tests:
+        lines += [f"## Test set `{test}`", ""]
+        for planner in cfg.planners:
+            rows = agg[planner][test]
+            n = results["planners"][planner]["base"][test]["scenes"]
+            lines += [f"### {planner}: realised components (Tables 2/3), {n} scenes", ""]
+            table = [("base planner (own pick)", "own_pick")] + [(LABELS[v], v) for v in cfg.variants if v in rows]
+            table.append(("best-of-N (ceiling)", "best_of_n"))
+            cols = [*SUBSCORES, "EPDMS"]
+            lines.append("| method | " + " | ".join(cols) + " | NC/DAC-failing deployed |")
+            lines.append("|---|" + "---:|" * (len(cols) + 1))
+            for label, key in table:
+                lines.append(f"| {label} | " + " | ".join(_cell(rows[key], c, std=False) for c in cols)
+                             + f" | {_cell(rows[key], 'fail_NC_or_DAC', std=False)} |")
+            lines.append("")
+            if "plain" in rows and "design" in rows:
+                lines += [f"### {planner}: component headroom (Table 4)", "",
+                          "| component | own pick | plain | design | gap closed (design - plain) | ceiling |",
+                          "|---|---:|---:|---:|---:|---:|"]
+                for c in cols:
+                    p, d, ceil = rows["plain"][c]["mean"], rows["design"][c]["mean"], rows["best_of_n"][c]["mean"]
+                    gc = gap_closed(d, p, ceil)
+                    lines.append(f"| {c} | {_cell(rows['own_pick'], c, std=False)} | {_cell(rows['plain'], c)} | "
+                                 f"{_cell(rows['design'], c)} | "
+                                 f"{'-' if not np.isfinite(gc) else f'{100 * gc:+.1f} %'} | "
+                                 f"{_cell(rows['best_of_n'], c, std=False)} |")
+                lines.append("")
+            trio = [v for v in ("plain", "random", "design") if v in rows]
+            if len(trio) >= 2:
+                lines += [f"### {planner}: designed against random samples (Table 5)", "",
+                          "| | " + " | ".join(trio) + " |", "|---|" + "---:|" * len(trio)]
+                for c in ("EPDMS", "NC", "DAC", "TTC", "fail_NC_or_DAC"):
+                    lines.append(f"| {c} | " + " | ".join(_cell(rows[v], c) for v in trio) + " |")
+                lines.append("")
+            gens = [v for v in ("plain", "longitudinal", "lateral", "design") if v in rows]
+            if "lateral" in rows or "longitudinal" in rows:
+                lines += [f"### {planner}: each generator alone", "",
+                          "| | " + " | ".join(gens) + " |", "|---|" + "---:|" * len(gens)]
+                for c in ("EPDMS", "NC", "DAC", "TTC"):
+                    lines.append(f"| {c} | " + " | ".join(_cell(rows[v], c) for v in gens) + " |")
+                lines.append("")
+            gc_row = [f"{v}: {100 * rows[v]['gap_closed']['mean']:+.1f} %" for v in cfg.variants
+                      if v in rows and np.isfinite(rows[v]["gap_closed"]["mean"])]
+            if gc_row:
+                lines += ["Gap to best-of-N closed (scorer - own pick) / (ceiling - own pick): " + ", ".join(gc_row), ""]
+    lines += ["## Timings (s)", "", "| step | seconds |", "|---|---:|"]
+    lines += [f"| {k} | {v} |" for k, v in results.get("timings", {}).items()]
+    return "\n".join(lines) + "\n"
+
+
+def figure_plain_vs_design(results: dict, planner: str, out: Path, tests: dict, max_scenes: int = 4) -> Path | None:
+    """Fig. 4-like panels: scenes of the first test set where the plain and the design scorer (seed of the
+    first run) deploy different candidates of the same pool, preferring scenes where one of the two picks
+    fails a multiplicative gate."""
+    from navscore_ros.core.data.bags import read_scenes
+    from navscore_ros.core.render import render_panels
+    from navscore_ros.core.scorer.dataset import load_dataset
+
+    pr = results["planners"][planner]
+    runs = pr["runs"]
+    plain = next((r for r in runs.values() if r["variant"] == "plain"), None)
+    design = next((r for r in runs.values() if r["variant"] == "design"), None)
+    if plain is None or design is None:
+        raise KeyError("needs a plain and a design run")
+    test = next(iter(tests))
+    data = load_dataset(out / "datasets" / f"{planner}_{test}")
+    pp, dp = np.array(plain["eval"][test]["picks"]), np.array(design["eval"][test]["picks"])
+    differ = np.flatnonzero(pp != dp)
+    if len(differ) == 0:
+        raise ValueError("the plain and the design scorer pick the same candidate in every scene")
+    lab = data.pool_labels
+    gate = lambda s, i: float(np.prod(lab[s, i, :4]))  # noqa: E731  NC*DAC*DDC*TLC
+    swing = np.array([gate(s, dp[s]) - gate(s, pp[s]) for s in differ])
+    chosen = differ[np.argsort(-np.abs(swing), kind="stable")][:max_scenes]
+    wanted = {str(data.token[s]) for s in chosen}
+    scenes = {sc.token: sc for sc in read_scenes(tests[test]) if sc.token in wanted}
+    panels = []
+    for s in chosen:
+        tok = str(data.token[s])
+        title = (f"{tok}: plain pick {pp[s]} (gates {gate(s, pp[s]):.1f}, EPDMS {data.pool_epdms[s, pp[s]]:.2f})  "
+                 f"design pick {dp[s]} (gates {gate(s, dp[s]):.1f}, EPDMS {data.pool_epdms[s, dp[s]]:.2f})")
+        panels.append((scenes[tok], data.pool_traj[s], [(data.pool_traj[s, pp[s]], "plain scorer", "#e377c2"),
+                                                        (data.pool_traj[s, dp[s]], "design scorer", "#1f77b4")],
+                       title))
+    return render_panels(panels, out / f"fig_plain_vs_design_{planner}.png")

@@ -1,0 +1,288 @@
+"""Training the scorer (paper §3.2 and §5.1): one loop, readable in one sitting.
+
+- Data: a training and a validation :class:`~navscore_ros.core.scorer.dataset.ScorerData` (whole logs,
+  never the test logs). A training *example* is one scene: its planner pool (N rows) plus the extra rows
+  of the selected ``sources`` (designed rungs or random samples), padded per batch with masks. Extra rows
+  supervise only the components in ``extra_heads`` (default all nine); their other labels are masked.
+- Loss: eq. (focal)/(loss) (``loss.scorer_loss``), all lambda_j = 1.
+- Optimiser: AdamW, linear warm-up then cosine decay to ``lr * min_lr_ratio`` over all steps; gradient
+  clipping. Deterministic by seed (torch and numpy generators; CPU; scenes shuffled per epoch).
+- Checkpoint selection: after every epoch the scorer re-ranks the *validation pools* (planner candidates
+  only, as at deployment) and the epoch with the best **realised** EPDMS of its picks (EC from its own
+  previous picks, ``evaluate.evaluate``) is kept (the earliest on ties).
+- Outputs: ``<out>.pt`` (``model.save_scorer``), ``<out>.json`` (command, config, seed, dataset manifest
+  hashes, metric version, per-epoch history, the selected epoch) and ``<out>.epochs.csv``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from navscore_ros.core.metric import SUBSCORES, EPDMSConfig
+from navscore_ros.core.scorer.evaluate import evaluate, scorer_predictions
+from navscore_ros.core.scorer.loss import scorer_loss
+from navscore_ros.core.scorer.model import Scorer, ScorerConfig, context_mask, save_scorer
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (``config/scorer/<name>.yaml``, key ``scorer``)."""
+
+    planner: str
+    train: str  # dataset directory (navscore dataset build ...)
+    val: str
+    sources: tuple[str, ...] = ()  # extra rows: () = plain scorer; e.g. (lateral, longitudinal) = design
+    extra_heads: tuple[str, ...] = SUBSCORES  # components the extra rows supervise
+    model: dict = field(default_factory=dict)  # ScorerConfig fields except context_dim
+    epochs: int = 20
+    batch_scenes: int = 32
+    lr: float = 1e-3
+    min_lr_ratio: float = 0.05
+    warmup_fraction: float = 0.05
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    seed: int = 0
+    composition: str = "epdms"
+    max_train_scenes: int = 0  # 0 = all; else the first N scenes of the training set (for smoke runs)
+    threads: int = 2
+    device: str = "cpu"
+
+    @staticmethod
+    def from_dict(d: dict) -> TrainConfig:
+        known = {f.name for f in fields(TrainConfig)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"scorer config: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        d = dict(d)
+        for k in ("sources", "extra_heads"):
+            if k in d:
+                d[k] = tuple(d[k] or ())
+        bad = [h for h in d.get("extra_heads", ()) if h not in SUBSCORES]
+        if bad:
+            raise ValueError(f"scorer config: extra_heads {bad} are not EPDMS components ({', '.join(SUBSCORES)})")
+        return TrainConfig(**d)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["sources"], d["extra_heads"] = list(self.sources), list(self.extra_heads)
+        return d
+
+
+@dataclass
+class TrainResult:
+    model: Scorer
+    config: ScorerConfig
+    best_epoch: int
+    best_val_epdms: float
+    history: list[dict]
+    meta: dict
+
+
+class SceneBatches:
+    """Training examples: per scene the pool rows plus its extra rows, assembled into padded batches."""
+
+    def __init__(self, data, extra_heads: tuple[str, ...]):
+        self.data = data
+        self.n = data.pool_traj.shape[1]
+        order = np.argsort(data.extra_scene, kind="stable")
+        self.extra_order = order
+        self.extra_start = np.searchsorted(data.extra_scene[order], np.arange(data.num_scenes), side="left")
+        self.extra_end = np.searchsorted(data.extra_scene[order], np.arange(data.num_scenes), side="right")
+        labels = data.extra_labels.astype(np.float32).copy()
+        off = [j for j, k in enumerate(SUBSCORES) if k not in extra_heads]
+        labels[:, off] = np.nan
+        self.extra_labels = labels
+
+    def rows(self) -> int:
+        return int(self.data.num_scenes * self.n + len(self.extra_order))
+
+    def batch(self, scenes: np.ndarray) -> dict[str, torch.Tensor]:
+        d, n = self.data, self.n
+        counts = self.extra_end[scenes] - self.extra_start[scenes]
+        r = n + int(counts.max(initial=0))
+        b = len(scenes)
+        traj = np.zeros((b, r, 8, 3), np.float32)
+        labels = np.full((b, r, len(SUBSCORES)), np.nan, np.float32)
+        mask = np.zeros((b, r), bool)
+        traj[:, :n] = d.pool_traj[scenes]
+        labels[:, :n] = d.pool_labels[scenes]
+        mask[:, :n] = True
+        for i, s in enumerate(scenes):
+            idx = self.extra_order[self.extra_start[s]:self.extra_end[s]]
+            traj[i, n:n + len(idx)] = d.extra_traj[idx]
+            labels[i, n:n + len(idx)] = self.extra_labels[idx]
+            mask[i, n:n + len(idx)] = True
+        ctx = torch.from_numpy(d.context[scenes].astype(np.float32))
+        return {"traj": torch.from_numpy(traj), "labels": torch.from_numpy(labels), "mask": torch.from_numpy(mask),
+                "context": ctx, "context_mask": context_mask(ctx)}
+
+
+def model_config(model: dict, context_dim: int) -> ScorerConfig:
+    """The ScorerConfig of a training config's ``model`` mapping; ``width: context`` = the context width
+    (the paper's configuration)."""
+    model = dict(model)
+    if model.get("width") == "context":
+        model["width"] = context_dim
+    return ScorerConfig(context_dim=context_dim, **model)
+
+
+def normalisation(data) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (24,) of the flattened training trajectories (pool and extra rows together)."""
+    flat = np.concatenate([data.pool_traj.reshape(-1, 24), data.extra_traj.reshape(-1, 24)]).astype(np.float64)
+    return flat.mean(0), flat.std(0)
+
+
+def lr_at(step: int, total: int, cfg: TrainConfig) -> float:
+    warm = max(1, int(round(cfg.warmup_fraction * total)))
+    if step < warm:
+        return cfg.lr * (step + 1) / warm
+    t = (step - warm) / max(1, total - warm)
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def file_sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def validate(model: Scorer, val, composition: str, device) -> dict:
+    ev = evaluate(val, scorer_predictions(model, val, device=device), composition)
+    return ev.summary()
+
+
+def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, progress: bool = True,
+                 command: str = "") -> TrainResult:
+    """Train one scorer on ``train`` and select its epoch on ``val``; write ``out`` (.pt/.json/.epochs.csv)."""
+    from navscore_ros.core.planners.learned import pick_device
+
+    if train.planner != cfg.planner or val.planner != cfg.planner:
+        raise ValueError(f"scorer config is for planner {cfg.planner!r}, but the datasets hold "
+                         f"{train.planner!r} (train) and {val.planner!r} (val)")
+    if train.num_scenes == 0 or val.num_scenes == 0:
+        raise ValueError(f"empty dataset: {train.num_scenes} training and {val.num_scenes} validation scenes")
+    if cfg.max_train_scenes:
+        train = train.subset(np.arange(min(cfg.max_train_scenes, train.num_scenes)))
+    device = pick_device(cfg.device)
+    prev_threads = torch.get_num_threads()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+
+    mcfg = model_config(cfg.model, int(train.context.shape[-1]))
+    model = Scorer(mcfg)
+    mean, std = normalisation(train)
+    model.set_normalisation(mean, std)
+    model.to(device)
+    batches = SceneBatches(train, cfg.extra_heads)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = math.ceil(train.num_scenes / cfg.batch_scenes)
+    total = steps_per_epoch * cfg.epochs
+
+    history: list[dict] = []
+    best = (-math.inf, -1, None)
+    step = 0
+    t_start = time.perf_counter()
+    try:
+        for epoch in range(cfg.epochs):
+            model.train()
+            t0 = time.perf_counter()
+            order = rng.permutation(train.num_scenes)
+            sums = dict.fromkeys(SUBSCORES, 0.0)
+            total_loss = 0.0
+            bar = tqdm(range(steps_per_epoch), desc=f"{cfg.planner} epoch {epoch + 1}/{cfg.epochs}", unit="batch",
+                       disable=not progress, leave=False)
+            for i in bar:
+                b = batches.batch(order[i * cfg.batch_scenes:(i + 1) * cfg.batch_scenes])
+                b = {k: v.to(device) for k, v in b.items()}
+                for g in opt.param_groups:
+                    g["lr"] = lr_at(step, total, cfg)
+                logits = model(b["traj"], b["mask"], b["context"], b["context_mask"])
+                loss, parts = scorer_loss(logits, b["labels"], b["mask"])
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.grad_clip:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                opt.step()
+                step += 1
+                total_loss += float(loss.detach())
+                for k in SUBSCORES:
+                    sums[k] += float(parts[k])
+                bar.set_postfix(loss=f"{float(loss):.4f}")
+            train_s = time.perf_counter() - t0
+            v = validate(model, val, cfg.composition, device)
+            row = {"epoch": epoch + 1, "lr": lr_at(step - 1, total, cfg), "loss": total_loss / steps_per_epoch,
+                   **{f"loss_{k}": sums[k] / steps_per_epoch for k in SUBSCORES},
+                   "val_epdms": v["scorer"]["EPDMS"], "val_own_pick_epdms": v["own_pick"]["EPDMS"],
+                   "val_best_of_n_epdms": v["best_of_n"]["EPDMS"], "val_gap_closed": v["gap_closed"],
+                   "val_fail_NC": v["scorer"]["fail_NC"], "val_fail_DAC": v["scorer"]["fail_DAC"],
+                   "train_rows_per_s": batches.rows() / train_s, "seconds": time.perf_counter() - t0}
+            history.append(row)
+            if progress:
+                tqdm.write(f"epoch {epoch + 1}: loss {row['loss']:.4f}  val EPDMS {row['val_epdms']:.4f} "
+                           f"(own pick {row['val_own_pick_epdms']:.4f}, best-of-N {row['val_best_of_n_epdms']:.4f})  "
+                           f"{row['train_rows_per_s']:.0f} rows/s")
+            if row["val_epdms"] > best[0]:
+                best = (row["val_epdms"], epoch + 1, copy.deepcopy(model.state_dict()))
+    finally:
+        torch.set_num_threads(prev_threads)
+    model.load_state_dict(best[2])
+    model.cpu()
+    meta = {
+        "planner": cfg.planner,
+        "context_dim": mcfg.context_dim,
+        "num_proposals": int(train.pool_traj.shape[1]),
+        "sources": list(cfg.sources),
+        "composition": cfg.composition,
+        "command": command,
+        "config": cfg.to_dict(),
+        "model": mcfg.to_dict(),
+        "seed": cfg.seed,
+        "metric_version": EPDMSConfig().metric_version,
+        "train_dataset": {"path": cfg.train, "manifest_sha256": _manifest_sha(train), "scenes": train.num_scenes,
+                          "rows": batches.rows()},
+        "val_dataset": {"path": cfg.val, "manifest_sha256": _manifest_sha(val), "scenes": val.num_scenes},
+        "best_epoch": best[1],
+        "best_val_epdms": best[0],
+        "train_seconds": time.perf_counter() - t_start,
+        "num_parameters": model.num_parameters(),
+        "epochs": history,
+    }
+    if out is not None:
+        write_outputs(out, model, mcfg, meta)
+    return TrainResult(model, mcfg, best[1], best[0], history, meta)
+
+
+def _manifest_sha(data) -> str:
+    return hashlib.sha256(json.dumps(data.manifest, sort_keys=True).encode()).hexdigest()
+
+
+def write_outputs(out: str | Path, model: Scorer, mcfg: ScorerConfig, meta: dict) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = json.loads(json.dumps(meta, default=_json_default))
+    save_scorer(out, model, mcfg, meta)
+    out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+    history = meta["epochs"]
+    if history:
+        with out.with_suffix(".epochs.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(history[0]))
+            w.writeheader()
+            w.writerows(history)
+    return out
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    return str(x)
