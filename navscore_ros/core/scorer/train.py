@@ -218,7 +218,7 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
                 total_loss += float(loss.detach())
                 for k in SUBSCORES:
                     sums[k] += float(parts[k])
-                bar.set_postfix(loss=f"{float(loss):.4f}")
+                bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
             train_s = time.perf_counter() - t0
             v = validate(model, val, cfg.composition, device)
             row = {"epoch": epoch + 1, "lr": lr_at(step - 1, total, cfg), "loss": total_loss / steps_per_epoch,
