@@ -1,4 +1,4 @@
-"""The scorer dataset (navscore_ros/core/scorer/dataset.py): shard contents against the core functions,
+"""The scorer dataset (navscore_ros/core/scorer/dataset/): shard contents against the core functions,
 EC pairs, the matched random baseline, resume (valid / damaged / stale / killed), bad scenes, loading,
 parallel and Ray executors, and the CLI. Small inputs: two 6-scene windows of bags/procedural_test
 (one log with both designs' rungs), the mf8 planner."""
@@ -256,7 +256,7 @@ def test_bad_scenes_are_skipped_with_one_error_each(scenes, planner):
 
 def test_build_counts_bad_scene_errors(bag, tmp_path, planner, monkeypatch):
     bad = next(iter(read_scenes(bag))).token
-    monkeypatch.setattr(ds, "cached_planner", lambda spec: _FailingPlanner(planner, bad))
+    monkeypatch.setattr(ds.worker, "cached_planner", lambda spec: _FailingPlanner(planner, bad))
     r = ds.build_dataset([bag], "mf8", tmp_path / "ds", design="none", progress=False, max_scenes=8)
     assert len(r.errors) == 1 and r.errors[0].startswith(f"scene {bad} (log ") and r.scenes == 7
     manifest = json.loads((tmp_path / "ds" / "manifest.json").read_text())

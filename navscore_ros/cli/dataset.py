@@ -1,4 +1,4 @@
-"""`navscore dataset build|info`: the scorer's sharded training / evaluation set (core/scorer/dataset.py).
+"""`navscore dataset build|info`: the scorer's sharded training / evaluation set (core/scorer/dataset/).
 
 - ``dataset build --planner dd20|mf8 --scenes BAG [BAG ...] --design D --out DIR``: label every scene's
   pool (+ rungs of the design) into one shard per log; re-running skips every shard that is still valid
@@ -24,6 +24,7 @@ from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scorer.dataset import DESIGNS, build_dataset, inspect_dataset
 from navscore_ros.core.scorer.executors import EXECUTORS
+from navscore_ros.core.scorer.files import jsonable
 
 
 def register(subparsers, bench) -> None:
@@ -117,16 +118,6 @@ def cmd_info(args) -> int:
     summary["stale"] = info["stale"]
     summary["label_rates"] = {"pool": info["pool_label_rates"], **info["extra_label_rates"]}
     summary["rung_abs_error"] = info["rung_abs_error"]
-    print(json.dumps(_no_nan(summary)))
+    print(json.dumps(jsonable(summary)))
     return 0
 
-
-def _no_nan(x):
-    """NaN -> null, so the JSON line is strict JSON."""
-    if isinstance(x, float) and math.isnan(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _no_nan(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_no_nan(v) for v in x]
-    return x

@@ -23,9 +23,9 @@ from pathlib import Path
 import yaml
 
 from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
-from navscore_ros.core.scorer.experiment import ExperimentConfig, jsonable, run_experiment
+from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
+from navscore_ros.core.scorer.files import REPO, jsonable, repo_path
 
-REPO = Path(__file__).resolve().parents[2]
 SCORER_DIR = REPO / "checkpoints" / "scorers"
 CPU_CONFIG = REPO / "config" / "scorer" / "cpu.yaml"
 PAPER_CONFIG = REPO / "config" / "scorer" / "paper.yaml"
@@ -124,8 +124,8 @@ def cmd_train(args) -> int:
 
 
 def _repo_path(p: str | Path) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() or q.exists() else REPO / q
+    """A dataset path as given (relative to the working directory) when it exists, else relative to the repo."""
+    return Path(p) if Path(p).exists() else repo_path(p)
 
 
 # ------------------------------------------------------------------------------------------ eval

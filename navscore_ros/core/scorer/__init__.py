@@ -3,7 +3,8 @@
 Modules: ``model`` (ScorerConfig, the nine networks as one grouped computation), ``loss`` (focal BCE +
 squared error, masked), ``compose`` (the EPDMS formula over predictions, deterministic argmax),
 ``dataset`` (sharded, self-validating training/evaluation sets: pools + rungs, labeled),
-``train`` (training with realised-EPDMS checkpoint selection), ``evaluate`` (realised EPDMS of the
+``executors`` (local process pool and Ray for the dataset builder), ``files`` (repo paths, JSON without
+NaN), ``train`` (training with realised-EPDMS checkpoint selection), ``evaluate`` (realised EPDMS of the
 planner's own pick, the scorer's pick and best-of-N on consecutive scenes), ``experiment`` (the paper's
 tables on our scenes). See docs/SCORER.md.
 """

@@ -32,8 +32,7 @@ import yaml
 
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.scorer.evaluate import evaluate, gap_closed, write_scene_csv
-
-REPO = Path(__file__).resolve().parents[3]
+from navscore_ros.core.scorer.files import jsonable, repo_path
 
 VARIANTS: dict[str, tuple[str, ...]] = {
     "plain": (),
@@ -101,11 +100,6 @@ def rung_config(overrides: dict):
     return config_from_dict(data, "experiment rungs")
 
 
-def _repo_path(p: str) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else REPO / q
-
-
 def generate_split(split: str, logs: int, seed: int, config: str, out: Path) -> Path:
     """Write the procedural ``split`` (``logs`` logs) to the bag ``out`` unless it exists already."""
     from navscore_ros.core.data.bags import BagWriter
@@ -117,7 +111,7 @@ def generate_split(split: str, logs: int, seed: int, config: str, out: Path) -> 
     shutil.rmtree(tmp, ignore_errors=True)
     n = 0
     with BagWriter(tmp) as writer:
-        for scene in generate_scenes(split, logs, seed, load_config(_repo_path(config)), progress=True):
+        for scene in generate_scenes(split, logs, seed, load_config(repo_path(config)), progress=True):
             writer.write_scene(scene)
             n += 1
     if n == 0:
@@ -170,7 +164,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
     val_bag = generate_split("val", cfg.val_logs, cfg.procedural_seed, cfg.procedural_config, out / "scenes" / "val")
     lap("scenes", t)
     rcfg = rung_config(cfg.rungs)
-    tests = {name: _repo_path(p) for name, p in cfg.tests.items()}
+    tests = {name: repo_path(p) for name, p in cfg.tests.items()}
 
     results: dict = {"experiment": cfg.name, "config": asdict(cfg), "planners": {}}
     for planner in cfg.planners:
@@ -223,19 +217,6 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
         except (KeyError, ValueError) as exc:
             log(f"figure for {planner}: skipped ({exc})")
     return results
-
-
-def jsonable(obj):
-    """NaN and inf become null (JSON has no NaN); numpy scalars become Python numbers."""
-    if isinstance(obj, dict):
-        return {k: jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
 
 
 METRICS = (*SUBSCORES, "EPDMS", "fail_NC", "fail_DAC", "fail_NC_or_DAC")

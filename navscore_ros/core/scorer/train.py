@@ -151,10 +151,6 @@ def lr_at(step: int, total: int, cfg: TrainConfig) -> float:
     return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
-def file_sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def validate(model: Scorer, val, composition: str, device) -> dict:
     ev = evaluate(val, scorer_predictions(model, val, device=device), composition)
     return ev.summary()
