@@ -33,9 +33,13 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", sorted(glob("config/*.yaml"))),
+        (f"share/{package_name}/config/scorer", sorted(glob("config/scorer/*.yaml"))),
+        (f"share/{package_name}/config/experiments", sorted(glob("config/experiments/*.yaml"))),
         (f"share/{package_name}/launch", sorted(glob("launch/*.launch.py"))),
     ],
     install_requires=["setuptools"],
+    # `navscore dataset build --executor ray`: pip install 'ray==2.61.0' (not in requirements.txt; tested with it)
+    extras_require={"ray": ["ray==2.61.0"]},
     zip_safe=False,
     maintainer="navscore maintainers",
     maintainer_email="navscore@example.com",

@@ -156,3 +156,26 @@ def test_experiment_smoke(tmp_path, capsys):
     assert main(["experiment", "--config", str(REPO / "config/experiments/smoke.yaml"), "--out", str(out),
                  "--quiet"]) == 0
     assert "reused" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("planner,width", [("dd20", 256), ("mf8", 128)])
+def test_shipped_scorers_fit_their_planners(planner, width):
+    """checkpoints/scorers: small, for the right planner and metric version, and they score real pools."""
+    from navscore_ros.core.metric import EPDMSConfig
+    from navscore_ros.core.scorer.evaluate import scorer_predictions
+
+    pools = load_planner(None, planner, "cpu")
+    scenes = [s for _, s in zip(range(3), read_scenes(REPO / "bags" / "nuscenes_mini"), strict=False)]
+    arrays, errors = ds.build_log(scenes, pools, "none")
+    data = ds.arrays_to_data([arrays], planner)
+    for variant, sources in (("plain", []), ("design", ["lateral", "longitudinal"])):
+        path = REPO / "checkpoints" / "scorers" / f"{planner}_{variant}.pt"
+        assert path.stat().st_size < 10e6
+        model, cfg, meta = load_scorer(path)
+        assert cfg.context_dim == width and meta["planner"] == planner and meta["sources"] == sources
+        assert meta["metric_version"] == EPDMSConfig().metric_version  # retrain when the metric changes
+        assert "navscore experiment" in meta["command"]
+        assert json.loads(path.with_suffix(".json").read_text())["best_epoch"] == meta["best_epoch"]
+        pred = scorer_predictions(model, data)
+        assert pred.shape == (3, pools.num_proposals, len(SUBSCORES))
+        assert np.all((pred >= 0) & (pred <= 1))

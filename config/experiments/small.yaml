@@ -20,8 +20,8 @@ experiment:
       ramp_scale: speed
       ramp_time: 4.0
   train:                     # TrainConfig keys (config/scorer/cpu.yaml)
-    model: {width: 64, heads: 4, ffn: 128, layers: 3, dropout: 0.0}
-    epochs: 12
+    model: {width: 32, heads: 4, ffn: 64, layers: 3, dropout: 0.0}
+    epochs: 16
     batch_scenes: 32
     lr: 0.001
     threads: 2

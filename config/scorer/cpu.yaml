@@ -10,13 +10,13 @@ scorer:
   val: runs/datasets/{planner}_val
   sources: []                 # [] plain | [lateral, longitudinal] design | [random_lateral, random_longitudinal]
   extra_heads: [NC, DAC, DDC, TLC, EP, TTC, LK, HC, EC]   # components the extra rows supervise
-  model:                      # nine networks, width 64 with a per-network projection of the context
-    width: 64
+  model:                      # nine networks, width 32 with a per-network projection of the context
+    width: 32
     heads: 4
-    ffn: 128
+    ffn: 64
     layers: 3
     dropout: 0.0
-  epochs: 12
+  epochs: 16
   batch_scenes: 32
   lr: 0.001
   min_lr_ratio: 0.05

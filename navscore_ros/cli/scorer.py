@@ -22,6 +22,7 @@ from pathlib import Path
 
 import yaml
 
+from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
 from navscore_ros.core.scorer.files import REPO, jsonable, repo_path
@@ -171,11 +172,18 @@ def cmd_eval(args) -> int:
                                                         ev.best.summary()["EPDMS"])
         rows.append(("best-of-N (ceiling)", ev.best.summary()))
         s = ev.summary()
+        own, sc, best = s["own_pick"], s["scorer"], s["best_of_n"]
+        cols = [*SUBSCORES, "EPDMS"]
+        rows.append(("gap closed vs own pick", {c: gap_closed(sc[c], own[c], best[c]) for c in cols}))
+        if args.against:
+            rows.append(("gap closed vs against", {c: gap_closed(sc[c], r2[c], best[c]) for c in cols}))
         print(f"{ev.scenes} scenes of {', '.join(args.scenes)} ({len(np.unique(data.log_name))} logs), planner "
               f"{args.planner}, scorer {scorer_path} (trained on {', '.join(meta.get('sources') or ['pools only'])}); "
               "EC of each policy against its own previous pick; percent")
         print(component_table(rows))
         for name, r in rows:
+            if "fail_NC" not in r:
+                continue
             print(f"{name:>28}: EPDMS {100 * r['EPDMS']:.2f}  deployed NC-failing {100 * r['fail_NC']:.2f} %  "
                   f"DAC-failing {100 * r['fail_DAC']:.2f} %")
         print(f"gap closed (scorer - own pick) / (ceiling - own pick): {100 * s['gap_closed']:+.1f} %"
@@ -197,7 +205,7 @@ def cmd_experiment(args) -> int:
     res = run_experiment(cfg, args.out, progress=not args.quiet)
     print((Path(args.out) / "tables.md").read_text())
     if args.export:
-        export_scorers(res, cfg, Path(args.out), Path(args.export))
+        export_scorers(res, cfg, Path(args.out), Path(args.export), _command())
     last = {}
     for planner, rows in res["aggregate"].items():
         for test, r in rows.items():
@@ -208,8 +216,9 @@ def cmd_experiment(args) -> int:
     return 0
 
 
-def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path) -> None:
-    """Copy the plain and the design scorer of each planner (first seed) with their sidecars to ``dest``."""
+def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path, command: str = "") -> None:
+    """Copy the plain and the design scorer of each planner (first seed) with their sidecars to ``dest``;
+    the sidecar gains ``reproduce``: the experiment command that made it."""
     dest.mkdir(parents=True, exist_ok=True)
     seed = cfg.seeds[0]
     for planner in cfg.planners:
@@ -221,6 +230,10 @@ def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path) -> N
                 s = src.with_suffix(suffix)
                 if s.is_file():
                     shutil.copyfile(s, dest / f"{planner}_{variant}{suffix}")
+            side = dest / f"{planner}_{variant}.json"
+            meta = json.loads(side.read_text())
+            meta["reproduce"] = command
+            side.write_text(json.dumps(meta, indent=2) + "\n")
             print(f"exported {src} -> {dest / f'{planner}_{variant}.pt'}")
 
 

@@ -313,8 +313,9 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
 
 def figure_plain_vs_design(results: dict, planner: str, out: Path, tests: dict, max_scenes: int = 4) -> Path | None:
     """Fig. 4-like panels: scenes of the first test set where the plain and the design scorer (seed of the
-    first run) deploy different candidates of the same pool, preferring scenes where one of the two picks
-    fails a multiplicative gate."""
+    first run) deploy different candidates of the same pool: up to half where the design's pick passes the
+    multiplicative gates and the plain one's fails (the paper's "recovered gates"), then the reverse, so the
+    figure shows both directions; titles give each pick's gates product and EPDMS."""
     from navscore_ros.core.data.bags import read_scenes
     from navscore_ros.core.render import render_panels
     from navscore_ros.core.scorer.dataset import load_dataset
@@ -334,7 +335,11 @@ def figure_plain_vs_design(results: dict, planner: str, out: Path, tests: dict, 
     lab = data.pool_labels
     gate = lambda s, i: float(np.prod(lab[s, i, :4]))  # noqa: E731  NC*DAC*DDC*TLC
     swing = np.array([gate(s, dp[s]) - gate(s, pp[s]) for s in differ])
-    chosen = differ[np.argsort(-np.abs(swing), kind="stable")][:max_scenes]
+    order = np.argsort(-swing, kind="stable")  # design recovers a gate first, then where plain does
+    recovered, lost = differ[order][swing[order] > 0], differ[order[::-1]][swing[order[::-1]] < 0]
+    half = max_scenes // 2
+    chosen = list(recovered[:max(half, max_scenes - len(lost))]) + list(lost[:half])
+    chosen += [s for s in differ[order] if s not in chosen][:max_scenes - len(chosen)]
     wanted = {str(data.token[s]) for s in chosen}
     scenes = {sc.token: sc for sc in read_scenes(tests[test]) if sc.token in wanted}
     panels = []
