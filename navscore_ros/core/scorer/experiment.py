@@ -129,14 +129,24 @@ def _train_config(cfg: ExperimentConfig, planner: str, variant: str, seed: int, 
     return TrainConfig.from_dict(d)
 
 
-def _reusable(ckpt: Path, tcfg) -> bool:
+def _reusable(ckpt: Path, tcfg, train_dir: Path, val_dir: Path) -> bool:
+    """A scorer can be reused when its sidecar records the same training configuration (dataset paths
+    aside) and datasets with the same content fingerprints."""
+    from navscore_ros.core.scorer.dataset import read_manifest
+    from navscore_ros.core.scorer.train import dataset_fingerprint
+
     side = ckpt.with_suffix(".json")
     if not (ckpt.is_file() and side.is_file()):
         return False
     try:
-        return json.loads(side.read_text()).get("config") == tcfg.to_dict()
+        meta = json.loads(side.read_text())
     except (OSError, ValueError):
         return False
+    want, got = tcfg.to_dict(), dict(meta.get("config") or {})
+    for k in ("train", "val"):
+        want.pop(k), got.pop(k, None)
+    prints = [(meta.get(f"{k}_dataset") or {}).get("fingerprint") for k in ("train", "val")]
+    return got == want and prints == [dataset_fingerprint(read_manifest(d)[1]) for d in (train_dir, val_dir)]
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True, log=print) -> dict:
@@ -186,7 +196,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
                 t = time.perf_counter()
                 tcfg = _train_config(cfg, planner, variant, seed, ds / f"{planner}_train", ds / f"{planner}_val")
                 ckpt = out / "scorers" / f"{planner}_{variant}_s{seed}.pt"
-                if _reusable(ckpt, tcfg):
+                if _reusable(ckpt, tcfg, ds / f"{planner}_train", ds / f"{planner}_val"):
                     log(f"{ckpt.name}: reused (same configuration)")
                 else:
                     train = load_dataset(ds / f"{planner}_train", sources=VARIANTS[variant])

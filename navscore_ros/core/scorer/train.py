@@ -245,9 +245,9 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
         "model": mcfg.to_dict(),
         "seed": cfg.seed,
         "metric_version": EPDMSConfig().metric_version,
-        "train_dataset": {"path": cfg.train, "manifest_sha256": _manifest_sha(train), "scenes": train.num_scenes,
-                          "rows": batches.rows()},
-        "val_dataset": {"path": cfg.val, "manifest_sha256": _manifest_sha(val), "scenes": val.num_scenes},
+        "train_dataset": {"path": cfg.train, "fingerprint": dataset_fingerprint(train.manifest),
+                          "scenes": train.num_scenes, "rows": batches.rows()},
+        "val_dataset": {"path": cfg.val, "fingerprint": dataset_fingerprint(val.manifest), "scenes": val.num_scenes},
         "best_epoch": best[1],
         "best_val_epdms": best[0],
         "train_seconds": time.perf_counter() - t_start,
@@ -259,8 +259,12 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
     return TrainResult(model, mcfg, best[1], best[0], history, meta)
 
 
-def _manifest_sha(data) -> str:
-    return hashlib.sha256(json.dumps(data.manifest, sort_keys=True).encode()).hexdigest()
+def dataset_fingerprint(manifest: dict) -> str:
+    """sha256 of what a dataset holds: format, planner, design and every shard's build key and file sha256
+    (not where it lives or which command built it), so a copy or a rebuild of the same data matches."""
+    shards = sorted((e.get("log", ""), e.get("key", ""), e.get("sha256", "")) for e in manifest.get("shards", []))
+    what = {k: manifest.get(k) for k in ("format", "planner", "design")} | {"shards": shards}
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
 
 
 def write_outputs(out: str | Path, model: Scorer, mcfg: ScorerConfig, meta: dict) -> Path:
