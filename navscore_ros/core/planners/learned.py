@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from navscore_ros.core.checkpoints import read_payload, storage_state_dict
 from navscore_ros.core.planners.base import PlannerCheckpointError, PlannerInputError
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.dd20 import DD20
@@ -119,13 +120,6 @@ class LearnedPlanner:
         return (traj.double().cpu().numpy(), scores.double().cpu().numpy(), context.float().cpu().numpy())
 
 
-def _storage_state_dict(model: torch.nn.Module) -> dict[str, torch.Tensor]:
-    """The state dict as stored: learned parameters in float16, buffers (anchors, scales) unchanged."""
-    params = {name for name, _ in model.named_parameters()}
-    return {k: (v.detach().cpu().to(torch.float16) if k in params and v.is_floating_point() else v.detach().cpu().clone())
-            for k, v in model.state_dict().items()}
-
-
 def save_checkpoint(path: Path, model: torch.nn.Module, cfg: PlannerConfig, meta: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -134,7 +128,7 @@ def save_checkpoint(path: Path, model: torch.nn.Module, cfg: PlannerConfig, meta
         "profile": cfg.profile,
         "config": cfg.to_dict(),
         "anchors": model.anchors.detach().cpu().clone(),
-        "state_dict": _storage_state_dict(model),
+        "state_dict": storage_state_dict(model),
         "meta": json.loads(json.dumps(meta, default=str)),  # plain JSON types only (weights_only loading)
     }
     if hasattr(model, "anchor_std"):
@@ -153,17 +147,8 @@ def load_planner(path: str | Path | None = None, profile: str | None = None, dev
             raise PlannerCheckpointError("load_planner: give a checkpoint path or a profile")
         path = default_checkpoint(profile)
     path = Path(path)
-    if not path.is_file():
-        raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} not found"
-                                     + (f" (train it with: navscore train-planner --profile {profile})" if profile else ""))
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for a corrupt file (pickle, zip, runtime)
-        raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} is corrupt or not a torch file: "
-                                     f"{type(exc).__name__}: {exc}") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise PlannerCheckpointError(f"planner checkpoint {str(path)!r}: format {got!r}, expected {CHECKPOINT_FORMAT!r}")
+    hint = f" (train it with: navscore train-planner --profile {profile})" if profile else ""
+    payload = read_payload(path, CHECKPOINT_FORMAT, "planner", PlannerCheckpointError, hint)
     if profile and payload.get("profile") != profile:
         raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} holds profile {payload.get('profile')!r}, "
                                      f"not the requested {profile!r}")

@@ -47,6 +47,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from navscore_ros.core.checkpoints import read_payload, storage_state_dict
 from navscore_ros.core.metric.config import SUBSCORES
 from navscore_ros.core.planners.learned import pick_device
 
@@ -278,37 +279,20 @@ class Scorer(nn.Module):
 # checkpoints
 
 
-def _storage_state_dict(model: nn.Module) -> dict[str, Tensor]:
-    """The state dict as stored: learned parameters in float16, buffers (normalisation) in float32."""
-    params = {name for name, _ in model.named_parameters()}
-    return {k: v.detach().cpu().to(torch.float16 if k in params else torch.float32).clone()
-            for k, v in model.state_dict().items()}
-
-
 def save_scorer(path: str | Path, model: Scorer, cfg: ScorerConfig, meta: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({
         "format": CHECKPOINT_FORMAT,
         "config": cfg.to_dict(),
-        "state_dict": _storage_state_dict(model),
+        "state_dict": storage_state_dict(model),
         "meta": json.loads(json.dumps(meta, default=str)),  # plain JSON types only (weights_only loading)
     }, path)
 
 
 def load_scorer(path: str | Path, device: str | None = "cpu") -> tuple[Scorer, ScorerConfig, dict]:
     """Load a scorer checkpoint -> (model in eval mode on ``device``, config, meta). Raises ScorerCheckpointError."""
-    path = Path(path)
-    if not path.is_file():
-        raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} not found")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for a corrupt file (pickle, zip, runtime)
-        raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} is corrupt or not a torch file: "
-                                    f"{type(exc).__name__}: {exc}") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r}: format {got!r}, expected {CHECKPOINT_FORMAT!r}")
+    payload = read_payload(Path(path), CHECKPOINT_FORMAT, "scorer", ScorerCheckpointError)
     try:
         cfg = ScorerConfig.from_dict(payload["config"])
         model = Scorer(cfg)

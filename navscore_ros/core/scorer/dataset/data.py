@@ -71,10 +71,6 @@ class ScorerData:
         """Unique log names in order of appearance."""
         return list(dict.fromkeys(self.log_name.tolist()))
 
-    def own_pick(self) -> np.ndarray:
-        """(S,) the planner's own pick per scene (argmax of its scores)."""
-        return np.argmax(self.pool_planner_scores, axis=1)
-
     def subset(self, scene_indices: Sequence[int] | np.ndarray) -> ScorerData:
         """The given scenes (in the given order) with their extra rows; ``previous`` -> -1 where the
         previous scene is dropped."""
