@@ -191,6 +191,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
         val = load_dataset(ds / f"{planner}_val")
 
         runs: dict = {}
+        train_all = None  # every source, read and verified once per planner (only if a scorer must be trained)
         for variant in cfg.variants:
             for seed in cfg.seeds:
                 t = time.perf_counter()
@@ -199,8 +200,9 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
                 if _reusable(ckpt, tcfg, ds / f"{planner}_train", ds / f"{planner}_val"):
                     log(f"{ckpt.name}: reused (same configuration)")
                 else:
-                    train = load_dataset(ds / f"{planner}_train", sources=VARIANTS[variant])
-                    train_scorer(train, val, tcfg, ckpt, progress=progress,
+                    if train_all is None:
+                        train_all = load_dataset(ds / f"{planner}_train")
+                    train_scorer(train_all.select_sources(VARIANTS[variant]), val, tcfg, ckpt, progress=progress,
                                  command=f"navscore experiment (variant {variant}, seed {seed})")
                 model, _, meta = load_scorer(ckpt)
                 evals = {}
