@@ -17,6 +17,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SubScores.msg"
   "msg/Rung.msg"
   "msg/Selection.msg"
+  "msg/ReplayStatus.msg"
   "srv/GenerateRungs.srv"
   "srv/LabelCandidates.srv"
   DEPENDENCIES builtin_interfaces std_msgs

@@ -3,11 +3,14 @@
 Plain strings, no ROS import: the ROS-free core (scene bags, ``navscore_ros.core.data.bags``) and the rclpy
 nodes (``navscore_ros.ros``) both take their names from here, so a bag's topics and the live topics agree.
 
-Topics (all RELIABLE, VOLATILE, KEEP_LAST 10)::
+Topics (QoS: see docs/ARCHITECTURE.md "QoS per topic"; data topics RELIABLE, VOLATILE, KEEP_LAST 10)::
 
-    /navscore/scene        navscore_msgs/msg/Scene           one per scene
-    /navscore/candidates   navscore_msgs/msg/CandidatePool   one per scene and planner
-    /navscore/selection    navscore_msgs/msg/Selection       reserved for the scorer
+    /navscore/scene              navscore_msgs/msg/Scene              one per scene (scene_replay_node)
+    /navscore/candidates         navscore_msgs/msg/CandidatePool      one per scene and planner (planner_node)
+    /navscore/selection          navscore_msgs/msg/Selection          one per pool (scorer_node)
+    /navscore/selection/path     nav_msgs/msg/Path                    the chosen trajectory (scorer_node, RViz)
+    /navscore/selection/markers  visualization_msgs/msg/MarkerArray   the pool coloured by score (scorer_node)
+    /navscore/replay_status      navscore_msgs/msg/ReplayStatus       TRANSIENT_LOCAL depth 1 (scene_replay_node)
 
 Services::
 
@@ -35,6 +38,7 @@ POOL_TYPE = f"{MSG_PACKAGE}/msg/CandidatePool"
 SUBSCORES_TYPE = f"{MSG_PACKAGE}/msg/SubScores"
 RUNG_TYPE = f"{MSG_PACKAGE}/msg/Rung"
 SELECTION_TYPE = f"{MSG_PACKAGE}/msg/Selection"
+REPLAY_STATUS_TYPE = f"{MSG_PACKAGE}/msg/ReplayStatus"
 
 # Service types
 LABEL_CANDIDATES_TYPE = f"{MSG_PACKAGE}/srv/LabelCandidates"
@@ -44,6 +48,9 @@ GENERATE_RUNGS_TYPE = f"{MSG_PACKAGE}/srv/GenerateRungs"
 SCENE_TOPIC = "/navscore/scene"
 CANDIDATES_TOPIC = "/navscore/candidates"
 SELECTION_TOPIC = "/navscore/selection"
+SELECTION_PATH_TOPIC = "/navscore/selection/path"
+SELECTION_MARKERS_TOPIC = "/navscore/selection/markers"
+REPLAY_STATUS_TOPIC = "/navscore/replay_status"
 
 # Services
 LABEL_SERVICE = "/navscore/label_candidates"

@@ -19,7 +19,7 @@ from tests.rosutil import INSTALL, PYTHON, REPO, assert_same, ros_env
 pytestmark = pytest.mark.ros
 
 MSGS = ("Trajectory", "EgoStatus", "AgentTrack", "MapPolygon", "TrafficLight", "Scene", "CandidatePool",
-        "SubScores", "Rung", "Selection")
+        "SubScores", "Rung", "Selection", "ReplayStatus")
 SRVS = ("GenerateRungs", "LabelCandidates")
 
 # Runs in a process with the workspace environment: rclpy side of the round trips.

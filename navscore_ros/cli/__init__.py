@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "navscore_ros.cli.planners",
     "navscore_ros.cli.dataset",
     "navscore_ros.cli.scorer",
+    "navscore_ros.cli.pipeline",
 )
 
 

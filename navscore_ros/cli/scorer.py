@@ -27,14 +27,8 @@ from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_clo
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
 from navscore_ros.core.scorer.files import REPO, jsonable, repo_path
 
-SCORER_DIR = REPO / "checkpoints" / "scorers"
 CPU_CONFIG = REPO / "config" / "scorer" / "cpu.yaml"
 PAPER_CONFIG = REPO / "config" / "scorer" / "paper.yaml"
-
-
-def default_scorer(planner: str) -> Path:
-    """The shipped design scorer of a built-in planner."""
-    return SCORER_DIR / f"{planner}_design.pt"
 
 
 def register(subparsers, bench) -> None:
@@ -130,27 +124,14 @@ def _repo_path(p: str | Path) -> Path:
 
 
 # ------------------------------------------------------------------------------------------ eval
-def load_checked_scorer(path: str | Path, planner: str, context_dim: int, device: str = "cpu"):
-    """A scorer checkpoint that fits ``planner`` (same planner name and context width), or ValueError."""
-    from navscore_ros.core.scorer.model import ScorerCheckpointError, load_scorer
-
-    model, cfg, meta = load_scorer(path, device)
-    if meta.get("planner") not in (None, planner):
-        raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} was trained on {meta.get('planner')!r} pools, "
-                                    f"not {planner!r}")
-    if cfg.context_dim != context_dim:
-        raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} reads {cfg.context_dim}-wide context tokens; "
-                                    f"the {planner} pools carry {context_dim}")
-    return model, cfg, meta
-
-
 def cmd_eval(args) -> int:
     import numpy as np
 
     from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
     from navscore_ros.core.scorer.evaluate import realise, scorer_picks, scorer_predictions
+    from navscore_ros.core.scorer.runtime import load_checked_scorer, shipped_scorer
 
-    scorer_path = Path(args.scorer) if args.scorer else default_scorer(args.planner)
+    scorer_path = Path(args.scorer) if args.scorer else shipped_scorer(args.planner)
     tmp = None
     out = Path(args.dataset) if args.dataset else Path(tmp := tempfile.mkdtemp(prefix="navscore-eval-"))
     try:
@@ -160,43 +141,55 @@ def cmd_eval(args) -> int:
         data = load_dataset(out)
         model, _, meta = load_checked_scorer(scorer_path, args.planner, int(data.context.shape[-1]), args.device)
         ev = evaluate(data, scorer_predictions(model, data, device=args.device), meta.get("composition", "epdms"))
-        rows = [("planner own pick", ev.own.summary()), (f"scorer {scorer_path.name}", ev.scorer.summary())]
-        extra = {}
+        against = None
         if args.against:
             m2, _, meta2 = load_checked_scorer(args.against, args.planner, int(data.context.shape[-1]), args.device)
             picks2, _ = scorer_picks(scorer_predictions(m2, data, device=args.device), meta2.get("composition", "epdms"))
-            r2 = realise("against", picks2, data.pool_labels, data.pool_ec_pairs, data.previous).summary()
-            rows.append((f"against {Path(args.against).name}", r2))
-            extra["against_epdms"] = r2["EPDMS"]
-            extra["gap_closed_vs_against"] = gap_closed(ev.scorer.summary()["EPDMS"], r2["EPDMS"],
-                                                        ev.best.summary()["EPDMS"])
-        rows.append(("best-of-N (ceiling)", ev.best.summary()))
-        s = ev.summary()
-        own, sc, best = s["own_pick"], s["scorer"], s["best_of_n"]
-        cols = [*SUBSCORES, "EPDMS"]
-        rows.append(("gap closed vs own pick", {c: gap_closed(sc[c], own[c], best[c]) for c in cols}))
-        if args.against:
-            rows.append(("gap closed vs against", {c: gap_closed(sc[c], r2[c], best[c]) for c in cols}))
+            against = (Path(args.against).name,
+                       realise("against", picks2, data.pool_labels, data.pool_ec_pairs, data.previous).summary())
         print(f"{ev.scenes} scenes of {', '.join(args.scenes)} ({len(np.unique(data.log_name))} logs), planner "
               f"{args.planner}, scorer {scorer_path} (trained on {', '.join(meta.get('sources') or ['pools only'])}); "
               "EC of each policy against its own previous pick; percent")
-        print(component_table(rows))
-        for name, r in rows:
-            if "fail_NC" not in r:
-                continue
-            print(f"{name:>28}: EPDMS {100 * r['EPDMS']:.2f}  deployed NC-failing {100 * r['fail_NC']:.2f} %  "
-                  f"DAC-failing {100 * r['fail_DAC']:.2f} %")
-        print(f"gap closed (scorer - own pick) / (ceiling - own pick): {100 * s['gap_closed']:+.1f} %"
-              + (f"; (scorer - against) / (ceiling - against): {100 * extra['gap_closed_vs_against']:+.1f} %"
-                 if extra else "") + f"; {time.perf_counter() - t0:.1f} s")
-        if args.csv:
-            write_scene_csv(args.csv, ev)
-            print(f"per-scene CSV: {args.csv}")
-        print(json.dumps(jsonable({**ev.last_line(), **extra})))
+        print_report(ev, scorer_path.name, against, args.csv, time.perf_counter() - t0)
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
     return 0
+
+
+def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, csv: str | None = None,
+                 seconds: float | None = None) -> dict:
+    """The table of ``navscore eval`` and ``navscore eval-bag`` (per component: own pick, scorer, [against],
+    best-of-N, gap closed), the deployed NC/DAC-failing rates, the per-scene CSV, and the last-line JSON
+    (returned too)."""
+    s = ev.summary()
+    own, sc, best = s["own_pick"], s["scorer"], s["best_of_n"]
+    rows = [("planner own pick", own), (f"scorer {scorer_name}", sc)]
+    extra = {}
+    if against is not None:
+        rows.append((f"against {against[0]}", against[1]))
+        extra["against_epdms"] = against[1]["EPDMS"]
+        extra["gap_closed_vs_against"] = gap_closed(sc["EPDMS"], against[1]["EPDMS"], best["EPDMS"])
+    rows.append(("best-of-N (ceiling)", best))
+    cols = [*SUBSCORES, "EPDMS"]
+    rows.append(("gap closed vs own pick", {c: gap_closed(sc[c], own[c], best[c]) for c in cols}))
+    if against is not None:
+        rows.append(("gap closed vs against", {c: gap_closed(sc[c], against[1][c], best[c]) for c in cols}))
+    print(component_table(rows))
+    for name, r in rows:
+        if "fail_NC" not in r:
+            continue
+        print(f"{name:>28}: EPDMS {100 * r['EPDMS']:.2f}  deployed NC-failing {100 * r['fail_NC']:.2f} %  "
+              f"DAC-failing {100 * r['fail_DAC']:.2f} %")
+    print(f"gap closed (scorer - own pick) / (ceiling - own pick): {100 * s['gap_closed']:+.1f} %"
+          + (f"; (scorer - against) / (ceiling - against): {100 * extra['gap_closed_vs_against']:+.1f} %"
+             if extra else "") + (f"; {seconds:.1f} s" if seconds is not None else ""))
+    if csv:
+        write_scene_csv(csv, ev)
+        print(f"per-scene CSV: {csv}")
+    last = jsonable({**ev.last_line(), **extra})
+    print(json.dumps(last))
+    return last
 
 
 # ------------------------------------------------------------------------------------------ experiment

@@ -350,6 +350,8 @@ class CandidatePool:
 
     def __post_init__(self):
         token = str(self.scene_token)
+        if not token:
+            raise SceneValidationError("<empty>", "pool.scene_token", "must be a non-empty string")
         trajs = validate_trajectories(token, self.trajectories, "pool.trajectories")
         if len(trajs) == 0:
             raise SceneValidationError(token, "pool.trajectories", "empty pool")
@@ -361,3 +363,56 @@ class CandidatePool:
 
     def __len__(self) -> int:
         return len(self.trajectories)
+
+
+#: Predicted sub-scores per candidate in a Selection (NC DAC DDC TLC EP TTC LK HC EC).
+NUM_SUBSCORES = 9
+
+
+@dataclass(frozen=True)
+class Selection:
+    """A scorer's pick for one candidate pool (what ``scorer_node`` publishes and a recorder keeps).
+
+    scorer: checkpoint id ``"<file>@<sha256 prefix>"``; composition: how predictions were composed
+    ("epdms" | "epdms_no_ec"); index: the chosen candidate; trajectory: (8, 3) its poses; predictions:
+    (N, 9) predicted sub-scores of every candidate (NC..EC); scores: (N,) their composed scores;
+    planner_index: the planner's own pick (argmax of the pool's planner scores).
+    """
+
+    scene_token: str
+    planner: str
+    scorer: str
+    composition: str
+    index: int
+    trajectory: np.ndarray
+    predictions: np.ndarray
+    scores: np.ndarray
+    planner_index: int
+
+    def __post_init__(self):
+        token = str(self.scene_token)
+        if not token:
+            raise SceneValidationError("<empty>", "selection.scene_token", "must be a non-empty string")
+        scores = _array(token, "selection.scores", self.scores, (-1,))
+        n = len(scores)
+        if n == 0:
+            raise SceneValidationError(token, "selection.scores", "empty: a selection needs candidates")
+        preds = _array(token, "selection.predictions", self.predictions, (n, NUM_SUBSCORES))
+        for name in ("index", "planner_index"):
+            value = int(getattr(self, name))
+            if not 0 <= value < n:
+                raise SceneValidationError(token, f"selection.{name}", f"{value} is not a candidate of a pool of {n}")
+            object.__setattr__(self, name, value)
+        set_ = object.__setattr__
+        set_(self, "scene_token", token)
+        set_(self, "trajectory", validate_trajectories(token, self.trajectory, "selection.trajectory")[0])
+        set_(self, "predictions", preds)
+        set_(self, "scores", scores)
+
+    @property
+    def score(self) -> float:
+        """Composed score of the chosen candidate."""
+        return float(self.scores[self.index])
+
+    def __len__(self) -> int:
+        return len(self.scores)

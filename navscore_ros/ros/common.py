@@ -18,6 +18,15 @@ API
     and message; SceneValidationError already names scene token and field) and return that message, so a
     service can answer ``success=False, message=...`` with the same text and keep serving.
 
+``Counts(name)``
+    What a node received, published and skipped (and why): ``counts.add("received")``,
+    ``counts.skip("wrong context width")``; ``counts.line()`` is the one-line summary a node logs at exit,
+    ``counts.write_json(path)`` writes it (with ``extra`` fields) for a runner to read;
+    ``write_json(path, data)`` writes any dict atomically.
+
+``qos_to_rosbags(profile)``
+    An rclpy QoSProfile -> the rosbags ``Qos`` a bag's ``metadata.yaml`` records (offered_qos_profiles).
+
 ``spin(node, executor=None, until=None)``
     The bounded spin loop: ``while rclpy.ok() and not until(): executor.spin_once(timeout_sec=0.25)``.
     A blocking ``executor.spin()`` sometimes misses the first SIGINT (Kilted wheels); this loop does not.
@@ -36,7 +45,11 @@ API
 
 from __future__ import annotations
 
+import json
+import os
+from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -69,6 +82,77 @@ def log_bad_request(node: Node, what: str, exc: BaseException) -> str:
     message = f"{what}: {type(exc).__name__}: {exc}"
     node.get_logger().warning(message)
     return message
+
+
+def transient_local_qos(depth: int = 1) -> QoSProfile:
+    """RELIABLE + TRANSIENT_LOCAL + KEEP_LAST(depth): a latched topic (a late subscriber gets the last message)."""
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Counts:
+    """Counters of one node: named events (``received``, ``published``, ...) and skips with their reason."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.events: Counter[str] = Counter()
+        self.skipped: Counter[str] = Counter()
+
+    def add(self, event: str, n: int = 1) -> None:
+        self.events[event] += n
+
+    def skip(self, reason: str) -> None:
+        self.skipped[reason] += 1
+
+    def as_dict(self) -> dict:
+        return {**dict(self.events), "skipped": sum(self.skipped.values()), "skipped_by_reason": dict(self.skipped)}
+
+    def line(self) -> str:
+        events = ", ".join(f"{k} {v}" for k, v in self.events.items()) or "nothing"
+        skips = sum(self.skipped.values())
+        reasons = f" ({'; '.join(f'{k}: {v}' for k, v in self.skipped.most_common())})" if skips else ""
+        return f"{self.name} counts: {events}, skipped {skips}{reasons}"
+
+    def write_json(self, path: str | os.PathLike, **extra) -> None:
+        """Write the counts (and ``extra``) to ``path`` (see :func:`write_json`)."""
+        write_json(path, {"node": self.name, **self.as_dict(), **extra})
+
+
+def write_json(path: str | os.PathLike, data: dict) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (a temporary sibling renamed into place)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.replace(path)
+
+
+def qos_to_rosbags(profile: QoSProfile):
+    """An rclpy QoSProfile -> ``rosbags.interfaces.Qos`` (what rosbag2 writes as an offered QoS profile)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    def duration(d) -> QosTime:
+        sec, nsec = divmod(int(d.nanoseconds), 1_000_000_000)
+        if sec >= 0x7FFFFFFF:  # rmw's "infinite" (the default): written as rosbag2 writes it
+            return QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+        return QosTime(sec, nsec)
+
+    return Qos(history=QosHistory(int(profile.history)), depth=int(profile.depth),
+               reliability=QosReliability(int(profile.reliability)), durability=QosDurability(int(profile.durability)),
+               deadline=duration(profile.deadline), lifespan=duration(profile.lifespan),
+               liveliness=QosLiveliness(int(profile.liveliness)),
+               liveliness_lease_duration=duration(profile.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+
+
+def set_torch_threads(threads: int) -> None:
+    """torch CPU threads for this process (0 = leave torch's default); imports torch."""
+    if threads < 0:
+        raise NodeStartupError(f"parameter 'threads' must be >= 0 (0 = torch's default), got {threads}")
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
 
 
 def spin(node: Node, executor=None, until: Callable[[], bool] | None = None) -> None:

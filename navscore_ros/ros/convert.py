@@ -9,6 +9,8 @@ rclpy message factory. Reading (``msg_to_*``) works on rclpy messages directly. 
     scene = msg_to_scene(msg)              # validated Scene (SceneValidationError on bad input)
     pool_msg = pool_to_msg(pool, timestamp_us=scene.timestamp_us)
     pool = msg_to_pool(pool_msg)
+    sel_msg = selection_to_msg(selection, timestamp_us=scene.timestamp_us)
+    selection = msg_to_selection(sel_msg)
     sub = subscores_to_msg(values)         # dict/sequence of the nine sub-scores + epdms + pdms
     subs = labels_to_subscores(labels)     # labeling.Labels -> one SubScores per candidate
 
@@ -28,7 +30,7 @@ import std_msgs.msg
 
 from navscore_ros.core.data.bags import mapping
 from navscore_ros.core.labeling import SUBSCORES, Labels
-from navscore_ros.core.scene import CandidatePool, Scene
+from navscore_ros.core.scene import CandidatePool, Scene, Selection
 from navscore_ros.names import MSG_PACKAGE, SUBSCORES_TYPE
 
 #: ``SubScores`` field names of the nine sub-scores, in NAVSIM order (nc, dac, ..., ec).
@@ -80,6 +82,16 @@ def pool_to_msg(pool: CandidatePool, msg_module: ModuleType | None = None, times
 def msg_to_pool(msg) -> CandidatePool:
     """``navscore_msgs.msg.CandidatePool`` -> a validated :class:`CandidatePool`."""
     return mapping.msg_to_pool(msg)
+
+
+def selection_to_msg(selection: Selection, msg_module: ModuleType | None = None, timestamp_us: int = 0):
+    """A :class:`Selection` -> ``navscore_msgs.msg.Selection`` (header stamp = ``timestamp_us``)."""
+    return mapping.selection_to_msg(selection, rclpy_factory(msg_module), timestamp_us)
+
+
+def msg_to_selection(msg) -> Selection:
+    """``navscore_msgs.msg.Selection`` -> a validated :class:`Selection`."""
+    return mapping.msg_to_selection(msg)
 
 
 def trajectories_to_msgs(trajectories: np.ndarray, msg_module: ModuleType | None = None) -> list:

@@ -113,10 +113,19 @@ class LearnedPlanner:
         """Featurised batch -> trajectories (B, N, 8, 3) float64, scores (B, N), context (B, T, D) float32.
 
         Scores are the softmax of the confidence logits (higher = the planner's preferred mode).
+        The network runs one scene per forward pass: CPU kernels pick their blocking by batch size, so a
+        batched pass gives a scene's pool bits that depend on its batch-mates (~1e-6 m). One scene at a time,
+        a scene's pool is the same bits whether it is planned alone (``planner_node``), in a log
+        (``navscore eval``, dataset builds) or anywhere else; the live graph and offline evaluation agree
+        exactly. Featurisation stays batched (it is padded to fixed sizes, so it is batch-independent).
         """
         noise = torch.from_numpy(scene_noise(tokens, self.model.noise_shape(1)[1:], self.noise_salt)).to(self.device)
-        traj, logits, context = self.model(features_to_tensors(feats, self.device), noise)
-        scores = torch.softmax(logits, dim=-1)
+        tensors = features_to_tensors(feats, self.device)
+        outs = []
+        for b in range(len(tokens)):
+            traj, logits, context = self.model({k: v[b:b + 1] for k, v in tensors.items()}, noise[b:b + 1])
+            outs.append((traj, torch.softmax(logits, dim=-1), context))
+        traj, scores, context = (torch.cat(parts) for parts in zip(*outs, strict=True))
         return (traj.double().cpu().numpy(), scores.double().cpu().numpy(), context.float().cpu().numpy())
 
 

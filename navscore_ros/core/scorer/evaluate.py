@@ -105,22 +105,16 @@ def best_of_n_picks(pool_labels: np.ndarray, pool_ec_pairs: np.ndarray, previous
     return picks
 
 
-def scorer_predictions(model, data, batch_scenes: int = 64, device: str = "cpu") -> np.ndarray:
-    """Predicted sub-scores (S, N, 9) (probabilities; EP the regressed value) of every pool candidate."""
-    import torch
+def scorer_predictions(model, data, device: str = "cpu") -> np.ndarray:
+    """Predicted sub-scores (S, N, 9) (probabilities; EP the regressed value) of every pool candidate.
 
-    from navscore_ros.core.scorer.model import context_mask
+    One scene per forward pass, through ``runtime.predict_pool``: exactly what ``scorer_node`` computes
+    for the same pool (a batched pass differs in the last bits, see ``runtime``)."""
+    from navscore_ros.core.scorer.runtime import predict_pool
 
     model.eval()
-    out = []
-    with torch.inference_mode():
-        for start in range(0, data.num_scenes, batch_scenes):
-            sl = slice(start, start + batch_scenes)
-            traj = torch.from_numpy(np.ascontiguousarray(data.pool_traj[sl], dtype=np.float32)).to(device)
-            ctx = torch.from_numpy(np.ascontiguousarray(data.context[sl], dtype=np.float32)).to(device)
-            mask = torch.ones(traj.shape[:2], dtype=torch.bool, device=device)
-            out.append(model.probabilities(traj, mask, ctx, context_mask(ctx)).double().cpu().numpy())
-    return np.concatenate(out) if out else np.zeros((0, data.pool_traj.shape[1], len(SUBSCORES)))
+    out = [predict_pool(model, data.pool_traj[s], data.context[s], device) for s in range(data.num_scenes)]
+    return np.stack(out) if out else np.zeros((0, data.pool_traj.shape[1], len(SUBSCORES)))
 
 
 def scorer_picks(predictions: np.ndarray, composition: str = "epdms") -> tuple[np.ndarray, np.ndarray]:

@@ -5,6 +5,8 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/planners.yam
     profile       (str)  dd20 | mf8 (built-in learned planners) | logged (replay recorded pools)
     checkpoint    (str)  built-in planners: checkpoint path ('' = the shipped checkpoints/planners/<profile>.pt)
     device        (str)  cpu | cuda | auto (CUDA when present)
+    threads       (int)  torch CPU threads (default 1: fastest in a graph of several processes on few cores;
+                         0 = torch's default)
     pools         (str)  logged: bag (with /navscore/candidates) or .npz dump with the recorded pools
     pool_planner  (str)  logged: which planner's pools, when the source holds several ('' = the only one)
     input_topic   (str)  default /navscore/scene; output_topic (str) default /navscore/candidates
@@ -34,6 +36,7 @@ class PlannerNode(Node):
         self.profile = str(common.declare(self, "profile", "dd20", "dd20 | mf8 | logged"))
         self.checkpoint = str(common.declare(self, "checkpoint", "", "checkpoint path ('' = shipped)"))
         self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto"))
+        common.set_torch_threads(int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)")))
         self.pools = str(common.declare(self, "pools", "", "logged: bag or .npz with recorded pools"))
         self.pool_planner = str(common.declare(self, "pool_planner", "", "logged: planner name to replay"))
         in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic"))

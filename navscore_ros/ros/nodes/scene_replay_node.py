@@ -12,6 +12,22 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
     linger_s              (float)  stay alive this long after the last scene so it is delivered (default 1.0)
     max_scenes            (int)    stop after publishing this many scenes (default 0 = the whole bag; with
                                    ``loop``, the count runs across passes)
+    paced                 (bool)   paced by the scorer instead of the clock (default false): publish the next
+                                   scene as soon as fewer than ``max_in_flight`` scenes await their
+                                   ``/navscore/selection``, so a replay never outruns the graph; ``rate_hz``
+                                   is then ignored. Implies ``wait_for_scorer``
+    wait_for_scorer       (bool)   before the first scene, also wait until the candidates topic has a
+                                   publisher and a subscriber and the selection topic a publisher (the
+                                   planner -> scorer graph is up; default false)
+    max_in_flight         (int)    paced: scenes sent but not yet selected (default 4)
+    pace_timeout_s        (float)  paced: a scene without a selection after this long is counted lost and its
+                                   slot freed (default 10.0)
+    selection_topic       (str)    paced: default /navscore/selection
+    candidates_topic      (str)    paced: default /navscore/candidates (only its graph is checked)
+
+Status: ``/navscore/replay_status`` (navscore_msgs/ReplayStatus, RELIABLE + TRANSIENT_LOCAL, depth 1: a late
+subscriber still gets it) is published once at the end (``done`` true, counts sent / skipped / lost,
+``ok`` false when the bag broke mid-way): a recorder or a pipeline runner knows the replay is finished.
 
 Behaviour: the bag is streamed (memory independent of its size). A message that fails to decode or
 validate is logged (scene index and reason) and skipped; the node keeps going. A missing, corrupt or
@@ -27,12 +43,16 @@ from __future__ import annotations
 
 import time
 
-from navscore_msgs.msg import Scene
+from navscore_msgs.msg import ReplayStatus, Scene, Selection
 from rclpy.node import Node
 
 from navscore_ros.core.data.bags import BagError, ReadStats, read_scenes
-from navscore_ros.names import SCENE_TOPIC
+from navscore_ros.names import CANDIDATES_TOPIC, REPLAY_STATUS_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
 from navscore_ros.ros import common, convert
+
+# After the graph is seen (this node discovered every endpoint), the other nodes may still be matching each
+# other's endpoints; a short settle keeps the first scene's pool from reaching a scorer not yet matched.
+GRAPH_SETTLE_S = 0.5
 
 
 class SceneReplayNode(Node):
@@ -47,16 +67,32 @@ class SceneReplayNode(Node):
         self.wait_timeout_s = float(common.declare(self, "wait_timeout_s", 10.0, "max wait for subscribers"))
         self.linger_s = float(common.declare(self, "linger_s", 1.0, "stay alive after the last scene"))
         self.max_scenes = int(common.declare(self, "max_scenes", 0, "stop after this many scenes (0 = all)"))
+        self.paced = bool(common.declare(self, "paced", False, "publish when the previous selection arrived"))
+        self.wait_for_scorer = self.paced or bool(common.declare(self, "wait_for_scorer", False,
+                                                                 "wait for the planner -> scorer graph"))
+        self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "paced: scenes awaiting a selection"))
+        self.pace_timeout_s = float(common.declare(self, "pace_timeout_s", 10.0, "paced: a scene counts lost after"))
+        selection_topic = str(common.declare(self, "selection_topic", SELECTION_TOPIC, "paced: selection topic"))
+        self.candidates_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC,
+                                                   "paced: candidates topic (graph check)"))
         if not self.bag:
             raise common.NodeStartupError("parameter 'bag' is required (-p bag:=PATH)")
         if not self.rate_hz > 0:
             raise common.NodeStartupError(f"parameter 'rate_hz' must be > 0, got {self.rate_hz}")
         if self.max_scenes < 0:
             raise common.NodeStartupError(f"parameter 'max_scenes' must be >= 0 (0 = all), got {self.max_scenes}")
+        if self.paced and self.max_in_flight < 1:
+            raise common.NodeStartupError(f"parameter 'max_in_flight' must be >= 1, got {self.max_in_flight}")
+        if self.paced and not self.pace_timeout_s > 0:
+            raise common.NodeStartupError(f"parameter 'pace_timeout_s' must be > 0, got {self.pace_timeout_s}")
         self.stats = ReadStats()
         self.published = 0
+        self.lost = 0
+        self.in_flight: dict[str, float] = {}  # paced: token -> monotonic time it was sent
         self.exit_code = 0
         self._finished_at: float | None = None
+        self._ended = False
+        self._graph_since = 0.0
         self._pending = None
         try:
             self._scenes = self._open()
@@ -66,10 +102,17 @@ class SceneReplayNode(Node):
         if self._pending is None:
             raise common.NodeStartupError(f"bag {self.bag!r} holds no valid scene ({self.stats.skipped} bad)")
         self.publisher = self.create_publisher(Scene, self.topic, common.reliable_qos(10))
+        self.status_pub = self.create_publisher(ReplayStatus, REPLAY_STATUS_TOPIC, common.transient_local_qos(1))
         self._started = time.monotonic()
-        self._waiting = self.wait_for_subscribers > 0
-        self.timer = self.create_timer(1.0 / self.rate_hz, self._tick)
-        self.get_logger().info(f"replaying {self.bag} on {self.topic} at {self.rate_hz:g} Hz"
+        self._waiting = self.wait_for_subscribers > 0 or self.wait_for_scorer
+        self.selection_topic = selection_topic
+        if self.paced:
+            self.selection_sub = self.create_subscription(Selection, selection_topic, self._on_selection,
+                                                          common.reliable_qos(100))
+        # paced: the timer only starts the replay and expires lost scenes; selections drive the rest
+        self.timer = self.create_timer(0.02 if self.paced else 1.0 / self.rate_hz, self._tick)
+        pace = f"paced by {selection_topic} (max {self.max_in_flight} in flight)" if self.paced else f"at {self.rate_hz:g} Hz"
+        self.get_logger().info(f"replaying {self.bag} on {self.topic} {pace}"
                                f"{' (looping)' if self.loop else ''}"
                                f"{f' (first {self.max_scenes} scenes)' if self.max_scenes else ''}")
 
@@ -89,42 +132,106 @@ class SceneReplayNode(Node):
             scene = next(self._scenes, None)
         return scene
 
+    def _graph_ready(self) -> tuple[bool, str]:
+        """Whether the subscribers (and, paced, the scorer's graph) are up; the second value says what is missing."""
+        matched = self.publisher.get_subscription_count()
+        if matched < self.wait_for_subscribers:
+            return False, f"{matched}/{self.wait_for_subscribers} subscribers of {self.topic}"
+        if self.wait_for_scorer:
+            if not self.count_publishers(self.selection_topic):
+                return False, f"no publisher of {self.selection_topic}"
+            if not (self.count_publishers(self.candidates_topic) and self.count_subscribers(self.candidates_topic)):
+                return False, f"no publisher + subscriber of {self.candidates_topic}"
+            if not self._graph_since:
+                self._graph_since = time.monotonic()
+            if time.monotonic() - self._graph_since < GRAPH_SETTLE_S:  # let the endpoints match each other
+                return False, "the graph settling"
+        return True, ""
+
     def _tick(self) -> None:
         if self._finished_at is not None:
             return
         if self._waiting:
-            matched = self.publisher.get_subscription_count()
+            ready, missing = self._graph_ready()
             waited = time.monotonic() - self._started
-            if matched < self.wait_for_subscribers and waited < self.wait_timeout_s:
+            if not ready and waited < self.wait_timeout_s:
                 return
-            if matched < self.wait_for_subscribers:
-                self.get_logger().warning(f"only {matched}/{self.wait_for_subscribers} subscribers after "
-                                          f"{waited:.1f} s; starting anyway")
+            if not ready:
+                self.get_logger().warning(f"{missing} after {waited:.1f} s; starting anyway")
             self._waiting = False
+        if self.paced:
+            self._expire()
+            self._fill()
+        else:
+            self._publish_next()
+
+    def _expire(self) -> None:
+        now = time.monotonic()
+        for token, sent in list(self.in_flight.items()):
+            if now - sent > self.pace_timeout_s:
+                del self.in_flight[token]
+                self.lost += 1
+                self.get_logger().warning(f"no selection for scene {token!r} after {self.pace_timeout_s:g} s: "
+                                          f"counted lost ({self.lost} so far)")
+
+    def _fill(self) -> None:
+        """Paced: publish while fewer than max_in_flight scenes await their selection."""
+        while self._finished_at is None and len(self.in_flight) < self.max_in_flight:
+            if not self._publish_next():
+                return
+
+    def _on_selection(self, msg) -> None:
+        if self.in_flight.pop(str(msg.scene_token), None) is not None and not self._waiting:
+            self._fill()
+        if self._finished_at is None and self._ended and not self.in_flight:
+            self._finish()
+
+    def _publish_next(self) -> bool:
+        """Publish the next scene; False when there is none (end of bag, max_scenes, error)."""
+        if self._ended:
+            if not self.in_flight:
+                self._finish()
+            return False
         if self.max_scenes and self.published >= self.max_scenes:
             self.get_logger().info(f"max_scenes reached: published {self.published} scenes, "
                                    f"skipped {self.stats.skipped}")
-            self._finished_at = time.monotonic()
-            return
+            return self._end()
         try:
             scene = self._next_scene()
         except BagError as exc:
             self.get_logger().error(f"replay stopped: {exc}")
             self.exit_code = 1
-            self._finished_at = time.monotonic()
-            return
+            return self._end()
         if scene is None:
             self.get_logger().info(f"end of bag: published {self.published} scenes, skipped {self.stats.skipped}")
-            self._finished_at = time.monotonic()
-            return
+            return self._end()
         try:
             msg = convert.scene_to_msg(scene)
         except Exception as exc:  # keep going on a scene the message layer rejects
             common.log_bad_request(self, f"skipping scene {scene.token!r}", exc)
-            return
+            return True
+        if self.paced:
+            self.in_flight[scene.token] = time.monotonic()
         self.publisher.publish(msg)
         self.published += 1
         self.get_logger().debug(f"published scene {scene.token}")
+        return True
+
+    def _end(self) -> bool:
+        """No more scenes; the replay finishes now (clocked) or when the last selection arrives (paced)."""
+        self._ended = True
+        if not (self.paced and self.in_flight):
+            self._finish()
+        return False
+
+    def _finish(self) -> None:
+        self._finished_at = time.monotonic()
+        status = ReplayStatus(bag=self.bag, sent=self.published, skipped=self.stats.skipped, lost=self.lost,
+                              done=True, ok=self.exit_code == 0)
+        status.header.stamp = self.get_clock().now().to_msg()
+        self.status_pub.publish(status)
+        self.get_logger().info(f"replay finished: sent {self.published}, skipped {self.stats.skipped}, "
+                               f"lost {self.lost} (status on {REPLAY_STATUS_TOPIC})")
 
     def done(self) -> bool:
         return self._finished_at is not None and time.monotonic() - self._finished_at >= self.linger_s

@@ -21,23 +21,34 @@ from navscore_ros.core.data.bags.mapping import (
     MessageFactory,
     msg_to_pool,
     msg_to_scene,
+    msg_to_selection,
     msg_to_trajectory,
     msgs_to_trajectories,
     pool_to_msg,
     scene_to_msg,
+    selection_to_msg,
     trajectories_to_msgs,
     trajectory_to_msg,
 )
 from navscore_ros.core.data.bags.msgtypes import deserialize, msg_dir, rosbags_factory, typestore
-from navscore_ros.core.data.bags.reader import ReadStats, read_pools, read_scenes
+from navscore_ros.core.data.bags.reader import ReadStats, read_pools, read_scenes, read_selections
 from navscore_ros.core.data.bags.recovery import recover
-from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, write_scenes
-from navscore_ros.names import CANDIDATES_TOPIC, FRAME_ID, POOL_TYPE, SCENE_TOPIC, SCENE_TYPE
+from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, qos, write_scenes
+from navscore_ros.names import (
+    CANDIDATES_TOPIC,
+    FRAME_ID,
+    POOL_TYPE,
+    SCENE_TOPIC,
+    SCENE_TYPE,
+    SELECTION_TOPIC,
+    SELECTION_TYPE,
+)
 
 __all__ = [
-    "CANDIDATES_TOPIC", "FRAME_ID", "POOL_TYPE", "SCENE_TOPIC", "SCENE_TYPE", "TOPIC_TYPES",
+    "CANDIDATES_TOPIC", "FRAME_ID", "POOL_TYPE", "SCENE_TOPIC", "SCENE_TYPE", "SELECTION_TOPIC", "SELECTION_TYPE",
+    "TOPIC_TYPES",
     "BagError", "BagInfo", "BagWriter", "MessageFactory", "ReadStats",
-    "bag_info", "deserialize", "msg_dir", "msg_to_pool", "msg_to_scene", "msg_to_trajectory", "msgs_to_trajectories",
-    "pool_to_msg", "read_pools", "read_scenes", "recover", "rosbags_factory", "scene_to_msg", "trajectories_to_msgs",
+    "bag_info", "deserialize", "msg_dir", "msg_to_pool", "msg_to_scene", "msg_to_selection", "msg_to_trajectory", "msgs_to_trajectories",
+    "pool_to_msg", "qos", "read_pools", "read_scenes", "read_selections", "recover", "rosbags_factory", "scene_to_msg", "selection_to_msg", "trajectories_to_msgs",
     "trajectory_to_msg", "typestore", "write_scenes",
 ]

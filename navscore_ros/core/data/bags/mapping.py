@@ -1,7 +1,7 @@
 """The one field mapping between the core dataclasses and ``navscore_msgs`` messages, for any message kind.
 
-``Scene`` / ``CandidatePool`` / trajectories (``navscore_ros.core.scene``) <-> ``navscore_msgs/msg/Scene``,
-``CandidatePool``, ``Trajectory`` and the messages they nest. Building goes through a
+``Scene`` / ``CandidatePool`` / ``Selection`` / trajectories (``navscore_ros.core.scene``) <-> ``navscore_msgs/msg/Scene``,
+``CandidatePool``, ``Selection``, ``Trajectory`` and the messages they nest. Building goes through a
 :data:`MessageFactory` (``make(type_name, **fields) -> message``): ``msgtypes.rosbags_factory`` builds
 rosbags messages for bags, ``navscore_ros.ros.convert.rclpy_factory`` rclpy messages for topics, so a
 scene becomes the same message either way. Reading (``msg_to_*``) works on rosbags and rclpy messages
@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from navscore_ros.core.scene import (
+    NUM_SUBSCORES,
     SIM_STEPS,
     TRAJ_STEPS,
     AgentTracks,
@@ -28,6 +29,7 @@ from navscore_ros.core.scene import (
     MapPolygon,
     Scene,
     SceneValidationError,
+    Selection,
     TrafficLight,
 )
 from navscore_ros.names import (
@@ -37,6 +39,8 @@ from navscore_ros.names import (
     MAP_POLYGON_TYPE,
     POOL_TYPE,
     SCENE_TYPE,
+    SELECTION_TYPE,
+    SUBSCORES_TYPE,
     TRAFFIC_LIGHT_TYPE,
     TRAJECTORY_TYPE,
 )
@@ -239,3 +243,50 @@ def msg_to_pool(msg) -> CandidatePool:
         context=ctx.reshape(rows, cols),
     )
 
+
+
+#: ``SubScores`` fields of the nine sub-scores, NAVSIM order (the Selection's prediction columns).
+SUBSCORE_FIELDS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
+
+
+def selection_to_msg(selection: Selection, make: MessageFactory, timestamp_us: int = 0):
+    """A :class:`Selection` -> ``navscore_msgs/msg/Selection`` (header stamp = the scene's t0)."""
+    chosen = selection.predictions[selection.index]
+    predicted = make(SUBSCORES_TYPE, **{f: float(v) for f, v in zip(SUBSCORE_FIELDS, chosen, strict=True)},
+                     epdms=selection.score, pdms=float("nan"), metric_version="")
+    return make(
+        SELECTION_TYPE,
+        header=_header(make, timestamp_us),
+        scene_token=selection.scene_token,
+        planner=selection.planner,
+        scorer=selection.scorer,
+        composition=selection.composition,
+        index=selection.index,
+        trajectory=trajectory_to_msg(make, selection.trajectory),
+        predicted=predicted,
+        score=selection.score,
+        candidate_scores=np.asarray(selection.scores, np.float64),
+        candidate_predictions=np.ascontiguousarray(selection.predictions, np.float64).ravel(),
+        planner_index=selection.planner_index,
+    )
+
+
+def msg_to_selection(msg) -> Selection:
+    """``navscore_msgs/msg/Selection`` (rosbags or rclpy) -> a validated :class:`Selection`."""
+    token = str(msg.scene_token) or "<empty>"
+    scores = np.asarray(msg.candidate_scores, np.float64)
+    preds = np.asarray(msg.candidate_predictions, np.float64)
+    if preds.size != len(scores) * NUM_SUBSCORES:
+        raise SceneValidationError(token, "selection.candidate_predictions",
+                                   f"{preds.size} values, expected {len(scores)} x {NUM_SUBSCORES}")
+    return Selection(
+        scene_token=str(msg.scene_token),
+        planner=str(msg.planner),
+        scorer=str(msg.scorer),
+        composition=str(msg.composition),
+        index=int(msg.index),
+        trajectory=msg_to_trajectory(msg.trajectory, token, "selection.trajectory"),
+        predictions=preds.reshape(len(scores), NUM_SUBSCORES),
+        scores=scores,
+        planner_index=int(msg.planner_index),
+    )

@@ -5,6 +5,7 @@ Use::
 
     for scene in read_scenes("bags/mine"): ...            # streaming: memory independent of bag size
     for pool in read_pools("bags/mine"): ...
+    for sel in read_selections("runs/demo/bag"): ...      # a recorded run (selection_recorder_node)
 
 Paths: a bag directory, or a single complete ``.mcap`` file.
 
@@ -25,11 +26,11 @@ from typing import Any
 from rosbags.rosbag2 import Reader
 
 from navscore_ros.core.data.bags.errors import BagError
-from navscore_ros.core.data.bags.mapping import msg_to_pool, msg_to_scene
+from navscore_ros.core.data.bags.mapping import msg_to_pool, msg_to_scene, msg_to_selection
 from navscore_ros.core.data.bags.msgtypes import deserialize, msg_dir, typestore
 from navscore_ros.core.data.bags.writer import TOPIC_TYPES
-from navscore_ros.core.scene import CandidatePool, Scene
-from navscore_ros.names import MSG_PACKAGE, POOL_TYPE, SCENE_TYPE
+from navscore_ros.core.scene import CandidatePool, Scene, Selection
+from navscore_ros.names import MSG_PACKAGE, POOL_TYPE, SCENE_TYPE, SELECTION_TYPE
 
 
 @dataclass
@@ -144,3 +145,10 @@ def read_pools(bag: str | os.PathLike, *, skip_bad: bool = False,
     """Stream the candidate pools of a bag in write order (see :func:`read_scenes`)."""
     return _iter_decoded(bag, POOL_TYPE, msg_to_pool, skip_bad, on_skip, stats)
 
+
+
+def read_selections(bag: str | os.PathLike, *, skip_bad: bool = False,
+                    on_skip: Callable[[int, Exception], None] | None = None,
+                    stats: ReadStats | None = None) -> Iterator[Selection]:
+    """Stream the scorer selections of a recorded bag in write order (see :func:`read_scenes`)."""
+    return _iter_decoded(bag, SELECTION_TYPE, msg_to_selection, skip_bad, on_skip, stats)

@@ -1,0 +1,149 @@
+"""selection_recorder_node: record a run (scenes, pools, selections) to a rosbag2 MCAP bag.
+
+Subscribes ``/navscore/scene``, ``/navscore/candidates`` and ``/navscore/selection`` as serialized
+messages and appends each, in arrival order, to a new bag through the project's ``BagWriter`` (every
+message is decoded and validated on the way, so the bag holds nothing unreadable; a bad message is
+logged, counted and left out). ``metadata.yaml`` records each topic's offered QoS profiles (the
+publishers' QoS as discovered when the topic's first message arrives), as ``ros2 bag record`` does.
+``navscore eval-bag`` scores the recorded selections offline.
+
+Parameters (``--ros-args -p name:=value``):
+
+    bag              (str)    output bag directory (required; must not exist: a bag is never overwritten)
+    flush_period_s   (float)  close the pending chunk and flush the file this often (default 1.0; 0 = only
+                              rosbags' 1 MiB chunks): a SIGKILL loses at most this much
+    stop_after_replay (bool)  exit by itself once ``/navscore/replay_status`` says done and a selection of
+                              every sent scene (minus the replay's lost ones) is recorded, or ``drain_timeout_s``
+                              after done without a new message (default false: run until SIGINT/SIGTERM)
+    drain_timeout_s  (float)  see stop_after_replay (default 10.0)
+    stats_json       (str)    write the counts (per topic: received, recorded, bad; replay status) at exit
+    depth            (int)    subscription queue depth (default 1000, RELIABLE)
+
+Shutdown: SIGINT or SIGTERM closes the bag (summary, index, metadata.yaml): nothing received is lost.
+SIGKILL leaves a bag without metadata.yaml whose chunks up to the last flush read back with
+``navscore bags recover BAG/BAG.mcap OUT``. Counts per topic are logged at exit.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import rclpy.logging
+from navscore_msgs.msg import CandidatePool, ReplayStatus, Scene, Selection
+from rclpy.node import Node
+
+from navscore_ros.core.data.bags import BagError, BagWriter
+from navscore_ros.names import CANDIDATES_TOPIC, REPLAY_STATUS_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
+from navscore_ros.ros import common
+
+TOPICS = {SCENE_TOPIC: Scene, CANDIDATES_TOPIC: CandidatePool, SELECTION_TOPIC: Selection}
+SHORT = {SCENE_TOPIC: "scenes", CANDIDATES_TOPIC: "pools", SELECTION_TOPIC: "selections"}
+
+
+class SelectionRecorderNode(Node):
+    def __init__(self):
+        super().__init__("selection_recorder_node")
+        bag = str(common.declare(self, "bag", "", "output bag directory (must not exist)"))
+        self.flush_period_s = float(common.declare(self, "flush_period_s", 1.0, "flush period [s] (0 = chunks only)"))
+        self.stop_after_replay = bool(common.declare(self, "stop_after_replay", False,
+                                                     "exit once the replay is done and drained"))
+        self.drain_timeout_s = float(common.declare(self, "drain_timeout_s", 10.0, "max wait after replay done"))
+        self.stats_json = str(common.declare(self, "stats_json", "", "write counts here at exit"))
+        depth = int(common.declare(self, "depth", 1000, "subscription queue depth"))
+        if not bag:
+            raise common.NodeStartupError("parameter 'bag' is required (-p bag:=runs/NAME/bag)")
+        if Path(bag).exists():
+            raise common.NodeStartupError(f"bag {bag!r} exists already; a bag is never overwritten (remove it first)")
+        self.writer = BagWriter(bag)
+        try:
+            self.writer.open()
+        except BagError as exc:
+            raise common.NodeStartupError(str(exc)) from None
+        self.counts = {t: common.Counts(SHORT[t]) for t in TOPICS}
+        self.selected_tokens: set[str] = set()
+        # token -> {"scene", "pool", "selection": arrival, "recorded": written} (monotonic s; benchmarks)
+        self.times: dict[str, dict[str, float]] = {}
+        self.status = None
+        self._done_at: float | None = None
+        self._last_message = time.monotonic()
+        self.exit_code = 0
+        self.subscriptions_ = [
+            self.create_subscription(cls, topic, lambda raw, t=topic: self._on_message(t, raw),
+                                     common.reliable_qos(depth), raw=True)
+            for topic, cls in TOPICS.items()
+        ]
+        self.status_sub = self.create_subscription(ReplayStatus, REPLAY_STATUS_TOPIC, self._on_status,
+                                                   common.transient_local_qos(1))
+        if self.flush_period_s > 0:
+            self.flush_timer = self.create_timer(self.flush_period_s, self.writer.flush)
+        self.get_logger().info(f"recording {', '.join(TOPICS)} to {bag}")
+
+    def _offered_qos(self, topic: str) -> list:
+        return [common.qos_to_rosbags(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)]
+
+    def _on_message(self, topic: str, raw: bytes) -> None:
+        arrived = time.monotonic()
+        counts = self.counts[topic]
+        counts.add("received")
+        self._last_message = time.monotonic()
+        if topic not in self.writer.qos:
+            self.writer.qos[topic] = self._offered_qos(topic)
+        try:
+            value = self.writer.write_raw(topic, raw)
+        except (ValueError, BagError) as exc:  # decode/validation failure: logged, counted, not recorded
+            counts.skip("invalid message")
+            common.log_bad_request(self, f"not recording a {SHORT[topic][:-1]} message", exc)
+            return
+        counts.add("recorded")
+        token = value.token if topic == SCENE_TOPIC else value.scene_token
+        times = self.times.setdefault(token, {})
+        times[SHORT[topic][:-1]] = arrived
+        if topic == SELECTION_TOPIC:
+            self.selected_tokens.add(token)
+            times["recorded"] = time.monotonic()
+
+    def _on_status(self, msg) -> None:
+        self.status = msg
+        if msg.done and self._done_at is None:
+            self._done_at = time.monotonic()
+            self.get_logger().info(f"replay done: sent {msg.sent}, lost {msg.lost}; waiting for their selections")
+
+    def done(self) -> bool:
+        if not self.stop_after_replay or self._done_at is None:
+            return False
+        expected = int(self.status.sent) - int(self.status.lost)
+        if len(self.selected_tokens) >= expected:
+            return True
+        idle = time.monotonic() - max(self._done_at, self._last_message)
+        if idle >= self.drain_timeout_s:
+            self.get_logger().warning(f"giving up after {idle:.1f} s without a message: {len(self.selected_tokens)} "
+                                      f"of {expected} selections recorded")
+            return True
+        return False
+
+    def summary(self) -> dict:
+        out = {SHORT[t]: c.as_dict() for t, c in self.counts.items()}
+        if self.status is not None:
+            out["replay"] = {"sent": int(self.status.sent), "skipped": int(self.status.skipped),
+                             "lost": int(self.status.lost), "done": bool(self.status.done), "ok": bool(self.status.ok)}
+        out["selected_scenes"] = len(self.selected_tokens)
+        out["bag"] = str(self.writer.path)
+        return out
+
+    def destroy_node(self):
+        self.writer.close()  # summary, index, metadata.yaml: also on SIGINT/SIGTERM
+        for c in self.counts.values():
+            rclpy.logging.get_logger(self.get_name()).info(c.line())  # not via /rosout (context may be down)
+        if self.stats_json:
+            common.write_json(self.stats_json, {"node": "selection_recorder_node", **self.summary(),
+                                                "times": self.times})
+        return super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run_node(SelectionRecorderNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

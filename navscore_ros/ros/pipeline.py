@@ -1,0 +1,283 @@
+"""Running the scoring graph without ``ros2 launch``: ``navscore run-pipeline`` and ``navscore bench pipeline``.
+
+:func:`run_pipeline` starts, each as its own process from the colcon workspace (``install/``), on a private
+ROS domain (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``)::
+
+    selection_recorder_node  (records /navscore/scene, /candidates, /selection to OUT/bag; exits by itself
+                              once the replay is done and every sent scene's selection is recorded)
+    scorer_node              (/navscore/candidates -> /navscore/selection)
+    planner_node             (/navscore/scene -> /navscore/candidates)
+    scene_replay_node        (the scene bag; paced by the selections, or at a fixed rate; it waits until
+                              the graph is up before its first scene)
+
+waits for the recorder to finish, then stops every process: SIGINT, wait, SIGINT again (a first one can
+be lost), then SIGKILL; also on a failure, a timeout or Ctrl-C. The processes' logs are ``OUT/logs/*.log``,
+their counts ``OUT/stats/*.json``, and :class:`PipelineResult` adds them up (sent, pooled, selected,
+recorded, lost). Nothing here imports rclpy: the nodes do.
+
+Private domain: :func:`reserve_domain` takes a ROS_DOMAIN_ID in 1..101 no other navscore pipeline on this
+machine holds (an exclusive ``flock`` on ``$TMPDIR/navscore-ros-domain-<id>.lock``, held for the run), so two
+pipelines at once never hear each other.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import functools
+import json
+import os
+import signal
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from navscore_ros.core.scorer.files import REPO
+
+INSTALL = REPO / "install"
+DOMAINS = range(1, 102)  # the Linux-safe ROS_DOMAIN_ID range
+NODES = ("selection_recorder_node", "scorer_node", "planner_node", "scene_replay_node")
+
+
+class PipelineError(RuntimeError):
+    """The pipeline could not run (workspace missing, a node failed to start, timeout); the message says why."""
+
+
+@functools.cache
+def workspace_env() -> tuple[tuple[str, str], ...]:
+    """The environment of ``source install/setup.bash`` (colcon's own script, after the venv's activate when
+    there is one), so the nodes run exactly as from a user's sourced shell."""
+    setup = INSTALL / "setup.bash"
+    if not setup.is_file():
+        raise PipelineError(f"{setup} not found: build the workspace first (`make setup`)")
+    activate = REPO / ".venv" / "bin" / "activate"
+    script = (f"set +u; {f'source {activate} && ' if activate.is_file() else ''}"
+              f"source {setup} && env -0")
+    proc = subprocess.run(["bash", "-c", script], cwd=REPO, capture_output=True, timeout=60, env=dict(os.environ))
+    if proc.returncode != 0:
+        raise PipelineError(f"sourcing {setup} failed: {proc.stderr.decode(errors='replace').strip()}")
+    pairs = [item.split("=", 1) for item in proc.stdout.decode().split("\0") if "=" in item]
+    return tuple((k, v) for k, v in pairs)
+
+
+def ros_env(domain_id: int) -> dict[str, str]:
+    """The workspace environment on a private, localhost-only ROS domain."""
+    env = dict(workspace_env())
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+               RCUTILS_COLORIZED_OUTPUT="0")
+    env.pop("ROS_LOCALHOST_ONLY", None)  # ignored by Kilted; the discovery range is what counts
+    return env
+
+
+@contextlib.contextmanager
+def reserve_domain(preferred: int | None = None) -> Iterator[int]:
+    """Hold a ROS_DOMAIN_ID no other navscore pipeline on this machine holds (see the module docstring)."""
+    start = preferred if preferred is not None else 1 + os.getpid() % len(DOMAINS)
+    order = [d for d in DOMAINS if d >= start] + [d for d in DOMAINS if d < start]
+    if preferred is not None:
+        order = [preferred]
+    lock_dir = Path(tempfile.gettempdir())
+    for domain in order:
+        f = (lock_dir / f"navscore-ros-domain-{domain}.lock").open("w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            continue
+        try:
+            yield domain
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+            f.close()
+        return
+    raise PipelineError(f"no free ROS domain ({'domain ' + str(preferred) if preferred else 'all of 1..101'} "
+                        "held by other navscore pipelines)")
+
+
+def executable(name: str) -> Path:
+    path = INSTALL / "navscore_ros" / "lib" / "navscore_ros" / name
+    if not os.access(path, os.X_OK):
+        raise PipelineError(f"{path} not found: build the workspace (`make setup`)")
+    return path
+
+
+def stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> None:
+    """SIGINT every live process, wait up to ``grace_s``, resend SIGINT (a first one can be lost), wait,
+    then SIGKILL what is left. Never waits unbounded."""
+    for sig in (signal.SIGINT, signal.SIGINT, signal.SIGKILL):
+        alive = [p for p in procs.values() if p.poll() is None]
+        if not alive:
+            return
+        for p in alive:
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(sig)
+        deadline = time.monotonic() + grace_s
+        for p in alive:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+
+
+@dataclass
+class PipelineConfig:
+    """One run: which scenes, planner, scorer; paced (window ``max_in_flight``) or at ``rate_hz``."""
+
+    scenes: str
+    planner: str
+    out: str
+    scorer: str = ""  # '' = the shipped design scorer of the planner
+    paced: bool = True
+    rate_hz: float = 10.0
+    max_in_flight: int = 4
+    max_scenes: int = 0
+    timeout_s: float = 600.0
+    domain: int | None = None
+    device: str = "cpu"
+    markers: bool = True
+
+
+@dataclass
+class PipelineResult:
+    """Counts of a finished run (from the recorder's and scorer's stats) and where its files are."""
+
+    out: Path
+    domain: int
+    seconds: float
+    sent: int
+    pooled: int
+    selected: int
+    recorded: int
+    lost: int
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    recorder: dict = field(default_factory=dict)
+    scorer: dict = field(default_factory=dict)
+
+    @property
+    def bag(self) -> Path:
+        return self.out / "bag"
+
+    def counts(self) -> dict:
+        return {"sent": self.sent, "pooled": self.pooled, "selected": self.selected, "recorded": self.recorded,
+                "lost": self.lost}
+
+    def line(self) -> str:
+        return (f"sent {self.sent}, pooled {self.pooled}, selected {self.selected}, recorded {self.recorded}, "
+                f"lost {self.lost} in {self.seconds:.1f} s ({self.sent / max(self.seconds, 1e-9):.1f} scenes/s "
+                f"wall, startup included), ROS domain {self.domain}, bag {self.bag}")
+
+
+def _node_args(cfg: PipelineConfig, stats: Path, bag: Path) -> dict[str, list[str]]:
+    p = lambda **kw: [x for k, v in kw.items() for x in ("-p", f"{k}:={_ros_value(v)}")]  # noqa: E731
+    replay = p(bag=cfg.scenes, wait_for_subscribers=2, wait_timeout_s=60.0, wait_for_scorer=True, linger_s=0.5,
+               max_scenes=cfg.max_scenes, paced=cfg.paced, max_in_flight=cfg.max_in_flight, rate_hz=float(cfg.rate_hz))
+    return {
+        "selection_recorder_node": p(bag=str(bag), stop_after_replay=True, stats_json=str(stats / "recorder.json")),
+        "scorer_node": p(checkpoint=cfg.scorer, planner=cfg.planner, device=cfg.device, markers=cfg.markers,
+                         stats_json=str(stats / "scorer.json")),
+        "planner_node": p(profile=cfg.planner, device=cfg.device),
+        "scene_replay_node": replay,
+    }
+
+
+def _ros_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return v if v else "''"
+    return str(v)
+
+
+def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
+    """Run the graph once (see the module docstring); raises PipelineError when it cannot run to the end."""
+    out = Path(cfg.out)
+    bag = out / "bag"
+    if bag.exists():
+        raise PipelineError(f"{bag} exists already: choose another --out or remove it (a bag is never overwritten)")
+    if not Path(cfg.scenes).exists():
+        raise PipelineError(f"scene bag {cfg.scenes!r} does not exist")
+    logs, stats = out / "logs", out / "stats"
+    logs.mkdir(parents=True, exist_ok=True)
+    stats.mkdir(parents=True, exist_ok=True)
+    for f in stats.glob("*.json"):
+        f.unlink()
+    args = _node_args(cfg, stats, bag)
+    procs: dict[str, subprocess.Popen] = {}
+    t0 = time.monotonic()
+    with reserve_domain(cfg.domain) as domain:
+        env = ros_env(domain)
+        try:
+            for name in NODES:  # the recorder first, the replay last (it waits for the others anyway)
+                with (logs / f"{name}.log").open("w") as log:
+                    procs[name] = subprocess.Popen([str(executable(name)), "--ros-args", *args[name]], cwd=REPO,
+                                                   env=env, stdout=log, stderr=subprocess.STDOUT)
+            say(f"pipeline: {', '.join(NODES)} on ROS domain {domain} (logs {logs}/)")
+            recorder = procs["selection_recorder_node"]
+            while recorder.poll() is None:
+                if time.monotonic() - t0 > cfg.timeout_s:
+                    raise PipelineError(f"timeout after {cfg.timeout_s:g} s (logs: {logs}/)")
+                dead = [n for n, p in procs.items() if n != "selection_recorder_node" and n != "scene_replay_node"
+                        and p.poll() is not None]
+                if dead:
+                    raise PipelineError(f"{dead[0]} exited with status {procs[dead[0]].returncode}: "
+                                        f"{_tail(logs / f'{dead[0]}.log')}")
+                if procs["scene_replay_node"].poll() not in (None, 0):
+                    raise PipelineError(f"scene_replay_node exited with status {procs['scene_replay_node'].returncode}: "
+                                        f"{_tail(logs / 'scene_replay_node.log')}")
+                time.sleep(0.1)
+            if recorder.returncode != 0:
+                raise PipelineError(f"selection_recorder_node exited with status {recorder.returncode}: "
+                                    f"{_tail(logs / 'selection_recorder_node.log')}")
+        finally:
+            stop(procs)
+    seconds = time.monotonic() - t0
+    rec = _read_json(stats / "recorder.json")
+    sco = _read_json(stats / "scorer.json")
+    sent = int(rec.get("replay", {}).get("sent", 0))
+    recorded = int(rec.get("selections", {}).get("recorded", 0))
+    return PipelineResult(out=out, domain=domain, seconds=seconds, sent=sent,
+                          pooled=int(rec.get("pools", {}).get("received", 0)),
+                          selected=int(sco.get("selected", 0)), recorded=recorded, lost=max(sent - recorded, 0),
+                          exit_codes={n: p.returncode for n, p in procs.items()}, recorder=rec, scorer=sco)
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _tail(path: Path, lines: int = 3) -> str:
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return "(no log)"
+    return " | ".join(text[-lines:]) or "(empty log)"
+
+
+def bench_pipeline(cfg: PipelineConfig, say=print) -> dict:
+    """Run the pipeline once on a fixed slice and measure it from the recorder's arrival times (one clock):
+    scenes/s from the first scene's arrival to the last selection recorded; per hop p50/p99: scene -> pool
+    (planner: decode, plan, publish, transport), pool -> selection (scorer), selection -> recorded (decode,
+    validate, write); and scorer_node's own pool -> selection time (its stats)."""
+    import numpy as np
+
+    res = run_pipeline(cfg, say)
+    times = res.recorder.get("times", {})
+    complete = [t for t in times.values() if {"scene", "pool", "selection", "recorded"} <= t.keys()]
+    if not complete:
+        raise PipelineError(f"no scene went through the whole pipeline (see {res.out / 'logs'}/)")
+    hop = {"scene -> pool": ("scene", "pool"), "pool -> selection": ("pool", "selection"),
+           "selection -> recorded": ("selection", "recorded")}
+    hops = {}
+    for name, (a, b) in hop.items():
+        ms = np.array([(t[b] - t[a]) * 1e3 for t in complete])
+        hops[name] = {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99))}
+    start = min(t["scene"] for t in times.values() if "scene" in t)
+    end = max(t["recorded"] for t in complete)
+    lat = res.scorer.get("latency", {})
+    return {"scenes_per_s": round(res.sent / max(end - start, 1e-9), 2), "sent": res.sent, "recorded": res.recorded,
+            "lost": res.lost, "hops": hops, "scorer_p50_ms": lat.get("p50_ms", float("nan")),
+            "scorer_p99_ms": lat.get("p99_ms", float("nan")), "result": res}
