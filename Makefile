@@ -4,8 +4,10 @@
 #                colcon workspace (build/, install/: navscore_msgs + navscore_ros). Idempotent: each step
 #                is skipped while the hash of its inputs matches its stamp file.
 #   make test    setup, then the whole pytest suite (core + ROS tests)
-#   make demo    setup, then scripts/demo.sh: `navscore bags info bags/procedural_test`, a live pipeline
-#                (replay -> planner -> pool inspector + labeler + rung generator) on 8 scenes, one PNG
+#   make demo    setup, then scripts/demo.sh: the scorer live (replay -> planner -> scorer -> recorder,
+#                48 scenes of bags/procedural_test), then `navscore eval-bag`: own pick / scorer / best-of-N, one PNG
+#   make demo-inspect   setup, then scripts/demo_inspect.sh: replay -> planner -> pool inspector + labeler +
+#                rung generator on 8 scenes, one PNG
 #   make run NODE=scene_replay_node ARGS="--ros-args -p bag:=bags/sample_tiny"
 #                run install/navscore_ros/lib/navscore_ros/$(NODE) with the venv + workspace environment
 #   make lint    ruff
@@ -35,10 +37,10 @@ WS_INPUTS = requirements.txt package.xml setup.py setup.cfg $(wildcard resource/
 # Environment of a sourced workspace: `source install/setup.bash` (colcon-bash), after the venv.
 ROS_ENV = set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u
 
-.PHONY: help setup venv workspace test demo run lint sample-tiny clean
+.PHONY: help setup venv workspace test demo demo-inspect run lint sample-tiny clean
 
 help:
-	@sed -n '3,13p' Makefile | sed 's/^# \{0,1\}//'
+	@sed -n '3,15p' Makefile | sed 's/^# \{0,1\}//'
 
 setup: venv workspace $(VENV)/bin/navscore
 
@@ -82,7 +84,10 @@ test: setup
 	$(VPY) -m pytest $(PYTEST_ARGS)
 
 demo: setup
-	DEMO_DOMAIN=$(DEMO_DOMAIN) scripts/demo.sh
+	scripts/demo.sh
+
+demo-inspect: setup
+	DEMO_DOMAIN=$(DEMO_DOMAIN) scripts/demo_inspect.sh
 
 run: setup
 	@[ -n "$(NODE)" ] || { echo "usage: make run NODE=<executable> ARGS='--ros-args -p name:=value'"; \

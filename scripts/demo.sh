@@ -1,100 +1,37 @@
 #!/usr/bin/env bash
-# `make demo` (after `make setup`): the whole navscore runtime on a sample bag, live, then one rendered scene.
+# `make demo` (after `make setup`): the learned scorer live on ROS 2, recorded, then evaluated offline.
 #
-#   1. `navscore bags info` on the bag;
-#   2. a live pipeline on a private ROS_DOMAIN_ID (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), one process each:
-#        scene_replay_node (first N scenes) -> /navscore/scene -> planner_node (dd20) -> /navscore/candidates
-#        pool_inspector_node pairs scene + pool and calls labeler_node (/navscore/label_candidates) and
-#        rung_generator_node (/navscore/generate_rungs); it prints one line per scene and the totals;
-#   3. offline: the planner's pool for the bag's first scene drawn by `navscore render --planner`.
+#   1. `navscore run-pipeline`: scene_replay_node (first N scenes of the bag, paced by the selections) ->
+#      planner_node (dd20) -> scorer_node (the shipped dd20 scorer) -> selection_recorder_node, one process
+#      each on a private ROS domain; prints the counts (sent, pooled, selected, recorded, lost);
+#   2. `navscore eval-bag`: from the recorded bag alone, the realised EPDMS of the planner's own pick, the
+#      scorer's pick and best-of-N, per component; one figure of the scene where the scorer's pick gains most
+#      over the planner's.
 #
-# Every process is reaped on exit, also on failure or Ctrl-C (SIGINT, wait, resend, SIGKILL); the live part
-# is bounded by DEMO_TIMEOUT_S. Exit status non-zero when the inspector saw fewer than N scenes.
-# Knobs (environment): DEMO_BAG (bags/procedural_test), DEMO_SCENES (8), DEMO_PLANNER (dd20),
-# DEMO_DOMAIN (ROS_DOMAIN_ID, default from this shell's pid), DEMO_TIMEOUT_S (60). Logs: runs/demo/*.log.
+# Knobs (environment): DEMO_BAG (bags/procedural_test), DEMO_SCENES (48), DEMO_PLANNER (dd20),
+# DEMO_SCORER ('' = shipped), DEMO_DOMAIN (ROS_DOMAIN_ID; default: a free one). Output: runs/demo/.
+# The previous demo (live pool inspection with the labeler and rung services) is `make demo-inspect`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 BAG=${DEMO_BAG:-bags/procedural_test}
-N=${DEMO_SCENES:-8}
+N=${DEMO_SCENES:-48}
 PLANNER=${DEMO_PLANNER:-dd20}
-DOMAIN=${DEMO_DOMAIN:-$(( $$ % 101 + 1 ))}
-TIMEOUT_S=${DEMO_TIMEOUT_S:-60}
-TIMEOUT_F=$(printf '%.1f' "$TIMEOUT_S")  # ROS float parameters reject "60"
-RUN=runs/demo
-EXE=install/navscore_ros/lib/navscore_ros
+SCORER=${DEMO_SCORER:-}
+OUT=runs/demo
 NAVSCORE=.venv/bin/navscore
-[ -x "$EXE/pool_inspector_node" ] || { echo "demo: $EXE/pool_inspector_node missing: run \`make setup\`" >&2; exit 2; }
-rm -rf "$RUN" && mkdir -p "$RUN"
-
-echo "== navscore bags info $BAG"
-"$NAVSCORE" bags info "$BAG"
-
-set +u
-# shellcheck disable=SC1091
-source .venv/bin/activate && source install/setup.bash
-set -u
-export ROS_DOMAIN_ID=$DOMAIN ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST PYTHONUNBUFFERED=1 RCUTILS_COLORIZED_OUTPUT=0
-unset ROS_LOCALHOST_ONLY
-
-PIDS=()
-NAMES=()
-start() {  # start NAME ARGS...: an installed executable in the background, output to runs/demo/NAME.log
-  local name=$1; shift
-  "$EXE/$name" "$@" > "$RUN/$name.log" 2>&1 &
-  PIDS+=($!); NAMES+=("$name")
-}
-reap() {  # SIGINT, wait <= 5 s, SIGINT again (a first one can be lost), wait, then SIGKILL
-  local sig pid i
-  for sig in INT INT KILL; do
-    local alive=()
-    for pid in "${PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && alive+=("$pid"); done
-    [ ${#alive[@]} -eq 0 ] && break
-    kill -s "$sig" "${alive[@]}" 2>/dev/null || true
-    for i in $(seq 50); do
-      local still=0
-      for pid in "${alive[@]}"; do kill -0 "$pid" 2>/dev/null && still=1; done
-      [ $still -eq 0 ] && break
-      sleep 0.1
-    done
-  done
-  for pid in "${PIDS[@]}"; do wait "$pid" 2>/dev/null || true; done
-  PIDS=()
-}
-show_logs() {
-  local name
-  for name in "${NAMES[@]}" pool_inspector_node; do
-    [ -f "$RUN/$name.log" ] && { echo "-- $RUN/$name.log (last 15 lines)"; tail -n 15 "$RUN/$name.log"; }
-  done
-}
-trap reap EXIT
-trap 'echo "demo: interrupted"; exit 130' INT TERM
-
-echo "== live: scene_replay_node ($BAG, first $N scenes) -> planner_node ($PLANNER) -> pool_inspector_node"
-echo "   + labeler_node + rung_generator_node   (ROS_DOMAIN_ID=$DOMAIN, discovery LOCALHOST, logs $RUN/)"
+[ -x "$NAVSCORE" ] || { echo "demo: $NAVSCORE missing: run \`make setup\`" >&2; exit 2; }
+rm -rf "$OUT"
 t0=$(date +%s)
-start labeler_node
-start rung_generator_node
-start planner_node --ros-args -p profile:="$PLANNER"
-# Waits for its two subscribers (planner_node, pool_inspector_node) before the first scene.
-start scene_replay_node --ros-args -p bag:="$BAG" -p max_scenes:="$N" -p rate_hz:=4.0 \
-  -p wait_for_subscribers:=2 -p wait_timeout_s:="$TIMEOUT_F" -p linger_s:=2.0
-# The inspector in the foreground: its per-scene lines and totals on stdout, its ROS log to a file.
-set +e
-timeout -s INT -k 5 $(( ${TIMEOUT_S%.*} + 10 )) "$EXE/pool_inspector_node" --ros-args -p expect:="$N" \
-  -p timeout_s:="$TIMEOUT_F" -p summary_json:="$RUN/summary.json" 2> "$RUN/pool_inspector_node.log"
-rc=$?
-set -e
-reap
-echo "   live pipeline: $(( $(date +%s) - t0 )) s, inspector exit status $rc"
-seen=$(python -c "import json,sys; print(json.load(open(sys.argv[1]))['scenes'])" "$RUN/summary.json" 2>/dev/null || echo 0)
-if [ "$rc" -ne 0 ] || [ "$seen" -lt "$N" ]; then
-  echo "demo: FAILED: the inspector saw $seen of $N scenes (exit status $rc)" >&2
-  show_logs >&2
-  exit 1
-fi
 
-echo "== offline: the $PLANNER pool of the bag's first scene, drawn (the planner's own pick highlighted)"
-echo "   navscore render $BAG --planner $PLANNER --out runs/demo_scene.png"
-"$NAVSCORE" render "$BAG" --planner "$PLANNER" --out runs/demo_scene.png
-echo "demo: OK: $seen scenes inspected live; summary $RUN/summary.json; picture runs/demo_scene.png"
+echo "== navscore run-pipeline --scenes $BAG --planner $PLANNER --out $OUT --max-scenes $N --paced"
+"$NAVSCORE" run-pipeline --scenes "$BAG" --planner "$PLANNER" ${SCORER:+--scorer "$SCORER"} --out "$OUT" \
+  --max-scenes "$N" --paced ${DEMO_DOMAIN:+--domain "$DEMO_DOMAIN"}
+
+echo
+echo "== navscore eval-bag $OUT   (offline EPDMS from the recorded bag alone)"
+"$NAVSCORE" eval-bag "$OUT" --figure "$OUT/scorer_vs_planner.png" --csv "$OUT/scenes.csv"
+
+echo
+echo "demo: OK in $(( $(date +%s) - t0 )) s: recording $OUT/bag, logs $OUT/logs/, per-scene CSV $OUT/scenes.csv," \
+     "figure $OUT/scorer_vs_planner.png"

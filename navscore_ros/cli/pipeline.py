@@ -134,19 +134,26 @@ def _figure(rec, path: str) -> str:
 
 
 def cmd_bench_pipeline(args) -> int:
+    from navscore_ros.core.scorer.bench import bench_chain_in_process
     from navscore_ros.ros.pipeline import bench_pipeline
 
     tmp = None
     out = args.keep or (tmp := tempfile.mkdtemp(prefix="navscore-bench-pipeline-"))
     try:
         r = bench_pipeline(_config(args, str(Path(out) / "run")))
+        base = bench_chain_in_process(args.scenes, args.planner, args.max_scenes, out)
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
     hops = "; ".join(f"{k} p50 {v['p50_ms']:.1f} ms p99 {v['p99_ms']:.1f} ms" for k, v in r["hops"].items())
+    ratio = r["scenes_per_s"] / base["scenes_per_s"]
     print(f"pipeline ({args.planner}, first {args.max_scenes} scenes of {args.scenes}, paced, {args.max_in_flight} in "
           f"flight): {r['scenes_per_s']:.1f} scenes/s end to end (first scene sent -> last selection recorded); {hops}; "
           f"scorer_node pool -> selection (in the node) p50 {r['scorer_p50_ms']:.2f} ms p99 {r['scorer_p99_ms']:.2f} ms; "
           f"sent {r['sent']} recorded {r['recorded']} lost {r['lost']}")
-    print(json.dumps(jsonable({k: r[k] for k in ("scenes_per_s", "sent", "recorded", "lost", "scorer_p99_ms")})))
+    print(f"baseline, the same chain in one process without ROS (plan, score, write; 1 thread): "
+          f"{base['scenes_per_s']:.1f} scenes/s; the live graph runs at {ratio:.2f}x of it")
+    print(json.dumps(jsonable({**{k: r[k] for k in ("scenes_per_s", "sent", "recorded", "lost", "scorer_p99_ms")},
+                               "in_process_scenes_per_s": round(base["scenes_per_s"], 2),
+                               "ratio_to_in_process": round(ratio, 3)})))
     return 0 if r["lost"] == 0 else 1

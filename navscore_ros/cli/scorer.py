@@ -42,9 +42,10 @@ def register(subparsers, bench) -> None:
 
     e = subparsers.add_parser("eval", help="realised EPDMS: own pick vs scorer pick vs best-of-N on a scene bag")
     e.add_argument("--planner", required=True, choices=("dd20", "mf8"))
-    e.add_argument("--scorer", default=None, help="scorer checkpoint (default checkpoints/scorers/<planner>_design.pt)")
+    e.add_argument("--scorer", default=None,
+                   help="scorer checkpoint (default checkpoints/scorers/<planner>_plain.pt, the best shipped one)")
     e.add_argument("--against", default=None,
-                   help="a second scorer (e.g. the plain one): adds (scorer - against) / (ceiling - against)")
+                   help="a second scorer (e.g. the design one): adds (scorer - against) / (ceiling - against)")
     e.add_argument("--scenes", required=True, nargs="+", help="scene bag(s), consecutive scenes of whole logs")
     e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped one)")
     e.add_argument("--dataset", default=None,

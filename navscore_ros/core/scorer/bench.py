@@ -147,3 +147,34 @@ def bench_eager_reference(cfg: ScorerConfig, pool: int = 20, tokens: int = 42, s
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
     return float(np.percentile(_latency_ms(EagerScorer(cfg), _pool_inputs(cfg, 1, pool, tokens, gen), seconds), 50))
+
+
+def bench_chain_in_process(scene_bag: str, planner: str, max_scenes: int, out_dir: str, threads: int = 1) -> dict:
+    """The baseline of ``navscore bench pipeline``: the same work in ONE process, no ROS: read the scenes,
+    plan, score and pick (``runtime.PoolScorer``), write scene + pool + selection to a bag. Returns
+    scenes/s (after a warm-up scene) so the live graph's figure can be reported as a ratio of this one."""
+    from pathlib import Path
+
+    from navscore_ros.core.data.bags import BagWriter, read_scenes
+    from navscore_ros.core.planners import load_planner
+    from navscore_ros.core.scorer.runtime import PoolScorer
+
+    def run() -> float:
+        scenes = []
+        for scene in read_scenes(scene_bag):
+            scenes.append(scene)
+            if max_scenes and len(scenes) >= max_scenes:
+                break
+        plan, scorer = load_planner(None, planner, "cpu"), PoolScorer.shipped(planner)
+        plan.propose(scenes[0])  # warm-up (first forward passes allocate)
+        scorer.select(plan.propose(scenes[0]))
+        t0 = time.perf_counter()
+        with BagWriter(Path(out_dir) / "in_process_bag") as writer:
+            for scene in scenes:
+                pool = plan.propose(scene)
+                writer.write_scene(scene)
+                writer.write_pool(pool)
+                writer.write_selection(scorer.select(pool))
+        return len(scenes) / (time.perf_counter() - t0)
+
+    return {"scenes_per_s": _with_threads(threads, run), "threads": threads}

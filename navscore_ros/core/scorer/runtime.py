@@ -10,7 +10,7 @@ live graph and ``navscore eval`` compute the same bits:
   pool scores that depend (~1e-7) on its batch-mates, and a near-tie could flip the pick;
 - the pick: the EPDMS formula over the nine predictions (``compose``), argmax with the lowest index on ties.
 
-    scorer = PoolScorer.load("checkpoints/scorers/dd20_design.pt")   # or PoolScorer.shipped("dd20")
+    scorer = PoolScorer.load("checkpoints/scorers/dd20_design.pt")   # or PoolScorer.shipped("dd20") (plain)
     selection = scorer.select(pool)                                  # Selection (index, scores, ...)
 
 Errors: a checkpoint that does not fit (missing, corrupt, trained on another planner, other context
@@ -46,9 +46,15 @@ class ScorerInputError(ValueError):
         self.reason = reason
 
 
-def shipped_scorer(planner: str) -> Path:
-    """The shipped design scorer of a built-in planner: ``checkpoints/scorers/<planner>_design.pt``."""
-    return SCORER_DIR / f"{planner}_design.pt"
+#: Which shipped scorer is the default: plain (pools only), the best of the shipped scorers on the held-out
+#: procedural test logs (dd20, 288 scenes: own pick 86.61, plain 90.69, design 89.02; mf8: plain 88.4, design
+#: 87.1; docs/SCORER.md). The design scorers (``<planner>_design.pt``) are one ``checkpoint`` away.
+DEFAULT_VARIANT = "plain"
+
+
+def shipped_scorer(planner: str, variant: str = DEFAULT_VARIANT) -> Path:
+    """A shipped scorer of a built-in planner: ``checkpoints/scorers/<planner>_<variant>.pt`` (plain | design)."""
+    return SCORER_DIR / f"{planner}_{variant}.pt"
 
 
 def checkpoint_id(path: str | Path) -> str:
@@ -125,7 +131,7 @@ class PoolScorer:
 
     @classmethod
     def shipped(cls, planner: str, composition: str | None = None, device: str = "cpu") -> PoolScorer:
-        """The shipped design scorer of ``planner`` (dd20 or mf8)."""
+        """The default shipped scorer of ``planner`` (dd20 or mf8; :data:`DEFAULT_VARIANT`)."""
         return cls.load(shipped_scorer(planner), planner, composition, device)
 
     def check(self, pool: CandidatePool) -> None:

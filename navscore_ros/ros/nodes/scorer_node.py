@@ -12,9 +12,10 @@ metric's formula, picks the argmax (``core/scorer/runtime.py::PoolScorer``, the 
 
 Parameters (``--ros-args -p name:=value``):
 
-    checkpoint    (str)  scorer checkpoint ('' = the shipped design scorer of each pool's planner:
-                         checkpoints/scorers/<planner>_design.pt, loaded at startup for dd20 and mf8, or
-                         for ``planner`` only)
+    checkpoint    (str)  scorer checkpoint ('' = the default shipped scorer of each pool's planner:
+                         checkpoints/scorers/<planner>_plain.pt, the best shipped one on held-out logs
+                         (docs/SCORER.md), loaded at startup for dd20 and mf8, or for ``planner`` only;
+                         the design scorers are checkpoints/scorers/<planner>_design.pt)
     planner       (str)  the pools' planner ('' = the checkpoint's; with the shipped scorers: dd20 and mf8)
     composition   (str)  epdms | epdms_no_ec ('' = the checkpoint's own)
     device        (str)  cpu | cuda | auto (CUDA when present)
