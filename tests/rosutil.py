@@ -11,9 +11,10 @@ ROS environment (no ``source`` needed)::
     answers, node_out = call_service_node("labeler_node", CLIENT, requests, tmp_path, timeout=180)
                                          # a service node + a client process that prints "CLIENT <json>"
 
-``ROS_DOMAIN_ID`` is derived from the pytest process id (1..101, the Linux-safe range) and is the same for
-the whole session, so a node left over from another run on another domain cannot answer; a test that
-needs its own domain passes ``domain_id=`` to :func:`ros_env`.
+``ROS_DOMAIN_ID`` is one domain in 1..101 (the Linux-safe range) reserved for the whole session with the
+lock ``navscore run-pipeline`` takes, so a node left over from another run on another domain cannot
+answer and a pipeline a test starts gets a different domain; a test that needs its own domain passes
+``domain_id=`` to :func:`ros_env`.
 
 ``require_workspace()`` skips nothing: it fails with the command to run when ``install/`` is missing
 (``make test`` always builds it first).
@@ -42,9 +43,19 @@ PYTHON = REPO / ".venv" / "bin" / "python"
 PACKAGES = ("navscore_msgs", "navscore_ros")
 
 
+@functools.cache
 def session_domain_id() -> int:
-    """A ROS_DOMAIN_ID in 1..101 private to this pytest session (from its pid)."""
-    return 1 + os.getpid() % 101
+    """A ROS_DOMAIN_ID in 1..101 private to this pytest session, held until the session ends with the lock
+    ``navscore run-pipeline`` takes (``ros/pipeline.py::reserve_domain``), so a pipeline a test starts, or
+    another pytest session, never shares it."""
+    from navscore_ros.ros.pipeline import reserve_domain
+
+    held = reserve_domain()
+    _HELD_DOMAINS.append(held)
+    return held.__enter__()  # released when the process exits
+
+
+_HELD_DOMAINS: list = []
 
 
 def require_workspace() -> None:

@@ -88,13 +88,9 @@ def cmd_eval_bag(args) -> int:
                          ("selected scenes the labeler rejected", rec.skipped)):
         if tokens:
             print(f"warning: {len(tokens)} {what}: {', '.join(tokens[:3])}{' ...' if len(tokens) > 3 else ''}")
-    last = None
     if args.figure:
-        last = _figure(rec, args.figure)
-    result = print_report(ev, run.scorer.split("@")[0], None, args.csv, time.perf_counter() - t0)
-    if last:
-        print(last)
-        print(json.dumps(result))  # the JSON stays the last line
+        print(_figure(rec, args.figure))
+    print_report(ev, run.scorer.split("@")[0], None, args.csv, time.perf_counter() - t0)  # JSON last line
     return 0
 
 
@@ -118,11 +114,14 @@ def _figure(rec, path: str) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig, ax = plt.subplots(figsize=(9, 5))
     own, pick = int(ev.own.picks[s]), int(ev.scorer.picks[s])
     draw_scene(ax, scene, pool=pool, show_pick=False, selections=[
         (pool.trajectories[own], f"planner's own pick #{own} (EPDMS {ev.own.epdms[s]:.3f})", "#d62728"),
         (sel.trajectory, f"scorer's pick #{pick} (EPDMS {ev.scorer.epdms[s]:.3f})", "#2ca02c")])
+    legend = ax.get_legend()  # beside the axes, not over the scene
+    ax.legend(legend.legend_handles, [t.get_text() for t in legend.get_texts()], loc="upper left",
+              bbox_to_anchor=(1.01, 1.0), fontsize=7)
     ax.set_title(f"scene {token} ({rec.run.planner} pool, scorer {rec.run.scorer.split('@')[0]}): realised EPDMS\n"
                  f"own pick {ev.own.epdms[s]:.3f} -> scorer's pick {ev.scorer.epdms[s]:.3f}; "
                  f"{len(differ)} of {ev.scenes} scenes picked differently", fontsize=9)

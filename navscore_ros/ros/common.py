@@ -45,8 +45,10 @@ API
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import os
+import signal
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -91,11 +93,12 @@ def transient_local_qos(depth: int = 1) -> QoSProfile:
 
 
 class Counts:
-    """Counters of one node: named events (``received``, ``published``, ...) and skips with their reason."""
+    """Counters of one node: named events (``received``, ``published``, ...) and skips with their reason.
+    The ``events`` named at construction are always reported, zero when they never happened."""
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, events: tuple[str, ...] = ()):
         self.name = name
-        self.events: Counter[str] = Counter()
+        self.events: Counter[str] = Counter(dict.fromkeys(events, 0))
         self.skipped: Counter[str] = Counter()
 
     def add(self, event: str, n: int = 1) -> None:
@@ -167,7 +170,9 @@ def spin(node: Node, executor=None, until: Callable[[], bool] | None = None) -> 
 
 
 def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, executor=None) -> int:
-    """Init rclpy, build and spin a node, shut down cleanly; returns the exit status (see module docstring)."""
+    """Init rclpy, build and spin a node, shut down cleanly; returns the exit status (see module docstring).
+    SIGUSR1 dumps every thread's stack to stderr (``ros/pipeline.py::stop`` asks for it before a SIGKILL)."""
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node = None
     code = 0
@@ -188,8 +193,18 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, ex
         if rclpy.ok():
             raise
     finally:
+        # Stopping now: a second SIGINT/SIGTERM (``pipeline.stop`` resends one; so does an impatient user)
+        # must not raise KeyboardInterrupt in the middle of destroy_node (a recorder closing its bag) or of
+        # rclpy's shutdown. rclpy.shutdown restores Python's handlers, hence once more after it.
+        _ignore_stop_signals()
         if node is not None:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        _ignore_stop_signals()
     return code
+
+
+def _ignore_stop_signals() -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)

@@ -17,7 +17,7 @@ recorded, lost). Nothing here imports rclpy: the nodes do.
 
 Private domain: :func:`reserve_domain` takes a ROS_DOMAIN_ID in 1..101 no other navscore pipeline on this
 machine holds (an exclusive ``flock`` on ``$TMPDIR/navscore-ros-domain-<id>.lock``, held for the run), so two
-pipelines at once never hear each other.
+pipelines at once never hear each other; the ROS tests hold their session's domain with the same lock.
 """
 
 from __future__ import annotations
@@ -104,20 +104,25 @@ def executable(name: str) -> Path:
     return path
 
 
-def stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> None:
+def stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> list[str]:
     """SIGINT every live process, wait up to ``grace_s``, resend SIGINT (a first one can be lost), wait,
-    then SIGKILL what is left. Never waits unbounded."""
+    then SIGKILL what is left (after a SIGUSR1 that dumps its stacks to its log). Never waits unbounded.
+    Returns the names of the processes that had to be killed."""
     for sig in (signal.SIGINT, signal.SIGINT, signal.SIGKILL):
-        alive = [p for p in procs.values() if p.poll() is None]
+        alive = {n: p for n, p in procs.items() if p.poll() is None}
         if not alive:
-            return
-        for p in alive:
+            return []
+        for p in alive.values():
             with contextlib.suppress(ProcessLookupError):
+                if sig == signal.SIGKILL:  # leave the stacks of a hung node in its log (common.run_node)
+                    p.send_signal(signal.SIGUSR1)
+                    time.sleep(0.3)
                 p.send_signal(sig)
         deadline = time.monotonic() + grace_s
-        for p in alive:
+        for p in alive.values():
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
+    return list(alive)
 
 
 @dataclass
@@ -153,6 +158,7 @@ class PipelineResult:
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     recorder: dict = field(default_factory=dict)
     scorer: dict = field(default_factory=dict)
+    killed: list[str] = field(default_factory=list)  # did not stop on SIGINT (stacks in their logs)
 
     @property
     def bag(self) -> Path:
@@ -204,6 +210,7 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
         f.unlink()
     args = _node_args(cfg, stats, bag)
     procs: dict[str, subprocess.Popen] = {}
+    killed: list[str] = []
     t0 = time.monotonic()
     with reserve_domain(cfg.domain) as domain:
         env = ros_env(domain)
@@ -230,7 +237,10 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
                 raise PipelineError(f"selection_recorder_node exited with status {recorder.returncode}: "
                                     f"{_tail(logs / 'selection_recorder_node.log')}")
         finally:
-            stop(procs)
+            killed = stop(procs)
+            if killed:
+                say(f"pipeline: warning: {', '.join(killed)} did not stop on SIGINT and was killed (stacks in "
+                    f"{logs}/)")
     seconds = time.monotonic() - t0
     rec = _read_json(stats / "recorder.json")
     sco = _read_json(stats / "scorer.json")
@@ -239,7 +249,8 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
     return PipelineResult(out=out, domain=domain, seconds=seconds, sent=sent,
                           pooled=int(rec.get("pools", {}).get("received", 0)),
                           selected=int(sco.get("selected", 0)), recorded=recorded, lost=max(sent - recorded, 0),
-                          exit_codes={n: p.returncode for n, p in procs.items()}, recorder=rec, scorer=sco)
+                          exit_codes={n: p.returncode for n, p in procs.items()}, recorder=rec, scorer=sco,
+                          killed=killed)
 
 
 def _read_json(path: Path) -> dict:

@@ -75,7 +75,7 @@ class ScorerNode(Node):
         in_topic = str(common.declare(self, "input_topic", CANDIDATES_TOPIC, "candidate pool topic"))
         out_topic = str(common.declare(self, "output_topic", SELECTION_TOPIC, "selection topic"))
         self.scorers = self._load(checkpoint, planner, composition or None, device)
-        self.counts = common.Counts("scorer_node")
+        self.counts = common.Counts("scorer_node", ("received", "selected"))
         self.latency_ms: list[float] = []
         self.publisher = self.create_publisher(Selection, out_topic, common.reliable_qos(10))
         if self.markers:

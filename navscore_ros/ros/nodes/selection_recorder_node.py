@@ -60,7 +60,7 @@ class SelectionRecorderNode(Node):
             self.writer.open()
         except BagError as exc:
             raise common.NodeStartupError(str(exc)) from None
-        self.counts = {t: common.Counts(SHORT[t]) for t in TOPICS}
+        self.counts = {t: common.Counts(SHORT[t], ("received", "recorded")) for t in TOPICS}
         self.selected_tokens: set[str] = set()
         # token -> {"scene", "pool", "selection": arrival, "recorded": written} (monotonic s; benchmarks)
         self.times: dict[str, dict[str, float]] = {}

@@ -46,9 +46,8 @@ from navscore_ros.names import (
 
 __all__ = [
     "CANDIDATES_TOPIC", "FRAME_ID", "POOL_TYPE", "SCENE_TOPIC", "SCENE_TYPE", "SELECTION_TOPIC", "SELECTION_TYPE",
-    "TOPIC_TYPES",
-    "BagError", "BagInfo", "BagWriter", "MessageFactory", "ReadStats",
-    "bag_info", "deserialize", "msg_dir", "msg_to_pool", "msg_to_scene", "msg_to_selection", "msg_to_trajectory", "msgs_to_trajectories",
-    "pool_to_msg", "qos", "read_pools", "read_scenes", "read_selections", "recover", "rosbags_factory", "scene_to_msg", "selection_to_msg", "trajectories_to_msgs",
-    "trajectory_to_msg", "typestore", "write_scenes",
+    "TOPIC_TYPES", "BagError", "BagInfo", "BagWriter", "MessageFactory", "ReadStats", "bag_info", "deserialize",
+    "msg_dir", "msg_to_pool", "msg_to_scene", "msg_to_selection", "msg_to_trajectory", "msgs_to_trajectories",
+    "pool_to_msg", "qos", "read_pools", "read_scenes", "read_selections", "recover", "rosbags_factory",
+    "scene_to_msg", "selection_to_msg", "trajectories_to_msgs", "trajectory_to_msg", "typestore", "write_scenes",
 ]
