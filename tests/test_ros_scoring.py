@@ -7,7 +7,8 @@
    re-scored in-process; ``navscore eval-bag`` on the recording == ``navscore eval`` on the same scenes
    (last-line JSON and per-scene CSV).
 2. scorer_node fed malformed pools by a helper process: each is logged with its reason, counted and
-   skipped; only the valid pools get a Selection (the in-process pick), and the node keeps serving.
+   skipped; only the valid pools get a Selection (the in-process pick), and the node keeps serving; each
+   selection also arrives as a nav_msgs/Path and a MarkerArray coloured by composed score (RViz/Foxglove).
 3. selection_recorder_node: SIGTERM closes the bag with every received scene; SIGKILL leaves a bag
    without metadata.yaml that ``navscore bags recover`` reads up to the last flush.
 4. Two pipelines at once (dd20 on procedural_test, mf8 on nuscenes_mini): separate domains, no cross-talk.
@@ -43,7 +44,7 @@ import yaml
 from navscore_ros.core.data.bags import BagWriter, read_pools, read_scenes, read_selections
 from navscore_ros.core.scorer.recorded import RecordedRunError, evaluate_recorded
 from navscore_ros.core.scorer.runtime import PoolScorer, own_pick
-from navscore_ros.names import CANDIDATES_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
+from navscore_ros.names import CANDIDATES_TOPIC, FRAME_ID, SCENE_TOPIC, SELECTION_TOPIC
 from navscore_ros.ros.pipeline import PipelineConfig, PipelineResult, run_pipeline
 from tests.rosutil import REPO, assert_same, executable, ros_env, start_node, start_python, stop, wait_output
 
@@ -275,15 +276,20 @@ POOL_CLIENT = textwrap.dedent("""
     import json, math, pickle, sys, time
     import rclpy
     from navscore_msgs.msg import CandidatePool, Selection
+    from nav_msgs.msg import Path
+    from visualization_msgs.msg import MarkerArray
     from navscore_ros import names
     from navscore_ros.ros import common, convert
     phases, out = pickle.load(open(sys.argv[1], "rb")), sys.argv[2]
     rclpy.init()
     node = rclpy.create_node("test_pool_client")
     pub = node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, common.reliable_qos(10))
-    got = []
+    got, shown = [], []
     sub = node.create_subscription(Selection, names.SELECTION_TOPIC,
                                    lambda m: got.append(convert.msg_to_selection(m)), common.reliable_qos(10))
+    paths, markers = [], []
+    node.create_subscription(Path, names.SELECTION_PATH_TOPIC, paths.append, common.reliable_qos(10))
+    node.create_subscription(MarkerArray, names.SELECTION_MARKERS_TOPIC, markers.append, common.reliable_qos(10))
 
     def spin_until(cond, timeout):
         end = time.monotonic() + timeout
@@ -316,8 +322,13 @@ POOL_CLIENT = textwrap.dedent("""
         spin_until(lambda: len(got) > before, 30)
         spin_until(lambda: False, 1.0)  # anything else that would come
         after.append([s.scene_token for s in got])
+    viz = {"paths": [{"frame": m.header.frame_id, "xy": [[p.pose.position.x, p.pose.position.y] for p in m.poses]}
+                     for m in paths],
+           "markers": [{"frame": a.markers[0].header.frame_id, "actions": [m.action for m in a.markers],
+                        "widths": [m.scale.x for m in a.markers[1:]], "green": [m.color.g for m in a.markers[1:]],
+                        "points": [len(m.points) for m in a.markers[1:]]} for a in markers]}
     pickle.dump(got, open(out, "wb"))
-    print("CLIENT " + json.dumps({"matched": matched, "after": after}), flush=True)
+    print("CLIENT " + json.dumps({"matched": matched, "after": after, "viz": viz}), flush=True)
     node.destroy_node()
     rclpy.shutdown()
 """)
@@ -369,6 +380,18 @@ def test_scorer_node_skips_malformed_pools_and_keeps_serving(tmp_path):
         assert np.array_equal(sel.trajectory, pool.trajectories[sel.index])
         assert sel.planner == "dd20" and sel.scorer == scorer.checkpoint_id
         np.testing.assert_allclose(sel.scores, want[pool.scene_token].scores, rtol=0, atol=1e-6)
+
+    # RViz/Foxglove view of each selection (markers at most 10 Hz; the two valid pools are > 1 s apart):
+    # the chosen trajectory as a Path, the pool as line strips coloured by composed score, chosen one widest
+    viz = report["viz"]
+    assert len(viz["paths"]) == len(viz["markers"]) == 2, viz
+    for path, arr, sel in zip(viz["paths"], viz["markers"], got, strict=True):
+        assert path["frame"] == arr["frame"] == FRAME_ID
+        np.testing.assert_allclose(path["xy"], sel.trajectory[:, :2], rtol=0, atol=1e-9)
+        assert arr["actions"][0] == 3 and set(arr["actions"][1:]) == {0}  # DELETEALL, then ADD per candidate
+        assert len(arr["widths"]) == len(sel) and int(np.argmax(arr["widths"])) == sel.index
+        np.testing.assert_allclose(arr["green"], np.clip(sel.scores, 0, 1), rtol=0, atol=1e-6)
+        assert set(arr["points"]) == {1 + sel.trajectory.shape[0]}  # the ego origin + the poses
 
     assert node.returncode == 0, node_out
     warnings = [x for x in node_out.splitlines() if "skipping pool of scene" in x]
