@@ -107,6 +107,12 @@ def _wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float)
     return False
 
 
+def _assert_same_scenes(got: list, want: list) -> None:
+    assert [s.token for s in got] == [s.token for s in want]
+    for a, b in zip(got, want, strict=True):
+        assert_same(a, b)
+
+
 # ------------------------------------------------------------------------------------------ part 1
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Run]:
@@ -143,9 +149,7 @@ def test_recorded_bag_reads_back_with_rosbags(runs, name):
     bag = run.result.bag
     scenes, pools, selections = list(read_scenes(bag)), list(read_pools(bag)), list(read_selections(bag))
     # the replay's scenes, in order and unchanged
-    assert [s.token for s in scenes] == [s.token for s in run.source]
-    for got, want in zip(scenes, run.source, strict=True):
-        assert_same(got, want)
+    _assert_same_scenes(scenes, run.source)
     tokens = {s.token for s in run.source}
     assert [p.scene_token for p in pools] == [s.token for s in run.source]  # one pool per scene, in order
     assert {s.scene_token for s in selections} == tokens and len(selections) == len(tokens)
@@ -460,16 +464,26 @@ def _flushed_messages(mcap_file: Path) -> int:
     return count
 
 
+def _start_recorder(tmp_path: Path, bag: Path, env: dict, *params: str) -> tuple[subprocess.Popen, Path]:
+    """selection_recorder_node recording to ``bag`` (extra ``-p`` params), once its log says it records."""
+    log = tmp_path / "recorder.log"
+    args = [x for param in (f"bag:={bag}", *params) for x in ("-p", param)]
+    node = _start_logged("selection_recorder_node", "--ros-args", *args, env=env, log=log)
+    try:
+        assert _wait_for_line(log, "recording", node, 30), log.read_text()
+    except BaseException:
+        stop(node)
+        raise
+    return node, log
+
+
 def test_recorder_sigterm_closes_the_bag_with_every_scene(tmp_path):
     scenes = list(read_scenes(SAMPLE_TINY))
     bag = tmp_path / "rec"
     env = ros_env()
-    log = tmp_path / "recorder.log"
     # flush_period_s 0: nothing reaches the file before the bag is closed (rosbags' chunks are 1 MiB)
-    node = _start_logged("selection_recorder_node", "--ros-args", "-p", f"bag:={bag}", "-p", "flush_period_s:=0.0",
-                         "-p", f"stats_json:={tmp_path / 'stats.json'}", env=env, log=log)
+    node, log = _start_recorder(tmp_path, bag, env, "flush_period_s:=0.0", f"stats_json:={tmp_path / 'stats.json'}")
     try:
-        assert _wait_for_line(log, "recording", node, 30), log.read_text()
         _publish_to_recorder(tmp_path, scenes, env)
         time.sleep(1.0)  # acknowledged by the recorder's reader: give its callback time to take them
         assert not (bag / "metadata.yaml").exists()
@@ -481,10 +495,7 @@ def test_recorder_sigterm_closes_the_bag_with_every_scene(tmp_path):
     out = log.read_text()
     assert rc == 0, out
     assert (bag / "metadata.yaml").is_file(), out
-    got = list(read_scenes(bag))
-    assert [s.token for s in got] == [s.token for s in scenes]
-    for a, b in zip(got, scenes, strict=True):
-        assert_same(a, b)
+    _assert_same_scenes(list(read_scenes(bag)), scenes)
     assert "scenes counts: received 6, recorded 6, skipped 0" in out
     stats = json.loads((tmp_path / "stats.json").read_text())
     assert stats["scenes"]["recorded"] == len(scenes) and stats["selections"]["received"] == 0
@@ -494,11 +505,8 @@ def test_recorder_sigkill_leaves_a_bag_that_recovers_to_the_last_flush(tmp_path)
     scenes = list(read_scenes(SAMPLE_TINY))
     bag = tmp_path / "rec"
     env = ros_env()
-    log = tmp_path / "recorder.log"
-    node = _start_logged("selection_recorder_node", "--ros-args", "-p", f"bag:={bag}", "-p", "flush_period_s:=0.2",
-                         env=env, log=log)
+    node, log = _start_recorder(tmp_path, bag, env, "flush_period_s:=0.2")
     try:
-        assert _wait_for_line(log, "recording", node, 30), log.read_text()
         _publish_to_recorder(tmp_path, scenes, env)
         end = time.monotonic() + 15  # a flush (every 0.2 s) puts them on the disk
         while time.monotonic() < end and _flushed_messages(bag / "rec.mcap") < len(scenes):
@@ -517,10 +525,7 @@ def test_recorder_sigkill_leaves_a_bag_that_recovers_to_the_last_flush(tmp_path)
     proc = _cli("bags", "recover", str(bag / "rec.mcap"), str(out), cwd=tmp_path)
     rc, stdout, stderr = _finish(proc, 60)
     assert rc == 0, stdout + stderr
-    got = list(read_scenes(out))
-    assert [s.token for s in got] == [s.token for s in scenes]
-    for a, b in zip(got, scenes, strict=True):
-        assert_same(a, b)
+    _assert_same_scenes(list(read_scenes(out)), scenes)
     assert (out / "metadata.yaml").is_file()
 
 

@@ -6,6 +6,8 @@ The ROS side (scorer_node, selection_recorder_node, run-pipeline) is tests/test_
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import yaml
@@ -34,11 +36,7 @@ N_SCENES = 8
 
 @pytest.fixture(scope="module")
 def scenes():
-    out = []
-    for s in read_scenes(BAG):
-        out.append(s)
-        if len(out) == N_SCENES:
-            return out
+    return list(itertools.islice(read_scenes(BAG), N_SCENES))
 
 
 @pytest.fixture(scope="module")

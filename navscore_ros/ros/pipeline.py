@@ -112,17 +112,21 @@ def stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> list[str]:
         alive = {n: p for n, p in procs.items() if p.poll() is None}
         if not alive:
             return []
-        for p in alive.values():
-            with contextlib.suppress(ProcessLookupError):
-                if sig == signal.SIGKILL:  # leave the stacks of a hung node in its log (common.run_node)
-                    p.send_signal(signal.SIGUSR1)
-                    time.sleep(0.3)
-                p.send_signal(sig)
+        if sig == signal.SIGKILL:  # leave the stacks of the hung nodes in their logs (common.run_node)
+            _signal_all(alive.values(), signal.SIGUSR1)
+            time.sleep(0.3)
+        _signal_all(alive.values(), sig)
         deadline = time.monotonic() + grace_s
         for p in alive.values():
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
     return list(alive)
+
+
+def _signal_all(procs, sig: int) -> None:
+    for p in procs:
+        with contextlib.suppress(ProcessLookupError):
+            p.send_signal(sig)
 
 
 @dataclass
@@ -158,7 +162,6 @@ class PipelineResult:
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     recorder: dict = field(default_factory=dict)
     scorer: dict = field(default_factory=dict)
-    killed: list[str] = field(default_factory=list)  # did not stop on SIGINT (stacks in their logs)
 
     @property
     def bag(self) -> Path:
@@ -210,7 +213,6 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
         f.unlink()
     args = _node_args(cfg, stats, bag)
     procs: dict[str, subprocess.Popen] = {}
-    killed: list[str] = []
     t0 = time.monotonic()
     with reserve_domain(cfg.domain) as domain:
         env = ros_env(domain)
@@ -237,8 +239,7 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
                 raise PipelineError(f"selection_recorder_node exited with status {recorder.returncode}: "
                                     f"{_tail(logs / 'selection_recorder_node.log')}")
         finally:
-            killed = stop(procs)
-            if killed:
+            if killed := stop(procs):
                 say(f"pipeline: warning: {', '.join(killed)} did not stop on SIGINT and was killed (stacks in "
                     f"{logs}/)")
     seconds = time.monotonic() - t0
@@ -249,8 +250,7 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
     return PipelineResult(out=out, domain=domain, seconds=seconds, sent=sent,
                           pooled=int(rec.get("pools", {}).get("received", 0)),
                           selected=int(sco.get("selected", 0)), recorded=recorded, lost=max(sent - recorded, 0),
-                          exit_codes={n: p.returncode for n, p in procs.items()}, recorder=rec, scorer=sco,
-                          killed=killed)
+                          exit_codes={n: p.returncode for n, p in procs.items()}, recorder=rec, scorer=sco)
 
 
 def _read_json(path: Path) -> dict:

@@ -153,6 +153,7 @@ def bench_chain_in_process(scene_bag: str, planner: str, max_scenes: int, out_di
     """The baseline of ``navscore bench pipeline``: the same work in ONE process, no ROS: read the scenes,
     plan, score and pick (``runtime.PoolScorer``), write scene + pool + selection to a bag. Returns
     scenes/s (after a warm-up scene) so the live graph's figure can be reported as a ratio of this one."""
+    import itertools
     from pathlib import Path
 
     from navscore_ros.core.data.bags import BagWriter, read_scenes
@@ -160,11 +161,7 @@ def bench_chain_in_process(scene_bag: str, planner: str, max_scenes: int, out_di
     from navscore_ros.core.scorer.runtime import PoolScorer
 
     def run() -> float:
-        scenes = []
-        for scene in read_scenes(scene_bag):
-            scenes.append(scene)
-            if max_scenes and len(scenes) >= max_scenes:
-                break
+        scenes = list(itertools.islice(read_scenes(scene_bag), max_scenes or None))
         plan, scorer = load_planner(None, planner, "cpu"), PoolScorer.shipped(planner)
         plan.propose(scenes[0])  # warm-up (first forward passes allocate)
         scorer.select(plan.propose(scenes[0]))
