@@ -29,13 +29,13 @@ API
 
 ``spin(node, executor=None, until=None)``
     The bounded spin loop: ``while rclpy.ok() and not until(): executor.spin_once(timeout_sec=0.25)``.
-    A blocking ``executor.spin()`` sometimes misses the first SIGINT (Kilted wheels); this loop does not.
-    Returns when rclpy is shut down (SIGINT/SIGTERM) or ``until()`` becomes true.
+    Returns when rclpy is shut down or ``until()`` becomes true.
 
 ``run_node(node_factory, args=None, executor=None)``
     ``main()`` for a node: ``rclpy.init``, build the node (a startup error, e.g. a missing bag, is logged
     as one clear line and exits with status 2 instead of a traceback), spin it with :func:`spin`, then
-    destroy the node and shut rclpy down cleanly (also on Ctrl-C). Returns the process exit status. If the
+    destroy the node and shut rclpy down cleanly (also on Ctrl-C or SIGTERM, which stop the spin loop
+    within 0.25 s; a repeated signal during cleanup is ignored). Returns the process exit status. If the
     node has a ``done()`` method, spinning stops when it returns true (e.g. the replay node at the end of
     its bag) and ``exit_code`` (attribute, default 0) becomes the status.
 
@@ -49,16 +49,17 @@ import faulthandler
 import json
 import os
 import signal
+import threading
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 SPIN_TIMEOUT_S = 0.25
 
@@ -171,9 +172,20 @@ def spin(node: Node, executor=None, until: Callable[[], bool] | None = None) -> 
 
 def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, executor=None) -> int:
     """Init rclpy, build and spin a node, shut down cleanly; returns the exit status (see module docstring).
-    SIGUSR1 dumps every thread's stack to stderr (``ros/pipeline.py::stop`` asks for it before a SIGKILL)."""
+
+    SIGINT/SIGTERM only set a flag that the spin loop reads (at most 0.25 s later); the node is then
+    destroyed and rclpy shut down here, in this thread, one after the other. rclpy's own handlers are not
+    installed: they shut the context down from rclpy's signal thread while this thread may already be
+    destroying the node's publishers, which segfaulted in ``Publisher.destroy`` (about 1 stop in 15 under
+    load). A repeated signal during cleanup just sets the flag again.
+    SIGUSR1 dumps every thread's stack to stderr (``ros/pipeline.py::stop`` asks for it before a SIGKILL);
+    so does a fatal signal (SIGSEGV, SIGABRT, ...) before the process dies."""
+    faulthandler.enable(all_threads=True)
     faulthandler.register(signal.SIGUSR1, all_threads=True)
-    rclpy.init(args=args)
+    stopping = threading.Event()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stopping.set())
     node = None
     code = 0
     try:
@@ -183,28 +195,10 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, ex
             rclpy.logging.get_logger("navscore").error(f"cannot start: {exc}")
             return 2
         done = getattr(node, "done", None)
-        spin(node, executor, until=done if callable(done) else None)
+        spin(node, executor, until=lambda: stopping.is_set() or (callable(done) and done()))
         code = int(getattr(node, "exit_code", 0))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        # A signal that lands inside a callback invalidates the context under a publish/response:
-        # that is shutdown, not a failure. While the context is still valid it is a real error.
-        if rclpy.ok():
-            raise
     finally:
-        # Stopping now: a second SIGINT/SIGTERM (``pipeline.stop`` resends one; so does an impatient user)
-        # must not raise KeyboardInterrupt in the middle of destroy_node (a recorder closing its bag) or of
-        # rclpy's shutdown. rclpy.shutdown restores Python's handlers, hence once more after it.
-        _ignore_stop_signals()
         if node is not None:
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-        _ignore_stop_signals()
+        rclpy.try_shutdown(uninstall_handlers=False)
     return code
-
-
-def _ignore_stop_signals() -> None:
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_IGN)
