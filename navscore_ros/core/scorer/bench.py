@@ -163,8 +163,7 @@ def bench_chain_in_process(scene_bag: str, planner: str, max_scenes: int, out_di
     def run() -> float:
         scenes = list(itertools.islice(read_scenes(scene_bag), max_scenes or None))
         plan, scorer = load_planner(None, planner, "cpu"), PoolScorer.shipped(planner)
-        plan.propose(scenes[0])  # warm-up (first forward passes allocate)
-        scorer.select(plan.propose(scenes[0]))
+        scorer.select(plan.propose(scenes[0]))  # warm-up (first forward passes allocate)
         t0 = time.perf_counter()
         with BagWriter(Path(out_dir) / "in_process_bag") as writer:
             for scene in scenes:
