@@ -51,13 +51,13 @@ def test_every_file_gives_valid_windows(converted, raw):
     tokens = []
     for name, (scenes, skipped) in converted.items():
         n = raw[name]["length"]
-        expected = len(range(15, n - 40, 10))
+        expected = len(range(15, n - 40, 5))  # default stride 0.5 s (NAVSIM's 2 Hz frames)
         assert not skipped, (name, skipped[:2])
-        assert len(scenes) == expected >= 13
+        assert len(scenes) == expected >= 26
+        assert [s.previous_token for s in scenes] == ["", *[s.token for s in scenes[:-1]]]
         for s in scenes:
             assert s.log_name == raw[name]["id"] == name
             assert s.split == "test" and len(s.token) == 16
-            assert s.previous_token == ""  # stride 1 s: no scene 0.5 s earlier
             np.testing.assert_allclose(s.ego.history_times, [-1.5, -1.0, -0.5, 0.0])
             np.testing.assert_array_equal(s.ego.history_poses[-1], 0.0)
             assert s.map.traffic_lights == ()  # dynamic_map_states is empty in these files
@@ -77,15 +77,14 @@ def test_ego_inside_drivable_area_at_t0(converted):
 
 
 def test_human_and_history_are_the_logged_sdc_track(converted, raw):
+    """nuScenes' ego pose is the rear axle: the scene's rear-axle poses are the logged positions, unshifted."""
     for name, (scenes, _) in converted.items():
         st = raw[name]["tracks"]["ego"]["state"]
-        off = _rear_offset(raw[name])
-        for s in scenes[::4]:
+        for s in scenes[::8]:
             t0 = _t0_step(s)
             for local, steps in ((s.human_trajectory, t0 + 5 * np.arange(1, 9)), (s.ego.history_poses, t0 + np.array([-15, -10, -5, 0]))):
                 glob = local_to_global(local, s.ego_pose_global)
-                centre = glob[:, :2] + off * np.c_[np.cos(glob[:, 2]), np.sin(glob[:, 2])]
-                np.testing.assert_allclose(centre, st["position"][steps, :2], atol=1e-6)
+                np.testing.assert_allclose(glob[:, :2], st["position"][steps, :2], atol=1e-6)
                 np.testing.assert_allclose(wrap_angle(glob[:, 2] - st["heading"][steps]), 0.0, atol=1e-9)
             # ego velocity at t0: the logged mean speed over +-0.5 s (the raw 10 Hz speed jitters), forward
             logged = np.hypot(*(st["position"][t0 + 5, :2] - st["position"][t0 - 5, :2])) / 1.0
@@ -116,9 +115,9 @@ def test_agent_boxes_are_the_logged_tracks(converted, raw):
     assert {AgentType.PEDESTRIAN, AgentType.TRAFFIC_CONE, AgentType.BARRIER} <= set(AgentType(t) for t in ag.types)
     for i in np.flatnonzero(ag.valid[:, 0])[:10]:
         track = raw[name]["tracks"][ag.ids[i]]["state"]
-        glob = local_to_global(ag.states[i, 0, :3], s.ego_pose_global)
-        np.testing.assert_allclose(glob[:2], track["position"][t0, :2], atol=1e-6)
-        np.testing.assert_allclose(np.hypot(*ag.states[i, 0, 3:]), np.hypot(*track["velocity"][t0]), atol=1e-9)
+        glob = local_to_global(ag.states[i, 0, :3], s.ego_pose_global)  # states on a 2^-10 m grid
+        np.testing.assert_allclose(glob[:2], track["position"][t0, :2], atol=1e-3)
+        np.testing.assert_allclose(np.hypot(*ag.states[i, 0, 3:]), np.hypot(*track["velocity"][t0]), atol=1e-3)
         assert ag.length[i] == pytest.approx(track["length"][t0, 0])
 
 
@@ -216,8 +215,8 @@ def test_batch_import_skips_and_counts_bad_files(tmp_path, scenarionet_dir):
     from navscore_ros.core.data.bags import read_scenes
 
     back = list(read_scenes(tmp_path / "bag"))
-    assert len(back) == report.scenes_written == len(scenario_to_scenes(load_scenario(good), str(good)))
-    first = scenario_to_scenes(load_scenario(good), str(good))[0]
+    assert len(back) == report.scenes_written == len(scenario_to_scenes(load_scenario(good), str(good), stride_s=1.0))
+    first = scenario_to_scenes(load_scenario(good), str(good), stride_s=1.0)[0]
     assert back[0].token == first.token
     np.testing.assert_allclose(back[0].human_trajectory, first.human_trajectory)
 

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 14000000120
+    nanoseconds: 14500000207
   files:
   - duration:
-      nanoseconds: 14000000120
-    message_count: 149
+      nanoseconds: 14500000207
+    message_count: 294
     path: nuscenes_mini.mcap
     starting_time:
       nanoseconds_since_epoch: 1500000000
-  message_count: 149
+  message_count: 294
   relative_file_paths:
   - nuscenes_mini.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1500000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 149
+  - message_count: 294
     topic_metadata:
       name: /navscore/scene
       offered_qos_profiles: []

@@ -2,9 +2,10 @@
 
 - ``scenes generate --split S --logs N --seed K --out DIR [--config FILE]``: procedural NAVSIM-like logs
   (``navscore_ros.core.data.procedural``) written as one scene bag at DIR.
-- ``scenes import-scenarionet FILE_OR_DIR... --out DIR [--stride S]``: real recorded scenes
+- ``scenes import-scenarionet FILE_OR_DIR... --out DIR [--stride S] [--ego-reference R]``: real recorded scenes
   (``navscore_ros.core.data.scenarionet.import_scenarionet``); bad items are skipped and counted.
-- ``scenes stats DIR [--labels]``: counts and feature rates of every scene bag under DIR (JSON last line).
+- ``scenes stats DIR [--labels] [--worst K]``: counts, feature rates, EC coverage and the human's fail rates
+  (with the K worst scenes per sub-score) of every scene bag under DIR (JSON last line).
 - ``render BAG --token T --out FILE.png [--planner P]``: one scene (and its pool from the bag) as a PNG.
 - ``bench scenes --logs N``: generation throughput; last line ``{"scenes_per_s": ...}``.
 """
@@ -24,6 +25,7 @@ from navscore_ros.core.data.bags import BagWriter, read_pools, read_scenes
 from navscore_ros.core.data.procedural import GenerationReport, generate_scenes, load_config
 from navscore_ros.core.data.procedural.stats import scene_stats
 from navscore_ros.core.data.scenarionet import import_scenarionet
+from navscore_ros.core.data.scenarionet.importer import add_import_arguments
 from navscore_ros.core.planners import load_planner
 from navscore_ros.core.planners.config import PROFILES
 
@@ -48,13 +50,15 @@ def register(subparsers, bench) -> None:
     imp = sub.add_parser("import-scenarionet", help="ScenarioNet scenario pickles -> scene bag")
     imp.add_argument("paths", nargs="+", type=Path, help="scenario .pkl files or directories of them")
     imp.add_argument("--out", type=Path, required=True)
-    imp.add_argument("--stride", type=float, default=1.0, help="seconds between windows (default 1.0)")
+    add_import_arguments(imp)
     imp.set_defaults(func=_import)
 
     stats = sub.add_parser("stats", help="scene/log counts, agents per scene, feature rates (+ human EPDMS)")
     stats.add_argument("dir", type=Path, help="a bag directory, a .mcap file, or a directory holding bags")
     stats.add_argument("--labels", action="store_true", help="also score the human trajectories (EPDMS)")
     stats.add_argument("--max-scenes", type=int, default=0, help="stop after this many scenes (0 = all)")
+    stats.add_argument("--worst", type=int, default=0, metavar="K",
+                       help="with --labels: list the K lowest-scoring scenes (token, log) of every sub-score")
     stats.set_defaults(func=_stats)
 
     render = subparsers.add_parser("render", help="draw one scene of a bag (ego frame) to a PNG")
@@ -115,11 +119,17 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    report = import_scenarionet(args.paths, args.out, stride_s=args.stride)
+    report = import_scenarionet(args.paths, args.out, stride_s=args.stride, ego_reference=args.ego_reference)
     print(report.summary())
+    references = {Path(f).name: {"point": r.point, "because": r.because, "slip_d_m": _finite(r.slip_d),
+                                 "slip_samples": r.samples} for f, r in report.ego_references.items()}
     print(json.dumps({"files": report.files, "scenes": report.scenes_written, "skipped": report.skipped_count,
-                      "out": str(args.out)}))
+                      "out": str(args.out), "ego_reference": references}))
     return 0 if report.scenes_written or not report.files else 1
+
+
+def _finite(x: float) -> float | None:
+    return round(float(x), 4) if x == x and abs(x) != float("inf") else None
 
 
 def find_bags(path: Path) -> list[Path]:
@@ -141,16 +151,22 @@ def _stats(args: argparse.Namespace) -> int:
     scenes = itertools.chain.from_iterable(read_scenes(b) for b in bags)
     if args.max_scenes > 0:
         scenes = itertools.islice(scenes, args.max_scenes)
-    stats = scene_stats(scenes, labels=args.labels, progress=sys.stderr.isatty())
+    stats = scene_stats(scenes, labels=args.labels, progress=sys.stderr.isatty(), worst=args.worst)
     stats["bags"] = [str(b) for b in bags]
     f = stats["fraction"]
     print(f"{stats['scenes']} scenes from {stats['logs']} logs in {len(bags)} bag(s); splits {stats['splits']}")
     print(f"tracks/scene {stats['tracks_per_scene']['mean']} (agents at t0 {stats['agents_at_t0_per_scene']['mean']}); "
           f"lead vehicle <=30 m {f['lead_vehicle_30m']:.1%}, junction {f['junction']:.1%}, "
-          f"red light {f['red_light']:.1%}, curb <=2 m {f['curb_2m']:.1%}")
+          f"red light {f['red_light']:.1%}, curb <=2 m {f['curb_2m']:.1%}; "
+          f"EC defined (previous frame) on {stats['ec_coverage']:.1%}")
     if "human" in stats:
         h = stats["human"]
-        print(f"human fail rates {h['fail_rate']} ({h['ms_per_scene']} ms/scene; reference: {h['reference']})")
+        rates = ", ".join(f"{k} {'-' if v is None else f'{v:.1%}'}" for k, v in h["fail_rate"].items())
+        print(f"human fail rates: {rates} (EC over {h['ec_scenes']} scenes; {h['ms_per_scene']} ms/scene; "
+              f"reference: {h['reference']})")
+        for k, rows in h.get("worst", {}).items():
+            if rows:
+                print(f"  worst {k}: " + ", ".join(f"{r['token']} ({r['log']}) {r['value']:.2f}" for r in rows))
     print(json.dumps(stats, sort_keys=True))
     return 0
 

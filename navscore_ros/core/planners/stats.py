@@ -11,6 +11,9 @@ For every scene, the pool is labeled with the project's EPDMS (``labeling.label`
   (share of frames whose own pick has EC = 1), ``best_of_n_ec_rate`` (share of frames where some
   proposal has EC = 1: the ceiling a scorer could reach), ``proposal_ec_rate`` (share of all proposals
   with EC = 1) and ``ec_frames`` (how many frames had a previous frame);
+- ``reversing_rate``: share of proposals whose final pose ends more than ``REVERSING_M`` behind the ego
+  (x < -1 m in the ego frame: a pool that backs up from a standstill), and ``reversing_scenes_rate``, the
+  share of scenes with at least one such proposal;
 - pool shape: ``spread_m`` (mean distance of the proposals' final positions to the pool's mean final
   position), ``min_ade_m`` / ``mean_ade_m`` (to the human trajectory) and ``near_human_fraction``
   (share of proposals within ``NEAR_HUMAN_ADE`` m average displacement of the human trajectory).
@@ -32,6 +35,7 @@ from navscore_ros.core.labeling import label
 from navscore_ros.core.scene import CandidatePool, Scene
 
 NEAR_HUMAN_ADE = 2.0  # m
+REVERSING_M = 1.0  # a proposal ending this far behind the ego (ego-frame x < -REVERSING_M) is reversing
 
 
 @dataclass
@@ -43,6 +47,8 @@ class PoolStats:
     nc_fail: int = 0
     nc_below_one: int = 0
     dac_fail: int = 0
+    reversing: int = 0
+    reversing_scenes: int = 0
     own_pick: list = field(default_factory=list)
     best: list = field(default_factory=list)
     mean: list = field(default_factory=list)
@@ -67,6 +73,9 @@ class PoolStats:
         self.nc_fail += int(np.sum(nc == 0))
         self.nc_below_one += int(np.sum(nc < 1))
         self.dac_fail += int(np.sum(dac == 0))
+        backwards = int(np.sum(pool.trajectories[:, -1, 0] < -REVERSING_M))
+        self.reversing += backwards
+        self.reversing_scenes += int(backwards > 0)
         self.own_pick.append(epdms[pick])
         self.best.append(epdms.max())
         self.mean.append(epdms.mean())
@@ -99,6 +108,8 @@ class PoolStats:
             "nc_fail_rate": self.nc_fail / n,
             "nc_below_one_rate": self.nc_below_one / n,
             "dac_fail_rate": self.dac_fail / n,
+            "reversing_rate": self.reversing / n,
+            "reversing_scenes_rate": self.reversing_scenes / max(self.scenes, 1),
             "own_pick_epdms": m(self.own_pick),
             "best_of_n_epdms": m(self.best),
             "gap": m(self.best) - m(self.own_pick),

@@ -9,8 +9,13 @@ Works on any scenes (procedural, imported, bags): per scene it checks
 - ``curb_2m``: the drivable-area boundary (union of ROADBLOCK / INTERSECTION / CARPARK_AREA) comes
   within 2 m of the human path (the rear-axle polyline from t0 through the 8 poses);
 
-and, with ``labels=True``, the human trajectory's EPDMS sub-scores (unfiltered, from
-``labeling.label``; EC is NaN without the previous frame's states and is left out).
+and ``ec_coverage``: the share of scenes whose ``previous_token`` names a scene seen earlier in the stream
+(the frames on which EC is defined).
+
+With ``labels=True``, the human trajectory's EPDMS sub-scores (unfiltered, from ``labeling.label``; EC
+against the previous frame's simulated human states, over the frames that have one), their means and fail
+rates (share of scenes below 1), and with ``worst=K`` the K lowest-scoring scenes per sub-score (token, log,
+value; ties broken by stream order), so a rate can be traced to its scenes.
 """
 
 from __future__ import annotations
@@ -82,9 +87,13 @@ def scene_features(scene: Scene) -> dict[str, bool]:
             "red_light": _red_light(scene), "curb_2m": _curb_distance(scene) < 2.0}
 
 
-def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = False) -> dict:
+def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = False, worst: int = 0) -> dict:
     """Aggregate statistics of ``scenes`` (one pass, streaming); see the module docstring."""
     n = 0
+    seen: set[str] = set()
+    with_previous = 0
+    human_states: dict[str, np.ndarray] = {}  # the last scene of each log -> its simulated human states
+    label_ids: list[tuple[str, str]] = []
     logs: set[str] = set()
     splits: Counter = Counter()
     n_tracks, n_agents_t0 = [], []
@@ -106,26 +115,54 @@ def scene_stats(scenes: Iterable[Scene], labels: bool = False, progress: bool = 
             types[AgentType(t).name.lower()] += 1
         for k, v in scene_features(scene).items():
             feats[k] += int(v)
+        has_previous = bool(scene.previous_token) and scene.previous_token in seen
+        with_previous += int(has_previous)
+        seen.add(scene.token)
         if labels and scene.human_trajectory is not None:
-            row, dt = _human_labels(scene)
+            previous = human_states.get(scene.log_name) if has_previous else None
+            row, states, dt = _human_labels(scene, previous)
+            human_states[scene.log_name] = states
             label_rows.append(row)
+            label_ids.append((scene.token, scene.log_name))
             label_time += dt
     out: dict = {
         "scenes": n, "logs": len(logs), "splits": dict(splits),
         "tracks_per_scene": _summary(n_tracks), "agents_at_t0_per_scene": _summary(n_agents_t0),
         "tracks_by_type_per_scene": {k: round(v / max(n, 1), 2) for k, v in sorted(types.items())},
         "fraction": {k: round(feats[k] / max(n, 1), 4) for k in ("lead_vehicle_30m", "junction", "red_light", "curb_2m")},
+        "ec_coverage": round(with_previous / max(n, 1), 4),
     }
     if labels:
         arr = np.array(label_rows, dtype=np.float64).reshape(-1, len(SUBSCORES))
+        rated = [k for k in SUBSCORES if k != "EP"]
         out["human"] = {
             "scenes_labeled": len(arr),
-            "mean": {k: _r(np.nanmean(arr[:, i])) for i, k in enumerate(SUBSCORES) if k != "EC"},
-            "fail_rate": {k: _r(np.mean(arr[:, i] < 1.0)) for i, k in enumerate(SUBSCORES) if k not in ("EC", "EP")},
+            "ec_scenes": int(np.isfinite(arr[:, SUBSCORES.index("EC")]).sum()),
+            "mean": {k: _nanmean(arr[:, i]) for i, k in enumerate(SUBSCORES)},
+            "fail_rate": {k: _fail_rate(arr[:, SUBSCORES.index(k)]) for k in rated},
             "reference": "reference.reference_trajectory (PDM-Closed)",
             "ms_per_scene": round(1000.0 * label_time / max(len(arr), 1), 2),
         }
+        if worst > 0:
+            out["human"]["worst"] = {k: _worst(arr[:, SUBSCORES.index(k)], label_ids, worst) for k in rated}
     return out
+
+
+def _nanmean(values: np.ndarray) -> float | None:
+    values = values[np.isfinite(values)]
+    return _r(values.mean()) if len(values) else None
+
+
+def _fail_rate(values: np.ndarray) -> float | None:
+    """Share of the scenes where the sub-score is defined (EC: with a previous frame) that score below 1."""
+    values = values[np.isfinite(values)]
+    return _r(np.mean(values < 1.0)) if len(values) else None
+
+
+def _worst(values: np.ndarray, ids: list[tuple[str, str]], k: int) -> list[dict]:
+    """The (at most) ``k`` scenes with the lowest value below 1, lowest first (stable: stream order on ties)."""
+    order = [int(i) for i in np.argsort(np.where(np.isfinite(values), values, np.inf), kind="stable")]
+    return [{"token": ids[i][0], "log": ids[i][1], "value": _r(values[i])} for i in order[:k] if values[i] < 1.0]
 
 
 def _r(x) -> float | None:
@@ -139,8 +176,11 @@ def _summary(values: list[int]) -> dict:
     return {"mean": round(float(a.mean()), 2), "median": float(np.median(a)), "min": int(a.min()), "max": int(a.max())}
 
 
-def _human_labels(scene: Scene) -> tuple[list[float], float]:
-    """The human trajectory's unfiltered sub-scores (EP against the PDM-Closed reference) and the seconds it took."""
+def _human_labels(scene: Scene, previous: np.ndarray | None) -> tuple[list[float], np.ndarray, float]:
+    """The human trajectory's unfiltered sub-scores (EP against the PDM-Closed reference; EC against
+    ``previous``, the previous frame's simulated human states, NaN without), its simulated states and the
+    seconds it took."""
     t = time.perf_counter()
-    unfiltered = labeling.label(scene, scene.human_trajectory[None]).unfiltered
-    return [float(unfiltered[k][0]) for k in SUBSCORES], time.perf_counter() - t
+    labels = labeling.label(scene, scene.human_trajectory[None], previous=previous)
+    unfiltered = labels.unfiltered
+    return [float(unfiltered[k][0]) for k in SUBSCORES], np.asarray(labels.states)[0], time.perf_counter() - t

@@ -4,13 +4,15 @@ ScenarioNet (metadriverse/scenarionet) converts nuScenes, nuPlan, Waymo, Argover
 pickled dict per scenario ("ScenarioDescription"): ``metadata`` (``sdc_id``, ``ts`` at 10 Hz, ...),
 ``tracks[id]`` (``type`` and per-step ``state`` arrays in global metres), ``map_features[id]`` (``type``,
 ``polyline``, optionally ``polygon``) and ``dynamic_map_states`` (traffic lights). This package cuts such a
-scenario into NAVSIM-style windows (1.5 s history, 4 s future, ego frame = rear axle at t0) and converts
+scenario into NAVSIM-style windows (every 0.5 s: 1.5 s history, 4 s future, ego frame = rear axle at t0) and converts
 each into a :class:`~navscore_ros.core.scene.Scene`. One job per module:
 
 - :mod:`.reading`: file discovery, restricted unpickling (:mod:`navscore_ros.core.data.safe_pickle`), the
   SDC's raw record, and the shared :class:`ScenarioNetError`, :class:`SkippedItem`, :class:`ImportOptions`;
-- :mod:`.maps`: map features -> drivable area, lanes / lane connectors, lane graph, route matching, traffic
-  lights, and the per-window map in the ego frame;
+- :mod:`.ego_point`: which SDC point a source's positions are (rear axle or box centre), with the slip
+  regression that measures it;
+- :mod:`.maps`: map features -> drivable area, lanes / lane connectors, intersection areas, lane graph, route
+  matching, traffic lights, and the per-window map in the ego frame;
 - :mod:`.scenes`: SDC track + agents + windows -> :class:`Scene` (:func:`convert_scenario`,
   :func:`scenario_to_scenes`);
 - :mod:`.importer`: many files -> one scene bag (:func:`import_scenarionet`, :func:`regenerate_bag`) and

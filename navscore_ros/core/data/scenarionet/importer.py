@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from navscore_ros.core.data.bags import BagWriter
+from navscore_ros.core.data.scenarionet.ego_point import EGO_REFERENCES, EgoReference
 from navscore_ros.core.data.scenarionet.reading import (
     DEFAULT_OPTIONS,
     ImportOptions,
@@ -25,7 +26,7 @@ from navscore_ros.core.data.scenarionet.reading import (
     iter_scenario_files,
     load_scenario,
 )
-from navscore_ros.core.data.scenarionet.scenes import convert_scenario
+from navscore_ros.core.data.scenarionet.scenes import convert_scenario, ego_reference
 from navscore_ros.core.scene import Scene
 
 
@@ -38,6 +39,7 @@ class ImportReport:
     files_read: int = 0
     scenes_written: int = 0
     scenes_per_file: dict[str, int] = field(default_factory=dict)
+    ego_references: dict[str, EgoReference] = field(default_factory=dict)  # file -> SDC reference point
     skipped: list[SkippedItem] = field(default_factory=list)
 
     @property
@@ -47,6 +49,7 @@ class ImportReport:
     def summary(self) -> str:
         lines = [f"import-scenarionet: {self.files} file(s), {self.files_read} read, "
                  f"{self.scenes_written} scene(s) written to {self.out_dir}, {self.skipped_count} item(s) skipped"]
+        lines += [f"  ego reference {Path(f).name}: {ref.describe()}" for f, ref in self.ego_references.items()]
         lines += [f"  skipped {s.source} {s.item}: {s.reason}" for s in self.skipped]
         return "\n".join(lines)
 
@@ -60,6 +63,7 @@ def iter_import(paths: Sequence[str | Path], report: ImportReport, options: Impo
         try:
             scenario = load_scenario(path)
             scenes, skipped = convert_scenario(scenario, str(path), options)
+            report.ego_references[str(path)] = ego_reference(scenario, str(path), options)
         except ScenarioNetError as exc:
             report.skipped.append(SkippedItem(str(path), exc.item, f"field {exc.field!r}: {exc.problem}"))
             continue
@@ -72,7 +76,7 @@ def iter_import(paths: Sequence[str | Path], report: ImportReport, options: Impo
         yield from scenes
 
 
-def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, stride_s: float = 1.0,
+def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, stride_s: float = DEFAULT_OPTIONS.stride_s,
                        **options) -> ImportReport:
     """Convert ScenarioNet files (or directories of them) into one scene bag at ``out_dir``.
 
@@ -90,7 +94,7 @@ def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | 
     return report
 
 
-def regenerate_bag(paths: Sequence[str | Path], out_dir: str | Path, stride_s: float = 1.0, **options) -> ImportReport:
+def regenerate_bag(paths: Sequence[str | Path], out_dir: str | Path, stride_s: float = DEFAULT_OPTIONS.stride_s, **options) -> ImportReport:
     """Import into ``out_dir``, replacing only its bag files (``metadata.yaml``, ``*.mcap``): other files
     there (README.md, NOTICE) are kept. The bag is first written beside it, then moved in."""
     out = Path(out_dir)
@@ -107,8 +111,19 @@ def regenerate_bag(paths: Sequence[str | Path], out_dir: str | Path, stride_s: f
     return report
 
 
+def add_import_arguments(parser: argparse.ArgumentParser) -> None:
+    """The conversion options both command lines share (``--stride``, ``--ego-reference``)."""
+    parser.add_argument("--stride", type=float, default=DEFAULT_OPTIONS.stride_s,
+                        help=f"seconds between windows (default {DEFAULT_OPTIONS.stride_s}: NAVSIM's 2 Hz frames, "
+                             "EC defined)")
+    parser.add_argument("--ego-reference", choices=EGO_REFERENCES, default=DEFAULT_OPTIONS.ego_reference,
+                        help="which SDC point the file's positions are: auto (the track's position_reference, "
+                             "else the dataset's default: nuScenes rear axle, Waymo centre, else a slip "
+                             "regression), rear_axle or center")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m navscore_ros.core.data.scenarionet FILE_OR_DIR... --out DIR [--stride S]``.
+    """``python -m navscore_ros.core.data.scenarionet FILE_OR_DIR... --out DIR [--stride S] [--ego-reference R]``.
 
     The same conversion as ``navscore scenes import-scenarionet``; prints the report, exit code 0 when
     at least one scene was written, 1 otherwise.
@@ -116,9 +131,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m navscore_ros.core.data.scenarionet", description=main.__doc__)
     parser.add_argument("paths", nargs="+", help="ScenarioNet .pkl files or directories of them")
     parser.add_argument("--out", required=True, help="output bag directory (its bag files are replaced)")
-    parser.add_argument("--stride", type=float, default=1.0, help="seconds between windows (0.5 = NAVSIM)")
+    add_import_arguments(parser)
     parser.add_argument("--split", default="test", choices=("train", "val", "test", ""))
     args = parser.parse_args(argv)
-    report = regenerate_bag(args.paths, args.out, args.stride, split=args.split)
+    report = regenerate_bag(args.paths, args.out, args.stride, split=args.split, ego_reference=args.ego_reference)
     print(report.summary())
     return 0 if report.scenes_written else 1

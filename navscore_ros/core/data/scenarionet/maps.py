@@ -4,7 +4,8 @@ This module owns everything built from ``map_features`` and ``dynamic_map_states
 (:func:`build_map`, once per scenario), and its per-window views in the ego frame:
 
 - **Drivable area** = even-odd fill of all ``boundary_*`` rings (symmetric difference of the ring
-  polygons, built with shapely), clipped to a square around the ego, stored as ROADBLOCK polygons with holes
+  polygons, built with shapely), clipped to a square around the ego (half-size: the horizon's reach,
+  :func:`~navscore_ros.core.data.scenarionet.scenes.map_radius`), stored as ROADBLOCK polygons with holes
   (:func:`ego_map_polygons`).
 - **Lanes**: ``LANE_SURFACE_STREET`` features carrying a ``polygon`` are nuScenes *lanes* (their polygon is
   used); those without one are *lane connectors* (ScenarioNet's nuScenes converter gives connectors no
@@ -12,11 +13,17 @@ This module owns everything built from ``map_features`` and ``dynamic_map_states
   their centerline is buffered by ``connector_half_width``. ScenarioNet's ``speed_limit_kmh`` (a constant
   100 placeholder in its nuScenes converter) is not trusted: speed limits are left NaN (PDM-Closed's 15 m/s
   fallback). The successor graph links lanes whose start meets another's end.
+- **Intersections** (:func:`junction_areas`): nuScenes' lane connectors join the lanes across junctions;
+  touching connectors (at least ``junction_min_lanes``) form one junction, whose area is their convex
+  hull minus the ordinary lanes, inside the drivable area: an INTERSECTION polygon as nuPlan draws one,
+  so DDC, LK and the at-fault rules get NAVSIM's junction exemptions. A source that flags its junction
+  lanes (``is_intersection`` / ``interpolating``) is taken at its word instead.
 - **Route** = the lanes the logged ego path follows: every 10 Hz SDC pose from the window's first history
   state to the end of the log is matched to the lane whose polygon holds the box centre with the smallest
   lateral + heading cost (heading within 60 deg; :func:`match_lanes`); the route centerline is each matched
   lane's centerline between the ego's entry and exit projections, concatenated in driving order, continued
-  past the log end along the straightest successor lanes up to ``route_ahead_m`` (:func:`route_for_window`).
+  past the log end along the straightest successor lanes up to ``route_ahead_m`` and back along the
+  straightest predecessors to 20 m behind the first pose (:func:`route_for_window`).
 - **Traffic lights** from ``dynamic_map_states`` when present: a light whose ``lane`` is a lane connector
   becomes a :class:`TrafficLight` red at the steps its state is a STOP/RED state (:func:`traffic_lights`).
 
@@ -38,6 +45,9 @@ from navscore_ros.core.geometry import Polyline, global_to_local, wrap_angle
 from navscore_ros.core.scene import SIM_STEPS, MapPolygon, MapType, TrafficLight
 
 #: ScenarioNet / MetaDrive light states that mean "red" (stop); everything else counts as not red (NAVSIM).
+#: Lane-feature keys with which a source marks lanes inside an intersection (Waymo: ``interpolating``).
+JUNCTION_FLAGS = ("is_intersection", "interpolating")
+
 RED_LIGHT_STATES = frozenset({"LANE_STATE_STOP", "LANE_STATE_ARROW_STOP", "LANE_STATE_FLASHING_STOP",
                               "TRAFFIC_LIGHT_RED", "RED", "STOP"})
 
@@ -59,8 +69,13 @@ class ScenarioMap:
 
     drivable: shapely.Geometry  # global even-odd fill of the boundary rings
     lanes: list[Lane]
+    junctions: list[Polygon]  # intersection areas (see junction_areas), inside the drivable area
     tree: shapely.STRtree  # over lane polygons
     successors: dict[int, list[int]]  # lane index -> lane indices starting where it ends
+
+    def predecessors(self, lane: int) -> list[int]:
+        """Lane indices ending where ``lane`` starts."""
+        return [i for i, succ in self.successors.items() if lane in succ]
 
 
 # --------------------------------------------------------------------------------------------- building
@@ -82,6 +97,7 @@ def build_map(scenario: dict, source: str, options: ImportOptions = DEFAULT_OPTI
     sid = str(scenario.get("id", "?"))
     rings = []
     lanes: list[Lane] = []
+    flags: dict[str, bool] = {}  # lane id -> the source's own "in an intersection" flag, where it has one
     for fid, feat in scenario["map_features"].items():
         fid = str(fid)
         try:
@@ -112,6 +128,9 @@ def build_map(scenario: dict, source: str, options: ImportOptions = DEFAULT_OPTI
                 if poly is None:
                     continue
                 lanes.append(Lane(fid, kind, xy, headings, poly))
+                flag = next((feat[k] for k in JUNCTION_FLAGS if k in feat), None)
+                if flag is not None:
+                    flags[fid] = bool(flag)
         except (KeyError, TypeError, ValueError) as exc:
             raise ScenarioNetError(source, f"scenario {sid}", f"map_features[{fid!r}]", f"unreadable: {exc}") from None
     if not rings:
@@ -131,7 +150,37 @@ def build_map(scenario: dict, source: str, options: ImportOptions = DEFAULT_OPTI
         ok = (dist < 0.5) & (np.abs(wrap_angle(start_h - ln.headings[-1])) < math.radians(45.0))
         ok[i] = False
         successors[i] = [int(j) for j in np.flatnonzero(ok)]
-    return ScenarioMap(drivable, lanes, tree, successors)
+    return ScenarioMap(drivable, lanes, junction_areas(lanes, drivable, flags, options), tree, successors)
+
+
+def junction_areas(lanes: list[Lane], drivable: shapely.Geometry, flags: dict[str, bool],
+                   options: ImportOptions = DEFAULT_OPTIONS) -> list[Polygon]:
+    """Intersection areas: where NAVSIM's map would hold an INTERSECTION polygon.
+
+    The junction lanes are the ones the source flags (``is_intersection`` / ``interpolating``) when it
+    flags any, else the lane connectors (nuScenes: the lane features without a polygon; they join the lanes
+    across junctions). Touching junction lanes form a cluster; a cluster of at least ``junction_min_lanes``
+    lanes is one junction, whose area is the convex hull of its lanes (the junction box between the stop
+    lines, as nuPlan draws it) minus the ordinary lanes around it, intersected with the drivable area, so
+    an intersection never adds drivable area and never covers a road lane."""
+    if flags:
+        chosen = [ln.polygon for ln in lanes if flags.get(ln.id, False)]
+    else:
+        chosen = [ln.polygon for ln in lanes if ln.type == MapType.LANE_CONNECTOR]
+    if not chosen:
+        return []
+    ordinary = shapely.union_all([ln.polygon for ln in lanes if ln.type == MapType.LANE
+                                  and not flags.get(ln.id, False)])
+    tree = shapely.STRtree(chosen)
+    out: list[Polygon] = []
+    for cluster in _polygons_of(shapely.union_all(chosen)):
+        members = tree.query(cluster, predicate="intersects")
+        if len(members) < options.junction_min_lanes:
+            continue
+        area = shapely.difference(cluster.convex_hull, ordinary) if not ordinary.is_empty else cluster.convex_hull
+        area = shapely.intersection(shapely.union(area, cluster), drivable)
+        out += [p for p in _polygons_of(area) if p.area >= 1.0]
+    return out
 
 
 # --------------------------------------------------------------------------------------------- polylines
@@ -180,8 +229,12 @@ def match_lanes(smap: ScenarioMap, centers: np.ndarray, headings: np.ndarray, ma
 
 
 def route_for_window(smap: ScenarioMap, matched: np.ndarray, centers: np.ndarray, first: int,
-                     route_ahead_m: float) -> tuple[list[int], np.ndarray]:
-    """Route lane indices (driving order) and global centerline from matches at steps >= ``first``."""
+                     route_ahead_m: float, route_behind_m: float = 20.0) -> tuple[list[int], np.ndarray]:
+    """Route lane indices (driving order) and global centerline from matches at steps >= ``first``.
+
+    The centerline starts at least ``route_behind_m`` behind the first matched pose: a window whose
+    history already sits in a junction connector (an ego waiting at the stop line) gets the lane it
+    came from, along the straightest predecessors; otherwise its centerline would begin ahead of the ego."""
     seq = matched[first:]
     pts = centers[first:]
     runs: list[tuple[int, int, int]] = []  # (lane, first step, last step)
@@ -204,11 +257,25 @@ def route_for_window(smap: ScenarioMap, matched: np.ndarray, centers: np.ndarray
             continue
         pieces.append(_sub_polyline(xy, s_in, s_out))
     order = list(dict.fromkeys(li for li, _, _ in runs))
+    visited = set(order)
+    # extend behind the first matched pose along the straightest predecessors
+    head_lane = runs[0][0]
+    behind = LineString(smap.lanes[head_lane].centerline).project(shapely.Point(pts[runs[0][1]]))
+    while pieces and behind < route_behind_m:
+        pred = [j for j in smap.predecessors(head_lane) if j not in visited]
+        if not pred:
+            break
+        h_start = smap.lanes[head_lane].headings[0]
+        prv = min(pred, key=lambda j: abs(float(wrap_angle(smap.lanes[j].headings[0] - h_start))))
+        pieces.insert(0, smap.lanes[prv].centerline)
+        order.insert(0, prv)
+        visited.add(prv)
+        behind += _length(smap.lanes[prv].centerline)
+        head_lane = prv
     # extend past the log end along the straightest successors
     last = runs[-1][0]
     ahead = sum(_length(p) for p in pieces) - LineString(np.concatenate(pieces)).project(
         shapely.Point(centers[-1])) if pieces else 0.0
-    visited = set(order)
     while ahead < route_ahead_m:
         succ = [j for j in smap.successors.get(last, []) if j not in visited]
         if not succ:
@@ -247,11 +314,11 @@ def _polygons_of(geom) -> list[Polygon]:
     return [p for g in getattr(geom, "geoms", []) for p in _polygons_of(g)]
 
 
-def ego_map_polygons(smap: ScenarioMap, origin: np.ndarray, route_idx: list[int], options: ImportOptions
-                     ) -> list[MapPolygon]:
-    """The map within the ego-aligned square of half-size ``map_radius_m`` around ``origin`` (rear axle at t0),
+def ego_map_polygons(smap: ScenarioMap, origin: np.ndarray, route_idx: list[int], radius: float,
+                     options: ImportOptions = DEFAULT_OPTIONS) -> list[MapPolygon]:
+    """The map within the ego-aligned square of half-size ``radius`` around ``origin`` (rear axle at t0),
     in the ego frame: the drivable area's parts as ROADBLOCKs, then every lane touching the square or on the route."""
-    r = options.map_radius_m
+    r = radius
     c, s = math.cos(origin[2]), math.sin(origin[2])
     corners = np.array([[r, r], [-r, r], [-r, -r], [r, -r]])
     window = Polygon(origin[:2] + corners @ np.array([[c, s], [-s, c]]))
@@ -262,6 +329,13 @@ def ego_map_polygons(smap: ScenarioMap, origin: np.ndarray, route_idx: list[int]
         ext, holes = _poly_to_local(part, origin, options.simplify_tol_m)
         if len(ext) >= 3:
             polygons.append(MapPolygon(f"drivable_{k}", MapType.ROADBLOCK, ext, holes))
+    for k, junction in enumerate(smap.junctions):
+        for j, part in enumerate(_polygons_of(shapely.intersection(junction, window))):
+            if part.area < 0.5:
+                continue
+            ext, holes = _poly_to_local(part, origin, options.simplify_tol_m)
+            if len(ext) >= 3:
+                polygons.append(MapPolygon(f"junction_{k}_{j}", MapType.INTERSECTION, ext, holes))
     near = set(int(i) for i in smap.tree.query(window, predicate="intersects")) | set(route_idx)
     for li in sorted(near):
         lane = smap.lanes[li]

@@ -47,10 +47,14 @@ class SkippedItem:
 class ImportOptions:
     """Knobs of the conversion (defaults reproduce the shipped ``bags/nuscenes_mini``)."""
 
-    stride_s: float = 1.0
+    stride_s: float = 0.5  # NAVSIM's 2 Hz frames: every window has the previous one (EC)
     split: str = "test"
-    map_radius_m: float = 60.0  # half-size of the ego-aligned square of map kept per window
+    ego_reference: str = "auto"  # auto | rear_axle | center: which SDC point the positions are (ego_point)
+    map_radius_m: float | None = None  # half-size of the ego-aligned map square; None: the horizon's reach
+    map_radius_min_m: float = 60.0  # bounds of that reach (NAVSIM queries a 200 m x 200 m map: 100)
+    map_radius_max_m: float = 100.0
     connector_half_width: float = 1.75  # buffer of connector centerlines [m]
+    junction_min_lanes: int = 2  # junction lanes (connectors) a cluster needs to be an intersection
     rear_axle_to_center: float | None = None  # None: PACIFICA_REAR_AXLE_FRACTION x SDC length
     route_ahead_m: float = 120.0  # extend the centerline past the log end along successor lanes
     max_match_heading: float = math.radians(60.0)

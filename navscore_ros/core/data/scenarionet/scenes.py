@@ -4,16 +4,21 @@ This module owns the conversion of one loaded scenario (:func:`convert_scenario`
 :func:`scenario_to_scenes`, strict) into :class:`~navscore_ros.core.scene.Scene` windows; the map of each
 window comes from :mod:`.maps`.
 
-- **Windows** at ``stride_s`` (default 1 s; 0.5 s reproduces NAVSIM's overlap and fills
-  ``previous_token``): 1.5 s history (4 logged states at -1.5, -1.0, -0.5, 0 s), 4 s future
-  (human trajectory = the SDC's 8 poses at 0.5 s), agents over t = 0..4 s at 10 Hz (41 steps).
-- **Ego frame** = the rear axle at t0. ScenarioNet's SDC position is the box centre, so the rear axle is
-  placed ``rear_axle_to_center`` metres behind it along the heading (see :data:`PACIFICA_REAR_AXLE_FRACTION`).
+- **Windows** at ``stride_s`` (default 0.5 s, NAVSIM's 2 Hz frames, so every window but a log's first
+  has ``previous_token`` and EC is defined): 1.5 s history (4 logged states at -1.5, -1.0, -0.5, 0 s),
+  4 s future (human trajectory = the SDC's 8 poses at 0.5 s), agents over t = 0..4 s at 10 Hz (41 steps).
+- **Ego frame** = the rear axle at t0. Which SDC point the file's positions are depends on the source
+  (:mod:`.ego_point`: nuScenes = the rear axle, Waymo = the box centre, else the track's
+  ``position_reference`` or a slip regression); the other point sits ``rear_axle_to_center`` metres
+  along the heading (see :data:`PACIFICA_REAR_AXLE_FRACTION`). Route matching uses the box centre.
+- **Map extent**: a square of half-size :func:`map_radius` around the ego, which covers how far a
+  candidate gets in 4 s at the t0 speed (60..100 m; NAVSIM queries 100 m).
 - **Ego box quirk**: nuScenes' SDC has length and width swapped (1.73 / 4.08);
   :func:`~navscore_ros.core.data.scenarionet.reading.sdc_box_size` returns them as (longer, shorter).
 - **Ego motion**: velocities and accelerations are Savitzky-Golay derivatives of the rear-axle positions.
 - **Agents**: VEHICLE / PEDESTRIAN / CYCLIST / TRAFFIC_CONE / TRAFFIC_BARRIER -> AgentType; boxes from the
-  track's own length/width/height at its first valid step in the window.
+  track's own length/width/height at its first valid step in the window; states rounded to a sub-mm
+  binary grid (:func:`quantize_states`) so the bags stay small.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import shapely
 from scipy.signal import savgol_filter
 from shapely.geometry import LineString
 
+from navscore_ros.core.data.scenarionet.ego_point import REAR_AXLE, EgoReference, resolve_ego_reference
 from navscore_ros.core.data.scenarionet.maps import (
     ScenarioMap,
     build_map,
@@ -59,6 +65,10 @@ from navscore_ros.core.scene import (
 #: axle is placed this fraction of its (swap-corrected) length behind the logged box centre: 1.15 m for
 #: nuScenes' 4.08 m Renault Zoe. A documented approximation: the Zoe's true offset is not in the files.
 PACIFICA_REAR_AXLE_FRACTION = 1.461 / 5.176
+
+REACH_ACCEL = 2.0  # m/s^2 a candidate may add over the horizon (map_radius)
+REACH_MARGIN = 20.0  # m
+PACIFICA_FRONT = 4.049  # rear axle to front bumper of the metric's ego box [m]
 
 HISTORY_STEPS = 15  # 1.5 s at 10 Hz before t0
 FUTURE_STEPS = 40  # 4.0 s at 10 Hz after t0
@@ -111,18 +121,20 @@ def convert_scenario(scenario: dict, source: str, options: ImportOptions = DEFAU
     ts = np.asarray(meta.get("ts", np.arange(n) * 0.1), dtype=np.float64).reshape(-1)
     if len(ts) != n or n < 2 or not np.allclose(np.diff(ts), 0.1, atol=0.02):
         raise ScenarioNetError(source, item, "metadata.ts", "expected a 10 Hz time axis matching the SDC track")
-    length, width, _ = sdc_box_size(scenario, source)
-    offset = (options.rear_axle_to_center if options.rear_axle_to_center is not None
-              else PACIFICA_REAR_AXLE_FRACTION * length)
+    offset = rear_axle_offset(scenario, source, options)
+    try:
+        reference = resolve_ego_reference(scenario, options.ego_reference, offset)
+    except ValueError as exc:
+        raise ScenarioNetError(source, item, "tracks[sdc].metadata.position_reference", str(exc)) from None
     smap = build_map(scenario, source, options)
     lane_index = {ln.id: i for i, ln in enumerate(smap.lanes)}
 
-    # rear-axle poses of the whole log (global); NaNs stay NaN and are caught per window
-    rear = np.column_stack([pos[:, 0] - offset * np.cos(head), pos[:, 1] - offset * np.sin(head), head])
+    # rear-axle poses and box centres of the whole log (global); NaNs stay NaN and are caught per window
+    ahead = offset * np.column_stack([np.cos(head), np.sin(head)])
+    rear_xy, center_xy = (pos, pos + ahead) if reference.point == REAR_AXLE else (pos - ahead, pos)
+    rear = np.column_stack([rear_xy, head])
     finite = np.all(np.isfinite(rear), axis=1) & valid
-    speed = np.zeros(n)
-    speed[1:] = np.hypot(*np.diff(np.nan_to_num(pos), axis=0).T) / 0.1
-    centers_ok = np.where(finite[:, None], pos, 0.0)
+    centers_ok = np.where(finite[:, None], center_xy, 0.0)
     matched = match_lanes(smap, centers_ok, np.nan_to_num(head), options.max_match_heading)
     matched[~finite] = -1
 
@@ -137,7 +149,7 @@ def convert_scenario(scenario: dict, source: str, options: ImportOptions = DEFAU
         token = _token(dataset, sid, t0)
         witem = f"scenario {sid} window t0={ts[t0]:.1f}s (token {token})"
         try:
-            scene = _window_scene(scenario, source, witem, token, sid, t0, rear, pos, finite, matched, smap,
+            scene = _window_scene(scenario, source, witem, token, sid, t0, rear, centers_ok, finite, matched, smap,
                                   lane_index, ts, options)
         except ScenarioNetError as exc:
             skipped.append(SkippedItem(source, witem, f"field {exc.field!r}: {exc.problem}"))
@@ -151,6 +163,30 @@ def convert_scenario(scenario: dict, source: str, options: ImportOptions = DEFAU
         made[t0] = token
         scenes.append(scene)
     return scenes, skipped
+
+
+def rear_axle_offset(scenario: dict, source: str, options: ImportOptions = DEFAULT_OPTIONS) -> float:
+    """Rear axle to box centre of the SDC [m]: the option, else :data:`PACIFICA_REAR_AXLE_FRACTION` x length."""
+    if options.rear_axle_to_center is not None:
+        return float(options.rear_axle_to_center)
+    return PACIFICA_REAR_AXLE_FRACTION * sdc_box_size(scenario, source)[0]
+
+
+def ego_reference(scenario: dict, source: str, options: ImportOptions = DEFAULT_OPTIONS) -> EgoReference:
+    """Which SDC point the scenario's positions are, decided as :func:`.ego_point.resolve_ego_reference` does."""
+    return resolve_ego_reference(scenario, options.ego_reference, rear_axle_offset(scenario, source, options))
+
+
+def map_radius(speed: float, options: ImportOptions = DEFAULT_OPTIONS) -> float:
+    """Half-size of a window's map square: ``map_radius_m`` when set, else the farthest a candidate's front
+    bumper gets within the horizon (4 s at the t0 speed, plus 2 m/s^2 of acceleration, plus the Pacifica's
+    4.05 m front overhang) and a 20 m margin, within [``map_radius_min_m``, ``map_radius_max_m``]. At
+    14.8 m/s that is 99 m, at a standstill 60 m. A crop any closer would fail DAC at its own edge."""
+    if options.map_radius_m is not None:
+        return float(options.map_radius_m)
+    horizon = FUTURE_STEPS * 0.1
+    reach = speed * horizon + 0.5 * REACH_ACCEL * horizon ** 2 + PACIFICA_FRONT + REACH_MARGIN
+    return float(np.clip(reach, options.map_radius_min_m, options.map_radius_max_m))
 
 
 def _smoothed_derivatives(xy: np.ndarray, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -186,8 +222,9 @@ def _window_scene(scenario: dict, source: str, item: str, token: str, sid: str, 
         raise ScenarioNetError(source, item, "map.route",
                                "no lane matches the logged ego path (window without a route)")
 
-    # map within an ego-aligned square
-    polygons = ego_map_polygons(smap, origin, route_idx, options)
+    # map within an ego-aligned square that covers the horizon's reach at the ego's speed
+    radius = map_radius(float(np.hypot(*vel_g[-1])), options)
+    polygons = ego_map_polygons(smap, origin, route_idx, radius, options)
     route_ids = {smap.lanes[i].id for i in route_idx}
     centerline = global_to_local(centerline_g, origin)
     # keep the centerline near the ego: from 30 m behind the ego's projection to the route end
@@ -255,7 +292,7 @@ def _agents(scenario: dict, source: str, item: str, t0: int, origin: np.ndarray)
             dims = [max(d, 0.1) if math.isfinite(d) else 0.1 for d in dims]
         local = global_to_local(np.where(valid[:, None], local, 0.0), origin)
         vel = rotate_vectors(np.where(valid[:, None], v, 0.0), -origin[2])
-        states.append(np.column_stack([local, vel]))
+        states.append(quantize_states(np.column_stack([local, vel])))
         valids.append(valid)
         ids.append(str(tid))
         types.append(int(TYPE_MAP.get(str(track.get("type", "")), AgentType.GENERIC_OBJECT)))
@@ -267,7 +304,19 @@ def _agents(scenario: dict, source: str, item: str, t0: int, origin: np.ndarray)
                        np.asarray(states), np.asarray(valids))
 
 
-def scenario_to_scenes(scenario: dict, source: str, stride_s: float = 1.0, **options) -> list[Scene]:
+def quantize_states(states: np.ndarray) -> np.ndarray:
+    """Agent states (..., 5: x, y, heading, vx, vy) on a binary grid: 2^-10 m (m/s) and 2^-16 rad.
+
+    The rounding (at most 0.5 mm, 0.5 mm/s, 8e-6 rad) is far below the annotations' own precision
+    (centimetres), and values with short binary fractions compress: it halves the zstd-compressed bag
+    (294 nuScenes windows: 13.9 MB -> 7.7 MB), most of which is agent states."""
+    out = np.array(states, dtype=np.float64)
+    out[..., [0, 1, 3, 4]] = np.round(out[..., [0, 1, 3, 4]] * 2.0 ** 10) / 2.0 ** 10
+    out[..., 2] = np.round(out[..., 2] * 2.0 ** 16) / 2.0 ** 16
+    return out
+
+
+def scenario_to_scenes(scenario: dict, source: str, stride_s: float = DEFAULT_OPTIONS.stride_s, **options) -> list[Scene]:
     """Convert one loaded scenario into its windows (pure; strict: the first bad window raises).
 
     ``options`` are :class:`ImportOptions` fields (``split``, ``map_radius_m``, ...).
