@@ -46,6 +46,24 @@ driver:
   lane_change_rate_per_km: 0.3  # discretionary ego lane changes (plus ones to pass slow leaders)
   lateral_accel_mps2: 2.5       # comfortable lateral acceleration in curves and turns
 
+starts:                         # near-standstill situations of the ego (own random stream: logs without them are unchanged)
+  standstill_prob: 0.25         # share of logs that begin with the ego stopped in a queue, which pulls away a few s in
+  queue_vehicles: [1, 4]        # vehicles queued ahead of the stopped ego, in its lane
+  queue_gap_m: [2.0, 3.5]       # bumper-to-bumper gaps in the stopped queue
+  release_s: [1.0, 6.0]         # log time at which the queue head moves off (its light turns green)
+  reaction_s: [0.4, 1.2]        # each queued driver (and the ego) moves off this long after the one ahead
+  red_light_share: 0.6          # of standstill starts: at a red light's stop line, if a junction is within 300 m
+                                # of the usual start (else, and otherwise, stopped traffic that is released)
+  stop_and_go_prob: 0.15        # share of logs whose ego leader stops and goes
+  stops: [1, 3]                 # stops of the stop-and-go leader in a log
+  stop_and_go_speed_mps: [3.0, 8.0]  # its speed between stops (it speeds up to the traffic's after the last one)
+  stop_decel_mps2: [1.5, 3.0]   # its braking to each stop
+  stop_hold_s: [1.0, 5.0]       # how long it stands at each stop
+  go_s: [3.0, 8.0]              # how long it drives before each stop
+  creep_prob: 0.1               # share of logs whose ego leader crawls ahead of it (the ego creeps behind)
+  creep_speed_mps: [0.5, 3.0]   # the crawl speed (varies +-25 % over ~10 s)
+  creep_s: [6.0, 15.0]          # how long it crawls before speeding up
+
 scenes:
   map_radius_m: 100.0           # polygons intersecting the +-100 m square around the ego (NAVSIM)
   agent_radius_m: 100.0         # objects within this distance at any of the 41 steps

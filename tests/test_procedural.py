@@ -27,6 +27,7 @@ from navscore_ros.core.scene import MapType, SceneValidationError
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = ScenesConfig().replace(log={"duration_s": [20.0, 20.0]})
+NO_STARTS = {"standstill_prob": 0.0, "stop_and_go_prob": 0.0, "creep_prob": 0.0}
 EGO_FRONT, EGO_REAR, EGO_HALF_WIDTH = 4.049, 1.127, 1.1485
 
 
@@ -182,7 +183,8 @@ def test_centerline_covers_driving_ahead(scenes_by_log):
 
 def test_feature_rates_follow_the_config():
     no_junctions = SHORT.replace(map={"junction_rate_per_km": 0.0})
-    many = SHORT.replace(map={"junction_rate_per_km": 12.0}, traffic={"density": 2.0})
+    # (without near-standstill situations: a red-light queue start moves the ego elsewhere on the map)
+    many = SHORT.replace(map={"junction_rate_per_km": 12.0}, traffic={"density": 2.0}, starts=NO_STARTS)
     empty = SHORT.replace(traffic={"density": 0.0})
     st0 = scene_stats(generate_scenes("val", 3, 3, no_junctions))
     st1 = scene_stats(generate_scenes("val", 3, 3, many))
@@ -224,6 +226,7 @@ def test_window_without_route_is_skipped_and_counted():
 
 def test_config_file_mirrors_defaults_and_rejects_typos(tmp_path):
     assert load_config(REPO / "config" / "scenes.yaml") == ScenesConfig()
+    assert load_config(REPO / "config" / "scenes_moving_starts.yaml") == ScenesConfig().replace(starts=NO_STARTS)
     bad = tmp_path / "bad.yaml"
     bad.write_text("map:\n  junction_rate: 3\n")
     with pytest.raises(ConfigError, match="map.junction_rate"):
@@ -271,8 +274,136 @@ def test_stats_with_human_labels():
     scenes = list(generate_scenes("test", 1, 11, SHORT))[:6]
     st = scene_stats(scenes, labels=True)
     h = st["human"]
-    assert h["scenes_labeled"] == 6 and set(h["fail_rate"]) == {"NC", "DAC", "DDC", "TLC", "TTC", "LK", "HC"}
+    assert h["scenes_labeled"] == 6 and set(h["fail_rate"]) == {"NC", "DAC", "DDC", "TLC", "TTC", "LK", "HC", "EC"}
     assert 0.0 <= min(h["mean"].values()) and max(h["mean"].values()) <= 1.0 and h["ms_per_scene"] > 0
+    # consecutive 0.5 s scenes of one log: every scene but the first has its previous frame, so EC is defined
+    assert st["ec_coverage"] == pytest.approx(5 / 6, abs=1e-4) and h["ec_scenes"] == 5
+    assert h["mean"]["EC"] is not None and "worst" not in h
+    worst = scene_stats(scenes, labels=True, worst=2)["human"]["worst"]
+    assert set(worst) == set(h["fail_rate"]) and all(len(rows) <= 2 for rows in worst.values())
+
+
+# ------------------------------------------------------------------------- near-standstill situations
+
+
+def _ego_speed(log) -> np.ndarray:
+    return np.hypot(*log.states.mover_vel[0].T)
+
+
+def _forward_steps(log) -> np.ndarray:
+    """Displacement of the ego between consecutive 10 Hz poses, projected on its heading."""
+    xyh = log.states.mover_xyh[0]
+    d = np.diff(xyh[:, :2], axis=0)
+    return d[:, 0] * np.cos(xyh[:-1, 2]) + d[:, 1] * np.sin(xyh[:-1, 2])
+
+
+def _bumper_gap(log, k: int) -> np.ndarray:
+    """Gap from the ego's front bumper to the rear bumper of mover k along the corridor, per step."""
+    st = log.states
+    return st.mover_s[k] - log.mover_size[k, 0] / 2 - (st.mover_s[0] + EGO_FRONT)
+
+
+@pytest.mark.parametrize("red_share", [1.0, 0.0])
+def test_standstill_start_queue_pulls_away(red_share):
+    """The ego starts stopped behind a queue (at a red light / behind stopped traffic); every queued
+    vehicle, then the ego, moves off forward after the one ahead; no overlaps, no reversing."""
+    cfg = SHORT.replace(starts={**NO_STARTS, "standstill_prob": 1.0, "red_light_share": red_share})
+    log = generate_log(7, "train", 0, cfg)
+    plan, st = log.starts, log.states
+    assert plan is not None and plan.kinds == (("standstill", "red_light") if red_share else ("standstill",))
+    queue = [int(k) for k in plan.queue]
+    assert len(queue) == 3 and plan.leader == queue[0]
+    v = _ego_speed(log)
+    assert v[:15].max() < 0.05  # stopped for (at least) the first 1.5 s
+    assert v.max() > 5.0 and v[-1] > 3.0  # and pulls away
+    assert _forward_steps(log).min() >= -1e-6  # never backwards
+    first_move = []
+    for k in [0] + queue:
+        assert (st.mover_lane[k, 0], st.mover_road[k, 0]) == (plan.ego_lane, st.mover_road[0, 0])
+        speed = np.hypot(*st.mover_vel[k].T)
+        assert speed.max() > 3.0
+        first_move.append(int(np.argmax(speed > 0.3)))
+        # vehicles face the lane direction
+        lane_h = log.road_map.corridor.heading_at(st.mover_s[k, :20])
+        assert np.abs(wrap_angle(st.mover_xyh[k, :20, 2] - lane_h)).max() < 0.05
+    assert first_move == sorted(first_move, reverse=True) and first_move[0] > 15  # head first, the ego last
+    # bumper-to-bumper gaps: ego -> leader -> ... -> head, never below 1.5 m while queued / pulling away
+    chain = [0] + queue
+    for back, front in zip(chain, chain[1:], strict=False):
+        gap = st.mover_s[front] - log.mover_size[front, 0] / 2 - st.mover_s[back] - (
+            EGO_FRONT if back == 0 else log.mover_size[back, 0] / 2)
+        assert gap[:100].min() > 1.5, (back, front)
+    if red_share:
+        # the junction's light is red until the release and green after, and the scenes say so
+        m, jn = log.road_map, plan.junction
+        assert m.phases(np.array([jn]), plan.release_s - 0.05)[0] == 2 and m.phases(np.array([jn]), plan.release_s)[0] == 0
+        scene = next(cut_scenes(log, cfg.scenes))
+        ids = set(m.route_connector_ids[jn])
+        lights = [tl for tl in scene.map.traffic_lights if tl.lane_connector_id in ids]
+        assert lights
+        t = st.times[15] + (np.arange(41) // 5) * 0.5
+        for tl in lights:
+            np.testing.assert_array_equal(tl.red, t < plan.release_s)
+        line = m.junctions[jn].s0
+        head = queue[-1]
+        front = st.mover_s[head, 0] + log.mover_size[head, 0] / 2
+        assert 1.0 < line - front < 4.0  # the head waits at the stop line
+
+
+def test_stop_and_go_leader_makes_the_ego_stop_after_moving():
+    log = generate_log(7, "train", 1, SHORT.replace(starts={**NO_STARTS, "stop_and_go_prob": 1.0}))
+    plan = log.starts
+    assert plan is not None and plan.kinds == ("stop_and_go",)
+    v = _ego_speed(log)
+    moved = np.maximum.accumulate(v) > 2.0
+    stops = np.flatnonzero((v < 0.2) & moved)
+    assert len(stops) and v[stops[0]:].max() > 2.0  # it stops after moving, then goes again
+    assert _forward_steps(log).min() >= -1e-6
+    gap = _bumper_gap(log, plan.leader)
+    assert gap.min() > 1.5
+
+
+def test_creeping_leader_makes_the_ego_creep():
+    cfg = SHORT.replace(starts={**NO_STARTS, "creep_prob": 1.0})
+    log = generate_log(7, "train", 0, cfg)
+    plan = log.starts
+    assert plan is not None and plan.kinds == ("creep",)
+    lead = plan.leader
+    assert cfg.starts.creep_speed_mps[0] <= plan.creep_v[lead] <= cfg.starts.creep_speed_mps[1]
+    v, t = _ego_speed(log), log.states.times
+    behind = (t > 4.0) & (t < plan.creep_until[lead])
+    assert behind.sum() > 20 and _bumper_gap(log, lead)[behind].min() > 1.5
+    assert v[behind].max() < plan.creep_v[lead] * 1.25 + 0.3  # creeps behind the crawl
+    assert v[behind].mean() > 0.2 and v.max() > 3.0  # ... but does move, and speeds up afterwards
+    assert _forward_steps(log).min() >= -1e-6
+
+
+def test_without_standstill_situations_logs_equal_the_shipped_bag():
+    """Probabilities 0 (config/scenes_moving_starts.yaml) reproduce bags/procedural_test; and a default-knob
+    log that draws no situation is bit-identical to the same log without them."""
+    from itertools import islice
+
+    from navscore_ros.core.data.bags import read_scenes
+
+    cfg = load_config(REPO / "config" / "scenes_moving_starts.yaml")
+    log = generate_log(0, "test", 0, cfg)
+    assert log.starts is None
+    fresh = list(islice(cut_scenes(log, cfg.scenes), 3))
+    shipped = list(islice(read_scenes(REPO / "bags" / "procedural_test"), 3))
+    for a, b in zip(fresh, shipped, strict=True):
+        assert a.token == b.token and a.previous_token == b.previous_token and a.timestamp_us == b.timestamp_us
+        assert a.agents.ids == b.agents.ids
+        for x, y in ((a.human_trajectory, b.human_trajectory), (a.agents.states, b.agents.states),
+                     (a.ego.velocity, b.ego.velocity), (a.map.centerline, b.map.centerline),
+                     (a.ego_pose_global, b.ego_pose_global)):
+            np.testing.assert_allclose(x, y, atol=1e-9, rtol=0)
+        assert [t.red.tolist() for t in a.map.traffic_lights] == [t.red.tolist() for t in b.map.traffic_lights]
+    plain = [i for i in range(6) if generate_log(0, "test", i).starts is None]
+    assert plain
+    default, moving = generate_log(0, "test", plain[0]), generate_log(0, "test", plain[0], cfg)
+    for key, value in default.states.__dict__.items():
+        np.testing.assert_array_equal(value, getattr(moving.states, key))
+    assert default.track_ids == moving.track_ids
 
 
 SCENARIONET = REPO.parent / "shared" / "data" / "scenarionet_nuscenes_mini"

@@ -4,7 +4,11 @@ A *log* is 20-40 s of 10 Hz driving on a freshly built map (:mod:`.road_map`) wi
 (:mod:`.traffic`) simulated by a driver model (:mod:`.simulate`); scenes are cut from it at 2 Hz as
 NAVSIM cuts OpenScene logs (:mod:`.cutting`). Splits are by whole logs: log ``i`` of split ``X`` with
 seed ``S`` is drawn from ``numpy.random.SeedSequence([S, code(X), i])``, so splits never share a log and
-the same (seed, split, i) always gives the same log, scene for scene.
+the same (seed, split, i) always gives the same log, scene for scene. Some logs also get a near-standstill
+situation for the ego (:mod:`.starts`: a queue start at a red light or behind stopped traffic, a stop-and-go
+or a creeping leader); whether, and all their numbers, come from a second stream
+``SeedSequence([S, code(X), i, 1])``, so a log without one is exactly the log generated before they existed
+(``config/scenes_moving_starts.yaml`` turns them off and reproduces ``bags/procedural_test``).
 
 Entry points: :func:`generate_log`, :func:`generate_scenes` (a generator over many logs that fills a
 :class:`GenerationReport`), :func:`scene_stats` in :mod:`.stats`.
@@ -23,6 +27,7 @@ from .config import ConfigError, ScenesConfig, load_config
 from .cutting import CutReport, Log, cut_scenes, scene_token
 from .road_map import build_map
 from .simulate import DT, simulate_log
+from .starts import plan_starts
 from .traffic import nudge_profiles, spawn_movers, spawn_pedestrians, spawn_statics
 
 __all__ = ["ConfigError", "GenerationReport", "Log", "ScenesConfig", "generate_log", "generate_scenes",
@@ -70,7 +75,11 @@ def generate_log(seed: int, split: str, index: int, cfg: ScenesConfig | None = N
     statics = spawn_statics(rng, road_map, cfg.traffic)
     peds = spawn_pedestrians(rng, road_map, cfg.traffic, duration)
     nudge = nudge_profiles(road_map, statics)
-    states = simulate_log(rng, road_map, movers, statics, peds, nudge, cfg, n_steps, warmup)
+    # near-standstill situations: decided and drawn from the log's own stream, so the main stream (and a
+    # log that gets none of them) is exactly what it was before they existed
+    starts_rng = np.random.default_rng(np.random.SeedSequence([int(seed), _split_code(split), int(index), 1]))
+    movers, plan = plan_starts(starts_rng, cfg, road_map, movers, statics)
+    states = simulate_log(rng, road_map, movers, statics, peds, nudge, cfg, n_steps, warmup, plan)
     n_total = len(movers) + len(peds.s) + len(statics.x)
     kinds = ["m"] * len(movers) + ["p"] * len(peds.s) + ["s"] * len(statics.x)
     counters: dict[str, int] = {}
@@ -84,7 +93,7 @@ def generate_log(seed: int, split: str, index: int, cfg: ScenesConfig | None = N
     # distinct per log, and < 2^31 s so it fits a ROS header stamp (int32 seconds)
     start_us = BASE_TIMESTAMP_US + int(ss.generate_state(1, np.uint32)[0] % 300_000_000) * 1_000_000
     return Log(name, split, int(seed), start_us, road_map, states, statics, peds, movers.kind,
-               np.stack([movers.length, movers.width, movers.height], axis=1), track_ids)
+               np.stack([movers.length, movers.width, movers.height], axis=1), track_ids, plan)
 
 
 def generate_scenes(split: str, n_logs: int, seed: int, cfg: ScenesConfig | None = None,

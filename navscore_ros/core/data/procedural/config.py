@@ -72,6 +72,27 @@ class DriverConfig:
 
 
 @dataclass(frozen=True)
+class StartsConfig:
+    """Near-standstill situations of the ego (see :mod:`.starts`); ``[lo, hi]`` pairs are uniform ranges."""
+
+    standstill_prob: float = 0.25
+    queue_vehicles: tuple[float, float] = (1.0, 4.0)
+    queue_gap_m: tuple[float, float] = (2.0, 3.5)
+    release_s: tuple[float, float] = (1.0, 6.0)
+    reaction_s: tuple[float, float] = (0.4, 1.2)
+    red_light_share: float = 0.6
+    stop_and_go_prob: float = 0.15
+    stops: tuple[float, float] = (1.0, 3.0)
+    stop_and_go_speed_mps: tuple[float, float] = (3.0, 8.0)
+    stop_decel_mps2: tuple[float, float] = (1.5, 3.0)
+    stop_hold_s: tuple[float, float] = (1.0, 5.0)
+    go_s: tuple[float, float] = (3.0, 8.0)
+    creep_prob: float = 0.1
+    creep_speed_mps: tuple[float, float] = (0.5, 3.0)
+    creep_s: tuple[float, float] = (6.0, 15.0)
+
+
+@dataclass(frozen=True)
 class SceneCutConfig:
     map_radius_m: float = 100.0
     agent_radius_m: float = 100.0
@@ -89,6 +110,7 @@ class ScenesConfig:
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     lights: LightsConfig = field(default_factory=LightsConfig)
     driver: DriverConfig = field(default_factory=DriverConfig)
+    starts: StartsConfig = field(default_factory=StartsConfig)
     scenes: SceneCutConfig = field(default_factory=SceneCutConfig)
 
     def replace(self, **sections: dict) -> ScenesConfig:

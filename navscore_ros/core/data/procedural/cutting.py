@@ -34,6 +34,7 @@ from navscore_ros.core.scene import (
 from .config import SceneCutConfig
 from .road_map import FORWARD, RoadMap
 from .simulate import LogStates
+from .starts import StartPlan
 from .traffic import Pedestrians, Statics
 
 FRAME_STEPS = 5  # 10 Hz steps per 2 Hz frame
@@ -61,6 +62,7 @@ class Log:
     mover_types: np.ndarray
     mover_size: np.ndarray  # (N, 3) length, width, height
     track_ids: tuple[str, ...] = ()
+    starts: StartPlan | None = None  # the log's near-standstill situations (None: an ordinary log)
 
     @property
     def n_steps(self) -> int:

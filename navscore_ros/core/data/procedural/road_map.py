@@ -18,6 +18,7 @@ Every polygon is built in the map frame; :mod:`.cutting` selects and transforms 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -152,6 +153,20 @@ class RoadMap:
         g, y = self.light_table[j, 1], self.light_table[j, 2]
         out = np.where(p < g, 0, np.where(p < g + y, 1, 2))
         return np.where(junction >= 0, out, 0)
+
+    def red_duration(self, junction: int) -> float:
+        """Length of the red phase of junction ``junction``'s cycle [s]."""
+        cycle, green, yellow, _ = self.light_table[junction]
+        return float(cycle - green - yellow)
+
+    def turn_green_at(self, junction: int, t: float) -> None:
+        """Shift junction ``junction``'s light cycle so that it turns green at log time ``t`` (red just
+        before, for :meth:`red_duration` seconds). Everything reads the phase through :meth:`phases`, so the
+        simulated drivers and the scenes' traffic-light masks agree."""
+        jn = self.junctions[junction]
+        offset = float((-t) % jn.cycle_s)
+        self.junctions[junction] = dataclasses.replace(jn, offset_s=offset)
+        self.light_table[junction, 3] = offset
 
     def region(self, s: np.ndarray) -> np.ndarray:
         """Region index along the corridor: 2r = road r, 2j + 1 = junction j (clipped to the ends)."""

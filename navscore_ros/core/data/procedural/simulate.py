@@ -8,6 +8,12 @@ acceleration is jerk-limited (humans are smooth unless they must brake hard). So
 to a stop once. Lateral: the lane centre (blended through junction connectors), plus a nudge around curb
 objects, a smootherstep lane-change offset, a curb bias for cyclists and, for the ego, a smooth wander
 (sum of sinusoids over travelled distance, scaled down in narrow lanes).
+
+A :class:`~.starts.StartPlan` adds the near-standstill situations on top: movers that start at a given
+speed (0 in a queue), stand until their release time (a reaction time after the one ahead), make
+scheduled stop-and-go stops, or have their desired speed capped to a crawl; the ego and its queue then
+make no discretionary lane changes, and gaps to the object ahead are measured in metres rather than in
+corridor arc length (which overstates them on the inside of a tight turn, where queues bunch up).
 """
 
 from __future__ import annotations
@@ -19,7 +25,9 @@ import numpy as np
 from navscore_ros.core.scene import AgentType
 
 from .config import ScenesConfig
+from .corridor import Corridor
 from .road_map import FORWARD, RoadMap, smootherstep
+from .starts import StartControls, StartPlan
 from .traffic import NUDGE_GRID_M, Movers, Pedestrians, Statics
 
 DT = 0.1
@@ -57,8 +65,13 @@ def _heading_from_motion(x: np.ndarray, y: np.ndarray, fallback: np.ndarray) -> 
 
 
 def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, peds: Pedestrians,
-                 nudge: np.ndarray, cfg: ScenesConfig, n_steps: int, warmup_steps: int) -> LogStates:
-    """Run the driver model for ``warmup_steps + n_steps`` steps and record the last ``n_steps``."""
+                 nudge: np.ndarray, cfg: ScenesConfig, n_steps: int, warmup_steps: int,
+                 plan: StartPlan | None = None) -> LogStates:
+    """Run the driver model for ``warmup_steps + n_steps`` steps and record the last ``n_steps``.
+
+    ``plan`` (from :func:`.starts.plan_starts`) adds the near-standstill situations: initial speeds,
+    standing until a release time, scheduled stops, crawl speeds and lane-change locks. Without it the
+    simulation (and its use of ``rng``) is exactly the ordinary one."""
     corridor = m.corridor
     N, P = len(mv), len(peds.s)
     direction = mv.direction
@@ -88,6 +101,10 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
     # initial speeds: desired speed of the lane, a bit under
     v0_init = np.where(np.isfinite(mv.desired_abs), mv.desired_abs, mv.speed_factor * m.speed_limits[road])
     v = v0_init * rng.uniform(0.7, 1.0, N)
+    ctl = None
+    if plan is not None:
+        v = np.where(np.isfinite(plan.v_init), plan.v_init, v)
+        ctl = StartControls(plan)
     ped_l = peds.l0.copy()
     ped_state = np.zeros(P, np.int64)  # 0 waiting, 1 crossing, 2 done
     ped_dir = np.sign(peds.l1 - peds.l0)
@@ -152,6 +169,8 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
         ahead = direction[:, None] * (0.5 * (o_lo + o_hi)[None, :] - s[:, None]) > 0
         lat_ok = np.abs(o_l[None, :] - lat[:, None]) < (o_hw[None, :] + mv.width[:, None] / 2 + 0.25)
         rel = ahead & lat_ok & (o_id[None, :] != np.arange(N)[:, None])
+        if ctl is not None:
+            gap = _physical_gaps(corridor, s, lat, mv.front, o_lo, o_hi, gap)
         gap = np.where(rel, np.maximum(gap, 0.1), np.inf)
         lead = np.argmin(gap, axis=1)
         lead_gap = gap[np.arange(N), lead]
@@ -159,6 +178,8 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
         # --- stop lines (red, or yellow when a comfortable stop is possible)
         line, jn = m.next_stop_line(s, direction)
         has_line = jn >= 0
+        if ctl is not None:
+            to_line = np.where(has_line, direction * (line - s), np.inf)
         if has_line.any():
             phases = m.phases(jn, t)
             line_gap = direction * (line - s) - mv.front - 1.0
@@ -185,6 +206,8 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
                          mv.speed_factor[:, None] * m.speed_limits[look_road])
         v_cap = np.minimum(v_curve, v_lim)
         v0 = np.min(np.sqrt(v_cap ** 2 + 2.0 * mv.b_comf[:, None] * 0.7 * LOOKAHEAD[None, :]), axis=1)
+        if ctl is not None:
+            v0 = ctl.desired_speed(t, v0)
         # --- IDM
         dv = v - lead_v
         s_star = IDM_S0 + np.maximum(0.0, v * mv.headway + v * dv / (2.0 * np.sqrt(mv.a_max * mv.b_comf)))
@@ -202,6 +225,8 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
         holding = brake_state == 2
         a_cmd = np.where(holding, np.minimum(a_cmd, -1.0), a_cmd)
         brake_state[holding & (t >= hold_until)] = 3
+        if ctl is not None:  # standing until released, scheduled stop-and-go stops
+            a_cmd = ctl.acceleration(t, v, in_j, to_line, a_cmd)
         # --- jerk limit (looser when braking hard is needed)
         jerk = np.where(a_cmd < acc - 2.5, 12.0, np.where(is_ego, 2.5, 4.0))
         acc = acc + np.clip(a_cmd - acc, -jerk * DT, jerk * DT)
@@ -220,9 +245,23 @@ def simulate_log(rng: np.random.Generator, m: RoadMap, mv: Movers, st: Statics, 
         # --- lane changes, decided once per second
         if step % 10 == 0:
             _lane_changes(rng, m, mv, s, lat, v, v0, road, lane, lead_gap, lead_v, dist, lc_dev, lc_start, lc_len,
-                          active & can_change & ~in_j, base, st_s, st_l, vehicle_lc_rate, ego_lc_rate_per_m)
+                          active & can_change & ~in_j, base, st_s, st_l, vehicle_lc_rate, ego_lc_rate_per_m,
+                          None if plan is None else plan.lc_locked)
 
     return _to_map_frame(m, mv, peds, rec_s, rec_l, rec_valid, rec_lane, rec_road, rec_ped_l, n_steps)
+
+
+def _physical_gaps(corridor: Corridor, s: np.ndarray, lat: np.ndarray, front: np.ndarray, o_lo: np.ndarray,
+                   o_hi: np.ndarray, gap: np.ndarray) -> np.ndarray:
+    """(N, O) bumper gaps in metres from (N, O) gaps in corridor arc length: at lateral offset ``lat`` an arc
+    length ds is ds (1 - kappa lat) metres, so in a tight turn the Frenet gap overstates the real one on
+    the inside (and understates it on the outside). Only logs with near-standstill situations use this
+    (their queues go through turns at close range); ordinary logs keep the arc-length gaps they had."""
+    half = 0.5 * (o_hi - o_lo)
+    mid = 0.5 * (s[:, None] + 0.5 * (o_lo + o_hi)[None, :])
+    scale = np.maximum(1.0 - corridor.curvature_at(np.clip(mid, 0.0, corridor.length)) * lat[:, None], 0.2)
+    reach = front[:, None] + half[None, :]  # reference point -> own front bumper + the obstacle's half length
+    return (gap + reach) * scale - reach
 
 
 def _lane_width(m: RoadMap, side: int, road: int, lane: int) -> float:
@@ -248,7 +287,8 @@ def _step_pedestrians(peds: Pedestrians, ped_l, ped_state, ped_dir, t, s, v, dir
 
 
 def _lane_changes(rng, m: RoadMap, mv: Movers, s, lat, v, v0, road, lane, lead_gap, lead_v, dist,
-                  lc_dev, lc_start, lc_len, eligible, base, st_s, st_l, veh_rate, ego_rate_per_m) -> None:
+                  lc_dev, lc_start, lc_len, eligible, base, st_s, st_l, veh_rate, ego_rate_per_m,
+                  locked: np.ndarray | None = None) -> None:
     n_lanes = m.n_driving[mv.side, road]
     in_progress = (dist - lc_start) < lc_len
     line, jn = m.next_stop_line(s, mv.direction)
@@ -257,6 +297,8 @@ def _lane_changes(rng, m: RoadMap, mv: Movers, s, lat, v, v0, road, lane, lead_g
     n_next = np.where(jn >= 0, m.n_driving[mv.side, next_road], n_lanes)
     mandatory = eligible & ~in_progress & (lane >= n_next) & (n_next > 0) & (to_line < 150.0) & (to_line > 8.0)
     ok = eligible & (n_lanes > 1) & ~in_progress & (to_line > 50.0)
+    if locked is not None:  # no discretionary changes (mandatory ones still happen)
+        ok &= ~locked
     if not (ok.any() or mandatory.any()):
         return
     rate = np.where(np.arange(len(s)) == 0, ego_rate_per_m * np.maximum(v, 0.0), veh_rate)

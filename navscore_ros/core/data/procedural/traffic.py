@@ -59,6 +59,14 @@ class Movers:
     def direction(self) -> np.ndarray:
         return np.where(self.side == FORWARD, 1.0, -1.0)
 
+    def subset(self, keep: np.ndarray) -> Movers:
+        """The movers selected by a boolean mask or index array (order kept)."""
+        return Movers(**{k: v[keep] for k, v in self.__dict__.items()})
+
+    def appended(self, other: Movers) -> Movers:
+        """These movers followed by ``other``'s."""
+        return Movers(**{k: np.concatenate([v, getattr(other, k)]) for k, v in self.__dict__.items()})
+
 
 @dataclass
 class Statics:
@@ -151,6 +159,11 @@ def _vehicle_row(rng, side, s, road, k, spawn_t, traffic: TrafficConfig, duratio
                 brake_decel=rng.uniform(*traffic.brake_decel_mps2), brake_hold=rng.uniform(1.0, 6.0))
 
 
+def movers_from_rows(rows: list[dict]) -> Movers:
+    """Batch mover rows (dicts with every :class:`Movers` field but ``v``) into :class:`Movers`."""
+    return _to_movers(rows)
+
+
 def _to_movers(rows: list[dict]) -> Movers:
     cols = {key: np.array([r[key] for r in rows]) for key in rows[0]}
     for key in ("kind", "side", "road", "lane"):
@@ -182,7 +195,7 @@ def _thin_overlaps(mv: Movers, m: RoadMap) -> Movers:
             keep[i] = False
             continue
         last[key] = float(mv.s[i])
-    return Movers(**{k: v[keep] for k, v in mv.__dict__.items()})
+    return mv.subset(keep)
 
 
 def spawn_statics(rng: np.random.Generator, m: RoadMap, traffic: TrafficConfig) -> Statics:
