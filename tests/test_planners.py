@@ -525,3 +525,67 @@ def test_cli_train_from_generated_procedural_logs_and_stats(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["planner"] == "dd20" and summary["scenes"] == 3 and summary["proposals"] == 18
     assert 0.0 <= summary["nc_fail_rate"] <= 1.0 and summary["best_of_n_epdms"] >= summary["own_pick_epdms"]
+
+
+# --- reversing -----------------------------------------------------------------------------------
+
+
+def test_backward_motion_measures_metres_driven_backwards():
+    from navscore_ros.core.planners.losses import backward_motion
+
+    t = np.arange(1, 9) * 0.5
+    forward = np.stack([5.0 * t, np.zeros(8), np.zeros(8)], axis=1)
+    standing = np.zeros((8, 3))
+    reversing = np.stack([-1.0 * t, np.zeros(8), np.zeros(8)], axis=1)  # 4 m backwards
+    facing_back = np.stack([-2.0 * t, np.zeros(8), np.full(8, np.pi)], axis=1)  # turned around: forward after step 1
+    got = backward_motion(torch.tensor(np.stack([forward, standing, reversing, facing_back])[None], dtype=torch.float32))
+    np.testing.assert_allclose(got.numpy()[0], [0.0, 0.0, 4.0, 1.0], atol=1e-5)
+
+
+def test_reverse_penalty_stops_a_standstill_pool_from_backing_up():
+    """The mechanism: half the training humans brake to a stop, so some route-frame anchors sit 15-33 m behind
+    the constant-speed rollout; at a standstill the rollout is the origin, and those modes (far from the human,
+    no imitation target) end behind the ego. The penalty gives every mode 'do not reverse'."""
+    import dataclasses
+
+    t = np.arange(1, 9) * 0.5
+
+    def braking(seed: int) -> Scene:
+        s = make_scene(seed)
+        v = float(np.hypot(*s.ego.velocity))
+        a = max(v / 3.0, 0.5)
+        x = np.where(t < v / a, v * t - 0.5 * a * t ** 2, v * v / (2 * a))
+        return dataclasses.replace(s, human_trajectory=np.stack([x, np.zeros(8), np.zeros(8)], axis=1))
+
+    data = [braking(i) if i % 2 else make_scene(i) for i in range(300, 348)]
+    standing = [s for s in (make_scene(100 + i) for i in range(60)) if np.hypot(*s.ego.velocity) < 1.5]
+    assert len(standing) >= 5
+    rates = {}
+    for weight in (0.0, 1.0):
+        cfg = small_config("dd20", epochs=16, lr=3e-3, batch_size=8, reverse_weight=weight)
+        planner, stats = train_planner(data, cfg, log=lambda _msg: None)
+        assert "reverse" in stats["epochs"][-1]
+        assert planner.model.anchors[:, -1, 0].min() < -10.0  # braking anchors, behind the rollout
+        pools = planner.propose_batch(standing)
+        rates[weight] = float(np.mean([np.mean(p.trajectories[:, -1, 0] < -1.0) for p in pools]))
+    assert rates[0.0] > 0.3 and rates[1.0] <= 0.03, rates
+
+
+def test_shipped_planners_do_not_reverse_on_real_standstill_scenes(repo):
+    """bags/nuscenes_mini: a quarter of the windows stand still (scene-0553, -0757, -1100); the shipped
+    planners before the reverse penalty ended half of those proposals more than 1 m behind the ego."""
+    import itertools
+
+    from navscore_ros.core.data.bags import read_scenes
+    from navscore_ros.core.planners.stats import pool_statistics
+
+    slow = [s for s in itertools.islice(read_scenes(repo / "bags" / "nuscenes_mini"), 0, None, 2)
+            if np.hypot(*s.ego.velocity) < 2.0]
+    assert len(slow) >= 30
+    for profile in ("dd20", "mf8"):
+        planner = load_planner(None, profile)
+        assert planner.cfg.reverse_weight > 0
+        rates = [np.mean(p.trajectories[:, -1, 0] < -1.0) for p in planner.propose_batch(slow)]
+        assert np.mean(rates) <= 0.03, (profile, np.mean(rates))
+    stats = pool_statistics(slow[:6], load_planner(None, "mf8").propose_batch)
+    assert stats["reversing_rate"] == pytest.approx(0.0, abs=0.03) and "reversing_scenes_rate" in stats

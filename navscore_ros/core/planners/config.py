@@ -40,7 +40,9 @@ class PlannerConfig:
     noise_seed: mixed with the scene token to seed a scene's generation noise (deterministic pools).
     Training: seed, epochs, batch_size, lr, weight_decay, cls_weight (confidence loss weight),
     soft_wta_weight / soft_wta_sigma [m]: the pull of non-winning modes towards the human trajectory
-    (see :mod:`.losses`; 0 = plain winner-takes-all).
+    (see :mod:`.losses`; 0 = plain winner-takes-all); reverse_weight: the penalty on every mode's
+    backward motion (:func:`.losses.backward_motion`; modes far from the human get no other target,
+    and without it half of a standstill pool backs up).
     """
 
     profile: str
@@ -66,6 +68,7 @@ class PlannerConfig:
     cls_weight: float = 0.5
     soft_wta_weight: float = 0.5
     soft_wta_sigma: float = 4.0
+    reverse_weight: float = 0.0  # the default of configs that predate the field (no reversing penalty)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -97,9 +100,10 @@ class PlannerConfig:
 PROFILES: dict[str, PlannerConfig] = {
     "dd20": PlannerConfig(profile="dd20", num_proposals=20, d_model=256, encoder_layers=2, heads=8, ffn=512,
                           decoder_layers=1, noise_scale=0.5, noise_basis="smooth", noise_order=3, denoise_steps=2,
-                          epochs=8),
+                          epochs=8, reverse_weight=1.0),
     "mf8": PlannerConfig(profile="mf8", num_proposals=8, d_model=128, encoder_layers=2, heads=4, ffn=256,
-                         decoder_layers=2, noise_scale=0.45, noise_basis="smooth", noise_order=3, epochs=8),
+                         decoder_layers=2, noise_scale=0.45, noise_basis="smooth", noise_order=3, epochs=8,
+                         reverse_weight=1.0),
 }
 
 

@@ -8,7 +8,12 @@ For a scene with human trajectory h and N generated modes (trajectories y_m from
   anchors lie near the human are also pulled towards it, modes far from it (a left turn on a straight
   road) barely are. This is what makes the pool concentrate near the human mode while keeping a few
   boundary modes, as the paper's planners do; ``soft_wta_weight`` = 0 gives plain winner-takes-all;
-- ``cls`` = cross-entropy of the confidence logits towards the winner.
+- ``cls`` = cross-entropy of the confidence logits towards the winner;
+- ``reverse`` = mean over *all* modes of the backward motion (:func:`backward_motion`): the winner and its
+  neighbours are pulled to the human, but a mode far from the human gets no target, and in the route
+  anchor frame a "brake" anchor (-20 m against the constant-speed rollout) applied at a standstill puts
+  the mode 20 m behind the ego. No logged driver reverses, so ``reverse_weight`` x this term teaches every
+  mode to stop instead (0 = off, the checkpoints before it).
 
 :class:`ImitationPoolModel` is the base of both models: the parts they build alike (scene encoder,
 anchor buffers, decoder and heads), the forward steps they share, the noise they take and this loss.
@@ -38,8 +43,19 @@ def anchor_distances(anchors: torch.Tensor, human_in_anchor_frame: torch.Tensor)
     return torch.linalg.norm(anchors[None, :, :, :2] - human_in_anchor_frame[:, None, :, :2], dim=-1).mean(-1)
 
 
+def backward_motion(traj: torch.Tensor) -> torch.Tensor:
+    """(B, N) metres each trajectory (B, N, 8, 3) moves backwards: the sum over its 8 steps (from the ego at
+    the origin) of the step's negative part along the previous pose's heading."""
+    start = torch.zeros_like(traj[..., :1, :])
+    prev = torch.cat([start, traj[..., :-1, :]], dim=-2)
+    step = traj[..., :2] - prev[..., :2]
+    along = step[..., 0] * torch.cos(prev[..., 2]) + step[..., 1] * torch.sin(prev[..., 2])
+    return F.relu(-along).sum(-1)
+
+
 def imitation_loss(traj: torch.Tensor, logits: torch.Tensor, human: torch.Tensor, distances: torch.Tensor,
-                   scale: torch.Tensor, cls_weight: float, soft_weight: float, soft_sigma: float):
+                   scale: torch.Tensor, cls_weight: float, soft_weight: float, soft_sigma: float,
+                   reverse_weight: float = 0.0):
     """traj (B, N, 8, 3), logits (B, N), human (B, 8, 3), distances (B, N) -> (loss, parts dict)."""
     target = distances.argmin(dim=1)
     per_mode = (traj / scale - (human / scale)[:, None]).abs().mean(dim=(2, 3))  # (B, N)
@@ -49,8 +65,9 @@ def imitation_loss(traj: torch.Tensor, logits: torch.Tensor, human: torch.Tensor
     weights[rows, target] = 0.0
     soft = (weights * per_mode).sum(1).mean() / max(per_mode.shape[1] - 1, 1)
     cls = F.cross_entropy(logits, target)
-    loss = reg + soft_weight * soft + cls_weight * cls
-    return loss, {"reg": reg.item(), "soft": soft.item(), "cls": cls.item()}
+    reverse = backward_motion(traj).mean() / scale[0]
+    loss = reg + soft_weight * soft + cls_weight * cls + reverse_weight * reverse
+    return loss, {"reg": reg.item(), "soft": soft.item(), "cls": cls.item(), "reverse": reverse.item()}
 
 
 class ImitationPoolModel(nn.Module):
@@ -113,5 +130,5 @@ class ImitationPoolModel(nn.Module):
         frame = anchor_frame_poses(f, self.cfg.features, self.cfg.anchor_frame)
         distances = anchor_distances(self.anchors, to_local(frame, human))
         loss, parts = imitation_loss(traj, logits, human, distances, self.scale, self.cfg.cls_weight,
-                                     self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma)
+                                     self.cfg.soft_wta_weight, self.cfg.soft_wta_sigma, self.cfg.reverse_weight)
         return loss, parts, traj, logits

@@ -117,7 +117,7 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
     model.train()
     for epoch in range(cfg.epochs):
         perm = torch.randperm(s, generator=gen)
-        sums = {"loss": 0.0, "reg": 0.0, "soft": 0.0, "cls": 0.0}
+        sums = {"loss": 0.0, "reg": 0.0, "soft": 0.0, "cls": 0.0, "reverse": 0.0}
         for i in range(steps_per_epoch):
             idx = perm[i * cfg.batch_size:(i + 1) * cfg.batch_size].to(device)
             batch = {k: v[idx] for k, v in tensors.items()}
@@ -133,8 +133,8 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
                 sums[key] += value
         row = {k: v / steps_per_epoch for k, v in sums.items()}
         history.append(row)
-        log(f"  epoch {epoch + 1}/{cfg.epochs}: loss {row['loss']:.4f} (reg {row['reg']:.4f}, soft {row['soft']:.4f}, cls {row['cls']:.4f})"
-            f"  {time.perf_counter() - t_start:.0f}s")
+        log(f"  epoch {epoch + 1}/{cfg.epochs}: loss {row['loss']:.4f} (reg {row['reg']:.4f}, soft {row['soft']:.4f}, "
+            f"cls {row['cls']:.4f}, reverse {row['reverse']:.4f})  {time.perf_counter() - t_start:.0f}s")
 
     planner = LearnedPlanner(model, cfg, device)
     trajs, scores = [], []
