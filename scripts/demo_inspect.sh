@@ -76,9 +76,10 @@ t0=$(date +%s)
 start labeler_node
 start rung_generator_node
 start planner_node --ros-args -p profile:="$PLANNER"
-# Waits for its two subscribers (planner_node, pool_inspector_node) before the first scene.
+# Waits for its two subscribers (planner_node, pool_inspector_node) and for the planner's pools to have
+# their subscriber (the inspector) before the first scene.
 start scene_replay_node --ros-args -p bag:="$BAG" -p max_scenes:="$N" -p rate_hz:=4.0 \
-  -p wait_for_subscribers:=2 -p wait_timeout_s:="$TIMEOUT_F" -p linger_s:=2.0
+  -p wait_for_subscribers:=2 -p wait_for_candidates:=true -p wait_timeout_s:="$TIMEOUT_F" -p linger_s:=2.0
 # The inspector in the foreground: its per-scene lines and totals on stdout, its ROS log to a file.
 set +e
 timeout -s INT -k 5 $(( ${TIMEOUT_S%.*} + 10 )) "$EXE/pool_inspector_node" --ros-args -p expect:="$N" \

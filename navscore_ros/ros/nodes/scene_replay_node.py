@@ -16,14 +16,16 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
                                    scene as soon as fewer than ``max_in_flight`` scenes await their
                                    ``/navscore/selection``, so a replay never outruns the graph; ``rate_hz``
                                    is then ignored. Implies ``wait_for_scorer``
-    wait_for_scorer       (bool)   before the first scene, also wait until the candidates topic has a
-                                   publisher and a subscriber and the selection topic a publisher (the
+    wait_for_candidates   (bool)   before the first scene, also wait until the candidates topic has a
+                                   publisher and a subscriber (a planner and its consumer, e.g. the pool
+                                   inspector, are up), then 0.5 s for them to match (default false)
+    wait_for_scorer       (bool)   ``wait_for_candidates`` and the selection topic has a publisher (the
                                    planner -> scorer graph is up; default false)
     max_in_flight         (int)    paced: scenes sent but not yet selected (default 4)
     pace_timeout_s        (float)  paced: a scene without a selection after this long is counted lost and its
                                    slot freed (default 10.0)
     selection_topic       (str)    paced: default /navscore/selection
-    candidates_topic      (str)    paced: default /navscore/candidates (only its graph is checked)
+    candidates_topic      (str)    default /navscore/candidates (only its graph is checked)
 
 Status: ``/navscore/replay_status`` (navscore_msgs/ReplayStatus, RELIABLE + TRANSIENT_LOCAL, depth 1: a late
 subscriber still gets it) is published once at the end (``done`` true, counts sent / skipped / lost,
@@ -70,11 +72,13 @@ class SceneReplayNode(Node):
         self.paced = bool(common.declare(self, "paced", False, "publish when the previous selection arrived"))
         self.wait_for_scorer = self.paced or bool(common.declare(self, "wait_for_scorer", False,
                                                                  "wait for the planner -> scorer graph"))
+        self.wait_for_candidates = self.wait_for_scorer or bool(common.declare(
+            self, "wait_for_candidates", False, "wait for a publisher and a subscriber of the candidates topic"))
         self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "paced: scenes awaiting a selection"))
         self.pace_timeout_s = float(common.declare(self, "pace_timeout_s", 10.0, "paced: a scene counts lost after"))
         selection_topic = str(common.declare(self, "selection_topic", SELECTION_TOPIC, "paced: selection topic"))
         self.candidates_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC,
-                                                   "paced: candidates topic (graph check)"))
+                                                   "candidates topic (graph check)"))
         if not self.bag:
             raise common.NodeStartupError("parameter 'bag' is required (-p bag:=PATH)")
         if not self.rate_hz > 0:
@@ -104,7 +108,7 @@ class SceneReplayNode(Node):
         self.publisher = self.create_publisher(Scene, self.topic, common.reliable_qos(10))
         self.status_pub = self.create_publisher(ReplayStatus, REPLAY_STATUS_TOPIC, common.transient_local_qos(1))
         self._started = time.monotonic()
-        self._waiting = self.wait_for_subscribers > 0 or self.wait_for_scorer
+        self._waiting = self.wait_for_subscribers > 0 or self.wait_for_candidates
         self.selection_topic = selection_topic
         if self.paced:
             self.selection_sub = self.create_subscription(Selection, selection_topic, self._on_selection,
@@ -137,9 +141,9 @@ class SceneReplayNode(Node):
         matched = self.publisher.get_subscription_count()
         if matched < self.wait_for_subscribers:
             return False, f"{matched}/{self.wait_for_subscribers} subscribers of {self.topic}"
-        if self.wait_for_scorer:
-            if not self.count_publishers(self.selection_topic):
-                return False, f"no publisher of {self.selection_topic}"
+        if self.wait_for_scorer and not self.count_publishers(self.selection_topic):
+            return False, f"no publisher of {self.selection_topic}"
+        if self.wait_for_candidates:
             if not (self.count_publishers(self.candidates_topic) and self.count_subscribers(self.candidates_topic)):
                 return False, f"no publisher + subscriber of {self.candidates_topic}"
             if not self._graph_since:
