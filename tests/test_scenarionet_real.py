@@ -23,6 +23,7 @@ from navscore_ros.core.data.scenarionet.ego_point import (
     REAR_AXLE,
     resolve_ego_reference,
     slip_offset,
+    slip_samples,
 )
 from navscore_ros.core.data.scenarionet.scenes import map_radius, rear_axle_offset
 from navscore_ros.core.geometry import local_to_global
@@ -41,18 +42,11 @@ def scenes(raw):
 
 
 def _pooled_slip(tracks) -> float:
-    """d of lateral velocity = d x yaw rate, pooled over tracks (the per-track sums of slip_offset)."""
-    num = den = 0.0
-    for st in tracks:
-        p = np.asarray(st["position"], float)[:, :2]
-        h = np.unwrap(np.asarray(st["heading"], float).reshape(-1))
-        ok = np.asarray(st["valid"]).astype(bool).reshape(-1)
-        v, w = (p[2:] - p[:-2]) / 0.2, (h[2:] - h[:-2]) / 0.2
-        lat = -np.sin(h[1:-1]) * v[:, 0] + np.cos(h[1:-1]) * v[:, 1]
-        use = ok[2:] & ok[1:-1] & ok[:-2] & (np.hypot(*v.T) > 3.0) & (np.abs(w) > 0.1)
-        num += float(w[use] @ lat[use])
-        den += float(w[use] @ w[use])
-    return num / den
+    """d of lateral velocity = d x yaw rate, one regression over the turning steps of all ``tracks``."""
+    samples = [slip_samples(st["position"], st["heading"], st["valid"]) for st in tracks]
+    w = np.concatenate([s[0] for s in samples])
+    lat = np.concatenate([s[1] for s in samples])
+    return float(w @ lat / (w @ w))
 
 
 # ----------------------------------------------------------------------------------------- 1. ego reference point

@@ -28,6 +28,7 @@ from navscore_ros.core.data.scenarionet import import_scenarionet
 from navscore_ros.core.data.scenarionet.importer import add_import_arguments
 from navscore_ros.core.planners import load_planner
 from navscore_ros.core.planners.config import PROFILES
+from navscore_ros.core.scorer.files import jsonable
 
 
 def register(subparsers, bench) -> None:
@@ -121,15 +122,11 @@ def _generate(args: argparse.Namespace) -> int:
 def _import(args: argparse.Namespace) -> int:
     report = import_scenarionet(args.paths, args.out, stride_s=args.stride, ego_reference=args.ego_reference)
     print(report.summary())
-    references = {Path(f).name: {"point": r.point, "because": r.because, "slip_d_m": _finite(r.slip_d),
+    references = {Path(f).name: {"point": r.point, "because": r.because, "slip_d_m": round(r.slip_d, 4),
                                  "slip_samples": r.samples} for f, r in report.ego_references.items()}
     print(json.dumps({"files": report.files, "scenes": report.scenes_written, "skipped": report.skipped_count,
-                      "out": str(args.out), "ego_reference": references}))
+                      "out": str(args.out), "ego_reference": jsonable(references)}))
     return 0 if report.scenes_written or not report.files else 1
-
-
-def _finite(x: float) -> float | None:
-    return round(float(x), 4) if x == x and abs(x) != float("inf") else None
 
 
 def find_bags(path: Path) -> list[Path]:

@@ -54,29 +54,33 @@ class EgoReference:
         return f"{self.point} ({self.because}; slip regression {d})"
 
 
-def slip_offset(position: np.ndarray, heading: np.ndarray, valid: np.ndarray, dt: float = 0.1
-                ) -> tuple[float, int]:
-    """(d, samples): least-squares d in ``lateral velocity = d x yaw rate`` over the moving, turning steps.
-
-    position (T, >=2) global metres, heading (T,) rad, valid (T,). Central differences over 2 dt; steps
-    whose neighbours are invalid or non-finite are left out. d is NaN when fewer than MIN_SAMPLES remain.
-    """
+def slip_samples(position: np.ndarray, heading: np.ndarray, valid: np.ndarray, dt: float = 0.1
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(yaw rate, body-frame lateral velocity) at the moving, turning steps of a track (speed > MIN_SPEED,
+    |yaw rate| > MIN_YAW_RATE): central differences over 2 dt, steps with an invalid or non-finite
+    neighbour left out. position (T, >=2) global metres, heading (T,) rad, valid (T,)."""
     p = np.asarray(position, np.float64)[:, :2]
     h = np.asarray(heading, np.float64).reshape(-1)
     ok = np.asarray(valid, bool).reshape(-1) & np.all(np.isfinite(p), axis=1) & np.isfinite(h)
     if len(h) < 3:
-        return float("nan"), 0
+        return np.zeros(0), np.zeros(0)
     h = np.unwrap(np.where(ok, h, 0.0))
     vel = (p[2:] - p[:-2]) / (2 * dt)
     yaw_rate = (h[2:] - h[:-2]) / (2 * dt)
     mid = h[1:-1]
     lateral = -np.sin(mid) * vel[:, 0] + np.cos(mid) * vel[:, 1]
     use = ok[2:] & ok[1:-1] & ok[:-2] & (np.hypot(vel[:, 0], vel[:, 1]) > MIN_SPEED) & (np.abs(yaw_rate) > MIN_YAW_RATE)
-    n = int(use.sum())
-    if n < MIN_SAMPLES:
-        return float("nan"), n
-    w, lat = yaw_rate[use], lateral[use]
-    return float(w @ lat / (w @ w)), n
+    return yaw_rate[use], lateral[use]
+
+
+def slip_offset(position: np.ndarray, heading: np.ndarray, valid: np.ndarray, dt: float = 0.1
+                ) -> tuple[float, int]:
+    """(d, samples): least-squares d in ``lateral velocity = d x yaw rate`` (through the origin) over
+    :func:`slip_samples`; d is NaN when fewer than MIN_SAMPLES steps remain."""
+    w, lat = slip_samples(position, heading, valid, dt)
+    if len(w) < MIN_SAMPLES:
+        return float("nan"), len(w)
+    return float(w @ lat / (w @ w)), len(w)
 
 
 def resolve_ego_reference(scenario: dict, option: str, rear_to_center: float) -> EgoReference:

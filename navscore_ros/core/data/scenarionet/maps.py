@@ -44,10 +44,10 @@ from navscore_ros.core.data.scenarionet.reading import DEFAULT_OPTIONS, ImportOp
 from navscore_ros.core.geometry import Polyline, global_to_local, wrap_angle
 from navscore_ros.core.scene import SIM_STEPS, MapPolygon, MapType, TrafficLight
 
-#: ScenarioNet / MetaDrive light states that mean "red" (stop); everything else counts as not red (NAVSIM).
 #: Lane-feature keys with which a source marks lanes inside an intersection (Waymo: ``interpolating``).
 JUNCTION_FLAGS = ("is_intersection", "interpolating")
 
+#: ScenarioNet / MetaDrive light states that mean "red" (stop); everything else counts as not red (NAVSIM).
 RED_LIGHT_STATES = frozenset({"LANE_STATE_STOP", "LANE_STATE_ARROW_STOP", "LANE_STATE_FLASHING_STOP",
                               "TRAFFIC_LIGHT_RED", "RED", "STOP"})
 
@@ -317,10 +317,10 @@ def _polygons_of(geom) -> list[Polygon]:
 def ego_map_polygons(smap: ScenarioMap, origin: np.ndarray, route_idx: list[int], radius: float,
                      options: ImportOptions = DEFAULT_OPTIONS) -> list[MapPolygon]:
     """The map within the ego-aligned square of half-size ``radius`` around ``origin`` (rear axle at t0),
-    in the ego frame: the drivable area's parts as ROADBLOCKs, then every lane touching the square or on the route."""
-    r = radius
+    in the ego frame: the drivable area's parts as ROADBLOCKs, its junctions as INTERSECTIONs, then every lane
+    touching the square or on the route."""
     c, s = math.cos(origin[2]), math.sin(origin[2])
-    corners = np.array([[r, r], [-r, r], [-r, -r], [r, -r]])
+    corners = radius * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]])
     window = Polygon(origin[:2] + corners @ np.array([[c, s], [-s, c]]))
     polygons: list[MapPolygon] = []
     for k, part in enumerate(_polygons_of(shapely.intersection(smap.drivable, window))):

@@ -60,6 +60,7 @@ from navscore_ros.core.scene import (
     Scene,
     SceneValidationError,
 )
+from navscore_ros.core.sim import PACIFICA
 
 #: nuPlan's Chrysler Pacifica: rear axle to box centre (1.461 m) over length (5.176 m). The SDC's rear
 #: axle is placed this fraction of its (swap-corrected) length behind the logged box centre: 1.15 m for
@@ -68,7 +69,6 @@ PACIFICA_REAR_AXLE_FRACTION = 1.461 / 5.176
 
 REACH_ACCEL = 2.0  # m/s^2 a candidate may add over the horizon (map_radius)
 REACH_MARGIN = 20.0  # m
-PACIFICA_FRONT = 4.049  # rear axle to front bumper of the metric's ego box [m]
 
 HISTORY_STEPS = 15  # 1.5 s at 10 Hz before t0
 FUTURE_STEPS = 40  # 4.0 s at 10 Hz after t0
@@ -123,7 +123,7 @@ def convert_scenario(scenario: dict, source: str, options: ImportOptions = DEFAU
         raise ScenarioNetError(source, item, "metadata.ts", "expected a 10 Hz time axis matching the SDC track")
     offset = rear_axle_offset(scenario, source, options)
     try:
-        reference = resolve_ego_reference(scenario, options.ego_reference, offset)
+        reference = ego_reference(scenario, source, options)
     except ValueError as exc:
         raise ScenarioNetError(source, item, "tracks[sdc].metadata.position_reference", str(exc)) from None
     smap = build_map(scenario, source, options)
@@ -185,7 +185,7 @@ def map_radius(speed: float, options: ImportOptions = DEFAULT_OPTIONS) -> float:
     if options.map_radius_m is not None:
         return float(options.map_radius_m)
     horizon = FUTURE_STEPS * 0.1
-    reach = speed * horizon + 0.5 * REACH_ACCEL * horizon ** 2 + PACIFICA_FRONT + REACH_MARGIN
+    reach = speed * horizon + 0.5 * REACH_ACCEL * horizon ** 2 + PACIFICA.front_length + REACH_MARGIN
     return float(np.clip(reach, options.map_radius_min_m, options.map_radius_max_m))
 
 
