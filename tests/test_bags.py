@@ -215,12 +215,17 @@ def test_bad_single_message_raises_or_is_skipped(tmp_path):
     assert (stats.read, stats.skipped, skipped) == (4, 1, [2])
 
 
-def test_writer_refuses_existing_and_closes_on_error(tmp_path, hundred):
+def test_writer_refuses_existing_and_discards_or_keeps_on_error(tmp_path, hundred):
     scenes, _ = hundred
     with pytest.raises(BagError, match="exists already"):
         write_scenes(tmp_path, scenes[:1])
     with pytest.raises(RuntimeError, match="boom"):
-        with BagWriter(tmp_path / "partial") as w:
+        with BagWriter(tmp_path / "failed") as w:
+            w.write_scene(scenes[0])
+            raise RuntimeError("boom")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # neither the bag nor its staging directory
+    with pytest.raises(RuntimeError, match="boom"):
+        with BagWriter(tmp_path / "partial", keep_partial=True) as w:  # a recorder keeps what it recorded
             w.write_scene(scenes[0])
             w.write_scene(scenes[1])
             raise RuntimeError("boom")
@@ -236,7 +241,7 @@ def test_killed_writer_leaves_a_recoverable_mcap(tmp_path):
         from navscore_ros.core.data.bags import BagWriter
         from navscore_ros.core.data.make_sample_tiny import synthetic_pool, synthetic_scene
         rng = np.random.default_rng(5)
-        w = BagWriter({str(bag)!r}); w.open()
+        w = BagWriter({str(bag)!r}, keep_partial=True); w.open()
         for i in range(400):
             s = synthetic_scene(rng, f"k-{{i:04d}}", "log", timestamp_us=i * 500_000)
             w.write_scene(s); w.write_pool(synthetic_pool(rng, s, n=20, context_shape=(16, 256)))
@@ -245,10 +250,13 @@ def test_killed_writer_leaves_a_recoverable_mcap(tmp_path):
     """)
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == -signal.SIGKILL, proc.stderr
-    assert not (bag / "metadata.yaml").exists()
-    mcap_file = next(bag.glob("*.mcap"))
+    staging = BagWriter(bag).staging
+    assert not bag.exists() and not (staging / "metadata.yaml").exists()  # never moved into place
+    mcap_file = next(staging.glob("*.mcap"))
     with pytest.raises(BagError, match="metadata.yaml is missing"):
-        list(read_scenes(bag))
+        list(read_scenes(staging))
+    with pytest.raises(BagError, match=r"\.killed\.partial exists: .*navscore bags recover"):
+        BagWriter(bag).open()  # the next writer to the same bag does not clobber the dead one's data
     with pytest.raises(BagError, match="corrupt or truncated.*magic"):
         list(read_scenes(mcap_file))
     n = bags.recover(mcap_file, tmp_path / "recovered")
@@ -286,3 +294,60 @@ def test_sample_tiny_bag_and_cli_info(repo):
     assert proc.returncode == 0, proc.stderr
     assert "scenes:   6" in proc.stdout and "/navscore/scene" in proc.stdout and "logs:     2" in proc.stdout
     assert main(["bags", "info", str(repo / "bags" / "no_such_bag")]) == 1
+
+
+# --------------------------------------------------------------------------- Trajectory.poses on the wire, upgrade
+
+#: Trajectory.msg before issue 13: a fixed array, whose length rclpy did not check.
+OLD_TRAJECTORY = "uint8 STEPS=8\nfloat64 DT=0.5\nfloat64[24] poses\n"
+
+
+def test_trajectories_to_msgs_names_the_bad_shape():
+    make = bags.rosbags_factory()
+    with pytest.raises(ValueError, match=r"trajectories: shape \(3, 7, 3\), expected \(N, 8, 3\)"):
+        bags.trajectories_to_msgs(make, np.zeros((3, 7, 3)))
+    with pytest.raises(ValueError, match=r"trajectories: shape \(21,\)"):
+        bags.trajectories_to_msgs(make, np.zeros(21))
+    with pytest.raises(ValueError, match=r"trajectory: shape \(8, 2\)"):
+        bags.trajectory_to_msg(make, np.zeros((8, 2)))
+
+
+def test_a_short_poses_sequence_is_rejected_naming_its_length():
+    make = bags.rosbags_factory()
+    msg = bags.trajectories_to_msgs(make, np.zeros((2, 8, 3)))
+    msg[1].poses = np.zeros(23)  # a sequence: the length travels with it and is checked on receipt
+    with pytest.raises(SceneValidationError, match=r"field 'trajectories\[1\]': flat array of 23 values, expected 8 x 3"):
+        bags.msgs_to_trajectories(msg)
+
+
+def test_upgrade_rewrites_a_bag_of_the_old_trajectory_definition(tmp_path):
+    """A bag recorded with ``float64[24] poses`` is refused by the readers (naming `bags upgrade`) and
+    converts to the current definitions with identical decoded contents, README kept."""
+    from rosbags.rosbag2 import Writer
+
+    from navscore_ros.core.data.bags.msgtypes import build_typestore, msg_dir
+    from navscore_ros.core.data.bags.upgrade import upgrade
+
+    texts = {p.stem: p.read_text() for p in sorted(msg_dir().glob("*.msg"))}
+    old = build_typestore({**texts, "Trajectory": OLD_TRAJECTORY})
+
+    def make(name, **fields):
+        return old.types[name](**fields)
+
+    scenes, pools = sample_scenes()
+    path = tmp_path / "old"
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        sc = w.add_connection(names.SCENE_TOPIC, names.SCENE_TYPE, typestore=old)
+        pc = w.add_connection(names.CANDIDATES_TOPIC, names.POOL_TYPE, typestore=old)
+        for i, (scene, pool) in enumerate(zip(scenes, pools, strict=True)):
+            w.write(sc, 2 * i + 1, old.serialize_cdr(bags.scene_to_msg(scene, make), names.SCENE_TYPE))
+            w.write(pc, 2 * i + 2, old.serialize_cdr(bags.pool_to_msg(pool, make), names.POOL_TYPE))
+    (path / "README.md").write_text("notice\n")
+    with pytest.raises(BagError, match=r"message definition mismatch .*navscore bags upgrade"):
+        list(read_scenes(path))
+    assert upgrade(path, path, replace=True) == 2 * len(scenes)
+    assert (path / "README.md").read_text() == "notice\n"
+    for got, want in zip(read_scenes(path), scenes, strict=True):
+        assert_same(got, want)
+    for got, want in zip(read_pools(path), pools, strict=True):
+        assert_same(got, want)

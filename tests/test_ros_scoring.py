@@ -9,8 +9,8 @@
 2. scorer_node fed malformed pools by a helper process: each is logged with its reason, counted and
    skipped; only the valid pools get a Selection (the in-process pick), and the node keeps serving; each
    selection also arrives as a nav_msgs/Path and a MarkerArray coloured by composed score (RViz/Foxglove).
-3. selection_recorder_node: SIGTERM closes the bag with every received scene; SIGKILL leaves a bag
-   without metadata.yaml that ``navscore bags recover`` reads up to the last flush.
+3. selection_recorder_node: SIGTERM closes the bag with every received scene (and moves it into place);
+   SIGKILL leaves the staged bag without metadata.yaml that ``navscore bags recover`` reads up to the last flush.
 4. Two pipelines at once (dd20 on procedural_test, mf8 on nuscenes_mini): separate domains, no cross-talk.
 5. Startup errors (scorer_node, selection_recorder_node: exit 2, one ``cannot start:`` line) and
    ``navscore eval-bag`` errors (no selections; selections without pools).
@@ -486,8 +486,8 @@ def test_recorder_sigterm_closes_the_bag_with_every_scene(tmp_path):
     try:
         _publish_to_recorder(tmp_path, scenes, env)
         time.sleep(1.0)  # acknowledged by the recorder's reader: give its callback time to take them
-        assert not (bag / "metadata.yaml").exists()
-        assert _flushed_messages(bag / "rec.mcap") == 0  # still buffered in the open chunk
+        assert not bag.exists()  # staged until closed
+        assert _flushed_messages(BagWriter(bag).staging / "rec.mcap") == 0  # still buffered in the open chunk
         node.send_signal(signal.SIGTERM)
         rc = node.wait(timeout=15)
     finally:
@@ -501,28 +501,44 @@ def test_recorder_sigterm_closes_the_bag_with_every_scene(tmp_path):
     assert stats["scenes"]["recorded"] == len(scenes) and stats["selections"]["received"] == 0
 
 
+def test_recorder_that_received_nothing_writes_no_bag_and_exits_1(tmp_path):
+    """An empty recording is an error, not an empty bag: exit 1, one error line, no bag, no staging left."""
+    bag = tmp_path / "rec"
+    node, log = _start_recorder(tmp_path, bag, ros_env())
+    try:
+        node.send_signal(signal.SIGTERM)
+        rc = node.wait(timeout=15)
+    finally:
+        stop(node)
+    out = log.read_text()
+    assert rc == 1, out
+    assert "nothing recorded" in out and "no messages to write" in out
+    assert sorted(p.name for p in tmp_path.iterdir()) == [log.name]
+
+
 def test_recorder_sigkill_leaves_a_bag_that_recovers_to_the_last_flush(tmp_path):
     scenes = list(read_scenes(SAMPLE_TINY))
     bag = tmp_path / "rec"
     env = ros_env()
+    staged = BagWriter(bag).staging  # where the recorder writes until it closes the bag
     node, log = _start_recorder(tmp_path, bag, env, "flush_period_s:=0.2")
     try:
         _publish_to_recorder(tmp_path, scenes, env)
         end = time.monotonic() + 15  # a flush (every 0.2 s) puts them on the disk
-        while time.monotonic() < end and _flushed_messages(bag / "rec.mcap") < len(scenes):
+        while time.monotonic() < end and _flushed_messages(staged / "rec.mcap") < len(scenes):
             time.sleep(0.1)
         time.sleep(0.3)
-        assert _flushed_messages(bag / "rec.mcap") == len(scenes), log.read_text()
+        assert _flushed_messages(staged / "rec.mcap") == len(scenes), log.read_text()
         node.send_signal(signal.SIGKILL)
         rc = node.wait(timeout=10)
     finally:
         stop(node)
     assert rc == -signal.SIGKILL
-    assert not (bag / "metadata.yaml").exists()
+    assert not bag.exists() and not (staged / "metadata.yaml").exists()
     with pytest.raises(Exception, match="metadata.yaml is missing"):
-        list(read_scenes(bag))
+        list(read_scenes(staged))
     out = tmp_path / "recovered"
-    proc = _cli("bags", "recover", str(bag / "rec.mcap"), str(out), cwd=tmp_path)
+    proc = _cli("bags", "recover", str(staged / "rec.mcap"), str(out), cwd=tmp_path)
     rc, stdout, stderr = _finish(proc, 60)
     assert rc == 0, stdout + stderr
     _assert_same_scenes(list(read_scenes(out)), scenes)

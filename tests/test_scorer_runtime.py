@@ -150,7 +150,7 @@ def test_flush_makes_everything_before_it_recoverable(tmp_path, scenes, pools, s
         w.write_selection(sel)
     w.flush()
     w.write_scene(scenes[5])  # still in the pending chunk when the process "dies"
-    mcap = tmp_path / "run" / "run.mcap"
+    mcap = w.staging / "run.mcap"
     torn = tmp_path / "torn.mcap"
     torn.write_bytes(mcap.read_bytes())  # what the disk holds now: the writer is never closed
     w.close()

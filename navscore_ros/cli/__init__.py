@@ -59,6 +59,11 @@ def main(argv: list[str] | None = None) -> int:
         # Every core error type is a ValueError/OSError subclass with a message naming the problem.
         print(f"navscore: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        # Writers discard what they staged on the way out (BagWriter), so nothing half-written is left.
+        print("navscore: interrupted; outputs not finished were discarded, existing files left as they were",
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ valid scenes (every Scene field filled, history, holes, NaN speed limits, missin
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from pathlib import Path
 
@@ -180,13 +179,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("out", nargs="?", type=Path, default=DEFAULT_OUT, help=f"bag directory (default {DEFAULT_OUT})")
     parser.add_argument("--force", action="store_true", help="replace an existing bag")
     args = parser.parse_args(argv)
-    if args.out.exists():
-        if not args.force:
-            print(f"{args.out} exists (use --force to replace it)", file=sys.stderr)
-            return 1
-        shutil.rmtree(args.out)
+    if args.out.exists() and not args.force:
+        print(f"{args.out} exists (use --force to replace it)", file=sys.stderr)
+        return 1
     scenes, pools = sample_scenes()
-    n = write_scenes(args.out, scenes, pools=pools)
+    n = write_scenes(args.out, scenes, pools=pools, replace=args.force)  # the old bag stays until this is complete
     size = sum(p.stat().st_size for p in args.out.iterdir())
     print(f"wrote {n} messages ({len(scenes)} scenes, {len(pools)} pools) to {args.out} ({size / 1024:.1f} KiB)")
     return 0

@@ -100,24 +100,20 @@ def rung_config(overrides: dict):
     return config_from_dict(data, "experiment rungs")
 
 
-def generate_split(split: str, logs: int, seed: int, config: str, out: Path) -> Path:
+def generate_split(split: str, logs: int, seed: int, config: str, out: Path, progress: bool = True) -> Path:
     """Write the procedural ``split`` (``logs`` logs) to the bag ``out`` unless it exists already."""
     from navscore_ros.core.data.bags import BagWriter
     from navscore_ros.core.data.procedural import generate_scenes, load_config
 
     if (out / "metadata.yaml").is_file():
         return out
-    tmp = out.with_name(out.name + ".partial")
-    shutil.rmtree(tmp, ignore_errors=True)
-    n = 0
-    with BagWriter(tmp) as writer:
-        for scene in generate_scenes(split, logs, seed, load_config(repo_path(config)), progress=True):
+    writer = BagWriter(out)
+    shutil.rmtree(writer.staging.parent, ignore_errors=True)  # the staged split of a run that was killed
+    with writer:
+        for scene in generate_scenes(split, logs, seed, load_config(repo_path(config)), progress=progress):
             writer.write_scene(scene)
-            n += 1
-    if n == 0:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise ValueError(f"procedural {split} split with {logs} logs produced no scene")
-    tmp.replace(out)
+        if not writer.count:
+            raise ValueError(f"procedural {split} split with {logs} logs produced no scene")
     return out
 
 
@@ -170,8 +166,9 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
 
     t = time.perf_counter()
     train_bag = generate_split("train", cfg.train_logs, cfg.procedural_seed, cfg.procedural_config,
-                               out / "scenes" / "train")
-    val_bag = generate_split("val", cfg.val_logs, cfg.procedural_seed, cfg.procedural_config, out / "scenes" / "val")
+                               out / "scenes" / "train", progress)
+    val_bag = generate_split("val", cfg.val_logs, cfg.procedural_seed, cfg.procedural_config, out / "scenes" / "val",
+                             progress)
     lap("scenes", t)
     rcfg = rung_config(cfg.rungs)
     tests = {name: repo_path(p) for name, p in cfg.tests.items()}

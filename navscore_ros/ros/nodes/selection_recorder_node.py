@@ -19,9 +19,12 @@ Parameters (``--ros-args -p name:=value``):
     stats_json       (str)    write the counts (per topic: received, recorded, bad; replay status) at exit
     depth            (int)    subscription queue depth (default 1000, RELIABLE)
 
-Shutdown: SIGINT or SIGTERM closes the bag (summary, index, metadata.yaml): nothing received is lost.
-SIGKILL leaves a bag without metadata.yaml whose chunks up to the last flush read back with
-``navscore bags recover BAG/BAG.mcap OUT``. Counts per topic are logged at exit.
+Shutdown: SIGINT or SIGTERM closes the bag (summary, index, metadata.yaml) and moves it from its staging
+directory ``.<name>.partial/<name>`` (beside ``bag``) to ``bag``: nothing received is lost. Nothing received
+at all: no bag is written (an error line, exit status 1). SIGKILL leaves the staging directory, whose
+chunks up to the last flush read back with ``navscore bags recover .NAME.partial/NAME/NAME.mcap OUT``; the
+next recorder to the same ``bag`` refuses to start until it is dealt with. Counts per topic (received, recorded, skipped,
+dropped) are logged at exit by ``common.run_node``.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import rclpy.logging
 from navscore_msgs.msg import CandidatePool, ReplayStatus, Scene, Selection
 from rclpy.node import Node
 
-from navscore_ros.core.data.bags import BagError, BagWriter
+from navscore_ros.core.data.bags import BagError, BagWriter, EmptyBagError
 from navscore_ros.names import CANDIDATES_TOPIC, REPLAY_STATUS_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
 from navscore_ros.ros import common
 
@@ -55,7 +58,7 @@ class SelectionRecorderNode(Node):
             raise common.NodeStartupError("parameter 'bag' is required (-p bag:=runs/NAME/bag)")
         if Path(bag).exists():
             raise common.NodeStartupError(f"bag {bag!r} exists already; a bag is never overwritten (remove it first)")
-        self.writer = BagWriter(bag)
+        self.writer = BagWriter(bag, keep_partial=True)  # staged beside `bag`, moved there at exit
         try:
             self.writer.open()
         except BagError as exc:
@@ -68,8 +71,8 @@ class SelectionRecorderNode(Node):
         self._done_at: float | None = None
         self._last_message = time.monotonic()
         self.exit_code = 0
-        self.subscriptions_ = [
-            self.create_subscription(cls, topic, lambda raw, t=topic: self._on_message(t, raw),
+        self.subscriptions_ = [  # counted "received", and "dropped" when a message is lost before we take it
+            common.subscribe_counted(self, self.counts[topic], cls, topic, lambda raw, t=topic: self._on_message(t, raw),
                                      common.reliable_qos(depth), raw=True)
             for topic, cls in TOPICS.items()
         ]
@@ -85,7 +88,6 @@ class SelectionRecorderNode(Node):
     def _on_message(self, topic: str, raw: bytes) -> None:
         arrived = time.monotonic()
         counts = self.counts[topic]
-        counts.add("received")
         self._last_message = time.monotonic()
         if topic not in self.writer.qos:
             self.writer.qos[topic] = self._offered_qos(topic)
@@ -132,9 +134,11 @@ class SelectionRecorderNode(Node):
         return out
 
     def destroy_node(self):
-        self.writer.close()  # summary, index, metadata.yaml: also on SIGINT/SIGTERM
-        for c in self.counts.values():
-            rclpy.logging.get_logger(self.get_name()).info(c.line())  # not via /rosout (context may be down)
+        try:
+            self.writer.close()  # summary, index, metadata.yaml, moved into place: also on SIGINT/SIGTERM
+        except EmptyBagError as exc:
+            rclpy.logging.get_logger(self.get_name()).error(f"nothing recorded: {exc}")
+            self.exit_code = 1
         if self.stats_json:
             common.write_json(self.stats_json, {"node": "selection_recorder_node", **self.summary(),
                                                 "times": self.times})

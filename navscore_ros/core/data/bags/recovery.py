@@ -20,7 +20,10 @@ from mcap.stream_reader import StreamReader
 
 from navscore_ros.core.data.bags.errors import BagError
 from navscore_ros.core.data.bags.msgtypes import typestore
-from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter
+from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, EmptyBagError
+
+#: The first bytes of every MCAP file.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def _records(stream) -> Iterator:
@@ -38,10 +41,14 @@ def recover(mcap_file: str | os.PathLike, out_dir: str | os.PathLike) -> int:
     rosbags cannot open such a file (it needs the footer), but the ``mcap`` stream reader reads records
     in order up to the damage: every complete chunk is recovered, the torn last chunk is dropped.
     Messages are re-checked (decoded and validated) on the way; message definitions are compared with ours.
+    A file that is not MCAP, or holds no complete chunk, is a :class:`BagError` and writes nothing.
     """
     src = Path(mcap_file)
     if not src.is_file():
         raise BagError(src, "does not exist (expected the .mcap file of a damaged bag)")
+    with src.open("rb") as stream:
+        if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise BagError(src, "is not an MCAP file (it does not start with the MCAP magic): nothing to recover")
     store = typestore()
     schemas: dict[int, Schema] = {}
     topics: dict[int, str] = {}
@@ -66,5 +73,8 @@ def recover(mcap_file: str | os.PathLike, out_dir: str | os.PathLike) -> int:
                     writer.write_raw(topics[record.channel_id], record.data, record.log_time)
                 except (ValueError, struct.error) as exc:
                     raise BagError(src, f"message {writer.count} is bad: {type(exc).__name__}: {exc}") from exc
+        if not writer.count:
+            raise EmptyBagError(out_dir, f"no complete chunk of navscore messages in {src}: nothing recovered, "
+                                         "nothing written")
         return writer.count
 

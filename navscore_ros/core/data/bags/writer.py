@@ -20,9 +20,19 @@ bag strictly increasing in write order (a pool gets the next nanosecond after it
 QoS: ``BagWriter(path, qos={topic: Qos})`` records the offered QoS profile of a topic in
 ``metadata.yaml`` (``offered_qos_profiles``, as ``ros2 bag record`` does); :func:`qos` builds one.
 
-Crash safety: :class:`BagWriter` used as a context manager closes the bag (index, summary and
-``metadata.yaml``) also when the ``with`` body raises. A process that dies hard leaves a ``.mcap`` without
-summary or footer: ``recovery.recover`` rebuilds a bag from it, up to the last chunk that reached the disk.
+Nothing lost, nothing half-written: a bag is written into a staging directory beside its target,
+``.<name>.partial/<name>/``, and renamed into place only when it is complete and holds at least one
+message. Until then the target is untouched: a new path does not exist yet, and an existing bag (only
+with ``replace=True``) keeps every byte. An error or Ctrl-C in the ``with`` body removes the staging
+directory and leaves the target as it was; an empty result raises :class:`EmptyBagError` (nothing
+written). Replacing swaps only the bag files (``metadata.yaml``, ``*.mcap``): other files of the target
+directory (README.md, NOTICE) are carried over. Every command and node that writes a bag goes through
+:class:`BagWriter`, so this holds for all of them.
+
+Crash safety: a recorder (``keep_partial=True``) keeps what it wrote also when the ``with`` body raises
+(the bag is closed and renamed into place). A process that dies hard leaves the staging directory with a
+``.mcap`` without summary or footer: ``recovery.recover`` rebuilds a bag from it, up to the last chunk
+that reached the disk, and the next writer to the same target refuses to start until it is dealt with.
 rosbags closes a chunk at 1 MiB; :meth:`BagWriter.flush` closes the pending chunk early and flushes the
 file, so a recorder that flushes every second loses at most a second to SIGKILL.
 """
@@ -30,6 +40,7 @@ file, so a recorder that flushes every second loses at most a second to SIGKILL.
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -69,40 +80,67 @@ def qos(depth: int = 10, reliable: bool = True, transient_local: bool = False, k
                liveliness_lease_duration=_INFINITE, avoid_ros_namespace_conventions=False)
 
 
+#: The files of a rosbag2 directory; replacing a bag swaps these and keeps everything else there.
+BAG_FILES = ("metadata.yaml", "*.mcap")
+
+
 class BagWriter:
     """Streaming writer of a scene bag (rosbag2 directory, MCAP storage, zstd chunks).
 
-    ``bag_dir`` must not exist yet. Use as a context manager; the bag is closed (summary, index and
-    ``metadata.yaml`` written) also when the ``with`` body raises. Scenes are validated dataclasses, so
-    anything written can be read back. ``qos``: offered QoS profiles per topic for ``metadata.yaml``
-    (a list of profiles, one per publisher, or one profile).
+    ``bag_dir`` must not exist unless ``replace`` (then only its bag files are swapped, see the module
+    docstring). The bag is written to :attr:`staging` and moved to ``bag_dir`` by :meth:`close` when it
+    holds at least one message. Use as a context manager: an exception in the body discards the staged bag
+    (``keep_partial=True``: closes and keeps it, for recorders). Scenes are validated dataclasses, so
+    anything written can be read back. ``qos``: offered QoS profiles per topic for ``metadata.yaml`` (a
+    list of profiles, one per publisher, or one profile).
     """
 
-    def __init__(self, bag_dir: str | os.PathLike, qos: dict[str, Qos | list[Qos]] | None = None):
+    def __init__(self, bag_dir: str | os.PathLike, qos: dict[str, Qos | list[Qos]] | None = None, *,
+                 replace: bool = False, keep_partial: bool = False):
         self.path = Path(bag_dir)
         self.qos = dict(qos or {})
+        self.replace = replace
+        self.keep_partial = keep_partial
         self.count = 0
         self._writer = None
         self._conns: dict[str, Any] = {}
         self._last_ns = -1
         self._last_scene_us: int = 0
 
+    @property
+    def staging(self) -> Path:
+        """Where the bag is written until it is complete: ``<parent>/.<name>.partial/<name>``."""
+        return self.path.parent / f".{self.path.name}.partial" / self.path.name
+
     def __enter__(self) -> BagWriter:
         self.open()
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and not self.keep_partial:
+            self.discard()
+        else:
+            self.close()
 
     def open(self) -> None:
-        if self.path.exists():
-            raise BagError(self.path, "exists already; a bag is never overwritten (remove it first)")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists() and not self.replace:
+            raise BagError(self.path, "exists already; a bag is never overwritten (remove it first, or replace it "
+                                      "where the command offers --replace)")
+        if self.path.exists() and not self.path.is_dir():
+            raise BagError(self.path, "is not a directory: cannot replace it with a bag")
+        root = self.staging.parent
+        if root.exists():
+            raise BagError(self.path, f"{root} exists: another writer is writing this bag, or one died. Recover its "
+                                      f"data with `navscore bags recover {self.staging}/{self.path.name}.mcap OUT` "
+                                      f"or remove {root}")
         try:
-            self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+            root.mkdir(parents=True)
+            self._writer = Writer(self.staging, version=9, storage_plugin=StoragePlugin.MCAP)
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             self._writer.open()
         except (WriterError, OSError) as exc:
+            shutil.rmtree(root, ignore_errors=True)
+            self._writer = None
             raise BagError(self.path, f"cannot create: {exc}") from exc
 
     def _connection(self, topic: str):
@@ -169,13 +207,61 @@ class BagWriter:
         os.fsync(storage.bio.fileno())
 
     def close(self) -> None:
+        """Finish the bag and move it into place; a bag without messages is discarded instead
+        (:class:`EmptyBagError`), leaving the target as it was. Idempotent."""
+        if self._writer is None:
+            return
+        writer, self._writer = self._writer, None
+        try:
+            writer.close()
+        except BaseException:
+            shutil.rmtree(self.staging.parent, ignore_errors=True)
+            raise
+        if self.count == 0:
+            shutil.rmtree(self.staging.parent, ignore_errors=True)
+            raise EmptyBagError(self.path, "no messages to write: nothing written"
+                                + (", the existing bag is left as it was" if self.path.exists() else ""))
+        _move_into_place(self.staging, self.path)
+
+    def discard(self) -> None:
+        """Drop the staged bag (an error or interrupt while writing): the target is left as it was."""
         if self._writer is not None:
             writer, self._writer = self._writer, None
-            writer.close()
+            try:
+                writer.close()
+            except Exception:  # noqa: BLE001 - the staged files are deleted anyway
+                pass
+        shutil.rmtree(self.staging.parent, ignore_errors=True)
 
 
-def write_scenes(bag_dir: str | os.PathLike, scenes: Iterable[Scene], *, pools: Iterable[CandidatePool] = ()) -> int:
-    """Write ``scenes`` (then ``pools``) to a new bag; returns the number of messages written.
+class EmptyBagError(BagError):
+    """A bag would hold no message: nothing is written (an existing bag at the path is not touched)."""
+
+
+def _bag_files(bag_dir: Path) -> list[Path]:
+    return [f for pattern in BAG_FILES for f in sorted(bag_dir.glob(pattern))]
+
+
+def _move_into_place(staged: Path, target: Path) -> None:
+    """Rename the complete bag ``staged`` to ``target``. An existing ``target`` directory is swapped whole:
+    its non-bag files are first copied into ``staged``, then ``target`` is renamed aside, ``staged`` renamed
+    in and the old one deleted, so at no point does ``target`` hold a mix of old and new files."""
+    root = staged.parent
+    if target.exists():
+        keep = set(_bag_files(target))
+        for item in sorted(target.iterdir()):
+            if item not in keep:
+                (shutil.copytree if item.is_dir() else shutil.copy2)(item, staged / item.name)
+        old = root / f"{target.name}.old"
+        target.rename(old)
+    staged.rename(target)
+    shutil.rmtree(root)
+
+
+def write_scenes(bag_dir: str | os.PathLike, scenes: Iterable[Scene], *, pools: Iterable[CandidatePool] = (),
+                 replace: bool = False) -> int:
+    """Write ``scenes`` (then ``pools``) to a new bag (``replace``: swap an existing one's bag files);
+    returns the number of messages written. No scene and no pool: :class:`EmptyBagError`.
 
     Each pool is written right after the scene with its ``scene_token`` when that scene is in
     ``scenes``; the others go at the end.
@@ -183,7 +269,7 @@ def write_scenes(bag_dir: str | os.PathLike, scenes: Iterable[Scene], *, pools: 
     by_token: dict[str, list[CandidatePool]] = {}
     for pool in pools:
         by_token.setdefault(pool.scene_token, []).append(pool)
-    with BagWriter(bag_dir) as writer:
+    with BagWriter(bag_dir, replace=replace) as writer:
         for scene in scenes:
             writer.write_scene(scene)
             for pool in by_token.pop(scene.token, ()):

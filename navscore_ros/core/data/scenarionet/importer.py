@@ -10,13 +10,12 @@ refreshes an existing bag directory in place (its README.md / NOTICE kept); :fun
 from __future__ import annotations
 
 import argparse
-import shutil
-import tempfile
+import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from navscore_ros.core.data.bags import BagWriter
+from navscore_ros.core.data.bags import BagError, BagWriter, EmptyBagError
 from navscore_ros.core.data.scenarionet.ego_point import EGO_REFERENCES, EgoReference
 from navscore_ros.core.data.scenarionet.reading import (
     DEFAULT_OPTIONS,
@@ -45,6 +44,14 @@ class ImportReport:
     @property
     def skipped_count(self) -> int:
         return len(self.skipped)
+
+    def why_empty(self) -> str:
+        """Why no scene came out, in one line: no input files, or the first skipped items' reasons."""
+        if not self.files:
+            return "no ScenarioNet .pkl file found"
+        first = "; ".join(f"{Path(s.source).name} {s.item}: {s.reason}" for s in self.skipped[:2])
+        more = f"; {self.skipped_count - 2} more" if self.skipped_count > 2 else ""
+        return f"{self.files} file(s), {self.files_read} read, {self.skipped_count} item(s) skipped: {first}{more}"
 
     def summary(self) -> str:
         lines = [f"import-scenarionet: {self.files} file(s), {self.files_read} read, "
@@ -77,38 +84,32 @@ def iter_import(paths: Sequence[str | Path], report: ImportReport, options: Impo
 
 
 def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, stride_s: float = DEFAULT_OPTIONS.stride_s,
-                       **options) -> ImportReport:
+                       *, replace: bool = False, **options) -> ImportReport:
     """Convert ScenarioNet files (or directories of them) into one scene bag at ``out_dir``.
 
     Skips and counts bad files / windows (see :class:`ImportReport`); never silently. ``options`` are
-    :class:`ImportOptions` fields. The bag is written with ``navscore_ros.core.data.bags.BagWriter``.
+    :class:`ImportOptions` fields. The bag is written with ``navscore_ros.core.data.bags.BagWriter``, so
+    ``out_dir`` appears only once complete; ``replace``: an existing bag there is swapped (its other files,
+    README.md and NOTICE, kept). No scene at all raises :class:`EmptyBagError` naming why, and writes nothing.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
     opts = ImportOptions(stride_s=stride_s, **options)
     report = ImportReport(out_dir=Path(out_dir))
-    with BagWriter(out_dir) as writer:
+    with BagWriter(out_dir, replace=replace) as writer:
         for scene in iter_import(paths, report, opts):
             writer.write_scene(scene)
             report.scenes_written += 1
+        if not report.scenes_written:
+            raise EmptyBagError(out_dir, f"no scene to write ({report.why_empty()}); nothing written"
+                                + (", the existing bag is left as it was" if Path(out_dir).exists() else ""))
     return report
 
 
 def regenerate_bag(paths: Sequence[str | Path], out_dir: str | Path, stride_s: float = DEFAULT_OPTIONS.stride_s, **options) -> ImportReport:
     """Import into ``out_dir``, replacing only its bag files (``metadata.yaml``, ``*.mcap``): other files
-    there (README.md, NOTICE) are kept. The bag is first written beside it, then moved in."""
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=f".{out.name}_build_", dir=out.parent) as tmp:
-        staged = Path(tmp) / out.name
-        report = import_scenarionet(paths, staged, stride_s, **options)
-        out.mkdir(exist_ok=True)
-        for old in [out / "metadata.yaml", *out.glob("*.mcap")]:
-            old.unlink(missing_ok=True)
-        for new in staged.iterdir():
-            shutil.move(str(new), out / new.name)
-    report.out_dir = out
-    return report
+    there (README.md, NOTICE) are kept. The existing bag is untouched unless the import succeeds."""
+    return import_scenarionet(paths, out_dir, stride_s, replace=True, **options)
 
 
 def add_import_arguments(parser: argparse.ArgumentParser) -> None:
@@ -134,6 +135,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_import_arguments(parser)
     parser.add_argument("--split", default="test", choices=("train", "val", "test", ""))
     args = parser.parse_args(argv)
-    report = regenerate_bag(args.paths, args.out, args.stride, split=args.split, ego_reference=args.ego_reference)
+    try:
+        report = regenerate_bag(args.paths, args.out, args.stride, split=args.split, ego_reference=args.ego_reference)
+    except BagError as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{parser.prog}: interrupted; {args.out} left as it was", file=sys.stderr)
+        return 130
     print(report.summary())
-    return 0 if report.scenes_written else 1
+    return 0
