@@ -28,8 +28,10 @@ CLIENT = textwrap.dedent("""
     assert client.wait_for_service(timeout_sec=30), "labeler service not available"
     answers = []
     for kind, scene, trajs, prev in requests:
-        req = LabelCandidates.Request(scene=convert.scene_to_msg(scene),
-                                      trajectories=convert.trajectories_to_msgs(trajs),
+        msgs = convert.trajectories_to_msgs(trajs)
+        if kind == "short":  # a client that sends 23 pose values: the wire format carries the length
+            msgs[2].poses = list(msgs[2].poses)[:23]
+        req = LabelCandidates.Request(scene=convert.scene_to_msg(scene), trajectories=msgs,
                                       previous_states=np.asarray(prev, np.float64).ravel())
         future = client.call_async(req)
         rclpy.spin_until_future_complete(node, future, timeout_sec=60)
@@ -50,15 +52,16 @@ def test_labeler_service_answers_and_rejects(tmp_path):
     bad_trajs = trajs.copy()
     bad_trajs[1, 3, 0] = np.nan
     requests = [("good", scene, trajs, []), ("nan", scene, bad_trajs, []),
-                ("prev_size", scene, trajs, np.zeros(5)), ("good", scene, trajs, [])]
+                ("prev_size", scene, trajs, np.zeros(5)), ("short", scene, trajs, []), ("good", scene, trajs, [])]
     answers, node_out = call_service_node("labeler_node", CLIENT, requests, tmp_path, timeout=180)
-    assert [a["success"] for a in answers] == [True, False, False, True], answers
+    assert [a["success"] for a in answers] == [True, False, False, False, True], answers
     assert "trajectories[1]" in answers[1]["message"] and "previous_states" in answers[2]["message"]
+    assert "trajectories[2]" in answers[3]["message"] and "23 values, expected 8 x 3" in answers[3]["message"]
     want = label(scene, trajs)
-    for a in (answers[0], answers[3]):
+    for a in (answers[0], answers[4]):
         got = np.array([[s[n] for n in ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")] for s in a["scores"]])
         ref = np.stack([getattr(want, n) for n in ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")], axis=1)
         np.testing.assert_array_equal(got, ref)
         np.testing.assert_array_equal(np.array(a["states"]).reshape(4, 41, 11), want.states)
         np.testing.assert_array_equal([s["epdms"] for s in a["scores"]], want.epdms)
-    assert node_out.count("rejected") >= 2
+    assert node_out.count("rejected") >= 3

@@ -26,5 +26,5 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: navscore_msgs/msg/Scene
       type_description_hash: 
-        RIHS01_5a98028dfc9dd84e1904b1bec49fed707ea1eb7c7591885148e7ff77dde367ec
+        RIHS01_a12b3bb30d0eae57f89d272e31b1a218d33c7bce0c0f314a726d5e5e4f2fafed
   version: 9

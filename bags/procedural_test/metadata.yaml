@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 101567054000000122
     message_count: 288
-    path: bag.mcap
+    path: procedural_test.mcap
     starting_time:
       nanoseconds_since_epoch: 1841116544500000000
   message_count: 288
   relative_file_paths:
-  - bag.mcap
+  - procedural_test.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 1841116544500000000
@@ -26,5 +26,5 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: navscore_msgs/msg/Scene
       type_description_hash: 
-        RIHS01_5a98028dfc9dd84e1904b1bec49fed707ea1eb7c7591885148e7ff77dde367ec
+        RIHS01_a12b3bb30d0eae57f89d272e31b1a218d33c7bce0c0f314a726d5e5e4f2fafed
   version: 9

@@ -26,7 +26,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: navscore_msgs/msg/Scene
       type_description_hash: 
-        RIHS01_5a98028dfc9dd84e1904b1bec49fed707ea1eb7c7591885148e7ff77dde367ec
+        RIHS01_a12b3bb30d0eae57f89d272e31b1a218d33c7bce0c0f314a726d5e5e4f2fafed
   - message_count: 6
     topic_metadata:
       name: /navscore/candidates
@@ -34,5 +34,5 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: navscore_msgs/msg/CandidatePool
       type_description_hash: 
-        RIHS01_f931adbcafaa9ed65a4c9fd755f25ed7b96c25faf029710cec4005c9ce6a1518
+        RIHS01_4ce72b158bc899aac09b6b4e2ec42d65eab9dd4c682f4405d80599f8f21b5895
   version: 9

@@ -56,19 +56,28 @@ def _header(make: MessageFactory, timestamp_us: int):
     return make("std_msgs/msg/Header", stamp=stamp, frame_id=FRAME_ID)
 
 
-def trajectory_to_msg(make: MessageFactory, poses: np.ndarray):
-    """(8, 3) ego-frame poses -> ``navscore_msgs/msg/Trajectory``."""
-    return make(TRAJECTORY_TYPE, poses=np.ascontiguousarray(poses, np.float64).reshape(TRAJ_STEPS * 3))
+def trajectory_to_msg(make: MessageFactory, poses: np.ndarray, name: str = "trajectory"):
+    """(8, 3) ego-frame poses -> ``navscore_msgs/msg/Trajectory``; any other shape is a ValueError naming it."""
+    arr = np.asarray(poses, np.float64)
+    if arr.shape != (TRAJ_STEPS, 3):
+        raise ValueError(f"{name}: shape {arr.shape}, expected ({TRAJ_STEPS}, 3) = {TRAJ_STEPS} poses of "
+                         "(x, y, heading)")
+    return make(TRAJECTORY_TYPE, poses=np.ascontiguousarray(arr).reshape(TRAJ_STEPS * 3))
 
 
 def msg_to_trajectory(msg, token: str = "?", name: str = "trajectory") -> np.ndarray:
-    """``navscore_msgs/msg/Trajectory`` -> (8, 3) poses."""
+    """``navscore_msgs/msg/Trajectory`` -> (8, 3) poses; a ``poses`` sequence of any length but 24 is a
+    SceneValidationError naming the field and the length received."""
     return _rows(token, name, msg.poses, 3, TRAJ_STEPS)
 
 
 def trajectories_to_msgs(make: MessageFactory, trajectories: np.ndarray) -> list:
-    """(N, 8, 3) -> N Trajectory messages."""
-    return [trajectory_to_msg(make, t) for t in np.asarray(trajectories, np.float64)]
+    """(N, 8, 3) -> N Trajectory messages; another shape is a ValueError naming it."""
+    arr = np.asarray(trajectories, np.float64)
+    if arr.ndim != 3 or arr.shape[1:] != (TRAJ_STEPS, 3):
+        raise ValueError(f"trajectories: shape {arr.shape}, expected (N, {TRAJ_STEPS}, 3) = N trajectories of "
+                         f"{TRAJ_STEPS} poses (x, y, heading)")
+    return [trajectory_to_msg(make, t, f"trajectories[{i}]") for i, t in enumerate(arr)]
 
 
 def msgs_to_trajectories(msgs, token: str = "?", name: str = "trajectories") -> np.ndarray:

@@ -23,7 +23,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from navscore_ros.core.data.bags.errors import BagError
 from navscore_ros.core.data.bags.mapping import MessageFactory
-from navscore_ros.names import MSG_PACKAGE, SCENE_TYPE
+from navscore_ros.names import MSG_PACKAGE
 
 #: ``share/<package>/msg`` below a prefix of ``$AMENT_PREFIX_PATH`` (an installed ``navscore_msgs``).
 _SHARE_MSG = Path("share") / MSG_PACKAGE / "msg"
@@ -49,17 +49,25 @@ def msg_dir() -> Path:
 
 @functools.cache
 def typestore():
-    """The rosbags typestore: ROS 2 Kilted's standard types plus every ``navscore_msgs`` message.
+    """The rosbags typestore: ROS 2 Kilted's standard types plus every ``navscore_msgs`` message of
+    :func:`msg_dir`."""
+    texts = {path.stem: path.read_text(encoding="utf-8") for path in sorted(msg_dir().glob("*.msg"))}
+    if "Scene" not in texts:
+        raise BagError(msg_dir(), f"no Scene.msg found: cannot build the {MSG_PACKAGE} typestore")
+    return build_typestore(texts)
+
+
+def build_typestore(texts: dict[str, str]):
+    """ROS 2 Kilted's standard types plus ``navscore_msgs`` messages from ``{short name: .msg text}``
+    (tests build the typestore of an older definition with it).
 
     Types are registered in dependency order (a type after the ones it nests), which rosbags needs to
     generate the nested message classes and the RIHS01 hashes.
     """
     store = get_typestore(Stores.ROS2_KILTED)
     pending = {}
-    for path in sorted(msg_dir().glob("*.msg")):
-        pending.update(get_types_from_msg(path.read_text(encoding="utf-8"), f"{MSG_PACKAGE}/msg/{path.stem}"))
-    if SCENE_TYPE not in pending:
-        raise BagError(msg_dir(), f"no Scene.msg found: cannot build the {MSG_PACKAGE} typestore")
+    for name, text in texts.items():
+        pending.update(get_types_from_msg(text, f"{MSG_PACKAGE}/msg/{name}"))
     while pending:
         ready = {
             name: d for name, d in pending.items()

@@ -81,10 +81,12 @@ def check_connections(path: Path, reader, msgtype: str) -> list:
             rihs01, text = ours[conn.msgtype]
             if conn.digest and conn.digest != rihs01:
                 raise BagError(path, f"message definition mismatch for {conn.msgtype!r} on {conn.topic!r}: "
-                                     f"bag hash {conn.digest}, ours {rihs01} (bag written with other msg_defs)")
+                                     f"bag hash {conn.digest}, ours {rihs01} (bag written with other msg_defs; "
+                                     f"convert it with `navscore bags upgrade {path} NEW_DIR`)")
             if not conn.digest and conn.msgdef.data and conn.msgdef.data.strip() != text.strip():
                 raise BagError(path, f"message definition mismatch for {conn.msgtype!r} on {conn.topic!r}: "
-                                     "the embedded definition text differs from msg_defs/")
+                                     "the embedded definition text differs from msg_defs/ (convert it with "
+                                     f"`navscore bags upgrade {path} NEW_DIR`)")
         if conn.msgtype == msgtype:
             wanted.append(conn)
     return wanted
