@@ -42,6 +42,8 @@ for kind, scene, pool, designs in requests:
     elif kind == "empty_pool":
         req.pool.trajectories = []
         req.pool.planner_scores = []
+    elif kind == "wrong_token":
+        req.pool.scene_token = "someone_else"
     elif kind == "nan_pool":
         poses = list(req.pool.trajectories[1].poses)
         poses[4] = float("nan")
@@ -102,3 +104,14 @@ def test_rung_service_answers_good_requests_and_rejects_bad_ones(tmp_path):
     assert [r["dac"] for r in answers[0]["rungs"]] == [1.0, 0.0, 0.0, 0.0]
     assert [r["nc"] for r in answers[4]["rungs"] if r["design"] == "longitudinal"] == [1.0, 0.0, 0.0, 0.0]
     assert len([r for r in answers[4]["rungs"] if r["design"] == "random_longitudinal"]) == 4
+
+
+def test_rung_service_rejects_a_pool_of_another_scene_and_keeps_serving(tmp_path):
+    curb = straight_scene(left=1.8, token="curb")
+    requests = [("wrong_token", curb, _pool(curb), ["lateral"]), ("good", curb, _pool(curb), ["lateral"])]
+    answers, node_out = call_service_node("rung_generator_node", CLIENT, requests, tmp_path, timeout=120)
+    assert [a["success"] for a in answers] == [False, True], answers
+    assert "'curb'" in answers[0]["message"] and "'someone_else'" in answers[0]["message"], answers[0]
+    assert "pool.scene_token" in answers[0]["message"] and not answers[0]["rungs"]
+    assert len(answers[1]["rungs"]) == 4
+    assert "rung_generator_node counts: received 2, answered 1, skipped 1 (rejected (RungError): 1)" in node_out

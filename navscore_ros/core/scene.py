@@ -365,6 +365,15 @@ class CandidatePool:
         return len(self.trajectories)
 
 
+def check_pool_matches(scene: Scene, pool: CandidatePool) -> None:
+    """Raise SceneValidationError unless ``pool`` was planned on ``scene`` (``pool.scene_token`` is the
+    scene's token). Every place that pairs a scene with a pool calls it, so a pool of another scene is
+    rejected by name instead of being labeled, ranked or drawn against the wrong map and agents."""
+    if str(pool.scene_token) != str(scene.token):
+        raise SceneValidationError(scene.token, "pool.scene_token",
+                                   f"the pool is for scene {pool.scene_token!r}, not for scene {scene.token!r}")
+
+
 #: Predicted sub-scores per candidate in a Selection (NC DAC DDC TLC EP TTC LK HC EC).
 NUM_SUBSCORES = 9
 

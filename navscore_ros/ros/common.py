@@ -11,7 +11,10 @@ API
     RELIABLE, VOLATILE, KEEP_LAST(depth): the profile of every navscore data topic.
 
 ``declare(node, name, default, description="")``
-    Declare a parameter with a description and return its value (typed like ``default``).
+    Declare a parameter with a description and return its value (typed like ``default``). A value of
+    another type (``-p loop:=maybe``, ``-p expect:=2.5``) is a NodeStartupError naming the parameter, the
+    expected type and the value given (one ``cannot start: ...`` line, exit 2); an integer for a float
+    parameter (``-p rate_hz:=4``) is taken as that float.
 
 ``log_bad_request(node, what, exc) -> str``
     Log a rejected request/message as one ``warn`` line naming what failed and why (the exception type
@@ -19,10 +22,20 @@ API
     service can answer ``success=False, message=...`` with the same text and keep serving.
 
 ``Counts(name)``
-    What a node received, published and skipped (and why): ``counts.add("received")``,
-    ``counts.skip("wrong context width")``; ``counts.line()`` is the one-line summary a node logs at exit,
-    ``counts.write_json(path)`` writes it (with ``extra`` fields) for a runner to read;
-    ``write_json(path, data)`` writes any dict atomically.
+    What a node received, published, skipped (and why) and dropped (and where): ``counts.add("received")``,
+    ``counts.skip("wrong context width")``, ``counts.drop("/navscore/scene: queue overflow", 3)``;
+    ``counts.line()`` is the one-line summary, ``counts.write_json(path)`` writes it (with ``extra``
+    fields) for a runner to read; ``write_json(path, data)`` writes any dict atomically. A node keeps its
+    counts in ``self.counts`` (one Counts, or a dict of them); :func:`run_node` logs them at exit (a
+    ``warn`` line when anything was dropped).
+
+``subscribe_counted(node, counts, msg_type, topic, callback, qos, raw=False)``
+    ``create_subscription`` whose messages are counted ``received`` and whose lost messages are counted
+    ``dropped`` and warned, from gaps in each publisher's sequence numbers (rmw's message info): Fast DDS
+    reports no ``message_lost`` event when a KEEP_LAST queue overflows (measured on Kilted), so a gap is
+    the only sign. A first message numbered n > 1 means n - 1 were sent before this subscription matched
+    (VOLATILE topics keep nothing); a later jump means the queue overflowed (the node is slower than its
+    input). Messages lost after the last one received leave no gap (the replay's ReplayStatus counts).
 
 ``qos_to_rosbags(profile)``
     An rclpy QoSProfile -> the rosbags ``Qos`` a bag's ``metadata.yaml`` records (offered_qos_profiles).
@@ -37,7 +50,8 @@ API
     destroy the node and shut rclpy down cleanly (also on Ctrl-C or SIGTERM, which stop the spin loop
     within 0.25 s; a repeated signal during cleanup is ignored). Returns the process exit status. If the
     node has a ``done()`` method, spinning stops when it returns true (e.g. the replay node at the end of
-    its bag) and ``exit_code`` (attribute, default 0) becomes the status.
+    its bag) and ``exit_code`` (attribute, default 0, read after ``destroy_node``) becomes the status. At exit the node's ``counts``
+    are logged (:func:`log_counts`), also after Ctrl-C or SIGTERM.
 
     def main(args=None) -> int:
         return run_node(lambda: MyNode(), args)
@@ -46,7 +60,6 @@ API
 from __future__ import annotations
 
 import faulthandler
-import json
 import os
 import signal
 import threading
@@ -56,10 +69,13 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+
+from navscore_ros.core.scorer.files import json_text
 
 SPIN_TIMEOUT_S = 0.25
 
@@ -74,10 +90,43 @@ def reliable_qos(depth: int = 10) -> QoSProfile:
                       durability=DurabilityPolicy.VOLATILE)
 
 
+_TYPE_NAMES = {bool: "a bool", int: "an integer", float: "a float", str: "a string"}
+
+
+def _type_name(value) -> str:
+    """'a bool', 'an integer', 'a float', 'a string', 'a list' for a parameter value (bool is tested
+    before int: a Python bool is an int)."""
+    for kind in (bool, int, float, str):
+        if isinstance(value, kind):
+            return _TYPE_NAMES[kind]
+    return f"a {type(value).__name__}"
+
+
 def declare(node: Node, name: str, default, description: str = ""):
-    """Declare parameter ``name`` (type from ``default``) and return its current value."""
-    node.declare_parameter(name, default, ParameterDescriptor(description=description))
-    return node.get_parameter(name).value
+    """Declare parameter ``name`` (statically typed like ``default``) and return its current value.
+
+    An override of another type (``-p name:=value`` or a params file) would make rclpy raise
+    InvalidParameterTypeException, a 23-line traceback; here it is a NodeStartupError naming the parameter,
+    the expected type and the value given, which :func:`run_node` prints as one ``cannot start: ...`` line
+    with exit status 2. One exception, as a ROS user expects: an integer given for a float parameter
+    (``-p rate_hz:=4``) is accepted as that float (4.0). rcl parses a value that is no YAML number or bool
+    as a string (``-p loop:=maybe`` is the string 'maybe'), so it is rejected the same way."""
+    try:
+        node.declare_parameter(name, default, ParameterDescriptor(description=description))
+        return node.get_parameter(name).value
+    except InvalidParameterTypeException:
+        pass
+    # read the value given without a type check, then declare the parameter again with its static type
+    node.declare_parameter(name, descriptor=ParameterDescriptor(description=description, dynamic_typing=True))
+    given = node.get_parameter(name).value
+    node.undeclare_parameter(name)
+    if isinstance(default, float) and isinstance(given, int) and not isinstance(given, bool):
+        node.declare_parameter(name, float(given), ParameterDescriptor(description=description),
+                               ignore_override=True)
+        return node.get_parameter(name).value
+    hint = " (true or false)" if isinstance(default, bool) else ""
+    raise NodeStartupError(f"parameter {name!r} must be {_type_name(default)}{hint}, got {given!r} "
+                           f"({_type_name(given)})")
 
 
 def log_bad_request(node: Node, what: str, exc: BaseException) -> str:
@@ -94,13 +143,16 @@ def transient_local_qos(depth: int = 1) -> QoSProfile:
 
 
 class Counts:
-    """Counters of one node: named events (``received``, ``published``, ...) and skips with their reason.
-    The ``events`` named at construction are always reported, zero when they never happened."""
+    """Counters of one node: named events (``received``, ``published``, ...), skips with their reason (a
+    message the node looked at and set aside) and drops with where they happened (a message the node
+    never got: see :func:`subscribe_counted`). The ``events`` named at construction are always reported,
+    zero when they never happened."""
 
     def __init__(self, name: str, events: tuple[str, ...] = ()):
         self.name = name
         self.events: Counter[str] = Counter(dict.fromkeys(events, 0))
         self.skipped: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
 
     def add(self, event: str, n: int = 1) -> None:
         self.events[event] += n
@@ -108,18 +160,96 @@ class Counts:
     def skip(self, reason: str) -> None:
         self.skipped[reason] += 1
 
+    def drop(self, reason: str, n: int = 1) -> None:
+        self.dropped[reason] += n
+
+    @property
+    def total_dropped(self) -> int:
+        return sum(self.dropped.values())
+
     def as_dict(self) -> dict:
-        return {**dict(self.events), "skipped": sum(self.skipped.values()), "skipped_by_reason": dict(self.skipped)}
+        return {**dict(self.events), "skipped": sum(self.skipped.values()), "skipped_by_reason": dict(self.skipped),
+                "dropped": self.total_dropped, "dropped_by_reason": dict(self.dropped)}
 
     def line(self) -> str:
         events = ", ".join(f"{k} {v}" for k, v in self.events.items()) or "nothing"
-        skips = sum(self.skipped.values())
-        reasons = f" ({'; '.join(f'{k}: {v}' for k, v in self.skipped.most_common())})" if skips else ""
-        return f"{self.name} counts: {events}, skipped {skips}{reasons}"
+        return f"{self.name} counts: {events}, skipped {_with_reasons(self.skipped)}, dropped {_with_reasons(self.dropped)}"
 
     def write_json(self, path: str | os.PathLike, **extra) -> None:
         """Write the counts (and ``extra``) to ``path`` (see :func:`write_json`)."""
         write_json(path, {"node": self.name, **self.as_dict(), **extra})
+
+
+def _with_reasons(counter: Counter) -> str:
+    """'0', or '3 (reason a: 2; reason b: 1)'."""
+    total = sum(counter.values())
+    reasons = f" ({'; '.join(f'{k}: {v}' for k, v in counter.most_common())})" if total else ""
+    return f"{total}{reasons}"
+
+
+def node_counts(node) -> list[Counts]:
+    """The node's ``counts`` attribute as a list: one Counts, a dict or a list of them, or none."""
+    counts = getattr(node, "counts", None)
+    if counts is None:
+        return []
+    if isinstance(counts, Counts):
+        return [counts]
+    return list(counts.values()) if isinstance(counts, dict) else list(counts)
+
+
+def log_counts(node: Node) -> None:
+    """Log every Counts of the node, one line each: ``warn`` when it dropped anything, else ``info``.
+    Through rclpy.logging (stderr), not the node's /rosout logger: the context may be shutting down."""
+    logger = rclpy.logging.get_logger(node.get_name())
+    for counts in node_counts(node):
+        (logger.warning if counts.total_dropped else logger.info)(counts.line())
+
+
+class SequenceGaps:
+    """Messages a subscription never got, from each publisher's sequence numbers (1, 2, 3, ... per DDS
+    writer, rmw's ``publication_sequence_number``). ``update(info)`` returns (missed before the first
+    message of that publisher, missed since its previous message)."""
+
+    def __init__(self):
+        self._last: dict[str, int] = {}
+
+    def update(self, info) -> tuple[int, int]:
+        seq = info.get("publication_sequence_number") if info else None
+        if not seq:  # an rmw without sequence numbers: nothing to compare
+            return 0, 0
+        gid = info.get("publisher_gid") or {}
+        key = repr(gid.get("data", gid))
+        last = self._last.get(key)
+        self._last[key] = max(seq, last or 0)
+        if last is None:
+            return seq - 1, 0
+        return 0, max(seq - last - 1, 0)
+
+
+def subscribe_counted(node: Node, counts: Counts, msg_type, topic: str, callback: Callable, qos: QoSProfile,
+                      raw: bool = False):
+    """``node.create_subscription`` that counts each message ``received`` and each lost one ``dropped``
+    (by reason) with a ``warn`` line when the loss is seen (see the module docstring), then calls
+    ``callback(msg)``."""
+    gaps = SequenceGaps()
+    logger = node.get_logger()
+
+    def on_message(msg, info) -> None:
+        counts.add("received")
+        before, between = gaps.update(info)
+        if before:
+            counts.drop(f"{topic}: sent before this node matched", before)
+            logger.warning(f"{topic}: {before} message(s) were published before this node's subscription "
+                           f"matched and are lost (VOLATILE keeps nothing: start the subscribers first, or "
+                           f"make the publisher wait, e.g. scene_replay_node -p wait_for_subscribers:=N)")
+        if between:
+            counts.drop(f"{topic}: queue overflow", between)
+            logger.warning(f"{topic}: {between} message(s) dropped before this node took them (KEEP_LAST "
+                           f"{qos.depth} queue overflowed: the node is slower than its input); "
+                           f"{counts.total_dropped} dropped so far")
+        callback(msg)
+
+    return node.create_subscription(msg_type, topic, on_message, qos, raw=raw)
 
 
 def write_json(path: str | os.PathLike, data: dict) -> None:
@@ -127,7 +257,7 @@ def write_json(path: str | os.PathLike, data: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.write_text(json_text(data, indent=1) + "\n")  # NaN -> null: strict JSON
     tmp.replace(path)
 
 
@@ -187,7 +317,6 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, ex
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.set())
     node = None
-    code = 0
     try:
         try:
             node = node_factory()
@@ -196,9 +325,11 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, ex
             return 2
         done = getattr(node, "done", None)
         spin(node, executor, until=lambda: stopping.is_set() or (callable(done) and done()))
-        code = int(getattr(node, "exit_code", 0))
     finally:
         if node is not None:
-            node.destroy_node()
+            try:
+                log_counts(node)
+            finally:
+                node.destroy_node()
         rclpy.try_shutdown(uninstall_handlers=False)
-    return code
+    return int(getattr(node, "exit_code", 0))  # after destroy_node: closing an output can fail (an empty recording)

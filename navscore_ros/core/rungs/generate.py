@@ -45,7 +45,13 @@ from navscore_ros.core.rungs.margins import (
     make_evaluator,
 )
 from navscore_ros.core.rungs.solver import Problem, solve
-from navscore_ros.core.scene import Scene, SceneValidationError, validate_trajectories
+from navscore_ros.core.scene import (
+    CandidatePool,
+    Scene,
+    SceneValidationError,
+    check_pool_matches,
+    validate_trajectories,
+)
 
 
 @dataclass(frozen=True)
@@ -82,7 +88,14 @@ class SceneRungs:
         return [r for r in self.rungs if not r.masked]
 
 
-def _check_request(scene: Scene, pool: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def _check_request(scene: Scene, pool: np.ndarray | CandidatePool | None) -> tuple[np.ndarray, np.ndarray]:
+    """The human trajectory and the validated proposals; a CandidatePool must be the scene's own."""
+    if isinstance(pool, CandidatePool):
+        try:
+            check_pool_matches(scene, pool)
+        except SceneValidationError as exc:
+            raise RungError(str(exc)) from None
+        pool = pool.trajectories
     if scene.human_trajectory is None:
         raise RungError(f"scene {scene.token!r}: field 'human_trajectory': missing (rungs are built from it)")
     if pool is None:
@@ -115,14 +128,15 @@ def length_cap(family: Callable[[np.ndarray], np.ndarray], sign: float, delta_ma
     return float(fine[max(int(np.argmin(ok)) - 1, 0)])
 
 
-def generate_rungs(subject: Scene | SceneContext, pool: np.ndarray, cfg: RungConfig = DEFAULT_RUNG_CONFIG,
+def generate_rungs(subject: Scene | SceneContext, pool: np.ndarray | CandidatePool, cfg: RungConfig = DEFAULT_RUNG_CONFIG,
                    evaluator: str | Evaluator | None = None, designs: Sequence[str] | None = None,
                    label: bool = False, vehicle: sim.VehicleParameters = sim.PACIFICA) -> SceneRungs:
     """Build the K rungs of each design for one scene (Algorithm 1), optionally labeled in one call.
 
     subject: the scene or its SceneContext (pass the context when the scene's pool is labeled too: the
     drivable area and the labeling state are then shared). pool: (N, 8, 3) the planner's proposals (for
-    the envelope cap R). designs: subset of DESIGNS and RANDOM_DESIGNS (default ``cfg.designs``); random
+    the envelope cap R), or the CandidatePool itself, which must be the scene's (``pool.scene_token`` ==
+    the scene's token, else RungError naming both). designs: subset of DESIGNS and RANDOM_DESIGNS (default ``cfg.designs``); random
     designs are drawn after the designed ones, in the numbers the designed ones emit.
     label: also label the emitted rungs (``SceneRungs.labels``) through ``labeling.label``.
     """

@@ -10,7 +10,8 @@ index) or 41*11 (one rollout for all), or empty (EC NaN).
 
 A bad request (scene or trajectories that fail validation, wrong previous_states size, an error inside
 the labeler) is answered ``success=false`` with a message naming the scene and field; the node logs one
-warning and keeps serving.
+warning and keeps serving. Counts (requests received, answered, rejected by exception type) are logged
+at exit.
 
 Parameters: ``service`` (default /navscore/label_candidates).
 Run: ``make run NODE=labeler_node`` (or ``ros2 run navscore_ros labeler_node``).
@@ -35,11 +36,13 @@ class LabelerNode(Node):
         super().__init__("labeler_node")
         self._label = labeling.label
         self.service_name = str(common.declare(self, "service", LABEL_SERVICE, "service name"))
+        self.counts = common.Counts("labeler_node", ("received", "answered"))
         self.create_service(LabelCandidates, self.service_name, self._serve)
         self.get_logger().info(f"serving LabelCandidates on {self.service_name}")
 
     def _serve(self, request, response):
         token = request.scene.token or "<empty>"
+        self.counts.add("received")
         try:
             scene = convert.msg_to_scene(request.scene)
             trajs = convert.msgs_to_trajectories(request.trajectories, token, "trajectories")
@@ -59,11 +62,13 @@ class LabelerNode(Node):
             response.simulated_states = np.ascontiguousarray(labels.states, np.float64).ravel()
             response.success = True
             response.message = f"labeled {len(trajs)} trajectories"
+            self.counts.add("answered")
         except Exception as exc:  # answer every failure and keep serving
             response.scores = []
             response.simulated_states = np.zeros(0)
             response.success = False
             response.message = common.log_bad_request(self, f"LabelCandidates for scene {token!r} rejected", exc)
+            self.counts.skip(f"rejected ({type(exc).__name__})")
         return response
 
 

@@ -15,7 +15,8 @@ Behaviour: each Scene message is converted, planned on, and answered with one Ca
 (same header stamp as the scene). A missing, corrupt or incompatible checkpoint (or pool source) is a
 clear startup error (exit status 2). A scene that fails conversion/validation, or that the planner
 cannot plan on (e.g. no recorded pool for its token), is logged as one warning and skipped; the node
-keeps serving.
+keeps serving. Counts (received, published, skipped by reason, dropped: scenes lost before this node took
+them, seen from the publisher's sequence numbers and warned) are logged at exit.
 
 Run: ``make run NODE=planner_node ARGS="--ros-args -p profile:=dd20"``.
 """
@@ -42,10 +43,10 @@ class PlannerNode(Node):
         in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic"))
         out_topic = str(common.declare(self, "output_topic", CANDIDATES_TOPIC, "candidate pool topic"))
         self.planner = self._load_planner()
+        self.counts = common.Counts("planner_node", ("received", "published"))
         self.publisher = self.create_publisher(CandidatePool, out_topic, common.reliable_qos(10))
-        self.subscription = self.create_subscription(Scene, in_topic, self._on_scene, common.reliable_qos(10))
-        self.planned = 0
-        self.skipped = 0
+        self.subscription = common.subscribe_counted(self, self.counts, Scene, in_topic, self._on_scene,
+                                                     common.reliable_qos(10))
         self.get_logger().info(f"planner {self.planner.name!r} ({self.planner.num_proposals} proposals, "
                                f"{self.planner.context_dim}-wide context): {in_topic} -> {out_topic}")
 
@@ -68,17 +69,22 @@ class PlannerNode(Node):
             raise common.NodeStartupError(str(exc)) from None
 
     def _on_scene(self, msg) -> None:
+        token = getattr(msg, "token", "?")
         try:
             scene = convert.msg_to_scene(msg)
+        except Exception as exc:  # a bad scene must not stop the node: log it and keep serving
+            self.counts.skip("invalid scene")
+            common.log_bad_request(self, f"skipping scene {token!r}", exc)
+            return
+        try:
             pool = self.planner.propose(scene)
             out = convert.pool_to_msg(pool, timestamp_us=scene.timestamp_us)
-        except Exception as exc:  # a bad scene must not stop the node: log it and keep serving
-            self.skipped += 1
-            token = getattr(msg, "token", "?")
+        except Exception as exc:  # e.g. no recorded pool for this token: log it and keep serving
+            self.counts.skip("cannot plan")
             common.log_bad_request(self, f"skipping scene {token!r}", exc)
             return
         self.publisher.publish(out)
-        self.planned += 1
+        self.counts.add("published")
         self.get_logger().debug(f"planned scene {scene.token}")
 
 

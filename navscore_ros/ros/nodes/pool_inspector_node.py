@@ -39,12 +39,19 @@ Parameters (``--ros-args -p name:=value``):
     max_in_flight      (int)    scene pairs being labeled at once (default 4)
     buffer             (int)    unmatched scenes / pools kept while waiting for their partner (default 64);
                                 the oldest is dropped (and counted as unmatched) beyond that
+    pair_timeout_s     (float)  a scene or pool whose partner has not come after this long is dropped,
+                                counted unmatched and warned (default 30; 0 = wait forever)
+    depth              (int)    subscription queue depth (default 1000): labeling is slower than a replay,
+                                so the scenes and pools wait here instead of overflowing a short queue
     scene_topic, candidates_topic, label_service, rungs_service   (str)  the /navscore/... defaults
 
 Robustness: a message that fails to decode or validate is logged (one warning) and skipped; a pool
 whose scene never arrives (or the reverse) is dropped from the bounded buffer and counted as
-unmatched; a service answer ``success=false``, an exception or a timeout is logged and the scene counted
-as failed; the node keeps going. Service calls are asynchronous (``call_async`` + done callbacks):
+unmatched (as is one whose partner has not come within ``pair_timeout_s``); a service answer
+``success=false``, an exception or a timeout is logged and the scene counted as failed; the node keeps
+going. A scene or pool lost before this node took it (sent before it matched, or a full queue) is
+counted dropped and warned (``ros/common.py::subscribe_counted``); the totals line reports the dropped
+and still-unpaired messages, and the counts per topic are logged at exit. Service calls are asynchronous (``call_async`` + done callbacks):
 nothing blocks inside a callback, so the single-threaded bounded spin loop of ``ros/common.py`` serves
 both subscriptions and both clients.
 
@@ -55,7 +62,6 @@ Run (with labeler_node, rung_generator_node, planner_node and a scene source run
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections import OrderedDict
@@ -66,11 +72,11 @@ from typing import NamedTuple
 import navscore_msgs.msg
 import numpy as np
 from navscore_msgs.srv import GenerateRungs, LabelCandidates
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from navscore_ros.core.planners.stats import PoolStats
-from navscore_ros.core.scene import SIM_STEPS, CandidatePool
+from navscore_ros.core.scene import SIM_STEPS, CandidatePool, SceneValidationError, check_pool_matches
+from navscore_ros.core.scorer.files import json_text
 from navscore_ros.names import CANDIDATES_TOPIC, LABEL_SERVICE, RUNGS_SERVICE, SCENE_TOPIC
 from navscore_ros.ros import common, convert
 
@@ -119,6 +125,7 @@ class Totals:
     failed: int = 0
     bad_messages: int = 0
     unmatched: int = 0
+    dropped: dict = field(default_factory=dict)  # "scenes" / "pools" -> lost before this node took them
     pool: PoolStats = field(default_factory=PoolStats)
     rungs: dict = field(default_factory=dict)  # design -> {"emitted", "masked", "masked_reasons": {reason: n}}
     scenes: list = field(default_factory=list)
@@ -133,6 +140,7 @@ class Totals:
             "failed": self.failed,
             "bad_messages": self.bad_messages,
             "unmatched": self.unmatched,
+            "dropped": dict(self.dropped),
             **{key: value for key, value in stats.items() if key != "scenes"},
             "rungs": self.rungs,
             "per_scene": self.scenes,
@@ -143,46 +151,45 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def _declare_seconds(node: Node, name: str, default: float, description: str) -> float:
-    """A float parameter that also accepts an integer (``-p timeout_s:=60`` as well as ``60.0``)."""
-    node.declare_parameter(name, float(default), ParameterDescriptor(description=description, dynamic_typing=True))
-    value = node.get_parameter(name).value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise common.NodeStartupError(f"parameter {name!r} must be a number of seconds, got {value!r}")
-    return float(value)
-
-
 class PoolInspectorNode(Node):
     def __init__(self):
         super().__init__("pool_inspector_node")
         self.expect = int(common.declare(self, "expect", 0, "stop after this many scenes (0 = run forever)"))
-        self.timeout_s = _declare_seconds(self, "timeout_s", 0.0, "stop after this long (0 = no limit)")
+        self.timeout_s = float(common.declare(self, "timeout_s", 0.0, "stop after this long (0 = no limit)"))
         self.summary_json = str(common.declare(self, "summary_json", "", "write the totals to this JSON file"))
-        self.service_timeout_s = _declare_seconds(self, "service_timeout_s", 60.0, "service call timeout")
+        self.service_timeout_s = float(common.declare(self, "service_timeout_s", 60.0, "service call timeout"))
         designs = str(common.declare(self, "designs", "", "rung designs, comma-separated ('' = configured)"))
         self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "scene pairs labeled at once"))
         self.buffer = int(common.declare(self, "buffer", 64, "unmatched scenes/pools kept"))
+        self.pair_timeout_s = float(common.declare(self, "pair_timeout_s", 30.0,
+                                                   "drop a scene/pool without partner after this long (0 = never)"))
+        depth = int(common.declare(self, "depth", 1000, "subscription queue depth"))
         scene_topic = str(common.declare(self, "scene_topic", SCENE_TOPIC, "Scene topic"))
         pool_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC, "CandidatePool topic"))
         label_service = str(common.declare(self, "label_service", LABEL_SERVICE, "LabelCandidates service"))
         rungs_service = str(common.declare(self, "rungs_service", RUNGS_SERVICE, "GenerateRungs service"))
         for name, value in (("expect", self.expect), ("timeout_s", self.timeout_s),
-                            ("service_timeout_s", self.service_timeout_s)):
+                            ("service_timeout_s", self.service_timeout_s), ("pair_timeout_s", self.pair_timeout_s)):
             if value < 0:
                 raise common.NodeStartupError(f"parameter {name!r} must be >= 0, got {value}")
-        for name, value in (("max_in_flight", self.max_in_flight), ("buffer", self.buffer)):
+        for name, value in (("max_in_flight", self.max_in_flight), ("buffer", self.buffer), ("depth", depth)):
             if value < 1:
                 raise common.NodeStartupError(f"parameter {name!r} must be >= 1, got {value}")
         self.designs = [d.strip() for d in designs.split(",") if d.strip()]
 
         self.label_client = self.create_client(LabelCandidates, label_service)
         self.rungs_client = self.create_client(GenerateRungs, rungs_service)
-        self.create_subscription(navscore_msgs.msg.Scene, scene_topic, self._on_scene, common.reliable_qos(10))
-        self.create_subscription(navscore_msgs.msg.CandidatePool, pool_topic, self._on_pool, common.reliable_qos(10))
+        self.counts = {"scenes": common.Counts("pool_inspector_node scenes", ("received", "paired")),
+                       "pools": common.Counts("pool_inspector_node pools", ("received", "paired"))}
+        common.subscribe_counted(self, self.counts["scenes"], navscore_msgs.msg.Scene, scene_topic, self._on_scene,
+                                 common.reliable_qos(depth))
+        common.subscribe_counted(self, self.counts["pools"], navscore_msgs.msg.CandidatePool, pool_topic,
+                                 self._on_pool, common.reliable_qos(depth))
         self.totals = Totals()
         self.exit_code = 0
-        self._scenes: OrderedDict[str, tuple] = OrderedDict()  # token -> (Scene msg, Scene) waiting for its pool
-        self._pools: OrderedDict[str, tuple] = OrderedDict()  # token -> (pool msg, CandidatePool)
+        # token -> (Scene msg, Scene, arrival time) waiting for its pool; token -> (pool msg, CandidatePool, arrival)
+        self._scenes: OrderedDict[str, tuple] = OrderedDict()
+        self._pools: OrderedDict[str, tuple] = OrderedDict()
         self._queue: list[Pair] = []  # paired, waiting for services / their previous frame
         self._in_flight: list[Pair] = []
         self._previous: OrderedDict[str, np.ndarray] = OrderedDict()  # token -> own pick states (41, 11)
@@ -204,13 +211,14 @@ class PoolInspectorNode(Node):
             scene = convert.msg_to_scene(msg)
         except Exception as exc:  # a bad message is skipped, the node keeps going
             self.totals.bad_messages += 1
+            self.counts["scenes"].skip("bad message")
             common.log_bad_request(self, f"skipping bad scene message {token!r}", exc)
             return
         if scene.token in self._pools:
-            pool_msg, pool = self._pools.pop(scene.token)
+            pool_msg, pool, _ = self._pools.pop(scene.token)
             self._pair(msg, scene, pool_msg, pool)
             return
-        self._remember(self._scenes, scene.token, (msg, scene), "scene")
+        self._remember(self._scenes, scene.token, (msg, scene, time.monotonic()), "scene")
 
     def _on_pool(self, msg) -> None:
         token = getattr(msg, "scene_token", "") or "<empty>"
@@ -218,14 +226,15 @@ class PoolInspectorNode(Node):
             pool = convert.msg_to_pool(msg)
         except Exception as exc:
             self.totals.bad_messages += 1
+            self.counts["pools"].skip("bad message")
             common.log_bad_request(self, f"skipping bad candidate pool message for scene {token!r}", exc)
             return
         waiting = self._scenes.pop(pool.scene_token, None)
         if waiting is not None:
-            scene_msg, scene = waiting
+            scene_msg, scene, _ = waiting
             self._pair(scene_msg, scene, msg, pool)
             return
-        self._remember(self._pools, pool.scene_token, (msg, pool), "pool")
+        self._remember(self._pools, pool.scene_token, (msg, pool, time.monotonic()), "pool")
 
     def _remember(self, store: OrderedDict, token: str, item, what: str) -> None:
         if token in store:
@@ -234,13 +243,35 @@ class PoolInspectorNode(Node):
         store.move_to_end(token)
         while len(store) > self.buffer:
             old, _ = store.popitem(last=False)
-            self.totals.unmatched += 1
-            self.get_logger().warning(f"dropping unmatched {what} for scene {old!r} (no partner among the "
-                                      f"last {self.buffer})")
+            self._unmatched(what, old, f"no partner among the last {self.buffer}")
+
+    def _unmatched(self, what: str, token: str, why: str) -> None:
+        """Count and warn a scene or pool dropped without its partner."""
+        self.totals.unmatched += 1
+        self.counts[f"{what}s"].skip(f"unmatched: {why.split(' (')[0]}")
+        self.get_logger().warning(f"dropping unmatched {what} for scene {token!r} ({why}; "
+                                  f"{self.totals.unmatched} unmatched so far)")
+
+    def _expire_unmatched(self, now: float) -> None:
+        """Drop the scenes and pools whose partner has not come within ``pair_timeout_s``."""
+        if not self.pair_timeout_s:
+            return
+        for what, store in (("scene", self._scenes), ("pool", self._pools)):
+            while store and now - next(iter(store.values()))[2] > self.pair_timeout_s:
+                token, _ = store.popitem(last=False)
+                self._unmatched(what, token, f"no partner within pair_timeout_s = {self.pair_timeout_s:g} s")
 
     def _pair(self, scene_msg, scene, pool_msg, pool: CandidatePool) -> None:
         if self._finished:
             return
+        try:  # paired by token already; the check keeps a pool of another scene out whatever the pairing
+            check_pool_matches(scene, pool)
+        except SceneValidationError as exc:
+            self.totals.failed += 1
+            common.log_bad_request(self, "not inspecting a pair", exc)
+            return
+        self.counts["scenes"].add("paired")
+        self.counts["pools"].add("paired")
         self._queue.append(Pair(pool.scene_token, scene.previous_token, scene_msg, pool_msg, pool,
                                 scene.human_trajectory))
 
@@ -249,6 +280,7 @@ class PoolInspectorNode(Node):
     def _dispatch(self) -> None:
         """Timer: time out stale calls, then send queued pairs while services are up and slots free."""
         now = time.monotonic()
+        self._expire_unmatched(now)
         for pair in list(self._in_flight):
             if now - pair.sent_at > self.service_timeout_s:
                 for client, future in ((self.label_client, pair.label_future), (self.rungs_client, pair.rungs_future)):
@@ -396,12 +428,17 @@ class PoolInspectorNode(Node):
         self._reported = True
         summary["expect"] = self.expect
         summary["pending"] = len(self._queue) + len(self._in_flight) + len(self._scenes) + len(self._pools)
+        summary["unpaired_at_exit"] = {"scenes": len(self._scenes), "pools": len(self._pools)}
+        self.totals.dropped.update({k: c.total_dropped for k, c in self.counts.items()})
+        summary["dropped"] = dict(self.totals.dropped)
 
         def fmt(value):
             return "n/a" if value is None else f"{value:.3f}"
 
         print(f"totals: {summary['scenes']} scenes inspected, {summary['failed']} failed, "
-              f"{summary['bad_messages']} bad messages, {summary['unmatched']} unmatched; "
+              f"{summary['bad_messages']} bad messages, {summary['unmatched']} unmatched, "
+              f"dropped {summary['dropped']['scenes']} scenes + {summary['dropped']['pools']} pools, "
+              f"{summary['pending']} pending; "
               f"{summary['proposals']} proposals, own pick EPDMS {fmt(summary['own_pick_epdms'])}, "
               f"best-of-N {fmt(summary['best_of_n_epdms'])}, fail NC {fmt(summary['nc_fail_rate'])} "
               f"DAC {fmt(summary['dac_fail_rate'])}", flush=True)
@@ -413,7 +450,7 @@ class PoolInspectorNode(Node):
             path = Path(self.summary_json)
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+                path.write_text(json_text(summary, indent=1) + "\n", encoding="utf-8")
                 print(f"totals: written to {path}", flush=True)
             except OSError as exc:
                 self.get_logger().error(f"cannot write summary_json {path}: {exc}")

@@ -17,9 +17,11 @@ Parameters (``--ros-args -p name:=value``):
 Request ``designs``: any of lateral, longitudinal, random_lateral, random_longitudinal; empty = the
 config's ``designs``. Masked rungs carry the human trajectory, NaN delta / achieved margin and NaN labels.
 
-A bad request (scene or pool that fails validation, no human trajectory, empty pool, NaN poses, unknown
-design) is answered ``success=false`` with a message naming the scene and field; the node logs one
-warning and keeps serving. A bad config is a startup error (exit status 2).
+A bad request (scene or pool that fails validation, a pool of another scene: its ``scene_token`` is not
+the scene's, no human trajectory, empty pool, NaN poses, unknown design) is answered ``success=false``
+with a message naming the scene and field; the node logs one warning and keeps serving. A bad config is
+a startup error (exit status 2). Counts (requests received, answered, rejected by exception type) are
+logged at exit.
 
 Run: ``make run NODE=rung_generator_node`` (or ``ros2 run navscore_ros rung_generator_node``).
 """
@@ -73,21 +75,22 @@ class RungGeneratorNode(Node):
         except (OSError, ValueError) as exc:
             raise common.NodeStartupError(f"rung config {path}: {exc}") from None
         self.service = self.create_service(GenerateRungs, service, self._on_request)
-        self.served = 0
-        self.rejected = 0
+        self.counts = common.Counts("rung_generator_node", ("received", "answered"))
         self.get_logger().info(f"serving GenerateRungs on {service} (config {path}, evaluator "
                                f"{self.cfg.evaluator}, n_grid {self.cfg.n_grid}, n_bisect {self.cfg.n_bisect})")
 
     def _on_request(self, request, response):
         token = getattr(request.scene, "token", "?")
+        self.counts.add("received")
         try:
             scene = convert.msg_to_scene(request.scene)
             pool = convert.msg_to_pool(request.pool)
             designs = tuple(request.designs) or None
-            result = rungs.generate_rungs(scene, pool.trajectories, self.cfg, designs=designs, label=self.label)
+            # the pool itself, not its trajectories: generate_rungs rejects a pool of another scene
+            result = rungs.generate_rungs(scene, pool, self.cfg, designs=designs, label=self.label)
             response.rungs = self._to_msgs(result)
         except Exception as exc:  # a bad request must not stop the node: answer it and keep serving
-            self.rejected += 1
+            self.counts.skip(f"rejected ({type(exc).__name__})")
             response.rungs = []
             response.success = False
             response.message = common.log_bad_request(self, f"GenerateRungs for scene {token!r} rejected", exc)
@@ -96,7 +99,7 @@ class RungGeneratorNode(Node):
         response.success = True
         response.message = (f"scene {scene.token!r}: {emitted} of {len(result.rungs)} rungs emitted, "
                             f"R = {result.headroom:.2f} m, {result.simulations} simulations")
-        self.served += 1
+        self.counts.add("answered")
         self.get_logger().debug(response.message)
         return response
 

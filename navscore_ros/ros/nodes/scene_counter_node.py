@@ -5,6 +5,10 @@ Scene dataclass, prints ``scene <n>: <token> log=<log> agents=<A> polygons=<P>``
 ``expect`` scenes, or 1 after ``timeout_s`` with fewer (``expect`` = 0: run until Ctrl-C).
 
 Parameters: ``topic`` (default /navscore/scene), ``expect`` (int, default 0), ``timeout_s`` (default 30.0).
+
+Counts (received, counted, skipped bad messages, dropped: scenes published before it matched or lost in a
+full queue, seen from the publisher's sequence numbers and warned) are logged at exit. Start it before the
+replay, or give the replay ``-p wait_for_subscribers:=1``: scenes sent before it matched are lost.
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ class SceneCounterNode(Node):
         self.bad = 0
         self.exit_code = 0
         self._start = time.monotonic()
-        self.create_subscription(Scene, self.topic, self._on_scene, common.reliable_qos(10))
+        self.counts = common.Counts("scene_counter_node", ("received", "counted"))
+        common.subscribe_counted(self, self.counts, Scene, self.topic, self._on_scene, common.reliable_qos(10))
         self.get_logger().info(f"counting scenes on {self.topic}" + (f" (expecting {self.expect})" if self.expect else ""))
 
     def _on_scene(self, msg) -> None:
@@ -36,9 +41,11 @@ class SceneCounterNode(Node):
             scene = convert.msg_to_scene(msg)
         except ValueError as exc:
             self.bad += 1
+            self.counts.skip("bad scene message")
             common.log_bad_request(self, f"bad scene message on {self.topic}", exc)
             return
         self.count += 1
+        self.counts.add("counted")
         print(f"scene {self.count}: {scene.token} log={scene.log_name} agents={len(scene.agents)} "
               f"polygons={len(scene.map.polygons)}", flush=True)
 

@@ -30,6 +30,14 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
 Status: ``/navscore/replay_status`` (navscore_msgs/ReplayStatus, RELIABLE + TRANSIENT_LOCAL, depth 1: a late
 subscriber still gets it) is published once at the end (``done`` true, counts sent / skipped / lost,
 ``ok`` false when the bag broke mid-way): a recorder or a pipeline runner knows the replay is finished.
+Counts (published, skipped by reason, dropped: paced scenes without a selection) are logged at exit. Each
+scene's DDS sequence number is its publication index, so a subscriber sees a lost scene as a gap
+(``ros/common.py::subscribe_counted``).
+
+Nothing lost: a VOLATILE topic delivers nothing sent before a subscriber matched, and a clocked replay
+faster than its slowest subscriber overflows that subscriber's queue. Set ``wait_for_subscribers`` to the
+number of subscribers of the scene topic (plus ``wait_for_candidates`` when a consumer of the planner's
+pools must be up too), and use ``paced`` in a graph with a scorer (or a rate the slowest node keeps up with).
 
 Behaviour: the bag is streamed (memory independent of its size). A message that fails to decode or
 validate is logged (scene index and reason) and skipped; the node keeps going. A missing, corrupt or
@@ -90,6 +98,7 @@ class SceneReplayNode(Node):
         if self.paced and not self.pace_timeout_s > 0:
             raise common.NodeStartupError(f"parameter 'pace_timeout_s' must be > 0, got {self.pace_timeout_s}")
         self.stats = ReadStats()
+        self.counts = common.Counts("scene_replay_node", ("published",))
         self.published = 0
         self.lost = 0
         self.in_flight: dict[str, float] = {}  # paced: token -> monotonic time it was sent
@@ -122,6 +131,7 @@ class SceneReplayNode(Node):
 
     def _open(self):
         def on_skip(index: int, exc: Exception) -> None:
+            self.counts.skip("bad scene message in the bag")
             common.log_bad_request(self, f"skipping scene message {index} of {self.bag}", exc)
 
         return read_scenes(self.bag, skip_bad=True, on_skip=on_skip, stats=self.stats)
@@ -175,6 +185,7 @@ class SceneReplayNode(Node):
             if now - sent > self.pace_timeout_s:
                 del self.in_flight[token]
                 self.lost += 1
+                self.counts.drop("no selection within pace_timeout_s")
                 self.get_logger().warning(f"no selection for scene {token!r} after {self.pace_timeout_s:g} s: "
                                           f"counted lost ({self.lost} so far)")
 
@@ -212,12 +223,14 @@ class SceneReplayNode(Node):
         try:
             msg = convert.scene_to_msg(scene)
         except Exception as exc:  # keep going on a scene the message layer rejects
+            self.counts.skip("scene the message layer rejects")
             common.log_bad_request(self, f"skipping scene {scene.token!r}", exc)
             return True
         if self.paced:
             self.in_flight[scene.token] = time.monotonic()
         self.publisher.publish(msg)
         self.published += 1
+        self.counts.add("published")
         self.get_logger().debug(f"published scene {scene.token}")
         return True
 

@@ -35,7 +35,9 @@ Startup errors (exit status 2, one ``cannot start: ...`` line): a missing or cor
 trained on another planner or reading another context width than the planner's, an unknown
 composition or device. A pool that cannot be scored (NaN or wrong-shaped trajectories, an empty pool, a
 planner without a scorer, another context width) is logged as one warning naming the scene and the
-reason, counted, and skipped; the node keeps serving. Counts are logged at exit.
+reason, counted, and skipped; the node keeps serving. Counts (received, selected, skipped by reason,
+dropped: pools lost before this node took them, seen from the publisher's sequence numbers and warned)
+are logged at exit (``ros/common.py::run_node``).
 
 Run: ``make run NODE=scorer_node`` or ``ros2 run navscore_ros scorer_node --ros-args -p planner:=mf8``.
 """
@@ -45,7 +47,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy.logging
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Path
 from navscore_msgs.msg import CandidatePool, Selection
@@ -81,7 +82,8 @@ class ScorerNode(Node):
         if self.markers:
             self.path_pub = self.create_publisher(Path, SELECTION_PATH_TOPIC, common.reliable_qos(10))
             self.marker_pub = self.create_publisher(MarkerArray, SELECTION_MARKERS_TOPIC, common.reliable_qos(10))
-        self.subscription = self.create_subscription(CandidatePool, in_topic, self._on_pool, common.reliable_qos(10))
+        self.subscription = common.subscribe_counted(self, self.counts, CandidatePool, in_topic, self._on_pool,
+                                                     common.reliable_qos(10))
         loaded = ", ".join(f"{p}: {s.checkpoint_id} ({s.composition})" for p, s in self.scorers.items())
         self.get_logger().info(f"scorer for {loaded}: {in_topic} -> {out_topic}")
 
@@ -109,7 +111,6 @@ class ScorerNode(Node):
 
     def _on_pool(self, msg) -> None:
         start = time.perf_counter()
-        self.counts.add("received")
         token = getattr(msg, "scene_token", "?")
         try:
             pool = convert.msg_to_pool(msg)
@@ -139,8 +140,7 @@ class ScorerNode(Node):
             self.marker_pub.publish(markers_msg(pool, selection, msg.header))
 
     def destroy_node(self):
-        rclpy.logging.get_logger(self.get_name()).info(self.counts.line())  # not via /rosout: the context may be shut down
-        if self.stats_json:
+        if self.stats_json:  # the counts line itself is logged by common.run_node
             lat = np.asarray(self.latency_ms)
             pct = {f"p{q}_ms": round(float(np.percentile(lat, q)), 3) for q in (50, 99)} if lat.size else {}
             self.counts.write_json(self.stats_json, latency=pct,
