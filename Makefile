@@ -32,7 +32,7 @@ DEMO_DOMAIN ?= $(shell echo $$(( $$PPID % 101 + 1 )))
 # rebuild; adding/removing a node file, config or launch file, or changing the package files does.
 WS_INPUTS = requirements.txt package.xml setup.py setup.cfg $(wildcard resource/*) \
             $(shell find msg_defs -type f | sort) $(wildcard config/*.yaml) $(wildcard launch/*.launch.py) \
-            $(wildcard navscore_ros/ros/nodes/*_node.py)
+            $(wildcard navscore_ros/ros/nodes/*_node.py) $(wildcard checkpoints/*/*)
 
 # Environment of a sourced workspace: `source install/setup.bash` (colcon-bash), after the venv.
 ROS_ENV = set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u

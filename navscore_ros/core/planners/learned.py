@@ -33,9 +33,10 @@ from navscore_ros.core.planners.encoder import features_to_tensors
 from navscore_ros.core.planners.features import SceneFeatures, featurize
 from navscore_ros.core.planners.mf8 import MF8
 from navscore_ros.core.scene import CandidatePool, Scene
+from navscore_ros.paths import data_path
 
 CHECKPOINT_FORMAT = "navscore-planner-v1"
-DEFAULT_CHECKPOINT_DIR = Path(__file__).resolve().parents[3] / "checkpoints" / "planners"
+DEFAULT_CHECKPOINT_DIR = data_path("checkpoints/planners")  # the checkout's, else the installed share/navscore_ros
 
 
 def default_checkpoint(profile: str) -> Path:

@@ -10,6 +10,7 @@ import numpy as np
 import yaml
 
 from navscore_ros.core.scene import SIM_STEPS, TRAJ_DT, TRAJ_STEPS, AgentType
+from navscore_ros.paths import data_path
 
 DESIGNS = ("lateral", "longitudinal")
 RANDOM_DESIGNS = ("random_lateral", "random_longitudinal")
@@ -30,7 +31,7 @@ RAMP_SCALES = ("fixed", "speed")
 HORIZON_S = TRAJ_STEPS * TRAJ_DT  # 4 s: the time of the last waypoint
 
 
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[3] / "config" / "rungs.yaml"
+DEFAULT_CONFIG_PATH = data_path("config/rungs.yaml")  # the checkout's, else the installed share/navscore_ros
 
 
 class RungError(ValueError):

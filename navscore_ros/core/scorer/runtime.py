@@ -31,10 +31,10 @@ import torch
 from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scene import CandidatePool, Selection
 from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select
-from navscore_ros.core.scorer.files import REPO
 from navscore_ros.core.scorer.model import Scorer, ScorerCheckpointError, ScorerConfig, context_mask, load_scorer
+from navscore_ros.paths import data_path
 
-SCORER_DIR = REPO / "checkpoints" / "scorers"
+SCORER_DIR = data_path("checkpoints/scorers")  # the checkout's, else the installed share/navscore_ros
 
 
 class ScorerInputError(ValueError):

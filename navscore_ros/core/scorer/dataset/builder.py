@@ -44,7 +44,8 @@ from navscore_ros.core.scorer.dataset.format import (
 )
 from navscore_ros.core.scorer.dataset.worker import LogResult, LogTask, PlannerSpec, cached_planner, run_log_task
 from navscore_ros.core.scorer.executors import make_executor
-from navscore_ros.core.scorer.files import REPO, repo_relative
+from navscore_ros.core.scorer.files import repo_relative
+from navscore_ros.paths import data_path
 
 
 @dataclass
@@ -101,7 +102,7 @@ def group_by_log(scenes: Iterable[Scene]) -> dict[str, list[Scene]]:
 
 def _checkpoint(profile: str, checkpoint: str | os.PathLike | None) -> Path:
     """The planner checkpoint to build with (default: the shipped one), resolved, or PlannerCheckpointError."""
-    path = REPO / "checkpoints" / "planners" / f"{profile}.pt" if checkpoint in (None, "") else Path(checkpoint)
+    path = data_path(f"checkpoints/planners/{profile}.pt") if checkpoint in (None, "") else Path(checkpoint)
     if not path.is_file():
         raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} not found")
     return path.resolve()
