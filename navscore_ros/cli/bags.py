@@ -1,33 +1,71 @@
-"""``navscore bags ...``: inspect and repair scene bags; ``navscore bench bags``: bag write/read speed."""
+"""``navscore bags ...``: inspect, compare and repair scene bags; ``navscore bench bags``: bag write/read speed.
+
+- ``bags info BAG [--json]``: topics, counts, scenes, logs, splits, time span.
+- ``bags diff A B [--atol X]``: compare the decoded contents (scenes, pools, selections) field by field;
+  exit 0 when equal within ``atol``, 1 when they differ, 2 when a bag cannot be read; last line JSON.
+- ``bags recover MCAP OUT``: rebuild a bag from the ``.mcap`` of a writer that died midway.
+- ``bags upgrade BAG OUT`` (or ``BAG --replace``): re-write a bag recorded with older message definitions.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from navscore_ros.core.data.bags import bag_info, read_pools, read_scenes, recover, write_scenes
+from navscore_ros.cli.progress import add_quiet_argument, progress
+from navscore_ros.core.data.bags import (
+    BagError,
+    bag_info,
+    diff_bags,
+    message_counts,
+    read_pools,
+    read_scenes,
+    recover,
+    write_scenes,
+)
+from navscore_ros.core.data.bags.upgrade import upgrade
 from navscore_ros.core.data.make_sample_tiny import synthetic_pool, synthetic_scene
+from navscore_ros.core.scorer.files import json_text
+from navscore_ros.names import POOL_TYPE, SCENE_TYPE
 
 
 def register(subparsers, bench) -> None:
-    bags = subparsers.add_parser("bags", help="scene bags (rosbag2 MCAP): info, recover")
+    bags = subparsers.add_parser("bags", help="scene bags (rosbag2 MCAP): info, diff, recover")
     sub = bags.add_subparsers(dest="bags_command", metavar="SUBCOMMAND")
     bags.set_defaults(func=lambda args: bags.print_help() or 2)
 
     info = sub.add_parser("info", help="topics, message counts, scenes, logs, splits and time span of a bag")
     info.add_argument("path", type=Path, help="bag directory (metadata.yaml + .mcap) or a .mcap file")
     info.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_quiet_argument(info)
     info.set_defaults(func=_info)
+
+    diff = sub.add_parser("diff", help="compare two bags' decoded scenes, pools and selections (exit 1: differ)")
+    diff.add_argument("a", type=Path, help="first bag (directory or .mcap)")
+    diff.add_argument("b", type=Path, help="second bag")
+    diff.add_argument("--atol", type=float, default=0.0,
+                      help="absolute tolerance of float fields (default 0: exactly equal; NaN == NaN)")
+    diff.add_argument("--limit", type=int, default=20, help="print at most this many differences (default 20)")
+    add_quiet_argument(diff)
+    diff.set_defaults(func=_diff)
 
     recover = sub.add_parser("recover", help="rebuild a bag from the .mcap of a writer that died midway")
     recover.add_argument("mcap", type=Path, help="the damaged .mcap file (no summary / metadata.yaml)")
     recover.add_argument("out", type=Path, help="new bag directory to write")
     recover.set_defaults(func=_recover)
+
+    up = sub.add_parser("upgrade", help="re-write a bag recorded with older navscore_msgs definitions")
+    up.add_argument("bag", type=Path, help="the old bag (directory or .mcap)")
+    up.add_argument("out", type=Path, nargs="?", default=None, help="new bag directory (default: BAG, with --replace)")
+    up.add_argument("--replace", action="store_true",
+                    help="replace the bag files of OUT (or of BAG itself) once the new bag is complete; other files "
+                         "there (README, NOTICE) are kept")
+    up.set_defaults(func=_upgrade)
 
     b = bench.add_parser("bags", help="write + read N synthetic scenes (+ pools) through a bag")
     b.add_argument("--scenes", type=int, default=200)
@@ -35,12 +73,49 @@ def register(subparsers, bench) -> None:
     b.set_defaults(func=_bench)
 
 
+def _decoded_messages(path: Path) -> int:
+    """How many scenes + pools a pass over the bag decodes (from its index): a progress bar's total."""
+    counts = message_counts(path)
+    return counts.get(SCENE_TYPE, 0) + counts.get(POOL_TYPE, 0)
+
+
 def _info(args: argparse.Namespace) -> int:
-    info = bag_info(args.path)
+    with progress(total=_decoded_messages(args.path), quiet=args.quiet, desc="reading", unit="msg") as bar:
+        info = bag_info(args.path, progress=bar.update)
     if args.json:
-        print(json.dumps(info.__dict__, sort_keys=True))
+        print(json_text(info.__dict__, sort_keys=True))
     else:
         print("\n".join(info.lines()))
+    return 0
+
+
+def _diff(args: argparse.Namespace) -> int:
+    """Exit 0: equal within --atol; 1: they differ; 2: a bag cannot be read (one line naming it)."""
+    try:
+        with progress(total=sum(message_counts(args.a).values()), quiet=args.quiet, desc="comparing",
+                      unit="msg") as bar:
+            result = diff_bags(args.a, args.b, atol=args.atol, limit=args.limit, progress=bar.update)
+    except BagError as exc:
+        print(f"navscore bags diff: {exc}", file=sys.stderr)
+        return 2
+    for d in result.differences:
+        print(d.line() + (f"  (max |a - b| {d.max_abs:.3g})" if d.max_abs is not None else ""))
+    if result.count > len(result.differences):
+        print(f"... and {result.count - len(result.differences)} more differences")
+    counts = ", ".join(f"{t} {na}/{nb}" for t, (na, nb) in result.messages.items()) or "no messages"
+    verdict = "equal" if result.equal else f"{result.count} differences"
+    print(f"{args.a} vs {args.b}: {verdict} within atol {args.atol:g} (messages a/b: {counts}); "
+          f"max |a - b| of any float {result.max_abs_diff:.3g}")
+    print(json_text(result.summary()))
+    return 0 if result.equal else 1
+
+
+def _upgrade(args: argparse.Namespace) -> int:
+    out = args.out if args.out is not None else args.bag
+    if out.exists() and not args.replace:
+        raise FileExistsError(f"{out} exists; pass --replace to swap its bag files (other files are kept)")
+    n = upgrade(args.bag, out, replace=args.replace)
+    print(f"upgraded {n} messages of {args.bag} into {out}")
     return 0
 
 
@@ -72,5 +147,5 @@ def _bench(args: argparse.Namespace) -> int:
         "read_scenes_per_s": round(n_scenes / (t2 - t1), 1), "bag_bytes": size,
     }
     print(f"wrote and read {n_scenes} scenes + {n_pools} pools ({size / 1024:.0f} KiB)")
-    print(json.dumps(result))
+    print(json_text(result))
     return 0

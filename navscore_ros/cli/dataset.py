@@ -13,18 +13,18 @@
 
 from __future__ import annotations
 
-import json
 import math
 import shlex
 import sys
 
 from tqdm import tqdm
 
+from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scorer.dataset import DESIGNS, build_dataset, inspect_dataset
 from navscore_ros.core.scorer.executors import EXECUTORS
-from navscore_ros.core.scorer.files import jsonable
+from navscore_ros.core.scorer.files import json_text
 
 
 def register(subparsers, bench) -> None:
@@ -47,7 +47,7 @@ def register(subparsers, bench) -> None:
     b.add_argument("--max-scenes", type=int, default=None, help="only the first N scenes over all bags")
     b.add_argument("--force", action="store_true",
                    help="build even if --out holds another planner's or design's dataset")
-    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet_argument(b)
     b.set_defaults(func=cmd_build)
 
     i = sub.add_parser("info", help="counts, label rates, rung errors, damaged and stale shards")
@@ -62,11 +62,11 @@ def cmd_build(args) -> int:
     report = build_dataset(args.scenes, args.planner, args.out, design=args.design, checkpoint=args.checkpoint,
                            rung_config=args.rung_config, workers=args.workers, executor=args.executor,
                            address=args.address, force=args.force, max_scenes=args.max_scenes,
-                           progress=not args.quiet, echo=lambda line: tqdm.write(line, file=sys.stdout),
+                           progress=show_progress(args.quiet), echo=lambda line: tqdm.write(line, file=sys.stdout),
                            command=command)
     if report.errors:
         print(f"{len(report.errors)} scenes skipped; first: {report.errors[0]}")
-    print(json.dumps(report.summary()))
+    print(json_text(report.summary()))
     return 0
 
 
@@ -118,6 +118,6 @@ def cmd_info(args) -> int:
     summary["stale"] = info["stale"]
     summary["label_rates"] = {"pool": info["pool_label_rates"], **info["extra_label_rates"]}
     summary["rung_abs_error"] = info["rung_abs_error"]
-    print(json.dumps(jsonable(summary)))
+    print(json_text(summary))
     return 0
 

@@ -10,7 +10,8 @@ per-step Python loops with shapely objects), run on the same scenes in the same 
 timing, so the timed loop is what labeling one more pool of a scene costs; building the contexts is
 timed on its own line. The simulator alone (:func:`bench_simulate`) is printed on its own line.
 BLAS runs on one thread (``threadpoolctl``). The last printed line is JSON:
-``{"fast_cps": ..., "fast_cpu_cps": ..., "oracle_cps": ..., "ratio": ..., "sim_per_s": ...}``.
+``{"fast_cps": ..., "fast_cpu_cps": ..., "oracle_cps": ..., "ratio": ..., "sim_per_s": ...}`` (``oracle_cps`` and
+``ratio`` are null with ``--oracle-scenes 0``).
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
-import json
 import pstats
 import time
 
@@ -27,6 +27,7 @@ from threadpoolctl import threadpool_limits
 
 from navscore_ros.core import labeling, oracle, sim
 from navscore_ros.core.context import SceneContext
+from navscore_ros.core.scorer.files import json_text
 
 
 def register(subparsers, bench) -> None:
@@ -136,9 +137,9 @@ def _bench(args: argparse.Namespace) -> int:
         out = io.StringIO()
         pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(18)
         print(out.getvalue())
-    print(json.dumps({"fast_cps": round(fast_cps, 1), "fast_cpu_cps": round(cpu_cps, 1),
-                      "oracle_cps": round(oracle_cps, 2), "ratio": round(ratio, 1),
-                      "sim_per_s": round(sim_bench["sims_per_s"], 1), "passes": args.passes,
-                      "pool": args.pool, "agents": args.agents, "scenes": args.scenes, "threads": 1,
-                      "context_ms_per_scene": round(context_seconds / args.scenes * 1e3, 2)}))
+    print(json_text({"fast_cps": round(fast_cps, 1), "fast_cpu_cps": round(cpu_cps, 1),
+                     "oracle_cps": round(oracle_cps, 2), "ratio": round(ratio, 1),
+                     "sim_per_s": round(sim_bench["sims_per_s"], 1), "passes": args.passes,
+                     "pool": args.pool, "agents": args.agents, "scenes": args.scenes, "threads": 1,
+                     "context_ms_per_scene": round(context_seconds / args.scenes * 1e3, 2)}))
     return 0

@@ -10,7 +10,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
 import time
@@ -18,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from navscore_ros.core.scorer.files import jsonable
+from navscore_ros.core.scorer.files import json_text
 
 
 def register(subparsers, bench) -> None:
@@ -70,8 +69,8 @@ def cmd_run_pipeline(args) -> int:
     print(f"pipeline: {res.line()}")
     summary = {**res.counts(), "seconds": round(res.seconds, 2), "domain": res.domain, "bag": str(res.bag),
                "scorer": res.scorer.get("scorers"), "exit_codes": res.exit_codes}
-    (Path(args.out) / "pipeline.json").write_text(json.dumps(summary, indent=1) + "\n")
-    print(json.dumps(jsonable(res.counts())))
+    (Path(args.out) / "pipeline.json").write_text(json_text(summary, indent=1) + "\n")
+    print(json_text(res.counts()))
     return 0 if res.lost == 0 and res.sent > 0 else 1
 
 
@@ -152,7 +151,7 @@ def cmd_bench_pipeline(args) -> int:
           f"sent {r['sent']} recorded {r['recorded']} lost {r['lost']}")
     print(f"baseline, the same chain in one process without ROS (plan, score, write; 1 thread): "
           f"{base['scenes_per_s']:.1f} scenes/s; the live graph runs at {ratio:.2f}x of it")
-    print(json.dumps(jsonable({**{k: r[k] for k in ("scenes_per_s", "sent", "recorded", "lost", "scorer_p99_ms")},
+    print(json_text({**{k: r[k] for k in ("scenes_per_s", "sent", "recorded", "lost", "scorer_p99_ms")},
                                "in_process_scenes_per_s": round(base["scenes_per_s"], 2),
-                               "ratio_to_in_process": round(ratio, 3)})))
+                               "ratio_to_in_process": round(ratio, 3)}))
     return 0 if r["lost"] == 0 else 1

@@ -4,7 +4,8 @@
   (the procedural train split) and write ``checkpoints/planners/<profile>.pt`` + a JSON sidecar with the
   exact command, seed, data hash, metric version and training statistics.
 - ``planners stats --planner dd20|mf8|logged --scenes DIR``: pool realism (NC/DAC failure rates, own pick
-  vs best-of-N EPDMS, spread); last line JSON.
+  vs best-of-N EPDMS, spread); last line JSON (undefined rates, e.g. EC on a bag without consecutive
+  frames, are ``null``); a progress bar on a terminal unless ``--quiet``.
 - ``planners propose --planner P --scenes DIR --out BAG``: write the scenes with their pools to a bag.
 - ``planners import-pools --npz DUMP --scenes DIR --out BAG``: attach a real planner's NumPy dump (see
   docs/PLANNERS.md) to its scenes, giving a bag that LoggedPoolPlanner and the rest of the pipeline read.
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import shlex
 import sys
 import time
@@ -23,12 +23,15 @@ from pathlib import Path
 
 import yaml
 
-from navscore_ros.core.data.bags import BagWriter, read_scenes
+from navscore_ros.cli.progress import add_quiet_argument, progress
+from navscore_ros.core.data.bags import BagWriter, message_counts, read_scenes
 from navscore_ros.core.data.procedural import generate_scenes, load_config
 from navscore_ros.core.metric import EPDMSConfig
 from navscore_ros.core.planners import LoggedPoolPlanner, load_planner
 from navscore_ros.core.planners.config import PROFILES, profile_config
 from navscore_ros.core.planners.stats import pool_statistics
+from navscore_ros.core.scorer.files import json_text
+from navscore_ros.names import SCENE_TYPE
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO / "config" / "planners.yaml"
@@ -61,6 +64,7 @@ def register(subparsers, bench) -> None:
     _planner_args(s)
     s.add_argument("--max-scenes", type=int, default=None)
     s.add_argument("--json", default=None, help="also write the summary to this file")
+    add_quiet_argument(s)
     s.set_defaults(func=cmd_stats)
 
     pr = sub.add_parser("propose", help="write scenes + the planner's pools to a bag")
@@ -160,11 +164,11 @@ def cmd_train(args) -> int:
     }
     planner.model.cpu()
     save_checkpoint(out, planner.model, cfg, meta)
-    out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+    out.with_suffix(".json").write_text(json_text(meta, indent=2) + "\n")
     size_mb = out.stat().st_size / 1e6
     print(f"wrote {out} ({size_mb:.2f} MB) and {out.with_suffix('.json')}")
-    print(json.dumps({"checkpoint": str(out), "size_mb": round(size_mb, 2), "data_hash": stats["data_hash"],
-                      **stats["train_pool_quality"]}))
+    print(json_text({"checkpoint": str(out), "size_mb": round(size_mb, 2), "data_hash": stats["data_hash"],
+                     **stats["train_pool_quality"]}))
     return 0
 
 
@@ -185,12 +189,15 @@ def _metric_version() -> str:
 def cmd_stats(args) -> int:
     planner = make_planner(args)
     t0 = time.perf_counter()
-    summary = pool_statistics(_scenes(args.scenes, args.max_scenes), planner.propose_batch)
+    total = message_counts(args.scenes).get(SCENE_TYPE, 0)
+    total = min(total, args.max_scenes) if args.max_scenes else total
+    with progress(total=total, quiet=args.quiet, desc="pool stats", unit="scene") as bar:
+        summary = pool_statistics(_scenes(args.scenes, args.max_scenes), planner.propose_batch, progress=bar.update)
     summary = {"planner": planner.name, "num_proposals": planner.num_proposals, "context_dim": planner.context_dim,
                **summary, "seconds": round(time.perf_counter() - t0, 1)}
     for key, value in summary.items():
         print(f"{key:>24}: {value:.4f}" if isinstance(value, float) else f"{key:>24}: {value}")
-    line = json.dumps(summary)
+    line = json_text(summary)  # NaN (an undefined rate) -> null: strict JSON
     if args.json:
         Path(args.json).write_text(line + "\n")
     print(line)
@@ -215,7 +222,7 @@ def cmd_propose(args) -> int:
                 batch = []
         if batch:
             flush()
-    print(json.dumps({"bag": args.out, "scenes": n, "planner": planner.name}))
+    print(json_text({"bag": args.out, "scenes": n, "planner": planner.name}))
     return 0
 
 
@@ -230,9 +237,9 @@ def cmd_import(args) -> int:
             writer.write_scene(scene)
             writer.write_pool(logged.propose(scene))
             n += 1
-    if n == 0:
-        raise ValueError(f"import-pools: no scene of {args.scenes!r} has a pool in {args.npz!r}")
-    print(json.dumps({"bag": args.out, "scenes": n, "scenes_without_pool": missing,
+        if n == 0:  # raised inside the writer: nothing is written
+            raise ValueError(f"import-pools: no scene of {args.scenes!r} has a pool in {args.npz!r}")
+    print(json_text({"bag": args.out, "scenes": n, "scenes_without_pool": missing,
                       "pools_without_scene": len(logged) - n, "planner": logged.name}))
     return 0
 
@@ -268,5 +275,5 @@ def cmd_bench(args) -> int:
         print(f"{profile}: {done} pools in {elapsed:.2f}s = {rate:.1f} pools/s "
               f"(1 thread, batch {args.batch_size}, featurise + infer + CandidatePool; {len(scenes)} scenes of {source})")
         results[f"{profile}_pools_per_s"] = round(rate, 1)
-    print(json.dumps(results))
+    print(json_text(results))
     return 0

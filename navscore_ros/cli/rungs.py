@@ -27,7 +27,6 @@ R = 0.2 len(tau_h)) for when no planner is at hand.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -37,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from tqdm import tqdm
 
+from navscore_ros.cli.progress import add_quiet_argument, progress
 from navscore_ros.core import metric, rungs, sim
-from navscore_ros.core.data.bags import read_pools, read_scenes
+from navscore_ros.core.data.bags import message_counts, read_pools, read_scenes
 from navscore_ros.core.planners import load_planner
 from navscore_ros.core.scene import (
     SIM_STEPS,
@@ -53,6 +52,8 @@ from navscore_ros.core.scene import (
     MapType,
     Scene,
 )
+from navscore_ros.core.scorer.files import json_text
+from navscore_ros.names import SCENE_TYPE
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_BENCH_SCENES = REPO / "bags" / "nuscenes_mini"
@@ -111,6 +112,7 @@ def _common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--evaluator", default=None, choices=("sim", "identity"), help="override the config's")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     p.add_argument("--max-scenes", type=int, default=None)
+    add_quiet_argument(p)
 
 
 # ------------------------------------------------------------------------------------------ inputs
@@ -162,6 +164,13 @@ def builtin_scenes(n: int = 20):
         human = np.stack([speed * t, 0 * t, 0 * t], axis=1)
         out.append(Scene(f"builtin-{i:03d}", "builtin", ego, agents, layers, human))
     return out
+
+
+def scene_total(args) -> int:
+    """An upper bound of the scenes :func:`scenes_with_pools` yields (scenes without a human trajectory
+    or pool are skipped): the total of the progress bar."""
+    n = len(builtin_scenes()) if args.scenes == "builtin" else message_counts(args.scenes).get(SCENE_TYPE, 0)
+    return min(n, args.max_scenes) if args.max_scenes is not None else n
 
 
 def scenes_with_pools(args):
@@ -268,7 +277,8 @@ def cmd_stats(args) -> int:
     designs = base + (tuple(f"random_{d}" for d in base) if args.random else ())
     records, scenes, sims, headroom_masked, headrooms = [], 0, 0, 0, []
     t0 = time.perf_counter()
-    for scene, pool in tqdm(scenes_with_pools(args), desc="rungs", unit="scene", file=sys.stderr):
+    for scene, pool in progress(scenes_with_pools(args), args.quiet, total=scene_total(args), desc="rungs",
+                                unit="scene"):
         result = rungs.generate_rungs(scene, pool, cfg, designs=designs, label=not args.no_labels)
         records += _records(result)
         scenes += 1
@@ -297,8 +307,8 @@ def cmd_stats(args) -> int:
                "sims_per_scene": sims / scenes,
                "seconds": round(time.perf_counter() - t0, 3), "rungs": per_rung}
     if args.json:
-        Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
-    print(json.dumps(summary, default=float))
+        Path(args.json).write_text(json_text(summary, indent=2))
+    print(json_text(summary))
     return 0
 
 
@@ -312,7 +322,8 @@ def cmd_figure(args) -> int:
     wanted = {"lateral": args.lateral_token, "longitudinal": args.longitudinal_token}
     designs = tuple(args.designs.split(","))
     best: dict[str, tuple] = {}  # design -> (emitted count, scene, pool, rungs, headroom)
-    for scene, pool in scenes_with_pools(args):
+    # a bar without a total: the search stops at the first scenes that emit every rung
+    for scene, pool in progress(scenes_with_pools(args), args.quiet, desc="searching scenes", unit="scene"):
         todo = [d for d in designs if wanted[d] in (None, scene.token) and best.get(d, (0,))[0] < 4]
         if not todo:
             if all(best.get(d, (0,))[0] == 4 or wanted[d] is not None and d in best for d in designs):
@@ -341,7 +352,7 @@ def cmd_figure(args) -> int:
         plot_profile(scene, pool, mine, design, cfg, profile)
         print(f"{profile}: margin profile of the same scene")
         written[design] = {"png": str(png), "profile": str(profile), "scene": scene.token, "emitted": count}
-    print(json.dumps(written))
+    print(json_text(written))
     return 0
 
 
@@ -481,8 +492,8 @@ def cmd_bench(args) -> int:
           f"{n / best:.1f} scenes/s, "
           f"{sims / n:.1f} simulated trajectories in {calls / n:.1f} batched calls per scene, "
           f"{emitted / n:.2f} of 8 rungs emitted per scene")
-    print(json.dumps({"ms_per_scene": round(ms, 3), "sims_per_scene": round(sims / n, 2),
-                      "wall_ms_per_scene": round(1e3 * best_wall / n, 3),
-                      "scenes_per_s": round(n / best, 2), "sim_calls_per_scene": round(calls / n, 2),
-                      "emitted_per_scene": round(emitted / n, 3), "scenes": n, "evaluator": cfg.evaluator}))
+    print(json_text({"ms_per_scene": round(ms, 3), "sims_per_scene": round(sims / n, 2),
+                     "wall_ms_per_scene": round(1e3 * best_wall / n, 3),
+                     "scenes_per_s": round(n / best, 2), "sim_calls_per_scene": round(calls / n, 2),
+                     "emitted_per_scene": round(emitted / n, 3), "scenes": n, "evaluator": cfg.evaluator}))
     return 0

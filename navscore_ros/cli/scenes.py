@@ -14,13 +14,11 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
-import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.data.bags import BagWriter, read_pools, read_scenes
 from navscore_ros.core.data.procedural import GenerationReport, generate_scenes, load_config
 from navscore_ros.core.data.procedural.stats import scene_stats
@@ -28,7 +26,7 @@ from navscore_ros.core.data.scenarionet import import_scenarionet
 from navscore_ros.core.data.scenarionet.importer import add_import_arguments
 from navscore_ros.core.planners import load_planner
 from navscore_ros.core.planners.config import PROFILES
-from navscore_ros.core.scorer.files import jsonable
+from navscore_ros.core.scorer.files import json_text, jsonable
 
 
 def register(subparsers, bench) -> None:
@@ -45,12 +43,16 @@ def register(subparsers, bench) -> None:
     gen.add_argument("--first-log", type=int, default=0, help="index of the first log (to extend a split)")
     gen.add_argument("--replace", action="store_true",
                      help="replace the bag files (metadata.yaml, *.mcap) in an existing DIR, keeping other files")
-    gen.add_argument("--no-progress", action="store_true")
+    gen.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true",
+                     help="no progress bar (there is none either when stderr is not a terminal)")
     gen.set_defaults(func=_generate)
 
     imp = sub.add_parser("import-scenarionet", help="ScenarioNet scenario pickles -> scene bag")
     imp.add_argument("paths", nargs="+", type=Path, help="scenario .pkl files or directories of them")
     imp.add_argument("--out", type=Path, required=True)
+    imp.add_argument("--replace", action="store_true",
+                     help="replace the bag files (metadata.yaml, *.mcap) of an existing DIR, keeping other files "
+                          "(the old bag stays untouched unless the import succeeds)")
     add_import_arguments(imp)
     imp.set_defaults(func=_import)
 
@@ -60,6 +62,7 @@ def register(subparsers, bench) -> None:
     stats.add_argument("--max-scenes", type=int, default=0, help="stop after this many scenes (0 = all)")
     stats.add_argument("--worst", type=int, default=0, metavar="K",
                        help="with --labels: list the K lowest-scoring scenes (token, log) of every sub-score")
+    add_quiet_argument(stats)
     stats.set_defaults(func=_stats)
 
     render = subparsers.add_parser("render", help="draw one scene of a bag (ego frame) to a PNG")
@@ -82,51 +85,44 @@ def register(subparsers, bench) -> None:
 
 
 def _write_bag(out: Path, scenes, replace: bool) -> int:
-    """Write ``scenes`` as a bag at ``out``; with ``replace`` swap only the bag files of an existing DIR."""
+    """Write ``scenes`` as a bag at ``out`` (``BagWriter``: staged, moved into place only when complete and
+    non-empty); with ``replace`` an existing DIR's bag files are swapped and its other files kept."""
     if out.exists() and not replace:
         raise FileExistsError(f"{out} exists; pass --replace to swap its bag files (other files are kept)")
-    target = out
-    if out.exists():
-        tmp_root = Path(tempfile.mkdtemp(prefix=".navscore-gen-", dir=out.parent))
-        target = tmp_root / "bag"
-    n = 0
-    with BagWriter(target) as writer:
+    with BagWriter(out, replace=replace) as writer:
         for scene in scenes:
             writer.write_scene(scene)
-            n += 1
-    if target is not out:
-        for old in list(out.glob("*.mcap")) + [out / "metadata.yaml"]:
-            if old.exists():
-                old.unlink()
-        for f in target.iterdir():
-            shutil.move(str(f), out / f.name)
-        shutil.rmtree(target.parent)
-    return n
+    return writer.count
 
 
 def _generate(args: argparse.Namespace) -> int:
+    if args.logs < 1:
+        raise ValueError(f"--logs must be at least 1 (got {args.logs}): a bag without scenes is never written")
     cfg = load_config(args.config)
     report = GenerationReport()
     t = time.perf_counter()
     scenes = generate_scenes(args.split, args.logs, args.seed, cfg, report, first_log=args.first_log,
-                             progress=not args.no_progress)
+                             progress=show_progress(args.quiet))
     n = _write_bag(args.out, scenes, args.replace)
     dt = time.perf_counter() - t
     print(f"scenes generate: {report.logs} log(s), {n} scene(s) of split {args.split!r} written to {args.out} "
           f"in {dt:.1f} s; {report.skipped_no_route} window(s) without a route skipped")
-    print(json.dumps({"logs": report.logs, "scenes": n, "skipped_no_route": report.skipped_no_route,
+    print(json_text({"logs": report.logs, "scenes": n, "skipped_no_route": report.skipped_no_route,
                       "out": str(args.out)}))
     return 0
 
 
 def _import(args: argparse.Namespace) -> int:
-    report = import_scenarionet(args.paths, args.out, stride_s=args.stride, ego_reference=args.ego_reference)
+    if args.out.exists() and not args.replace:
+        raise FileExistsError(f"{args.out} exists; pass --replace to swap its bag files (other files are kept)")
+    report = import_scenarionet(args.paths, args.out, stride_s=args.stride, ego_reference=args.ego_reference,
+                                replace=args.replace)
     print(report.summary())
     references = {Path(f).name: {"point": r.point, "because": r.because, "slip_d_m": round(r.slip_d, 4),
                                  "slip_samples": r.samples} for f, r in report.ego_references.items()}
-    print(json.dumps({"files": report.files, "scenes": report.scenes_written, "skipped": report.skipped_count,
+    print(json_text({"files": report.files, "scenes": report.scenes_written, "skipped": report.skipped_count,
                       "out": str(args.out), "ego_reference": jsonable(references)}))
-    return 0 if report.scenes_written or not report.files else 1
+    return 0
 
 
 def find_bags(path: Path) -> list[Path]:
@@ -148,7 +144,7 @@ def _stats(args: argparse.Namespace) -> int:
     scenes = itertools.chain.from_iterable(read_scenes(b) for b in bags)
     if args.max_scenes > 0:
         scenes = itertools.islice(scenes, args.max_scenes)
-    stats = scene_stats(scenes, labels=args.labels, progress=sys.stderr.isatty(), worst=args.worst)
+    stats = scene_stats(scenes, labels=args.labels, progress=show_progress(args.quiet), worst=args.worst)
     stats["bags"] = [str(b) for b in bags]
     f = stats["fraction"]
     print(f"{stats['scenes']} scenes from {stats['logs']} logs in {len(bags)} bag(s); splits {stats['splits']}")
@@ -164,7 +160,7 @@ def _stats(args: argparse.Namespace) -> int:
         for k, rows in h.get("worst", {}).items():
             if rows:
                 print(f"  worst {k}: " + ", ".join(f"{r['token']} ({r['log']}) {r['value']:.2f}" for r in rows))
-    print(json.dumps(stats, sort_keys=True))
+    print(json_text(stats, sort_keys=True))
     return 0
 
 
@@ -215,6 +211,6 @@ def _bench(args: argparse.Namespace) -> int:
     dt = time.perf_counter() - t
     print(f"bench scenes: {report.logs} logs, {n} scenes in {dt:.2f} s (one process, {'with' if args.write else 'no'} "
           f"bag writing)")
-    print(json.dumps({"scenes_per_s": round(n / dt, 1), "scenes": n, "logs": report.logs, "seconds": round(dt, 3),
+    print(json_text({"scenes_per_s": round(n / dt, 1), "scenes": n, "logs": report.logs, "seconds": round(dt, 3),
                       "write": bool(args.write)}))
     return 0

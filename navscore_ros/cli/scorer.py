@@ -22,10 +22,11 @@ from pathlib import Path
 
 import yaml
 
+from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
-from navscore_ros.core.scorer.files import REPO, jsonable, repo_path
+from navscore_ros.core.scorer.files import REPO, json_text, jsonable, repo_path
 
 CPU_CONFIG = REPO / "config" / "scorer" / "cpu.yaml"
 PAPER_CONFIG = REPO / "config" / "scorer" / "paper.yaml"
@@ -37,7 +38,7 @@ def register(subparsers, bench) -> None:
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config value (YAML value; repeatable), e.g. --set planner=mf8 --set epochs=5")
     t.add_argument("--out", required=True, help="checkpoint path (.pt; .json sidecar and .epochs.csv beside it)")
-    t.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_quiet_argument(t)
     t.set_defaults(func=cmd_train)
 
     e = subparsers.add_parser("eval", help="realised EPDMS: own pick vs scorer pick vs best-of-N on a scene bag")
@@ -54,6 +55,7 @@ def register(subparsers, bench) -> None:
     e.add_argument("--workers", type=int, default=1)
     e.add_argument("--csv", default=None, help="per-scene CSV (picks, realised EPDMS and components)")
     e.add_argument("--device", default="cpu")
+    add_quiet_argument(e)
     e.set_defaults(func=cmd_eval)
 
     x = subparsers.add_parser("experiment", help="the paper's Tables 2-5 on our scenes (config/experiments/*.yaml)")
@@ -62,7 +64,7 @@ def register(subparsers, bench) -> None:
     x.add_argument("--export", default=None,
                    help="copy each planner's plain and design scorer (first seed) to this directory, e.g. "
                         "checkpoints/scorers")
-    x.add_argument("--quiet", action="store_true")
+    add_quiet_argument(x)
     x.set_defaults(func=cmd_experiment)
 
     b = bench.add_parser("scorer", help="scorer inference latency (pool of 20, one thread) and training rows/s")
@@ -110,12 +112,12 @@ def cmd_train(args) -> int:
     cfg = load_train_config(args.config, args.set)
     train = load_dataset(_repo_path(cfg.train), sources=cfg.sources)
     val = load_dataset(_repo_path(cfg.val), sources=())
-    res = train_scorer(train, val, cfg, args.out, progress=not args.quiet, command=_command())
+    res = train_scorer(train, val, cfg, args.out, progress=show_progress(args.quiet), command=_command())
     size = Path(args.out).stat().st_size / 1e6
     print(f"wrote {args.out} ({size:.2f} MB): epoch {res.best_epoch} of {cfg.epochs}, val EPDMS {res.best_val_epdms:.4f}")
-    print(json.dumps(jsonable({"checkpoint": args.out, "best_epoch": res.best_epoch,
-                               "best_val_epdms": round(res.best_val_epdms, 5), "size_mb": round(size, 2),
-                               "train_seconds": round(res.meta["train_seconds"], 1)})))
+    print(json_text({"checkpoint": args.out, "best_epoch": res.best_epoch,
+                     "best_val_epdms": round(res.best_val_epdms, 5), "size_mb": round(size, 2),
+                     "train_seconds": round(res.meta["train_seconds"], 1)}))
     return 0
 
 
@@ -138,7 +140,7 @@ def cmd_eval(args) -> int:
     try:
         t0 = time.perf_counter()
         build_dataset(args.scenes, args.planner, out, design="none", checkpoint=args.checkpoint,
-                      workers=args.workers, max_scenes=args.max_scenes, progress=True)
+                      workers=args.workers, max_scenes=args.max_scenes, progress=show_progress(args.quiet))
         data = load_dataset(out)
         model, _, meta = load_checked_scorer(scorer_path, args.planner, int(data.context.shape[-1]), args.device)
         ev = evaluate(data, scorer_predictions(model, data, device=args.device), meta.get("composition", "epdms"))
@@ -189,14 +191,14 @@ def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, 
         write_scene_csv(csv, ev)
         print(f"per-scene CSV: {csv}")
     last = jsonable({**ev.last_line(), **extra})
-    print(json.dumps(last))
+    print(json_text(last))
     return last
 
 
 # ------------------------------------------------------------------------------------------ experiment
 def cmd_experiment(args) -> int:
     cfg = ExperimentConfig.load(args.config)
-    res = run_experiment(cfg, args.out, progress=not args.quiet)
+    res = run_experiment(cfg, args.out, progress=show_progress(args.quiet))
     print((Path(args.out) / "tables.md").read_text())
     if args.export:
         export_scorers(res, cfg, Path(args.out), Path(args.export), _command())
@@ -206,7 +208,7 @@ def cmd_experiment(args) -> int:
             for v in ("own_pick", "best_of_n", *cfg.variants):
                 if v in r:
                     last[f"{planner}/{test}/{v}"] = round(r[v]["EPDMS"]["mean"], 5)
-    print(json.dumps(jsonable({"out": args.out, "seconds": res["seconds"], "epdms": last})))
+    print(json_text({"out": args.out, "seconds": res["seconds"], "epdms": last}))
     return 0
 
 
@@ -227,7 +229,7 @@ def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path, comm
             side = dest / f"{planner}_{variant}.json"
             meta = json.loads(side.read_text())
             meta["reproduce"] = command
-            side.write_text(json.dumps(meta, indent=2) + "\n")
+            side.write_text(json_text(meta, indent=2) + "\n")
             print(f"exported {src} -> {dest / f'{planner}_{variant}.pt'}")
 
 
@@ -261,5 +263,5 @@ def cmd_bench(args) -> int:
     for name, r in list(results.items())[1:]:
         last[f"{name}_p50_ms"] = round(r["p50_ms"], 3)
         last[f"{name}_train_rows_per_s"] = round(r["train_rows_per_s"], 1)
-    print(json.dumps(last))
+    print(json_text(last))
     return 0

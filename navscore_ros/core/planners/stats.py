@@ -132,7 +132,8 @@ def pool_statistics(scenes: Iterable[Scene], propose: Callable[[list[Scene]], li
                     batch_size: int = 64, with_human: bool = True,
                     progress: Callable[[int], None] | None = None) -> dict:
     """Label every scene's pool (and human trajectory) with ``labeling.label`` and summarise (see the
-    module docstring). propose: scenes -> pools (a planner's ``propose_batch``)."""
+    module docstring). propose: scenes -> pools (a planner's ``propose_batch``). ``progress(1)`` is called
+    after each labeled scene (labeling is the slow part: ~0.7 s a scene; a bar per batch would stall)."""
     stats = PoolStats()
     prev_token, prev_states = None, None
     batch: list[Scene] = []
@@ -149,8 +150,8 @@ def pool_statistics(scenes: Iterable[Scene], propose: Callable[[list[Scene]], li
             stats.add(pool, labels, scene.human_trajectory, human_epdms)
             pick = int(np.argmax(pool.planner_scores))
             prev_token, prev_states = scene.token, np.asarray(labels.states)[pick]
-        if progress:
-            progress(len(batch))
+            if progress:
+                progress(1)
 
     for scene in scenes:
         batch.append(scene)

@@ -6,17 +6,20 @@ written and read with ``rosbags`` only (no ROS runtime). Import from here; each 
   :func:`rosbags_factory`
 - ``mapping.py``    the one Scene / CandidatePool / trajectory <-> message field mapping, through a
   :data:`MessageFactory` (also used by ``navscore_ros.ros.convert`` for rclpy messages)
-- ``writer.py``     :class:`BagWriter` (streaming), :func:`write_scenes`, ``TOPIC_TYPES`` (the bag's topics)
+- ``writer.py``     :class:`BagWriter` (streaming, staged: renamed into place only when complete and non-empty),
+                   :func:`write_scenes`, ``TOPIC_TYPES`` (the bag's topics)
 - ``reader.py``     :func:`read_scenes`, :func:`read_pools` (streaming), :class:`ReadStats`, connection checks
 - ``recovery.py``   :func:`recover` (the ``.mcap`` of a writer that died -> a new bag)
-- ``info.py``       :class:`BagInfo`, :func:`bag_info` (``navscore bags info``)
+- ``info.py``       :class:`BagInfo`, :func:`bag_info` (``navscore bags info``), :func:`message_counts`
+- ``diff.py``       :class:`BagDiff`, :func:`diff_bags` (``navscore bags diff``: decoded contents within atol)
 
 Topic, type and frame names come from ``navscore_ros.names`` (the old ``PKG`` is ``names.MSG_PACKAGE``,
 ``POOL_TOPIC`` is ``names.CANDIDATES_TOPIC``).
 """
 
+from navscore_ros.core.data.bags.diff import BagDiff, Difference, diff_bags
 from navscore_ros.core.data.bags.errors import BagError
-from navscore_ros.core.data.bags.info import BagInfo, bag_info
+from navscore_ros.core.data.bags.info import BagInfo, bag_info, message_counts
 from navscore_ros.core.data.bags.mapping import (
     MessageFactory,
     msg_to_pool,
@@ -33,7 +36,7 @@ from navscore_ros.core.data.bags.mapping import (
 from navscore_ros.core.data.bags.msgtypes import deserialize, msg_dir, rosbags_factory, typestore
 from navscore_ros.core.data.bags.reader import ReadStats, read_pools, read_scenes, read_selections
 from navscore_ros.core.data.bags.recovery import recover
-from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, qos, write_scenes
+from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, EmptyBagError, qos, write_scenes
 from navscore_ros.names import (
     CANDIDATES_TOPIC,
     FRAME_ID,
@@ -46,7 +49,8 @@ from navscore_ros.names import (
 
 __all__ = [
     "CANDIDATES_TOPIC", "FRAME_ID", "POOL_TYPE", "SCENE_TOPIC", "SCENE_TYPE", "SELECTION_TOPIC", "SELECTION_TYPE",
-    "TOPIC_TYPES", "BagError", "BagInfo", "BagWriter", "MessageFactory", "ReadStats", "bag_info", "deserialize",
+    "TOPIC_TYPES", "BagDiff", "BagError", "BagInfo", "BagWriter", "EmptyBagError", "MessageFactory", "ReadStats", "bag_info", "deserialize",
+    "Difference", "diff_bags", "message_counts",
     "msg_dir", "msg_to_pool", "msg_to_scene", "msg_to_selection", "msg_to_trajectory", "msgs_to_trajectories",
     "pool_to_msg", "qos", "read_pools", "read_scenes", "read_selections", "recover", "rosbags_factory",
     "scene_to_msg", "selection_to_msg", "trajectories_to_msgs", "trajectory_to_msg", "typestore", "write_scenes",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,9 +50,25 @@ class BagInfo:
         return out
 
 
-def bag_info(bag: str | os.PathLike) -> BagInfo:
-    """Summarise a bag by streaming it once (scenes are decoded and validated on the way)."""
+def message_counts(bag: str | os.PathLike) -> dict[str, int]:
+    """Messages per message type from the bag's index alone (nothing decoded): the totals of progress
+    bars over a bag. Raises BagError like the readers."""
     path = Path(bag)
+    reader = open_reader(path)
+    try:
+        counts: Counter[str] = Counter()
+        for conn in reader.connections:
+            counts[conn.msgtype] += conn.msgcount
+        return dict(counts)
+    finally:
+        reader.close()
+
+
+def bag_info(bag: str | os.PathLike, progress: Callable[[int], None] | None = None) -> BagInfo:
+    """Summarise a bag by streaming it once (scenes are decoded and validated on the way).
+    ``progress(1)`` is called after each decoded scene or pool (``message_counts`` gives the total)."""
+    path = Path(bag)
+    tick = progress or (lambda n: None)
     reader = open_reader(path)
     try:
         topics: dict[str, tuple[str, int]] = {}
@@ -69,7 +86,11 @@ def bag_info(bag: str | os.PathLike) -> BagInfo:
         logs[scene.log_name] += 1
         splits[scene.split] += 1
         t0s.append(scene.timestamp_us)
-    planners: Counter[str] = Counter(p.planner for p in read_pools(path))
+        tick(1)
+    planners: Counter[str] = Counter()
+    for pool in read_pools(path):
+        planners[pool.planner] += 1
+        tick(1)
     files = [path] if path.is_file() else list(path.iterdir())
     has_msgs = bool(t0s) or bool(planners)
     return BagInfo(

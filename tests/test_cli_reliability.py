@@ -1,0 +1,297 @@
+"""CLI reliability (issue 13, items 10-12): bag regeneration checked by ``navscore bags diff``, the README's
+demo numbers, progress bars only on a terminal (and never with ``--quiet``), strict JSON (null, never NaN).
+
+Commands run in-process through ``navscore_ros.cli.main`` (no interpreter start per case); the terminal is
+a real pseudo-terminal (``pty``) put in place of ``sys.stderr``, plus one end-to-end run of the installed
+``navscore`` with its stderr on a pty.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import fcntl
+import json
+import os
+import pty
+import re
+import select
+import struct
+import subprocess
+import sys
+import termios
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navscore_ros.cli import main
+from navscore_ros.core.data.bags import write_scenes
+from navscore_ros.core.data.make_sample_tiny import sample_scenes, synthetic_scene
+
+REPO = Path(__file__).resolve().parents[1]
+NAVSCORE = REPO / ".venv" / "bin" / "navscore"
+SAMPLE_TINY = REPO / "bags" / "sample_tiny"
+PROCEDURAL_TEST = REPO / "bags" / "procedural_test"
+
+
+def _pty() -> tuple[int, int]:
+    """A pseudo-terminal (master, slave) of 24 x 120 characters, like a real terminal (a new pty has 0
+    columns: tqdm would draw a bar of width 0)."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))
+    return master, slave
+
+
+def _strict_json(line: str):
+    """``json.loads`` that rejects NaN / Infinity (what most JSON readers do)."""
+    def reject(name: str):
+        raise ValueError(f"not strict JSON: {name}")
+    return json.loads(line, parse_constant=reject)
+
+
+def _last_json(out: str):
+    return _strict_json(out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    """bags/sample_tiny regenerated from code (6 scenes + 6 pools), with this checkout's msg_defs."""
+    out = tmp_path_factory.mktemp("tiny") / "sample_tiny"
+    scenes, pools = sample_scenes()
+    write_scenes(out, scenes, pools=pools)
+    return out
+
+
+# ------------------------------------------------------------------------------ item 10: bags diff
+def test_regenerated_sample_tiny_equals_the_shipped_bag(tmp_path):
+    """``make sample-tiny`` into a fresh directory gives the shipped bag: equal decoded contents at atol 0
+    (``navscore bags diff``), and byte-identical files (the .mcap records its own file name, so the
+    directory is named like the shipped one)."""
+    out = tmp_path / "sample_tiny"
+    gen = subprocess.run([sys.executable, "-m", "navscore_ros.core.data.make_sample_tiny", str(out)],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert gen.returncode == 0, gen.stderr
+    diff = subprocess.run([str(NAVSCORE), "bags", "diff", str(SAMPLE_TINY), str(out), "--atol", "0"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert diff.returncode == 0, diff.stdout + diff.stderr
+    summary = _last_json(diff.stdout)
+    assert summary["equal"] is True and summary["differences"] == 0
+    assert summary["max_abs_diff"] == 0.0
+    assert summary["messages"] == {"/navscore/scene": [6, 6], "/navscore/candidates": [6, 6]}
+    for name in ("metadata.yaml", "sample_tiny.mcap"):
+        assert (out / name).read_bytes() == (SAMPLE_TINY / name).read_bytes(), f"{name} is not byte-identical"
+
+
+def _bag(path: Path, scenes) -> Path:
+    write_scenes(path, scenes)
+    return path
+
+
+def test_bags_diff_names_message_token_and_field_and_honours_atol(tmp_path, capsys):
+    rng = np.random.default_rng(3)
+    scenes = [synthetic_scene(rng, f"tok-{i}", "log-a", timestamp_us=i * 500_000) for i in range(4)]
+    assert any(np.isnan(p.speed_limit) for s in scenes for p in s.map.polygons)  # NaN == NaN is exercised
+    moved = dataclasses.replace(scenes[2].ego, velocity=scenes[2].ego.velocity + np.array([0.0, 2e-6]))
+    changed = [*scenes[:2], dataclasses.replace(scenes[2], ego=moved), scenes[3]]
+    a, b = _bag(tmp_path / "a", scenes), _bag(tmp_path / "b", changed)
+    short = _bag(tmp_path / "short", scenes[:3])
+
+    assert main(["bags", "diff", str(a), str(a)]) == 0
+    assert _last_json(capsys.readouterr().out)["equal"] is True
+
+    assert main(["bags", "diff", str(a), str(b)]) == 1
+    out = capsys.readouterr().out
+    first = out.splitlines()[0]
+    assert first.startswith("/navscore/scene[2] (tok-2) ego.velocity:"), out
+    summary = _last_json(out)
+    assert summary["differences"] == 1 and summary["equal"] is False
+    assert summary["max_abs_diff"] == pytest.approx(2e-6, rel=1e-6)
+
+    assert main(["bags", "diff", str(a), str(b), "--atol", "1e-5"]) == 0
+    assert _last_json(capsys.readouterr().out)["equal"] is True
+
+    assert main(["bags", "diff", str(a), str(short)]) == 1
+    out = capsys.readouterr().out
+    assert "/navscore/scene[3] <count>: 4 messages in a, 3 in b" in out
+    assert _last_json(out)["messages"] == {"/navscore/scene": [4, 3]}
+
+
+def test_bags_diff_bad_bag_exits_2_with_one_line(tmp_path, capsys, tiny):
+    assert main(["bags", "diff", str(tiny), str(tmp_path / "missing")]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and "does not exist" in captured.err
+    assert captured.out == ""
+
+
+# ------------------------------------------------------------------------------ item 10: README numbers
+def _readme_demo_block() -> list[str]:
+    """The table rows and the gap-closed line of the README's `make demo` output block."""
+    blocks: list[list[str]] = []
+    inside = False
+    for line in (REPO / "README.md").read_text().splitlines():
+        if line.startswith("```"):
+            inside = not inside
+            if inside:
+                blocks.append([])
+        elif inside:
+            blocks[-1].append(line)
+    demo = [b for b in blocks if any(line.startswith("| planner own pick") for line in b)]
+    assert len(demo) == 1, "README: expected one block quoting the `make demo` table"
+    return [line for line in demo[0] if line.startswith("|") or line.startswith("gap closed")]
+
+
+def test_readme_demo_numbers_are_what_navscore_eval_prints(capsys):
+    """The demo's `navscore eval-bag` table equals `navscore eval` on the same 48 scenes (test_ros_scoring);
+    this checks the README quotes that table, cheaply, without the ROS pipeline."""
+    rc = main(["eval", "--planner", "dd20", "--scenes", str(PROCEDURAL_TEST.relative_to(REPO)), "--max-scenes", "48",
+               "--quiet"])
+    assert rc == 0
+    printed = capsys.readouterr().out.splitlines()
+    rows = [line for line in printed if line.startswith("|")]
+    gap = [re.sub(r"; [0-9.]+ s$", "", line) for line in printed if line.startswith("gap closed")]
+    assert _readme_demo_block() == rows + gap
+
+
+# ------------------------------------------------------------------------------ item 11: progress bars
+@pytest.fixture
+def terminal(monkeypatch):
+    """``attach()`` puts a pseudo-terminal in place of ``sys.stderr`` (call it in the test body: pytest's
+    capture re-installs its own stderr between setup and call) and returns ``read()``: what was written to
+    the terminal since the last read."""
+    master, slave = _pty()
+    stream = os.fdopen(slave, "w", buffering=1)
+
+    def read() -> str:
+        stream.flush()
+        chunks = []
+        while select.select([master], [], [], 0.05)[0]:
+            chunks.append(os.read(master, 65536))
+        return b"".join(chunks).decode(errors="replace")
+
+    def attach():
+        monkeypatch.setattr(sys, "stderr", stream)
+        return read
+
+    yield attach
+    monkeypatch.undo()
+    stream.close()
+    os.close(master)
+
+
+BAR_COMMANDS = {  # command -> (argv with {bag} for the regenerated sample_tiny, the bar's description)
+    "bags info": (["bags", "info", "{bag}"], "reading"),
+    "bags diff": (["bags", "diff", "{bag}", "{bag}"], "comparing"),
+    "planners stats": (["planners", "stats", "--planner", "logged", "--scenes", "{bag}", "--max-scenes", "2"],
+                       "pool stats"),
+    "scenes stats": (["scenes", "stats", "{bag}"], "scenes"),
+    "rungs stats": (["rungs", "stats", "{bag}", "--no-labels", "--max-scenes", "2"], "rungs"),
+    "rungs figure": (["rungs", "figure", "builtin", "--max-scenes", "1", "--designs", "lateral",
+                      "--out", "{tmp}"], "searching scenes"),
+    "dataset build": (["dataset", "build", "--planner", "dd20", "--scenes", "{bag}", "--out", "{tmp}/ds",
+                       "--max-scenes", "2"], "shards"),
+}
+
+
+def _argv(name: str, bag: Path, tmp: Path) -> list[str]:
+    return [a.format(bag=bag, tmp=tmp) for a in BAR_COMMANDS[name][0]]
+
+
+@pytest.mark.parametrize("name", list(BAR_COMMANDS))
+def test_progress_bar_on_a_terminal_not_with_quiet(name, tiny, tmp_path, terminal):
+    read = terminal()
+    assert main(_argv(name, tiny, tmp_path / "a")) == 0
+    shown = read()
+    assert f"{BAR_COMMANDS[name][1]}:" in shown and re.search(r"\d+/\d+|\d+(?:it|scene|msg|shard)", shown), shown
+
+    assert main([*_argv(name, tiny, tmp_path / "b"), "--quiet"]) == 0
+    assert read() == "", "--quiet must silence the bar"
+
+
+@pytest.mark.parametrize("name", list(BAR_COMMANDS))
+def test_no_progress_bar_when_stderr_is_not_a_terminal(name, tiny, tmp_path, capsys):
+    assert main(_argv(name, tiny, tmp_path)) == 0
+    err = capsys.readouterr().err
+    assert f"{BAR_COMMANDS[name][1]}:" not in err and "\r" not in err, err
+
+
+def test_installed_navscore_draws_its_bar_on_a_pty_stderr_only(tiny):
+    """End to end: the real process, stderr on a pseudo-terminal (bar), then on a pipe (no bar)."""
+    master, slave = _pty()
+    proc = subprocess.run([str(NAVSCORE), "bags", "info", str(tiny)], stdout=subprocess.PIPE, stderr=slave,
+                          timeout=120)
+    os.close(slave)
+    shown = b""
+    while select.select([master], [], [], 0.2)[0]:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:
+            break
+        if not chunk:
+            break
+        shown += chunk
+    os.close(master)
+    assert proc.returncode == 0
+    assert b"reading:" in shown and b"12/12" in shown, shown
+    assert b"reading" not in proc.stdout
+    piped = subprocess.run([str(NAVSCORE), "bags", "info", str(tiny)], capture_output=True, timeout=120)
+    assert piped.returncode == 0 and piped.stderr == b""
+
+
+# ------------------------------------------------------------------------------ item 12: strict JSON
+def test_planners_stats_prints_null_not_nan_without_ec_frames(tiny, capsys, tmp_path):
+    """One scene has no previous frame: the EC rates are undefined and must be null (strict JSON)."""
+    side = tmp_path / "stats.json"
+    assert main(["planners", "stats", "--planner", "logged", "--scenes", str(tiny), "--max-scenes", "1",
+                 "--json", str(side), "--quiet"]) == 0
+    summary = _last_json(capsys.readouterr().out)
+    assert summary["ec_frames"] == 0
+    assert summary["own_pick_ec_rate"] is None and summary["best_of_n_ec_rate"] is None
+    assert summary["proposal_ec_rate"] is None
+    assert _strict_json(side.read_text()) == summary
+
+
+def test_bench_labeling_without_oracle_prints_strict_json(capsys):
+    assert main(["bench", "labeling", "--scenes", "1", "--repeats", "1", "--passes", "1", "--oracle-scenes", "0",
+                 "--agents", "5", "--pool", "4"]) == 0
+    summary = _last_json(capsys.readouterr().out)
+    assert summary["oracle_cps"] is None and summary["ratio"] is None
+
+
+# json.dumps calls that print or write JSON and belong to code owned elsewhere at the time of issue 13
+# (ROS nodes, the pipeline command, the bag-writing commands): (file, enclosing function). Remove an entry
+# when its call moves to navscore_ros.core.scorer.files.json_text.
+NOT_YET_STRICT: set[tuple[str, str]] = set()  # (file, function) still printing json.dumps: none left
+
+
+def _is_strict_dumps(call: ast.Call) -> bool:
+    """json.dumps(jsonable(x), ...) or json.dumps(..., allow_nan=False)."""
+    if any(k.arg == "allow_nan" and isinstance(k.value, ast.Constant) and k.value.value is False
+           for k in call.keywords):
+        return True
+    first = call.args[0] if call.args else None
+    return isinstance(first, ast.Call) and getattr(first.func, "id", getattr(first.func, "attr", "")) == "jsonable"
+
+
+def _unsafe_dumps(path: Path) -> list[tuple[str, str, int]]:
+    tree = ast.parse(path.read_text(), str(path))
+    found = []
+
+    def visit(node, function: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            name = child.name if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef) else function
+            if (isinstance(child, ast.Call) and isinstance(child.func, ast.Attribute) and child.func.attr == "dumps"
+                    and getattr(child.func.value, "id", "") == "json" and not _is_strict_dumps(child)):
+                found.append((str(path.relative_to(REPO)), function, child.lineno))
+            visit(child, name)
+
+    visit(tree, "<module>")
+    return found
+
+
+def test_commands_write_json_only_through_the_strict_helper():
+    files = sorted((REPO / "navscore_ros" / "cli").glob("*.py")) + sorted((REPO / "navscore_ros" / "ros").rglob("*.py"))
+    unsafe = [f for p in files for f in _unsafe_dumps(p)]
+    new = [f"{file}:{line} in {fn}" for file, fn, line in unsafe if (file, fn) not in NOT_YET_STRICT]
+    assert not new, ("json.dumps without jsonable / allow_nan=False can print NaN (invalid JSON); use "
+                     "navscore_ros.core.scorer.files.json_text: " + ", ".join(new))
