@@ -20,7 +20,6 @@ N=${DEMO_SCENES:-8}
 PLANNER=${DEMO_PLANNER:-dd20}
 DOMAIN=${DEMO_DOMAIN:-$(( $$ % 101 + 1 ))}
 TIMEOUT_S=${DEMO_TIMEOUT_S:-60}
-TIMEOUT_F=$(printf '%.1f' "$TIMEOUT_S")  # ROS float parameters reject "60"
 RUN=runs/demo_inspect
 EXE=install/navscore_ros/lib/navscore_ros
 NAVSCORE=.venv/bin/navscore
@@ -79,11 +78,11 @@ start planner_node --ros-args -p profile:="$PLANNER"
 # Waits for its two subscribers (planner_node, pool_inspector_node) and for the planner's pools to have
 # their subscriber (the inspector) before the first scene.
 start scene_replay_node --ros-args -p bag:="$BAG" -p max_scenes:="$N" -p rate_hz:=4.0 \
-  -p wait_for_subscribers:=2 -p wait_for_candidates:=true -p wait_timeout_s:="$TIMEOUT_F" -p linger_s:=2.0
+  -p wait_for_subscribers:=2 -p wait_for_candidates:=true -p wait_timeout_s:="$TIMEOUT_S" -p linger_s:=2.0
 # The inspector in the foreground: its per-scene lines and totals on stdout, its ROS log to a file.
 set +e
 timeout -s INT -k 5 $(( ${TIMEOUT_S%.*} + 10 )) "$EXE/pool_inspector_node" --ros-args -p expect:="$N" \
-  -p timeout_s:="$TIMEOUT_F" -p summary_json:="$RUN/summary.json" 2> "$RUN/pool_inspector_node.log"
+  -p timeout_s:="$TIMEOUT_S" -p summary_json:="$RUN/summary.json" 2> "$RUN/pool_inspector_node.log"
 rc=$?
 set -e
 reap

@@ -33,6 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 NAVSCORE = REPO / ".venv" / "bin" / "navscore"
 SAMPLE_TINY = REPO / "bags" / "sample_tiny"
 PROCEDURAL_TEST = REPO / "bags" / "procedural_test"
+SCENARIONET_FILE = REPO.parent / "shared" / "data" / "scenarionet_nuscenes_mini" / "sd_nuscenes_v1.0-mini_scene-0757.pkl"
 
 
 def _pty() -> tuple[int, int]:
@@ -190,6 +191,12 @@ BAR_COMMANDS = {  # command -> (argv with {bag} for the regenerated sample_tiny,
                       "--out", "{tmp}"], "searching scenes"),
     "dataset build": (["dataset", "build", "--planner", "dd20", "--scenes", "{bag}", "--out", "{tmp}/ds",
                        "--max-scenes", "2"], "shards"),
+    "planners propose": (["planners", "propose", "--planner", "logged", "--scenes", "{bag}", "--out", "{tmp}/pools"],
+                         "proposing"),
+    "train-planner": (["train-planner", "--profile", "mf8", "--scenes", str(PROCEDURAL_TEST), "--max-scenes", "32", "--epochs", "1",
+                       "--out", "{tmp}/mf8.pt"], "train mf8"),
+    "scenes import-scenarionet": (["scenes", "import-scenarionet", str(SCENARIONET_FILE), "--out", "{tmp}/imported"],
+                                  "files"),
 }
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from navscore_ros.core.data.bags import read_scenes, read_selections
-from tests.rosutil import REPO, session_domain_id
+from tests.rosutil import REPO, session_domain_id, stop
 
 pytestmark = pytest.mark.ros
 
@@ -87,17 +87,6 @@ def _wait_line(log: Path, needle: str, proc: subprocess.Popen, timeout: float) -
     raise AssertionError(f"{log.stem}: no {needle!r} within {timeout} s:\n{log.read_text()}")
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    for sig in ("INT", "INT", "KILL"):
-        if proc.poll() is not None:
-            return
-        proc.send_signal(getattr(__import__("signal"), f"SIG{sig}"))
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            continue
-
-
 def test_every_node_runs_from_the_plain_install(plain_install, install_env, tmp_path):
     scenes = [s.token for s in read_scenes(SAMPLE_TINY)]
     bag = tmp_path / "recorded"
@@ -129,6 +118,6 @@ def test_every_node_runs_from_the_plain_install(plain_install, install_env, tmp_
         assert all(code == 0 for code in codes.values()), (codes, {n: logs[n][-2000:] for n in codes})
     finally:
         for proc, _ in procs.values():
-            _stop(proc)
+            stop(proc)
     assert [s.scene_token for s in read_selections(bag)] == scenes
     assert logs["scene_counter_node"].count("scene ") >= 6 and "cannot start" not in "".join(logs.values())

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from navscore_ros.cli.progress import add_quiet_argument, progress
 from navscore_ros.core.scorer.files import json_text
 
 
@@ -42,6 +43,7 @@ def register(subparsers, bench) -> None:
     e.add_argument("run", help="run directory (runs/NAME, holding bag/) or the recorded bag")
     e.add_argument("--csv", default=None, help="per-scene CSV (picks, realised EPDMS and components)")
     e.add_argument("--figure", default=None, help="PNG of one scene where the scorer's pick differs from the planner's")
+    add_quiet_argument(e)
     e.set_defaults(func=cmd_eval_bag)
 
     b = bench.add_parser("pipeline", help="replay -> planner -> scorer -> recorder: scenes/s and per-hop latency")
@@ -79,7 +81,8 @@ def cmd_eval_bag(args) -> int:
     from navscore_ros.core.scorer.recorded import evaluate_recorded
 
     t0 = time.perf_counter()
-    rec = evaluate_recorded(args.run)
+    with progress(quiet=args.quiet, desc="labeling", unit="scene") as bar:
+        rec = evaluate_recorded(args.run, progress=bar.update)
     ev, run = rec.evaluation, rec.run
     print(f"{ev.scenes} recorded scenes of {run.bag} ({len(np.unique(ev.logs))} logs), planner {run.planner}, "
           f"scorer {run.scorer} ({run.composition}); EC of each policy against its own previous pick; percent")

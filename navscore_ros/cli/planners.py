@@ -22,8 +22,9 @@ import time
 from pathlib import Path
 
 import yaml
+from tqdm import tqdm
 
-from navscore_ros.cli.progress import add_quiet_argument, progress
+from navscore_ros.cli.progress import add_quiet_argument, progress, show_progress
 from navscore_ros.core.data.bags import BagWriter, message_counts, read_scenes
 from navscore_ros.core.data.procedural import generate_scenes, load_config
 from navscore_ros.core.metric import EPDMSConfig
@@ -54,6 +55,7 @@ def register(subparsers, bench) -> None:
     p.add_argument("--max-scenes", type=int, default=None, help="use only the first N scenes")
     p.add_argument("--device", default="cpu", help="cpu | cuda | auto")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
+    add_quiet_argument(p)
     p.set_defaults(func=cmd_train)
 
     grp = subparsers.add_parser("planners", help="frozen planners: pool statistics, proposing, importing dumps")
@@ -71,6 +73,7 @@ def register(subparsers, bench) -> None:
     _planner_args(pr)
     pr.add_argument("--out", required=True, help="output bag directory")
     pr.add_argument("--max-scenes", type=int, default=None)
+    add_quiet_argument(pr)
     pr.set_defaults(func=cmd_propose)
 
     im = sub.add_parser("import-pools", help="attach a real planner's .npz pool dump to its scenes (docs/PLANNERS.md)")
@@ -147,11 +150,13 @@ def cmd_train(args) -> int:
         source = _repo_relative(args.scenes)
     else:
         scenes_cfg = load_config(args.procedural_config or None)
-        scenes = list(generate_scenes("train", args.procedural_logs, args.procedural_seed, scenes_cfg))
+        scenes = list(generate_scenes("train", args.procedural_logs, args.procedural_seed, scenes_cfg,
+                                      progress=show_progress(args.quiet)))
         scenes = scenes[: args.max_scenes] if args.max_scenes else scenes
         source = (f"procedural train split: {args.procedural_logs} logs, seed {args.procedural_seed}, "
                   f"config {_repo_relative(args.procedural_config) if args.procedural_config else 'defaults'}")
-    planner, stats = train_planner(scenes, cfg, pick_device(args.device))
+    planner, stats = train_planner(scenes, cfg, pick_device(args.device), log=lambda line: tqdm.write(line, file=sys.stdout),
+                                   progress=show_progress(args.quiet))
     out = Path(args.out) if args.out else default_checkpoint(args.profile)
     meta = {
         "profile": args.profile,
@@ -208,11 +213,14 @@ def cmd_propose(args) -> int:
     planner = make_planner(args)
     n = 0
     batch = []
-    with BagWriter(args.out) as writer:
+    total = message_counts(args.scenes).get(SCENE_TYPE, 0)
+    with BagWriter(args.out) as writer, progress(total=min(total, args.max_scenes or total), quiet=args.quiet,
+                                                  desc="proposing", unit="scene") as bar:
         def flush():
             for scene, pool in zip(batch, planner.propose_batch(batch), strict=False):
                 writer.write_scene(scene)
                 writer.write_pool(pool)
+            bar.update(len(batch))
 
         for scene in _scenes(args.scenes, args.max_scenes):
             batch.append(scene)

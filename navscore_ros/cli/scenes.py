@@ -54,6 +54,7 @@ def register(subparsers, bench) -> None:
                      help="replace the bag files (metadata.yaml, *.mcap) of an existing DIR, keeping other files "
                           "(the old bag stays untouched unless the import succeeds)")
     add_import_arguments(imp)
+    add_quiet_argument(imp)
     imp.set_defaults(func=_import)
 
     stats = sub.add_parser("stats", help="scene/log counts, agents per scene, feature rates (+ human EPDMS)")
@@ -116,7 +117,7 @@ def _import(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.replace:
         raise FileExistsError(f"{args.out} exists; pass --replace to swap its bag files (other files are kept)")
     report = import_scenarionet(args.paths, args.out, stride_s=args.stride, ego_reference=args.ego_reference,
-                                replace=args.replace)
+                                replace=args.replace, progress=show_progress(args.quiet))
     print(report.summary())
     references = {Path(f).name: {"point": r.point, "because": r.because, "slip_d_m": round(r.slip_d, 4),
                                  "slip_samples": r.samples} for f, r in report.ego_references.items()}

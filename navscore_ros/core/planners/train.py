@@ -19,12 +19,14 @@ from __future__ import annotations
 
 import hashlib
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 from scipy.cluster.vq import kmeans2
+from tqdm import tqdm
 
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.encoder import features_to_tensors
@@ -89,8 +91,9 @@ def pool_quality(trajectories: np.ndarray, scores: np.ndarray, humans: np.ndarra
 
 
 def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | torch.device = "cpu",
-                  log: Callable[[str], None] = print):
-    """Train ``cfg.profile`` on ``scenes`` -> (LearnedPlanner, stats dict for the sidecar)."""
+                  log: Callable[[str], None] = print, progress: bool = False):
+    """Train ``cfg.profile`` on ``scenes`` -> (LearnedPlanner, stats dict for the sidecar). ``progress``: a
+    tqdm bar over the batches on stderr (pass ``log=tqdm.write`` with it so lines do not break the bar)."""
     t_start = time.perf_counter()
     device = torch.device(device)
     feats, humans, tokens = featurize_training_set(scenes, cfg)
@@ -115,6 +118,7 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
     gen = torch.Generator().manual_seed(cfg.seed)
     history = []
     model.train()
+    bar = tqdm(total=total, desc=f"train {cfg.profile}", unit="batch", file=sys.stderr, disable=not progress)
     for epoch in range(cfg.epochs):
         perm = torch.randperm(s, generator=gen)
         sums = {"loss": 0.0, "reg": 0.0, "soft": 0.0, "cls": 0.0, "reverse": 0.0}
@@ -131,11 +135,13 @@ def train_planner(scenes: Sequence[Scene], cfg: PlannerConfig, device: str | tor
             sums["loss"] += loss.item()
             for key, value in parts.items():
                 sums[key] += value
+            bar.update(1)
         row = {k: v / steps_per_epoch for k, v in sums.items()}
         history.append(row)
         log(f"  epoch {epoch + 1}/{cfg.epochs}: loss {row['loss']:.4f} (reg {row['reg']:.4f}, soft {row['soft']:.4f}, "
             f"cls {row['cls']:.4f}, reverse {row['reverse']:.4f})  {time.perf_counter() - t_start:.0f}s")
 
+    bar.close()
     planner = LearnedPlanner(model, cfg, device)
     trajs, scores = [], []
     for i in range(0, s, 512):

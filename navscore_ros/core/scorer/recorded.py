@@ -18,6 +18,7 @@ its pool (other size or trajectory); selections of several planners or scorers.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,8 +109,9 @@ def read_run(path: str | os.PathLike) -> RecordedRun:
     return RecordedRun(bag, scenes, pools, selections)
 
 
-def evaluate_recorded(path: str | os.PathLike) -> RecordedEvaluation:
-    """Own pick, the recorded selections and best-of-N on the selected scenes of a recorded run."""
+def evaluate_recorded(path: str | os.PathLike, progress: Callable[[int], None] | None = None) -> RecordedEvaluation:
+    """Own pick, the recorded selections and best-of-N on the selected scenes of a recorded run.
+    ``progress(n)`` is called after each log with its number of labeled scenes (a bar's update)."""
     run = read_run(path)
     picks_of = {s.scene_token: s.index for s in run.selections}
     selected = [s for s in run.scenes if s.token in picks_of]
@@ -120,6 +122,8 @@ def evaluate_recorded(path: str | os.PathLike) -> RecordedEvaluation:
         a, errors = build_log(log_scenes, planner, "none")
         arrays.append(a)
         skipped += errors
+        if progress is not None:
+            progress(len(log_scenes))
     data = arrays_to_data(arrays, run.planner)
     if data.num_scenes == 0:
         raise RecordedRunError(f"{run.bag}: no selected scene could be labeled ({'; '.join(skipped[:3])})")

@@ -31,25 +31,13 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from ament_index_python.packages import get_package_share_directory
 from navscore_msgs.msg import Rung
 from navscore_msgs.srv import GenerateRungs
 from rclpy.node import Node
 
 from navscore_ros.core import rungs
-from navscore_ros.names import PACKAGE, RUNGS_SERVICE
+from navscore_ros.names import RUNGS_SERVICE
 from navscore_ros.ros import common, convert
-
-
-def _default_config_path() -> Path:
-    """The repository's config/rungs.yaml, else the installed share/navscore_ros/config/rungs.yaml."""
-    repo = Path(__file__).resolve().parents[3] / "config" / "rungs.yaml"
-    if repo.is_file():
-        return repo
-    try:
-        return Path(get_package_share_directory(PACKAGE)) / "config" / "rungs.yaml"
-    except Exception:  # noqa: BLE001 - no ament index: report the repo path in the startup error
-        return repo
 
 
 class RungGeneratorNode(Node):
@@ -61,7 +49,7 @@ class RungGeneratorNode(Node):
         n_bisect = int(common.declare(self, "n_bisect", -1, "-1 = config; bisection iterations"))
         self.label = bool(common.declare(self, "label", True, "label emitted rungs (EPDMS sub-scores)"))
         service = str(common.declare(self, "service", RUNGS_SERVICE, "service name"))
-        path = Path(config) if config else _default_config_path()
+        path = Path(config) if config else rungs.DEFAULT_CONFIG_PATH  # checkout's, else the installed one
         try:
             cfg = rungs.load_config(path)
             overrides = {}

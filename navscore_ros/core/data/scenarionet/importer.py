@@ -15,6 +15,8 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tqdm import tqdm
+
 from navscore_ros.core.data.bags import BagError, BagWriter, EmptyBagError
 from navscore_ros.core.data.scenarionet.ego_point import EGO_REFERENCES, EgoReference
 from navscore_ros.core.data.scenarionet.reading import (
@@ -61,12 +63,13 @@ class ImportReport:
         return "\n".join(lines)
 
 
-def iter_import(paths: Sequence[str | Path], report: ImportReport, options: ImportOptions = DEFAULT_OPTIONS
-                ) -> Iterator[Scene]:
-    """Stream the scenes of many files; bad files and windows are skipped and recorded in ``report``."""
+def iter_import(paths: Sequence[str | Path], report: ImportReport, options: ImportOptions = DEFAULT_OPTIONS,
+                progress: bool = False) -> Iterator[Scene]:
+    """Stream the scenes of many files; bad files and windows are skipped and recorded in ``report``.
+    ``progress``: a tqdm bar over the files on stderr."""
     files = iter_scenario_files(paths)
     report.files = len(files)
-    for path in files:
+    for path in tqdm(files, desc="files", unit="file", file=sys.stderr, disable=not progress):
         try:
             scenario = load_scenario(path)
             scenes, skipped = convert_scenario(scenario, str(path), options)
@@ -84,7 +87,7 @@ def iter_import(paths: Sequence[str | Path], report: ImportReport, options: Impo
 
 
 def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, stride_s: float = DEFAULT_OPTIONS.stride_s,
-                       *, replace: bool = False, **options) -> ImportReport:
+                       *, replace: bool = False, progress: bool = False, **options) -> ImportReport:
     """Convert ScenarioNet files (or directories of them) into one scene bag at ``out_dir``.
 
     Skips and counts bad files / windows (see :class:`ImportReport`); never silently. ``options`` are
@@ -97,7 +100,7 @@ def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | 
     opts = ImportOptions(stride_s=stride_s, **options)
     report = ImportReport(out_dir=Path(out_dir))
     with BagWriter(out_dir, replace=replace) as writer:
-        for scene in iter_import(paths, report, opts):
+        for scene in iter_import(paths, report, opts, progress):
             writer.write_scene(scene)
             report.scenes_written += 1
         if not report.scenes_written:
@@ -106,7 +109,8 @@ def import_scenarionet(paths: Sequence[str | Path] | str | Path, out_dir: str | 
     return report
 
 
-def regenerate_bag(paths: Sequence[str | Path], out_dir: str | Path, stride_s: float = DEFAULT_OPTIONS.stride_s, **options) -> ImportReport:
+def regenerate_bag(paths: Sequence[str | Path], out_dir: str | Path, stride_s: float = DEFAULT_OPTIONS.stride_s,
+                   **options) -> ImportReport:
     """Import into ``out_dir``, replacing only its bag files (``metadata.yaml``, ``*.mcap``): other files
     there (README.md, NOTICE) are kept. The existing bag is untouched unless the import succeeds."""
     return import_scenarionet(paths, out_dir, stride_s, replace=True, **options)
@@ -134,9 +138,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="output bag directory (its bag files are replaced)")
     add_import_arguments(parser)
     parser.add_argument("--split", default="test", choices=("train", "val", "test", ""))
+    parser.add_argument("--quiet", action="store_true", help="no progress bar (none either when stderr is not a terminal)")
     args = parser.parse_args(argv)
     try:
-        report = regenerate_bag(args.paths, args.out, args.stride, split=args.split, ego_reference=args.ego_reference)
+        report = regenerate_bag(args.paths, args.out, args.stride, split=args.split, ego_reference=args.ego_reference,
+                                progress=not args.quiet and sys.stderr.isatty())
     except BagError as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 1
