@@ -112,8 +112,6 @@ def _diff(args: argparse.Namespace) -> int:
 
 def _upgrade(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else args.bag
-    if out.exists() and not args.replace:
-        raise FileExistsError(f"{out} exists; pass --replace to swap its bag files (other files are kept)")
     n = upgrade(args.bag, out, replace=args.replace)
     print(f"upgraded {n} messages of {args.bag} into {out}")
     return 0

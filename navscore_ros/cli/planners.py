@@ -120,6 +120,12 @@ def _scenes(path: str, max_scenes: int | None):
     return itertools.islice(it, max_scenes) if max_scenes else it
 
 
+def _scene_total(path: str, max_scenes: int | None) -> int:
+    """How many scenes :func:`_scenes` yields, from the bag's index: a progress bar's total."""
+    total = message_counts(path).get(SCENE_TYPE, 0)
+    return min(total, max_scenes) if max_scenes else total
+
+
 def _load_overrides(config: str, profile: str) -> dict:
     if not config:
         return {}
@@ -194,9 +200,8 @@ def _metric_version() -> str:
 def cmd_stats(args) -> int:
     planner = make_planner(args)
     t0 = time.perf_counter()
-    total = message_counts(args.scenes).get(SCENE_TYPE, 0)
-    total = min(total, args.max_scenes) if args.max_scenes else total
-    with progress(total=total, quiet=args.quiet, desc="pool stats", unit="scene") as bar:
+    with progress(total=_scene_total(args.scenes, args.max_scenes), quiet=args.quiet, desc="pool stats",
+                  unit="scene") as bar:
         summary = pool_statistics(_scenes(args.scenes, args.max_scenes), planner.propose_batch, progress=bar.update)
     summary = {"planner": planner.name, "num_proposals": planner.num_proposals, "context_dim": planner.context_dim,
                **summary, "seconds": round(time.perf_counter() - t0, 1)}
@@ -213,8 +218,7 @@ def cmd_propose(args) -> int:
     planner = make_planner(args)
     n = 0
     batch = []
-    total = message_counts(args.scenes).get(SCENE_TYPE, 0)
-    with BagWriter(args.out) as writer, progress(total=min(total, args.max_scenes or total), quiet=args.quiet,
+    with BagWriter(args.out) as writer, progress(total=_scene_total(args.scenes, args.max_scenes), quiet=args.quiet,
                                                   desc="proposing", unit="scene") as bar:
         def flush():
             for scene, pool in zip(batch, planner.propose_batch(batch), strict=False):

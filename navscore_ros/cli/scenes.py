@@ -26,7 +26,7 @@ from navscore_ros.core.data.scenarionet import import_scenarionet
 from navscore_ros.core.data.scenarionet.importer import add_import_arguments
 from navscore_ros.core.planners import load_planner
 from navscore_ros.core.planners.config import PROFILES
-from navscore_ros.core.scorer.files import json_text, jsonable
+from navscore_ros.core.scorer.files import json_text
 
 
 def register(subparsers, bench) -> None:
@@ -87,9 +87,7 @@ def register(subparsers, bench) -> None:
 
 def _write_bag(out: Path, scenes, replace: bool) -> int:
     """Write ``scenes`` as a bag at ``out`` (``BagWriter``: staged, moved into place only when complete and
-    non-empty); with ``replace`` an existing DIR's bag files are swapped and its other files kept."""
-    if out.exists() and not replace:
-        raise FileExistsError(f"{out} exists; pass --replace to swap its bag files (other files are kept)")
+    non-empty; an existing DIR is refused unless ``replace``, which swaps its bag files and keeps the rest)."""
     with BagWriter(out, replace=replace) as writer:
         for scene in scenes:
             writer.write_scene(scene)
@@ -114,15 +112,13 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    if args.out.exists() and not args.replace:
-        raise FileExistsError(f"{args.out} exists; pass --replace to swap its bag files (other files are kept)")
     report = import_scenarionet(args.paths, args.out, stride_s=args.stride, ego_reference=args.ego_reference,
                                 replace=args.replace, progress=show_progress(args.quiet))
     print(report.summary())
     references = {Path(f).name: {"point": r.point, "because": r.because, "slip_d_m": round(r.slip_d, 4),
                                  "slip_samples": r.samples} for f, r in report.ego_references.items()}
     print(json_text({"files": report.files, "scenes": report.scenes_written, "skipped": report.skipped_count,
-                      "out": str(args.out), "ego_reference": jsonable(references)}))
+                      "out": str(args.out), "ego_reference": references}))
     return 0
 
 

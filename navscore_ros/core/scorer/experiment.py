@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import copy
 import json
-import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -108,7 +107,7 @@ def generate_split(split: str, logs: int, seed: int, config: str, out: Path, pro
     if (out / "metadata.yaml").is_file():
         return out
     writer = BagWriter(out)
-    shutil.rmtree(writer.staging.parent, ignore_errors=True)  # the staged split of a run that was killed
+    writer.discard()  # the staged split of a run that was killed (a split is regenerated, never recovered)
     with writer:
         for scene in generate_scenes(split, logs, seed, load_config(repo_path(config)), progress=progress):
             writer.write_scene(scene)

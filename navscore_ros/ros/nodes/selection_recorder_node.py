@@ -30,7 +30,6 @@ dropped) are logged at exit by ``common.run_node``.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import rclpy.logging
 from navscore_msgs.msg import CandidatePool, ReplayStatus, Scene, Selection
@@ -56,8 +55,6 @@ class SelectionRecorderNode(Node):
         depth = int(common.declare(self, "depth", 1000, "subscription queue depth"))
         if not bag:
             raise common.NodeStartupError("parameter 'bag' is required (-p bag:=runs/NAME/bag)")
-        if Path(bag).exists():
-            raise common.NodeStartupError(f"bag {bag!r} exists already; a bag is never overwritten (remove it first)")
         self.writer = BagWriter(bag, keep_partial=True)  # staged beside `bag`, moved there at exit
         try:
             self.writer.open()

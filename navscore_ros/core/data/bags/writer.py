@@ -124,8 +124,9 @@ class BagWriter:
 
     def open(self) -> None:
         if self.path.exists() and not self.replace:
-            raise BagError(self.path, "exists already; a bag is never overwritten (remove it first, or replace it "
-                                      "where the command offers --replace)")
+            raise BagError(self.path, "exists already; a bag is never overwritten unless asked (pass --replace where "
+                                      "a command offers it: only the bag files are swapped, other files kept; or "
+                                      "remove it first)")
         if self.path.exists() and not self.path.is_dir():
             raise BagError(self.path, "is not a directory: cannot replace it with a bag")
         root = self.staging.parent
@@ -224,7 +225,8 @@ class BagWriter:
         _move_into_place(self.staging, self.path)
 
     def discard(self) -> None:
-        """Drop the staged bag (an error or interrupt while writing): the target is left as it was."""
+        """Drop the staged bag (an error or interrupt while writing, or what a killed writer left in
+        :attr:`staging`): the target is left as it was."""
         if self._writer is not None:
             writer, self._writer = self._writer, None
             try:
