@@ -28,5 +28,6 @@ def generate_launch_description() -> LaunchDescription:
              parameters=[{"checkpoint": scorer, "planner": planner}]),
         Node(package="navscore_ros", executable="planner_node", output="screen", parameters=[{"profile": planner}]),
         Node(package="navscore_ros", executable="scene_replay_node", output="screen",
-             parameters=[{"bag": bag, "paced": True, "wait_for_subscribers": 2}]),
+             parameters=[{"bag": bag, "paced": True, "wait_for_subscribers": 2, "candidates_subscribers": 2,
+                          "selection_subscribers": 2}]),
     ])

@@ -114,3 +114,35 @@ def test_looping_replay_stops_cleanly_on_sigint(repo, tmp_path):
     got = pickle.loads((tmp_path / "got.pkl").read_bytes())
     tokens = [s.token for s in read_scenes(repo / "bags" / "sample_tiny")]
     assert [s.token for s in got[:9]] == (tokens + tokens)[:9]
+
+
+#: A planner's consumers as the replay sees them: a candidates publisher and one subscriber (the scorer),
+#: no second subscriber (the recorder's pool subscription has not come up).
+ONE_POOL_CONSUMER = textwrap.dedent("""
+    import time
+    import rclpy
+    from navscore_msgs.msg import CandidatePool
+    rclpy.init()
+    node = rclpy.create_node("one_pool_consumer")
+    node.create_publisher(CandidatePool, "/navscore/candidates", 10)
+    node.create_subscription(CandidatePool, "/navscore/candidates", lambda msg: None, 10)
+    end = time.monotonic() + 30
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.1)
+""")
+
+
+def test_replay_waits_for_every_candidates_subscriber_it_is_told_of(repo):
+    """``candidates_subscribers:=2`` with one subscriber up: the replay does not start until its wait times
+    out, and says what it missed (a recorder that matched late lost the first pools)."""
+    env = ros_env()
+    helper = start_python(ONE_POOL_CONSUMER, env=env)
+    try:
+        rc, out = wait_output(start_node("scene_replay_node", "--ros-args", "-p",
+                                         f"bag:={repo / 'bags' / 'sample_tiny'}", "-p", "wait_for_candidates:=true",
+                                         "-p", "candidates_subscribers:=2", "-p", "wait_timeout_s:=4.0",
+                                         "-p", "rate_hz:=20.0", env=env), timeout=40)
+    finally:
+        stop(helper)
+    assert rc == 0, out
+    assert "1/2 subscribers of /navscore/candidates after 4." in out and "starting anyway" in out, out

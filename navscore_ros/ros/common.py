@@ -199,10 +199,15 @@ def node_counts(node) -> list[Counts]:
 
 def log_counts(node: Node) -> None:
     """Log every Counts of the node, one line each: ``warn`` when it dropped anything, else ``info``.
-    Through rclpy.logging (stderr), not the node's /rosout logger: the context may be shutting down."""
+    Through rclpy.logging (stderr), not the node's /rosout logger: the context may be shutting down.
+    One call site per severity: rclpy raises "Logger severity cannot be changed between calls" when one
+    line of code logs at two severities (a recorder with drops on one topic and none on another)."""
     logger = rclpy.logging.get_logger(node.get_name())
     for counts in node_counts(node):
-        (logger.warning if counts.total_dropped else logger.info)(counts.line())
+        if counts.total_dropped:
+            logger.warning(counts.line())
+        else:
+            logger.info(counts.line())
 
 
 class SequenceGaps:

@@ -179,7 +179,10 @@ class PipelineResult:
 
 def _node_args(cfg: PipelineConfig, stats: Path, bag: Path) -> dict[str, list[str]]:
     p = lambda **kw: [x for k, v in kw.items() for x in ("-p", f"{k}:={_ros_value(v)}")]  # noqa: E731
+    # the recorder subscribes to all three topics: wait until it is seen on each, or it loses the first pools and
+    # selections (seen under load: 4 of 6 pools, 2 of 6 selections sent before its subscriptions matched)
     replay = p(bag=cfg.scenes, wait_for_subscribers=2, wait_timeout_s=60.0, wait_for_scorer=True, linger_s=0.5,
+               candidates_subscribers=2, selection_subscribers=2 if cfg.paced else 1,
                max_scenes=cfg.max_scenes, paced=cfg.paced, max_in_flight=cfg.max_in_flight, rate_hz=float(cfg.rate_hz))
     return {
         "selection_recorder_node": p(bag=str(bag), stop_after_replay=True, stats_json=str(stats / "recorder.json")),

@@ -21,6 +21,11 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
                                    inspector, are up), then 0.5 s for them to match (default false)
     wait_for_scorer       (bool)   ``wait_for_candidates`` and the selection topic has a publisher (the
                                    planner -> scorer graph is up; default false)
+    candidates_subscribers (int)   with ``wait_for_candidates``: wait for this many subscribers of the candidates
+                                   topic (default 1; 2 with a recorder beside the scorer: a recorder whose
+                                   subscription has not matched the planner yet loses the first pools)
+    selection_subscribers (int)    with ``wait_for_scorer``: wait for this many subscribers of the selection topic,
+                                   this node's own (paced) included (default 0; 2 with a recorder)
     max_in_flight         (int)    paced: scenes sent but not yet selected (default 4)
     pace_timeout_s        (float)  paced: a scene without a selection after this long is counted lost and its
                                    slot freed (default 10.0)
@@ -82,6 +87,10 @@ class SceneReplayNode(Node):
                                                                  "wait for the planner -> scorer graph"))
         self.wait_for_candidates = self.wait_for_scorer or bool(common.declare(
             self, "wait_for_candidates", False, "wait for a publisher and a subscriber of the candidates topic"))
+        self.candidates_subscribers = int(common.declare(self, "candidates_subscribers", 1,
+                                                         "with wait_for_candidates: subscribers of it to wait for"))
+        self.selection_subscribers = int(common.declare(self, "selection_subscribers", 0,
+                                                        "with wait_for_scorer: subscribers of it to wait for"))
         self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "paced: scenes awaiting a selection"))
         self.pace_timeout_s = float(common.declare(self, "pace_timeout_s", 10.0, "paced: a scene counts lost after"))
         selection_topic = str(common.declare(self, "selection_topic", SELECTION_TOPIC, "paced: selection topic"))
@@ -151,11 +160,16 @@ class SceneReplayNode(Node):
         matched = self.publisher.get_subscription_count()
         if matched < self.wait_for_subscribers:
             return False, f"{matched}/{self.wait_for_subscribers} subscribers of {self.topic}"
-        if self.wait_for_scorer and not self.count_publishers(self.selection_topic):
-            return False, f"no publisher of {self.selection_topic}"
+        if self.wait_for_scorer:
+            subscribers = self.count_subscribers(self.selection_topic)
+            if not self.count_publishers(self.selection_topic) or subscribers < self.selection_subscribers:
+                return False, f"no publisher or {subscribers}/{self.selection_subscribers} subscribers of " \
+                              f"{self.selection_topic}"
         if self.wait_for_candidates:
-            if not (self.count_publishers(self.candidates_topic) and self.count_subscribers(self.candidates_topic)):
-                return False, f"no publisher + subscriber of {self.candidates_topic}"
+            subscribers = self.count_subscribers(self.candidates_topic)
+            if not self.count_publishers(self.candidates_topic) or subscribers < self.candidates_subscribers:
+                return False, f"no publisher or {subscribers}/{self.candidates_subscribers} subscribers of " \
+                              f"{self.candidates_topic}"
             if not self._graph_since:
                 self._graph_since = time.monotonic()
             if time.monotonic() - self._graph_since < GRAPH_SETTLE_S:  # let the endpoints match each other
