@@ -17,13 +17,11 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
+from mcap.writer import MCAP0_MAGIC  # the first bytes of every MCAP file
 
 from navscore_ros.core.data.bags.errors import BagError
 from navscore_ros.core.data.bags.msgtypes import typestore
 from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, EmptyBagError
-
-#: The first bytes of every MCAP file.
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def _records(stream) -> Iterator:
@@ -47,7 +45,7 @@ def recover(mcap_file: str | os.PathLike, out_dir: str | os.PathLike) -> int:
     if not src.is_file():
         raise BagError(src, "does not exist (expected the .mcap file of a damaged bag)")
     with src.open("rb") as stream:
-        if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+        if stream.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
             raise BagError(src, "is not an MCAP file (it does not start with the MCAP magic): nothing to recover")
     store = typestore()
     schemas: dict[int, Schema] = {}
