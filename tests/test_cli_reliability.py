@@ -66,22 +66,43 @@ def tiny(tmp_path_factory) -> Path:
 
 # ------------------------------------------------------------------------------ item 10: bags diff
 def test_regenerated_sample_tiny_equals_the_shipped_bag(tmp_path):
-    """``make sample-tiny`` into a fresh directory gives the shipped bag: equal decoded contents at atol 0
-    (``navscore bags diff``), and byte-identical files (the .mcap records its own file name, so the
-    directory is named like the shipped one)."""
+    """``make sample-tiny`` into a fresh directory gives the shipped bag under the float contract (issue 22,
+    item 1): ``navscore bags diff`` with its default tolerance (tokens, counts, types, shapes, integers exact;
+    floats within 1e-5 + 1e-5 * max(|a|, |b|)) finds no difference. Bytes are not compared: on another CPU the
+    floats (numpy's SIMD arctan2 of the pool headings, here) differ in the last bits, and the .mcap with them
+    (tests/test_float_contract.py runs this under other kernels)."""
     out = tmp_path / "sample_tiny"
     gen = subprocess.run([sys.executable, "-m", "navscore_ros.core.data.make_sample_tiny", str(out)],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert gen.returncode == 0, gen.stderr
-    diff = subprocess.run([str(NAVSCORE), "bags", "diff", str(SAMPLE_TINY), str(out), "--atol", "0"],
+    diff = subprocess.run([str(NAVSCORE), "bags", "diff", str(SAMPLE_TINY), str(out)],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert diff.returncode == 0, diff.stdout + diff.stderr
     summary = _last_json(diff.stdout)
     assert summary["equal"] is True and summary["differences"] == 0
-    assert summary["max_abs_diff"] == 0.0
+    assert summary["contract"] is True and (summary["atol"], summary["rtol"]) == (1e-5, 1e-5)
+    assert summary["max_abs_diff"] < 1e-9  # far inside the contract (1.4e-17 on an AMD EPYC: one heading's last bit)
     assert summary["messages"] == {"/navscore/scene": [6, 6], "/navscore/candidates": [6, 6]}
+
+
+def test_the_same_contents_written_twice_are_byte_identical(tmp_path):
+    """The same-machine check: ``make sample-tiny`` and an in-process write of the same scenes, each into a
+    directory named sample_tiny (the .mcap records its own file name), give byte-identical files, and
+    ``bags diff --exact`` (atol 0, rtol 0) finds no difference."""
+    a, b = tmp_path / "a" / "sample_tiny", tmp_path / "b" / "sample_tiny"
+    gen = subprocess.run([sys.executable, "-m", "navscore_ros.core.data.make_sample_tiny", str(a)],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert gen.returncode == 0, gen.stderr
+    scenes, pools = sample_scenes()
+    write_scenes(b, scenes, pools=pools)
+    diff = subprocess.run([str(NAVSCORE), "bags", "diff", str(a), str(b), "--exact"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert diff.returncode == 0, diff.stdout + diff.stderr
+    summary = _last_json(diff.stdout)
+    assert summary["equal"] is True and summary["max_abs_diff"] == 0.0
+    assert (summary["atol"], summary["rtol"], summary["contract"]) == (0.0, 0.0, False)
     for name in ("metadata.yaml", "sample_tiny.mcap"):
-        assert (out / name).read_bytes() == (SAMPLE_TINY / name).read_bytes(), f"{name} is not byte-identical"
+        assert (a / name).read_bytes() == (b / name).read_bytes(), f"{name} is not byte-identical"
 
 
 def _bag(path: Path, scenes) -> Path:
@@ -89,33 +110,67 @@ def _bag(path: Path, scenes) -> Path:
     return path
 
 
-def test_bags_diff_names_message_token_and_field_and_honours_atol(tmp_path, capsys):
+def test_bags_diff_names_message_token_and_field_and_honours_the_tolerance(tmp_path, capsys):
     rng = np.random.default_rng(3)
     scenes = [synthetic_scene(rng, f"tok-{i}", "log-a", timestamp_us=i * 500_000) for i in range(4)]
     assert any(np.isnan(p.speed_limit) for s in scenes for p in s.map.polygons)  # NaN == NaN is exercised
-    moved = dataclasses.replace(scenes[2].ego, velocity=scenes[2].ego.velocity + np.array([0.0, 2e-6]))
-    changed = [*scenes[:2], dataclasses.replace(scenes[2], ego=moved), scenes[3]]
-    a, b = _bag(tmp_path / "a", scenes), _bag(tmp_path / "b", changed)
+    scenes[1] = dataclasses.replace(scenes[1], ego_pose_global=np.array([800.0, 200.0, 0.5]))
+    nudged = dataclasses.replace(scenes[2].ego, velocity=scenes[2].ego.velocity + np.array([0.0, 2e-6]))
+    moved = dataclasses.replace(scenes[2].ego, velocity=scenes[2].ego.velocity + np.array([0.0, 1e-3]))
+    far = scenes[1].ego_pose_global + np.array([2e-3, 0.0, 0.0])  # 2 mm on x = 800 m: 2.5e-6 relative
+    renamed = dataclasses.replace(scenes[3].agents, ids=("other-id", *scenes[3].agents.ids[1:]))
+    a = _bag(tmp_path / "a", scenes)
+    b = _bag(tmp_path / "b", [*scenes[:2], dataclasses.replace(scenes[2], ego=nudged), scenes[3]])
+    c = _bag(tmp_path / "c", [*scenes[:2], dataclasses.replace(scenes[2], ego=moved), scenes[3]])
+    d = _bag(tmp_path / "d", [scenes[0], dataclasses.replace(scenes[1], ego_pose_global=far), *scenes[2:]])
+    e = _bag(tmp_path / "e", [*scenes[:3], dataclasses.replace(scenes[3], agents=renamed)])
     short = _bag(tmp_path / "short", scenes[:3])
 
-    assert main(["bags", "diff", str(a), str(a)]) == 0
+    assert main(["bags", "diff", str(a), str(a), "--exact"]) == 0
     assert _last_json(capsys.readouterr().out)["equal"] is True
 
-    assert main(["bags", "diff", str(a), str(b)]) == 1
-    out = capsys.readouterr().out
-    first = out.splitlines()[0]
-    assert first.startswith("/navscore/scene[2] (tok-2) ego.velocity:"), out
-    summary = _last_json(out)
-    assert summary["differences"] == 1 and summary["equal"] is False
+    # 2e-6 m/s: inside the float contract (the default), a difference when exact or with a tighter atol
+    assert main(["bags", "diff", str(a), str(b)]) == 0
+    summary = _last_json(capsys.readouterr().out)
+    assert summary["equal"] is True and summary["contract"] is True
     assert summary["max_abs_diff"] == pytest.approx(2e-6, rel=1e-6)
+    for flags in (["--exact"], ["--atol", "1e-6", "--rtol", "0"]):
+        assert main(["bags", "diff", str(a), str(b), *flags]) == 1
+        out = capsys.readouterr().out
+        assert out.splitlines()[0].startswith("/navscore/scene[2] (tok-2) ego.velocity:"), out
+        assert _last_json(out)["differences"] == 1 and _last_json(out)["equal"] is False
 
-    assert main(["bags", "diff", str(a), str(b), "--atol", "1e-5"]) == 0
-    assert _last_json(capsys.readouterr().out)["equal"] is True
+    # 1 mm/s is a difference under the contract too
+    assert main(["bags", "diff", str(a), str(c)]) == 1
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].startswith("/navscore/scene[2] (tok-2) ego.velocity:"), out
+
+    # the relative part: 2 mm on an 800 m global x is within rtol 1e-5, not within rtol 0
+    assert main(["bags", "diff", str(a), str(d)]) == 0
+    capsys.readouterr()
+    assert main(["bags", "diff", str(a), str(d), "--rtol", "0"]) == 1
+    assert "/navscore/scene[1] (tok-1) ego_pose_global:" in capsys.readouterr().out
+
+    # ids are exact under any tolerance
+    assert main(["bags", "diff", str(a), str(e), "--atol", "1", "--rtol", "1"]) == 1
+    assert "/navscore/scene[3] (tok-3) agents.ids[0]: 'tok-3_trk0' != 'other-id'" in capsys.readouterr().out
 
     assert main(["bags", "diff", str(a), str(short)]) == 1
     out = capsys.readouterr().out
     assert "/navscore/scene[3] <count>: 4 messages in a, 3 in b" in out
     assert _last_json(out)["messages"] == {"/navscore/scene": [4, 3]}
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--atol", "-1"], "atol must be a finite number >= 0, got -1.0"),
+    (["--rtol", "nan"], "rtol must be a finite number >= 0, got nan"),
+    (["--exact", "--atol", "0"], "--exact means atol 0 and rtol 0"),
+])
+def test_bags_diff_bad_tolerance_exits_2_with_one_line(tiny, capsys, flags, says):
+    assert main(["bags", "diff", str(tiny), str(tiny), *flags]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and says in captured.err, captured.err
+    assert captured.out == ""
 
 
 def test_bags_diff_bad_bag_exits_2_with_one_line(tmp_path, capsys, tiny):

@@ -230,7 +230,7 @@ def test_bad_stride(raw):
 
 
 def test_shipped_bag_is_the_current_import(repo, converted):
-    from navscore_ros.core.data.bags import read_scenes
+    from navscore_ros.core.data.bags import FLOAT_CONTRACT, SCENE_TOPIC, diff_messages, read_scenes
 
     bag = repo / "bags" / "nuscenes_mini"
     size = sum(f.stat().st_size for f in bag.iterdir())
@@ -240,9 +240,11 @@ def test_shipped_bag_is_the_current_import(repo, converted):
     fresh = [s for name in sorted(converted) for s in converted[name][0]]
     assert len({s.log_name for s in shipped}) == 10
     assert [s.token for s in shipped] == [s.token for s in fresh], "regenerate: see bags/nuscenes_mini/README.md"
-    for a, b in zip(shipped[::17], fresh[::17], strict=True):
-        np.testing.assert_allclose(a.human_trajectory, b.human_trajectory, atol=1e-9)
-        np.testing.assert_allclose(a.map.centerline, b.map.centerline, atol=1e-9)
+    # every field of every scene under the float contract of `navscore bags diff` (issue 22, item 12: on
+    # another CPU a fresh import differs from the shipped bag by up to 4.5e-10 in 1,730 values)
+    diff = diff_messages({SCENE_TOPIC: shipped}, {SCENE_TOPIC: fresh}, FLOAT_CONTRACT)
+    assert diff.equal, [d.line() for d in diff.differences]
+    assert diff.messages == {SCENE_TOPIC: (294, 294)} and diff.max_abs_diff < 1e-6
 
 
 def test_logged_human_passes_the_metric(converted):

@@ -1,8 +1,10 @@
 """``navscore bags ...``: inspect, compare and repair scene bags; ``navscore bench bags``: bag write/read speed.
 
 - ``bags info BAG [--json]``: topics, counts, scenes, logs, splits, time span.
-- ``bags diff A B [--atol X]``: compare the decoded contents (scenes, pools, selections) field by field;
-  exit 0 when equal within ``atol``, 1 when they differ, 2 when a bag cannot be read; last line JSON.
+- ``bags diff A B [--exact | --atol X --rtol Y]``: compare the decoded contents (scenes, pools, selections)
+  field by field, by default under the float contract (``diff.FLOAT_CONTRACT``: everything but floats exact,
+  floats within ``1e-5 + 1e-5 * max(|a|, |b|)``); ``--exact``: floats bit-identical too. Exit 0 when equal,
+  1 when they differ, 2 when a bag cannot be read or a tolerance is bad; last line JSON.
 - ``bags recover MCAP OUT``: rebuild a bag from the ``.mcap`` of a writer that died midway.
 - ``bags upgrade BAG OUT`` (or ``BAG --replace``): re-write a bag recorded with older message definitions.
 """
@@ -19,7 +21,10 @@ import numpy as np
 
 from navscore_ros.cli.progress import add_quiet_argument, progress
 from navscore_ros.core.data.bags import (
+    EXACT,
+    FLOAT_CONTRACT,
     BagError,
+    Tolerance,
     bag_info,
     diff_bags,
     message_counts,
@@ -48,8 +53,14 @@ def register(subparsers, bench) -> None:
     diff = sub.add_parser("diff", help="compare two bags' decoded scenes, pools and selections (exit 1: differ)")
     diff.add_argument("a", type=Path, help="first bag (directory or .mcap)")
     diff.add_argument("b", type=Path, help="second bag")
-    diff.add_argument("--atol", type=float, default=0.0,
-                      help="absolute tolerance of float fields (default 0: exactly equal; NaN == NaN)")
+    diff.add_argument("--atol", type=float, default=None,
+                      help=f"absolute tolerance of float fields (default {FLOAT_CONTRACT.atol:g}, the float contract: "
+                           "floats equal when |a - b| <= atol + rtol * max(|a|, |b|); NaN == NaN; all other fields "
+                           "exactly)")
+    diff.add_argument("--rtol", type=float, default=None,
+                      help=f"relative tolerance of float fields (default {FLOAT_CONTRACT.rtol:g}, the float contract)")
+    diff.add_argument("--exact", action="store_true",
+                      help="floats bit-identical too (atol 0, rtol 0): the check for two bags made on one machine")
     diff.add_argument("--limit", type=int, default=20, help="print at most this many differences (default 20)")
     add_quiet_argument(diff)
     diff.set_defaults(func=_diff)
@@ -90,11 +101,22 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _diff(args: argparse.Namespace) -> int:
-    """Exit 0: equal within --atol; 1: they differ; 2: a bag cannot be read (one line naming it)."""
+    """Exit 0: equal under the tolerance; 1: they differ; 2: a bag cannot be read or a tolerance is bad (one
+    line naming it)."""
+    if args.exact and (args.atol is not None or args.rtol is not None):
+        print("navscore bags diff: --exact means atol 0 and rtol 0; give it without --atol / --rtol", file=sys.stderr)
+        return 2
+    try:
+        tolerance = EXACT if args.exact else Tolerance(
+            FLOAT_CONTRACT.atol if args.atol is None else args.atol,
+            FLOAT_CONTRACT.rtol if args.rtol is None else args.rtol)
+    except ValueError as exc:
+        print(f"navscore bags diff: {exc}", file=sys.stderr)
+        return 2
     try:
         with progress(total=sum(message_counts(args.a).values()), quiet=args.quiet, desc="comparing",
                       unit="msg") as bar:
-            result = diff_bags(args.a, args.b, atol=args.atol, limit=args.limit, progress=bar.update)
+            result = diff_bags(args.a, args.b, tolerance, limit=args.limit, progress=bar.update)
     except BagError as exc:
         print(f"navscore bags diff: {exc}", file=sys.stderr)
         return 2
@@ -104,7 +126,7 @@ def _diff(args: argparse.Namespace) -> int:
         print(f"... and {result.count - len(result.differences)} more differences")
     counts = ", ".join(f"{t} {na}/{nb}" for t, (na, nb) in result.messages.items()) or "no messages"
     verdict = "equal" if result.equal else f"{result.count} differences"
-    print(f"{args.a} vs {args.b}: {verdict} within atol {args.atol:g} (messages a/b: {counts}); "
+    print(f"{args.a} vs {args.b}: {verdict} ({tolerance.describe()}; messages a/b: {counts}); "
           f"max |a - b| of any float {result.max_abs_diff:.3g}")
     print(json_text(result.summary()))
     return 0 if result.equal else 1

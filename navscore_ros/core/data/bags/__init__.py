@@ -11,13 +11,22 @@ written and read with ``rosbags`` only (no ROS runtime). Import from here; each 
 - ``reader.py``     :func:`read_scenes`, :func:`read_pools` (streaming), :class:`ReadStats`, connection checks
 - ``recovery.py``   :func:`recover` (the ``.mcap`` of a writer that died -> a new bag)
 - ``info.py``       :class:`BagInfo`, :func:`bag_info` (``navscore bags info``), :func:`message_counts`
-- ``diff.py``       :class:`BagDiff`, :func:`diff_bags` (``navscore bags diff``: decoded contents within atol)
+- ``diff.py``       :class:`BagDiff`, :func:`diff_bags`, :func:`diff_messages` (``navscore bags diff``: decoded
+                   contents under the float contract :data:`FLOAT_CONTRACT`, or :data:`EXACT`)
 
 Topic, type and frame names come from ``navscore_ros.names`` (the old ``PKG`` is ``names.MSG_PACKAGE``,
 ``POOL_TOPIC`` is ``names.CANDIDATES_TOPIC``).
 """
 
-from navscore_ros.core.data.bags.diff import BagDiff, Difference, diff_bags
+from navscore_ros.core.data.bags.diff import (
+    EXACT,
+    FLOAT_CONTRACT,
+    BagDiff,
+    Difference,
+    Tolerance,
+    diff_bags,
+    diff_messages,
+)
 from navscore_ros.core.data.bags.errors import BagError
 from navscore_ros.core.data.bags.info import BagInfo, bag_info, message_counts
 from navscore_ros.core.data.bags.mapping import (
@@ -50,7 +59,7 @@ from navscore_ros.names import (
 __all__ = [
     "CANDIDATES_TOPIC", "FRAME_ID", "POOL_TYPE", "SCENE_TOPIC", "SCENE_TYPE", "SELECTION_TOPIC", "SELECTION_TYPE",
     "TOPIC_TYPES", "BagDiff", "BagError", "BagInfo", "BagWriter", "EmptyBagError", "MessageFactory", "ReadStats", "bag_info", "deserialize",
-    "Difference", "diff_bags", "message_counts",
+    "EXACT", "FLOAT_CONTRACT", "Difference", "Tolerance", "diff_bags", "diff_messages", "message_counts",
     "msg_dir", "msg_to_pool", "msg_to_scene", "msg_to_selection", "msg_to_trajectory", "msgs_to_trajectories",
     "pool_to_msg", "qos", "read_pools", "read_scenes", "read_selections", "recover", "rosbags_factory",
     "scene_to_msg", "selection_to_msg", "trajectories_to_msgs", "trajectory_to_msg", "typestore", "write_scenes",

@@ -1,18 +1,30 @@
 """Comparing two bags by their decoded contents: :func:`diff_bags` (``navscore bags diff A B``).
 
 Two bags written from the same data need not be byte-identical (the file name is recorded in
-``metadata.yaml``; floats computed on another machine can differ in the last bits), so this compares what
-the readers give back: the scenes, pools and selections of each bag, message by message in write order,
-field by field through the dataclasses (:mod:`navscore_ros.core.scene`):
+``metadata.yaml``; floats computed on another machine differ in the last bits, and the compressed
+``.mcap``'s length with them), so this compares what the readers give back: the scenes, pools and
+selections of each bag, message by message in write order, field by field through the dataclasses
+(:mod:`navscore_ros.core.scene`). What "the same bag" means is the **float contract**
+(:data:`FLOAT_CONTRACT`, the default of ``navscore bags diff``):
 
-- float arrays and floats: equal shape and dtype, NaN at the same places (NaN == NaN), the same infinities,
-  and ``|a - b| <= atol`` elsewhere (absolute only: ``rtol = 0``);
-- everything else (strings, ints, enums, bools, integer and bool arrays, token sets): exactly equal;
-- per topic: the same number of messages (a missing tail is one difference).
+- exact: strings (tokens, ids, names), ints, enums, bools, integer and bool arrays, token sets, shapes,
+  dtypes, and per topic the number of messages (a missing tail is one difference);
+- floats and float arrays: NaN at the same places (NaN == NaN), the same infinities, and elsewhere
+  ``|a - b| <= atol + rtol * max(|a|, |b|)`` with ``atol = rtol = 1e-5``.
+
+Why these numbers: the floats are metres, radians, m/s, seconds and scores in [0, 1]. 1e-5 m (10 µm) and
+1e-5 rad are three orders of magnitude below anything the simulation and the metric resolve (boxes,
+drivable-area and lane tests at centimetre scale, EPDMS printed to 1e-4 = 0.01 %). The relative part is
+what float32 planner / scorer outputs need: a 60 m trajectory coordinate has a float32 spacing of 3.8e-6 m,
+and torch reductions in another order (other SIMD kernels) move it by a few of those. Measured on one
+machine by switching kernels (docs/DEVELOPING.md, "Floats across machines"): planner outputs moved by up to
+7.6e-6 absolute (1.4e-6 on context tokens and 1.0e-6 on scores, 0.82 in size), imported float64 scenes by up
+to 4.5e-10: all at least 10x inside the contract. Bit-level checks on one machine use :data:`EXACT`
+(``--exact``: ``atol = rtol = 0``).
 
 The result keeps the first ``limit`` differences (topic, message index, token, field path, what differs
 and the max absolute difference for numbers), the total count, and the largest absolute difference of
-any compared float (also those within ``atol``: how far apart "equal" bags are).
+any compared float (also those within the tolerance: how far apart "equal" bags are).
 """
 
 from __future__ import annotations
@@ -22,7 +34,7 @@ import enum
 import itertools
 import math
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +48,34 @@ READERS: dict[str, Callable[[str | os.PathLike], Iterator]] = {
     CANDIDATES_TOPIC: read_pools,
     SELECTION_TOPIC: read_selections,
 }
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """How far two floats may be apart and still be equal: ``|a - b| <= atol + rtol * max(|a|, |b|)``."""
+
+    atol: float
+    rtol: float
+
+    def __post_init__(self):
+        for name in ("atol", "rtol"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+
+    @property
+    def exact(self) -> bool:
+        return self.atol == 0 and self.rtol == 0
+
+    def describe(self) -> str:
+        if self.exact:
+            return "exact: atol 0, rtol 0"
+        name = "the float contract: " if self == FLOAT_CONTRACT else ""
+        return f"{name}atol {self.atol:g}, rtol {self.rtol:g}"
+
+
+FLOAT_CONTRACT = Tolerance(atol=1e-5, rtol=1e-5)  # what "the same bag" means across machines (module docstring)
+EXACT = Tolerance(atol=0.0, rtol=0.0)  # bit-identical floats: one machine, one set of kernels
 
 
 @dataclass(frozen=True)
@@ -56,11 +96,11 @@ class Difference:
 
 @dataclass
 class BagDiff:
-    """The outcome of :func:`diff_bags`; :attr:`equal` is True when no field differs beyond ``atol``."""
+    """The outcome of :func:`diff_bags`; :attr:`equal` is True when no field differs beyond the tolerance."""
 
     a: str
     b: str
-    atol: float
+    tolerance: Tolerance
     messages: dict[str, tuple[int, int]] = field(default_factory=dict)  # topic -> (messages in a, in b)
     differences: list[Difference] = field(default_factory=list)  # the first `limit` ones
     count: int = 0  # all differences found
@@ -72,7 +112,8 @@ class BagDiff:
 
     def summary(self) -> dict:
         """The one-line JSON summary of ``navscore bags diff``."""
-        return {"a": self.a, "b": self.b, "atol": self.atol, "equal": self.equal, "differences": self.count,
+        return {"a": self.a, "b": self.b, "atol": self.tolerance.atol, "rtol": self.tolerance.rtol,
+                "contract": self.tolerance == FLOAT_CONTRACT, "equal": self.equal, "differences": self.count,
                 "max_abs_diff": self.max_abs_diff,
                 "messages": {topic: list(counts) for topic, counts in self.messages.items()}}
 
@@ -120,7 +161,8 @@ class _Walker:
             return
         d = abs(a - b)
         self.result.max_abs_diff = max(self.result.max_abs_diff, d)
-        if d > self.result.atol:
+        tol = self.result.tolerance
+        if d > tol.atol + tol.rtol * max(abs(a), abs(b)):
             self.record(path, f"{a!r} != {b!r}", d)
 
     def compare_arrays(self, a, b, path: str) -> None:
@@ -138,14 +180,16 @@ class _Walker:
         special_differs = bool(np.any(np.isnan(x) != np.isnan(y))  # NaN on one side only
                                or np.any((np.isinf(x) | np.isinf(y)) & (x != y)))  # an inf not matched
         finite = np.isfinite(x) & np.isfinite(y)
-        d = np.abs(x[finite] - y[finite])
+        xf, yf = x[finite].astype(np.float64), y[finite].astype(np.float64)  # float32: the bound in float64
+        d = np.abs(xf - yf)
         max_abs = float(d.max()) if d.size else 0.0
         self.result.max_abs_diff = max(self.result.max_abs_diff, max_abs)
-        over = int(np.sum(d > self.result.atol))
+        tol = self.result.tolerance
+        over = int(np.sum(d > tol.atol + tol.rtol * np.maximum(np.abs(xf), np.abs(yf))))
         if special_differs:
             self.record(path, "NaN/inf at different places", max_abs)
         elif over:
-            self.record(path, f"{over} of {x.size} elements differ by more than atol", max_abs)
+            self.record(path, f"{over} of {x.size} elements differ by more than the tolerance", max_abs)
 
 
 def _is_float(v) -> bool:
@@ -162,18 +206,26 @@ def _token(message) -> str:
     return str(getattr(message, "token", None) or getattr(message, "scene_token", "") or "")
 
 
-def diff_bags(a: str | os.PathLike, b: str | os.PathLike, atol: float = 0.0, limit: int = 20,
+def diff_bags(a: str | os.PathLike, b: str | os.PathLike, tolerance: Tolerance = FLOAT_CONTRACT, limit: int = 20,
               progress: Callable[[int], None] | None = None) -> BagDiff:
-    """Compare the decoded contents of bags ``a`` and ``b`` (see the module docstring); streaming, so memory
-    does not grow with the bags. ``progress(1)`` is called after each compared message pair. Raises
-    :class:`BagError` when either bag cannot be read."""
-    if atol < 0 or not math.isfinite(atol):
-        raise ValueError(f"atol must be a finite number >= 0, got {atol}")
-    result = BagDiff(str(a), str(b), float(atol))
+    """Compare the decoded contents of bags ``a`` and ``b`` (see the module docstring) under ``tolerance``
+    (default: the float contract); streaming, so memory does not grow with the bags. ``progress(1)`` is
+    called after each compared message pair. Raises :class:`BagError` when either bag cannot be read."""
+    return diff_messages({topic: read(a) for topic, read in READERS.items()},
+                         {topic: read(b) for topic, read in READERS.items()},
+                         tolerance, limit, progress, names=(str(a), str(b)))
+
+
+def diff_messages(a: dict[str, Iterable], b: dict[str, Iterable], tolerance: Tolerance = FLOAT_CONTRACT,
+                  limit: int = 20, progress: Callable[[int], None] | None = None,
+                  names: tuple[str, str] = ("a", "b")) -> BagDiff:
+    """:func:`diff_bags` of decoded messages: ``a`` and ``b`` map a topic to its messages (Scene,
+    CandidatePool, Selection dataclasses) in order; a topic missing on one side counts as empty there."""
+    result = BagDiff(names[0], names[1], tolerance)
     walker = _Walker(result, limit)
-    for topic, read in READERS.items():
+    for topic in dict.fromkeys([*a, *b]):
         n_a = n_b = 0
-        for index, (x, y) in enumerate(itertools.zip_longest(read(a), read(b))):
+        for index, (x, y) in enumerate(itertools.zip_longest(a.get(topic, ()), b.get(topic, ()))):
             n_a += x is not None
             n_b += y is not None
             walker.topic, walker.index, walker.token = topic, index, _token(x if x is not None else y)
