@@ -4,6 +4,8 @@
 #                colcon workspace (build/, install/: navscore_msgs + navscore_ros). Idempotent: each step
 #                is skipped while the hash of its inputs matches its stamp file.
 #   make test    setup, then the whole pytest suite (core + ROS tests)
+#   make test-kernels   the same suite under other float kernels than this CPU's (KERNEL_LEVERS: torch
+#                ATen without SIMD, OpenBLAS Prescott, numpy without AVX2): what another machine computes
 #   make demo    setup, then scripts/demo.sh: the scorer live (replay -> planner -> scorer -> recorder,
 #                48 scenes of bags/procedural_test), then `navscore eval-bag`: own pick / scorer / best-of-N, one PNG
 #   make demo-inspect   setup, then scripts/demo_inspect.sh: replay -> planner -> pool inspector + labeler +
@@ -27,6 +29,9 @@ PYTEST_ARGS ?=
 NODE ?=
 ARGS ?=
 DEMO_DOMAIN ?= $(shell echo $$(( $$PPID % 101 + 1 )))
+# Float kernels other than this CPU's defaults: torch's ATen without SIMD, OpenBLAS's oldest x86 kernels (numpy's
+# and scipy's), numpy without its AVX2 (X86_V3) dispatch. Measured in docs/DEVELOPING.md; x86_64 names.
+KERNEL_LEVERS ?= ATEN_CPU_CAPABILITY=default OPENBLAS_CORETYPE=Prescott NPY_DISABLE_CPU_FEATURES=X86_V3
 
 # Inputs of the colcon build. Python sources are symlinked (--symlink-install), so editing them needs no
 # rebuild; adding/removing a node file, config or launch file, or changing the package files does.
@@ -37,10 +42,10 @@ WS_INPUTS = requirements.txt package.xml setup.py setup.cfg $(wildcard resource/
 # Environment of a sourced workspace: `source install/setup.bash` (colcon-bash), after the venv.
 ROS_ENV = set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u
 
-.PHONY: help setup venv workspace test demo demo-inspect run lint sample-tiny clean
+.PHONY: help setup venv workspace test test-kernels demo demo-inspect run lint sample-tiny clean
 
 help:
-	@sed -n '3,15p' Makefile | sed 's/^# \{0,1\}//'
+	@sed -n '3,/^$$/p' Makefile | sed -e '/^$$/d' -e 's/^# \{0,1\}//'
 
 setup: venv workspace $(VENV)/bin/navscore
 
@@ -82,6 +87,9 @@ $(VENV)/bin/navscore: Makefile | venv
 
 test: setup
 	$(VPY) -m pytest $(PYTEST_ARGS)
+
+test-kernels: setup
+	env $(KERNEL_LEVERS) $(VPY) -m pytest $(PYTEST_ARGS)
 
 demo: setup
 	scripts/demo.sh
