@@ -134,7 +134,7 @@ def test_bags_diff_names_message_token_and_field_and_honours_the_tolerance(tmp_p
     summary = _last_json(capsys.readouterr().out)
     assert summary["equal"] is True and summary["contract"] is True
     assert summary["max_abs_diff"] == pytest.approx(2e-6, rel=1e-6)
-    for flags in (["--exact"], ["--atol", "1e-6", "--rtol", "0"]):
+    for flags in (["--exact"], ["--atol", "0"], ["--atol", "1e-6"], ["--atol", "1e-6", "--rtol", "1e-7"]):
         assert main(["bags", "diff", str(a), str(b), *flags]) == 1
         out = capsys.readouterr().out
         assert out.splitlines()[0].startswith("/navscore/scene[2] (tok-2) ego.velocity:"), out
@@ -148,8 +148,13 @@ def test_bags_diff_names_message_token_and_field_and_honours_the_tolerance(tmp_p
     # the relative part: 2 mm on an 800 m global x is within rtol 1e-5, not within rtol 0
     assert main(["bags", "diff", str(a), str(d)]) == 0
     capsys.readouterr()
-    assert main(["bags", "diff", str(a), str(d), "--rtol", "0"]) == 1
-    assert "/navscore/scene[1] (tok-1) ego_pose_global:" in capsys.readouterr().out
+    for flags in (["--atol", "1e-3"], ["--atol", "1e-5", "--rtol", "0"]):  # --atol alone: absolute only
+        assert main(["bags", "diff", str(a), str(d), *flags]) == 1
+        out = capsys.readouterr().out
+        assert "/navscore/scene[1] (tok-1) ego_pose_global:" in out
+        assert _last_json(out)["rtol"] == 0.0 and _last_json(out)["contract"] is False
+    assert main(["bags", "diff", str(a), str(d), "--atol", "1e-5", "--rtol", "1e-5"]) == 0  # = the contract
+    assert _last_json(capsys.readouterr().out)["contract"] is True
 
     # ids are exact under any tolerance
     assert main(["bags", "diff", str(a), str(e), "--atol", "1", "--rtol", "1"]) == 1

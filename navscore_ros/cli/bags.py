@@ -1,9 +1,9 @@
 """``navscore bags ...``: inspect, compare and repair scene bags; ``navscore bench bags``: bag write/read speed.
 
 - ``bags info BAG [--json]``: topics, counts, scenes, logs, splits, time span.
-- ``bags diff A B [--exact | --atol X --rtol Y]``: compare the decoded contents (scenes, pools, selections)
+- ``bags diff A B [--exact | --atol X [--rtol Y]]``: compare the decoded contents (scenes, pools, selections)
   field by field, by default under the float contract (``diff.FLOAT_CONTRACT``: everything but floats exact,
-  floats within ``1e-5 + 1e-5 * max(|a|, |b|)``); ``--exact``: floats bit-identical too. Exit 0 when equal,
+  floats within ``1e-5 + 1e-5 * max(|a|, |b|)``); ``--exact`` (= ``--atol 0``): floats bit-identical too. Exit 0 when equal,
   1 when they differ, 2 when a bag cannot be read or a tolerance is bad; last line JSON.
 - ``bags recover MCAP OUT``: rebuild a bag from the ``.mcap`` of a writer that died midway.
 - ``bags upgrade BAG OUT`` (or ``BAG --replace``): re-write a bag recorded with older message definitions.
@@ -54,11 +54,11 @@ def register(subparsers, bench) -> None:
     diff.add_argument("a", type=Path, help="first bag (directory or .mcap)")
     diff.add_argument("b", type=Path, help="second bag")
     diff.add_argument("--atol", type=float, default=None,
-                      help=f"absolute tolerance of float fields (default {FLOAT_CONTRACT.atol:g}, the float contract: "
-                           "floats equal when |a - b| <= atol + rtol * max(|a|, |b|); NaN == NaN; all other fields "
-                           "exactly)")
-    diff.add_argument("--rtol", type=float, default=None,
-                      help=f"relative tolerance of float fields (default {FLOAT_CONTRACT.rtol:g}, the float contract)")
+                      help="absolute tolerance of float fields: floats equal when |a - b| <= atol + rtol * max(|a|, "
+                           "|b|); NaN == NaN; all other fields exactly. Without --atol and --rtol: the float contract, "
+                           f"atol {FLOAT_CONTRACT.atol:g} and rtol {FLOAT_CONTRACT.rtol:g}; with one of them the other "
+                           "is 0 (--atol X alone: absolute only; --atol 0: exact)")
+    diff.add_argument("--rtol", type=float, default=None, help="relative tolerance of float fields (see --atol)")
     diff.add_argument("--exact", action="store_true",
                       help="floats bit-identical too (atol 0, rtol 0): the check for two bags made on one machine")
     diff.add_argument("--limit", type=int, default=20, help="print at most this many differences (default 20)")
@@ -107,9 +107,12 @@ def _diff(args: argparse.Namespace) -> int:
         print("navscore bags diff: --exact means atol 0 and rtol 0; give it without --atol / --rtol", file=sys.stderr)
         return 2
     try:
-        tolerance = EXACT if args.exact else Tolerance(
-            FLOAT_CONTRACT.atol if args.atol is None else args.atol,
-            FLOAT_CONTRACT.rtol if args.rtol is None else args.rtol)
+        if args.exact:
+            tolerance = EXACT
+        elif args.atol is None and args.rtol is None:
+            tolerance = FLOAT_CONTRACT
+        else:  # one given: the other is 0 (--atol X alone compares absolutely, as before the contract)
+            tolerance = Tolerance(args.atol or 0.0, args.rtol or 0.0)
     except ValueError as exc:
         print(f"navscore bags diff: {exc}", file=sys.stderr)
         return 2
