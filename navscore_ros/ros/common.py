@@ -10,11 +10,21 @@ API
 ``reliable_qos(depth=10)``
     RELIABLE, VOLATILE, KEEP_LAST(depth): the profile of every navscore data topic.
 
-``declare(node, name, default, description="")``
+``declare(node, name, default, description="", check=None)``
     Declare a parameter with a description and return its value (typed like ``default``). A value of
     another type (``-p loop:=maybe``, ``-p expect:=2.5``) is a NodeStartupError naming the parameter, the
     expected type and the value given (one ``cannot start: ...`` line, exit 2); an integer for a float
-    parameter (``-p rate_hz:=4``) is taken as that float.
+    parameter (``-p rate_hz:=4``) is taken as that float. ``check`` validates the value: a callable
+    ``(node, value) -> problem | None`` (the problem, e.g. "must be > 0, got -1.0", follows "parameter 'name' ");
+    the checks of every node are built here: ``above(x)``, ``at_least(x, zero=...)``, ``one_of(...)``,
+    ``each_of(...)`` (a comma-separated list), ``topic_name``, ``service_name``, ``torch_device``.
+
+``refuse_unknown_parameters(node)``
+    After a node declared its parameters: a NodeStartupError for an override (``-p name:=value`` or a
+    ``--params-file`` key for this node or ``/**``) that names no declared parameter, with the closest
+    declared name (rclpy ignores undeclared overrides without a word). ROS's own parameters
+    (``use_sim_time``, ``start_type_description_service``) are declared by rclpy and stay allowed. Every
+    node calls it before it opens or starts anything; :func:`run_node` calls it again after construction.
 
 ``log_bad_request(node, what, exc) -> str``
     Log a rejected request/message as one ``warn`` line naming what failed and why (the exception type
@@ -45,9 +55,9 @@ API
     Returns when rclpy is shut down or ``until()`` becomes true.
 
 ``run_node(node_factory, args=None, executor=None)``
-    ``main()`` for a node: ``rclpy.init``, build the node (a startup error, e.g. a missing bag, is logged
-    as one clear line and exits with status 2 instead of a traceback), spin it with :func:`spin`, then
-    destroy the node and shut rclpy down cleanly (also on Ctrl-C or SIGTERM, which stop the spin loop
+    ``main()`` for a node: ``rclpy.init``, build the node (a startup error, e.g. a missing bag or an
+    unknown parameter, is logged as one clear line and exits with status 2 instead of a traceback), spin
+    it with :func:`spin`, then destroy the node and shut rclpy down cleanly (also on Ctrl-C or SIGTERM, which stop the spin loop
     within 0.25 s; a repeated signal during cleanup is ignored). Returns the process exit status. If the
     node has a ``done()`` method, spinning stops when it returns true (e.g. the replay node at the end of
     its bag) and ``exit_code`` (attribute, default 0, read after ``destroy_node``) becomes the status. At exit the node's ``counts``
@@ -59,13 +69,16 @@ API
 
 from __future__ import annotations
 
+import difflib
 import faulthandler
 import os
+import re
 import signal
 import threading
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -102,7 +115,7 @@ def _type_name(value) -> str:
     return f"a {type(value).__name__}"
 
 
-def declare(node: Node, name: str, default, description: str = ""):
+def declare(node: Node, name: str, default, description: str = "", check: Check | None = None):
     """Declare parameter ``name`` (statically typed like ``default``) and return its current value.
 
     An override of another type (``-p name:=value`` or a params file) would make rclpy raise
@@ -110,7 +123,19 @@ def declare(node: Node, name: str, default, description: str = ""):
     the expected type and the value given, which :func:`run_node` prints as one ``cannot start: ...`` line
     with exit status 2. One exception, as a ROS user expects: an integer given for a float parameter
     (``-p rate_hz:=4``) is accepted as that float (4.0). rcl parses a value that is no YAML number or bool
-    as a string (``-p loop:=maybe`` is the string 'maybe'), so it is rejected the same way."""
+    as a string (``-p loop:=maybe`` is the string 'maybe'), so it is rejected the same way.
+
+    ``check(node, value)`` then returns what is wrong with a value of the right type (None: nothing), and a
+    problem is a NodeStartupError ``parameter 'name' <problem>``."""
+    value = _declared_value(node, name, default, description)
+    problem = check(node, value) if check is not None else None
+    if problem:
+        raise NodeStartupError(f"parameter {name!r} {problem}")
+    return value
+
+
+def _declared_value(node: Node, name: str, default, description: str):
+    """Declare ``name`` typed like ``default`` and return its value (see :func:`declare`)."""
     try:
         node.declare_parameter(name, default, ParameterDescriptor(description=description))
         return node.get_parameter(name).value
@@ -127,6 +152,98 @@ def declare(node: Node, name: str, default, description: str = ""):
     hint = " (true or false)" if isinstance(default, bool) else ""
     raise NodeStartupError(f"parameter {name!r} must be {_type_name(default)}{hint}, got {given!r} "
                            f"({_type_name(given)})")
+
+
+# -- parameter checks: (node, value) -> what is wrong with the value (None: nothing) ----------------------
+
+Check = Callable[[Node, Any], "str | None"]
+
+
+def above(low: float) -> Check:
+    """A value > ``low`` (a rate, a period or a timeout, where 0 and below mean nothing)."""
+    return lambda _node, v: None if v > low else f"must be > {low:g}, got {v!r}"
+
+
+def at_least(low: float, zero: str = "") -> Check:
+    """A value >= ``low``; ``zero`` says what 0 means where it means something ("0 = no limit")."""
+    note = f" ({zero})" if zero else ""
+    return lambda _node, v: None if v >= low else f"must be >= {low:g}{note}, got {v!r}"
+
+
+def one_of(*choices: str) -> Check:
+    """One of ``choices`` ('' among them where '' means "the default")."""
+    names = ", ".join(repr(c) for c in choices)
+    return lambda _node, v: None if v in choices else f"must be one of {names}, got {v!r}"
+
+
+def each_of(*choices: str) -> Check:
+    """A comma-separated list of ``choices`` ('' = none)."""
+    def check(_node: Node, v: str) -> str | None:
+        bad = [x.strip() for x in v.split(",") if x.strip() and x.strip() not in choices]
+        return f"has unknown {', '.join(map(repr, bad))} (known: {', '.join(choices)}), got {v!r}" if bad else None
+
+    return check
+
+
+_RCL_WHERE = re.compile(r"^failed to resolve name: |, at \S+:\d+$")
+
+
+def _name_problem(node: Node, value: str, is_service: bool) -> str | None:
+    """ROS's own rule for a topic or service name: rcl expands it for this node (``~``, ``{node}``) and
+    validates the result (``Node.resolve_topic_name``, what ``create_publisher`` does), so a name refused
+    here is one a publisher, subscription, service or client would refuse with a traceback."""
+    kind = "service" if is_service else "topic"
+    try:
+        if is_service:
+            node.resolve_service_name(value, only_expand=True)
+        else:
+            node.resolve_topic_name(value, only_expand=True)
+    except RuntimeError as exc:  # rclpy's RCLError: "failed to resolve name: <rule>, at <rcl source>:<line>"
+        return f"{value!r} is not a valid {kind} name ({_RCL_WHERE.sub('', str(exc))})"
+    return None
+
+
+def topic_name(node: Node, value: str) -> str | None:
+    """A ROS topic name (see :func:`_name_problem`)."""
+    return _name_problem(node, value, is_service=False)
+
+
+def service_name(node: Node, value: str) -> str | None:
+    """A ROS service name (see :func:`_name_problem`)."""
+    return _name_problem(node, value, is_service=True)
+
+
+def torch_device(_node: Node, value: str) -> str | None:
+    """cpu | cuda | cuda:N | auto (CUDA when present), and CUDA available when asked for: the check of
+    planner_node's and scorer_node's ``device``. Imports torch (both nodes load a torch model next)."""
+    if value in ("cpu", "auto"):
+        return None
+    head, _, index = value.partition(":")
+    if head != "cuda" or (index and not index.isdigit()):
+        return f"must be cpu, cuda, cuda:N or auto, got {value!r}"
+    import torch  # deferred: a node that never asks about CUDA does not import torch for it
+
+    if not torch.cuda.is_available():
+        return f"is {value!r} but CUDA is not available (torch {torch.__version__}): use cpu or auto"
+    if index and int(index) >= torch.cuda.device_count():
+        return f"is {value!r} but this machine has {torch.cuda.device_count()} CUDA device(s)"
+    return None
+
+
+def refuse_unknown_parameters(node: Node) -> None:
+    """NodeStartupError for a parameter override that names no declared parameter (see module docstring).
+
+    rclpy keeps the overrides for this node (``-p``, and ``--params-file`` keys under the node's name or
+    ``/**``) in ``Node._parameter_overrides`` (no public accessor) and silently ignores the undeclared ones."""
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    unknown = sorted(name for name in overrides if not node.has_parameter(name))
+    if not unknown:
+        return
+    known = sorted(node.list_parameters([], 0).names)
+    close = difflib.get_close_matches(unknown[0], known, n=1)
+    hint = f"did you mean {close[0]!r}?" if close else f"known: {', '.join(known)}"
+    more = f"; also unknown: {', '.join(map(repr, unknown[1:]))}" if len(unknown) > 1 else ""
+    raise NodeStartupError(f"unknown parameter {unknown[0]!r} ({hint}){more}")
 
 
 def log_bad_request(node: Node, what: str, exc: BaseException) -> str:
@@ -325,6 +442,7 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, ex
     try:
         try:
             node = node_factory()
+            refuse_unknown_parameters(node)  # each node checks before it starts anything; this catches the rest
         except NodeStartupError as exc:
             rclpy.logging.get_logger("navscore").error(f"cannot start: {exc}")
             return 2

@@ -35,7 +35,8 @@ class LabelerNode(Node):
     def __init__(self):
         super().__init__("labeler_node")
         self._label = labeling.label
-        self.service_name = str(common.declare(self, "service", LABEL_SERVICE, "service name"))
+        self.service_name = str(common.declare(self, "service", LABEL_SERVICE, "service name", common.service_name))
+        common.refuse_unknown_parameters(self)
         self.counts = common.Counts("labeler_node", ("received", "answered"))
         self.create_service(LabelCandidates, self.service_name, self._serve)
         self.get_logger().info(f"serving LabelCandidates on {self.service_name}")

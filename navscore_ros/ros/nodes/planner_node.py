@@ -34,14 +34,19 @@ from navscore_ros.ros import common, convert
 class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner_node")
-        self.profile = str(common.declare(self, "profile", "dd20", "dd20 | mf8 | logged"))
+        self.profile = str(common.declare(self, "profile", "dd20", "dd20 | mf8 | logged",
+                                          common.one_of("dd20", "mf8", "logged")))
         self.checkpoint = str(common.declare(self, "checkpoint", "", "checkpoint path ('' = shipped)"))
-        self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto"))
-        common.set_torch_threads(int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)")))
+        self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
+        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)",
+                                     common.at_least(0, "0 = torch's default")))
         self.pools = str(common.declare(self, "pools", "", "logged: bag or .npz with recorded pools"))
         self.pool_planner = str(common.declare(self, "pool_planner", "", "logged: planner name to replay"))
-        in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic"))
-        out_topic = str(common.declare(self, "output_topic", CANDIDATES_TOPIC, "candidate pool topic"))
+        in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic", common.topic_name))
+        out_topic = str(common.declare(self, "output_topic", CANDIDATES_TOPIC, "candidate pool topic",
+                                       common.topic_name))
+        common.refuse_unknown_parameters(self)
+        common.set_torch_threads(threads)
         self.planner = self._load_planner()
         self.counts = common.Counts("planner_node", ("received", "published"))
         self.publisher = self.create_publisher(CandidatePool, out_topic, common.reliable_qos(10))
@@ -59,8 +64,6 @@ class PlannerNode(Node):
                 if self.pools.endswith(".npz"):
                     return LoggedPoolPlanner.from_npz(self.pools, planner_name)
                 return LoggedPoolPlanner.from_bag(self.pools, planner_name)
-            if self.profile not in ("dd20", "mf8"):
-                raise common.NodeStartupError(f"parameter 'profile' must be dd20, mf8 or logged, got {self.profile!r}")
             # core.planners.load_planner imports torch (core.planners.learned) only now
             return load_planner(self.checkpoint or None, self.profile, self.device)
         except (PlannerCheckpointError, PlannerInputError, ValueError, RuntimeError) as exc:

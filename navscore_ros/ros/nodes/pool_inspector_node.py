@@ -75,6 +75,7 @@ from navscore_msgs.srv import GenerateRungs, LabelCandidates
 from rclpy.node import Node
 
 from navscore_ros.core.planners.stats import PoolStats
+from navscore_ros.core.rungs import DESIGNS, RANDOM_DESIGNS
 from navscore_ros.core.scene import SIM_STEPS, CandidatePool, SceneValidationError, check_pool_matches
 from navscore_ros.core.scorer.files import json_text
 from navscore_ros.names import CANDIDATES_TOPIC, LABEL_SERVICE, RUNGS_SERVICE, SCENE_TOPIC
@@ -154,27 +155,30 @@ def _finite_or_none(value: float) -> float | None:
 class PoolInspectorNode(Node):
     def __init__(self):
         super().__init__("pool_inspector_node")
-        self.expect = int(common.declare(self, "expect", 0, "stop after this many scenes (0 = run forever)"))
-        self.timeout_s = float(common.declare(self, "timeout_s", 0.0, "stop after this long (0 = no limit)"))
+        self.expect = int(common.declare(self, "expect", 0, "stop after this many scenes (0 = run forever)",
+                                         common.at_least(0, "0 = run until Ctrl-C")))
+        self.timeout_s = float(common.declare(self, "timeout_s", 0.0, "stop after this long (0 = no limit)",
+                                              common.at_least(0, "0 = no limit")))
         self.summary_json = str(common.declare(self, "summary_json", "", "write the totals to this JSON file"))
-        self.service_timeout_s = float(common.declare(self, "service_timeout_s", 60.0, "service call timeout"))
-        designs = str(common.declare(self, "designs", "", "rung designs, comma-separated ('' = configured)"))
-        self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "scene pairs labeled at once"))
-        self.buffer = int(common.declare(self, "buffer", 64, "unmatched scenes/pools kept"))
+        self.service_timeout_s = float(common.declare(self, "service_timeout_s", 60.0, "service call timeout",
+                                                      common.above(0)))
+        designs = str(common.declare(self, "designs", "", "rung designs, comma-separated ('' = configured)",
+                                     common.each_of(*DESIGNS, *RANDOM_DESIGNS)))
+        self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "scene pairs labeled at once",
+                                                common.at_least(1)))
+        self.buffer = int(common.declare(self, "buffer", 64, "unmatched scenes/pools kept", common.at_least(1)))
         self.pair_timeout_s = float(common.declare(self, "pair_timeout_s", 30.0,
-                                                   "drop a scene/pool without partner after this long (0 = never)"))
-        depth = int(common.declare(self, "depth", 1000, "subscription queue depth"))
-        scene_topic = str(common.declare(self, "scene_topic", SCENE_TOPIC, "Scene topic"))
-        pool_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC, "CandidatePool topic"))
-        label_service = str(common.declare(self, "label_service", LABEL_SERVICE, "LabelCandidates service"))
-        rungs_service = str(common.declare(self, "rungs_service", RUNGS_SERVICE, "GenerateRungs service"))
-        for name, value in (("expect", self.expect), ("timeout_s", self.timeout_s),
-                            ("service_timeout_s", self.service_timeout_s), ("pair_timeout_s", self.pair_timeout_s)):
-            if value < 0:
-                raise common.NodeStartupError(f"parameter {name!r} must be >= 0, got {value}")
-        for name, value in (("max_in_flight", self.max_in_flight), ("buffer", self.buffer), ("depth", depth)):
-            if value < 1:
-                raise common.NodeStartupError(f"parameter {name!r} must be >= 1, got {value}")
+                                                   "drop a scene/pool without partner after this long (0 = never)",
+                                                   common.at_least(0, "0 = wait forever")))
+        depth = int(common.declare(self, "depth", 1000, "subscription queue depth", common.at_least(1)))
+        scene_topic = str(common.declare(self, "scene_topic", SCENE_TOPIC, "Scene topic", common.topic_name))
+        pool_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC, "CandidatePool topic",
+                                        common.topic_name))
+        label_service = str(common.declare(self, "label_service", LABEL_SERVICE, "LabelCandidates service",
+                                           common.service_name))
+        rungs_service = str(common.declare(self, "rungs_service", RUNGS_SERVICE, "GenerateRungs service",
+                                           common.service_name))
+        common.refuse_unknown_parameters(self)
         self.designs = [d.strip() for d in designs.split(",") if d.strip()]
 
         self.label_client = self.create_client(LabelCandidates, label_service)

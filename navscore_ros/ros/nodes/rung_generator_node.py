@@ -40,15 +40,23 @@ from navscore_ros.names import RUNGS_SERVICE
 from navscore_ros.ros import common, convert
 
 
+def _n_grid_check(_node: Node, value: int) -> str | None:
+    """0 (the config's) or a grid of at least 2 magnitudes (what RungConfig accepts)."""
+    return None if value == 0 or value >= 2 else f"must be 0 (the config's) or >= 2, got {value}"
+
+
 class RungGeneratorNode(Node):
     def __init__(self):
         super().__init__("rung_generator_node")
         config = str(common.declare(self, "config", "", "rung config YAML ('' = config/rungs.yaml)"))
-        evaluator = str(common.declare(self, "evaluator", "", "'' = config | sim | identity"))
-        n_grid = int(common.declare(self, "n_grid", 0, "0 = config; N_Delta trial magnitudes"))
-        n_bisect = int(common.declare(self, "n_bisect", -1, "-1 = config; bisection iterations"))
+        evaluator = str(common.declare(self, "evaluator", "", "'' = config | sim | identity",
+                                       common.one_of("", "sim", "identity")))
+        n_grid = int(common.declare(self, "n_grid", 0, "0 = config; N_Delta trial magnitudes", _n_grid_check))
+        n_bisect = int(common.declare(self, "n_bisect", -1, "-1 = config; bisection iterations",
+                                      common.at_least(-1, "-1 = the config's")))
         self.label = bool(common.declare(self, "label", True, "label emitted rungs (EPDMS sub-scores)"))
-        service = str(common.declare(self, "service", RUNGS_SERVICE, "service name"))
+        service = str(common.declare(self, "service", RUNGS_SERVICE, "service name", common.service_name))
+        common.refuse_unknown_parameters(self)
         path = Path(config) if config else rungs.DEFAULT_CONFIG_PATH  # checkout's, else the installed one
         try:
             cfg = rungs.load_config(path)

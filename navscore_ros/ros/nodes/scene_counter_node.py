@@ -25,9 +25,11 @@ from navscore_ros.ros import common, convert
 class SceneCounterNode(Node):
     def __init__(self):
         super().__init__("scene_counter_node")
-        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "Scene topic"))
-        self.expect = int(common.declare(self, "expect", 0, "exit 0 after this many scenes (0 = never)"))
-        self.timeout_s = float(common.declare(self, "timeout_s", 30.0, "exit 1 after this long"))
+        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "Scene topic", common.topic_name))
+        self.expect = int(common.declare(self, "expect", 0, "exit 0 after this many scenes (0 = never)",
+                                         common.at_least(0, "0 = run until Ctrl-C or timeout_s")))
+        self.timeout_s = float(common.declare(self, "timeout_s", 30.0, "exit 1 after this long", common.above(0)))
+        common.refuse_unknown_parameters(self)
         self.count = 0
         self.bad = 0
         self.exit_code = 0

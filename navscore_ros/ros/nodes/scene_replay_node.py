@@ -74,38 +74,42 @@ class SceneReplayNode(Node):
     def __init__(self):
         super().__init__("scene_replay_node")
         self.bag = str(common.declare(self, "bag", "", "rosbag2 directory or .mcap file with /navscore/scene"))
-        self.rate_hz = float(common.declare(self, "rate_hz", 2.0, "scenes per second"))
+        self.rate_hz = float(common.declare(self, "rate_hz", 2.0, "scenes per second", common.above(0)))
         self.loop = bool(common.declare(self, "loop", False, "start over at the end of the bag"))
-        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "output topic"))
+        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "output topic", common.topic_name))
         self.wait_for_subscribers = int(common.declare(self, "wait_for_subscribers", 0,
-                                                       "subscribers to wait for before the first scene"))
-        self.wait_timeout_s = float(common.declare(self, "wait_timeout_s", 10.0, "max wait for subscribers"))
-        self.linger_s = float(common.declare(self, "linger_s", 1.0, "stay alive after the last scene"))
-        self.max_scenes = int(common.declare(self, "max_scenes", 0, "stop after this many scenes (0 = all)"))
+                                                       "subscribers to wait for before the first scene",
+                                                       common.at_least(0, "0 = don't wait")))
+        self.wait_timeout_s = float(common.declare(self, "wait_timeout_s", 10.0, "max wait for subscribers",
+                                                   common.above(0)))
+        self.linger_s = float(common.declare(self, "linger_s", 1.0, "stay alive after the last scene",
+                                             common.at_least(0)))
+        self.max_scenes = int(common.declare(self, "max_scenes", 0, "stop after this many scenes (0 = all)",
+                                             common.at_least(0, "0 = all")))
         self.paced = bool(common.declare(self, "paced", False, "publish when the previous selection arrived"))
-        self.wait_for_scorer = self.paced or bool(common.declare(self, "wait_for_scorer", False,
-                                                                 "wait for the planner -> scorer graph"))
-        self.wait_for_candidates = self.wait_for_scorer or bool(common.declare(
-            self, "wait_for_candidates", False, "wait for a publisher and a subscriber of the candidates topic"))
+        # every parameter declared whatever the others say: an undeclared one would be refused as unknown
+        wait_for_scorer = bool(common.declare(self, "wait_for_scorer", False, "wait for the planner -> scorer graph"))
+        self.wait_for_scorer = self.paced or wait_for_scorer
+        wait_for_candidates = bool(common.declare(self, "wait_for_candidates", False,
+                                                  "wait for a publisher and a subscriber of the candidates topic"))
+        self.wait_for_candidates = self.wait_for_scorer or wait_for_candidates
         self.candidates_subscribers = int(common.declare(self, "candidates_subscribers", 1,
-                                                         "with wait_for_candidates: subscribers of it to wait for"))
+                                                         "with wait_for_candidates: subscribers of it to wait for",
+                                                         common.at_least(0)))
         self.selection_subscribers = int(common.declare(self, "selection_subscribers", 0,
-                                                        "with wait_for_scorer: subscribers of it to wait for"))
-        self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "paced: scenes awaiting a selection"))
-        self.pace_timeout_s = float(common.declare(self, "pace_timeout_s", 10.0, "paced: a scene counts lost after"))
-        selection_topic = str(common.declare(self, "selection_topic", SELECTION_TOPIC, "paced: selection topic"))
+                                                        "with wait_for_scorer: subscribers of it to wait for",
+                                                        common.at_least(0)))
+        self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "paced: scenes awaiting a selection",
+                                                common.at_least(1)))
+        self.pace_timeout_s = float(common.declare(self, "pace_timeout_s", 10.0, "paced: a scene counts lost after",
+                                                   common.above(0)))
+        selection_topic = str(common.declare(self, "selection_topic", SELECTION_TOPIC, "paced: selection topic",
+                                             common.topic_name))
         self.candidates_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC,
-                                                   "candidates topic (graph check)"))
+                                                   "candidates topic (graph check)", common.topic_name))
+        common.refuse_unknown_parameters(self)
         if not self.bag:
             raise common.NodeStartupError("parameter 'bag' is required (-p bag:=PATH)")
-        if not self.rate_hz > 0:
-            raise common.NodeStartupError(f"parameter 'rate_hz' must be > 0, got {self.rate_hz}")
-        if self.max_scenes < 0:
-            raise common.NodeStartupError(f"parameter 'max_scenes' must be >= 0 (0 = all), got {self.max_scenes}")
-        if self.paced and self.max_in_flight < 1:
-            raise common.NodeStartupError(f"parameter 'max_in_flight' must be >= 1, got {self.max_in_flight}")
-        if self.paced and not self.pace_timeout_s > 0:
-            raise common.NodeStartupError(f"parameter 'pace_timeout_s' must be > 0, got {self.pace_timeout_s}")
         self.stats = ReadStats()
         self.counts = common.Counts("scene_replay_node", ("published",))
         self.published = 0

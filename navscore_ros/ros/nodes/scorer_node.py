@@ -66,15 +66,19 @@ class ScorerNode(Node):
         checkpoint = str(common.declare(self, "checkpoint", "", "scorer checkpoint ('' = shipped per planner)"))
         planner = str(common.declare(self, "planner", "", "the pools' planner ('' = the checkpoint's)"))
         composition = str(common.declare(self, "composition", "", "epdms | epdms_no_ec ('' = checkpoint's)"))
-        device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto"))
+        device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
         self.markers = bool(common.declare(self, "markers", True, "publish Path + MarkerArray"))
-        self.markers_period_s = 1.0 / max(float(common.declare(self, "markers_max_hz", 10.0,
-                                                               "max rate of Path + MarkerArray")), 1e-6)
-        common.set_torch_threads(int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)")))
+        self.markers_period_s = 1.0 / float(common.declare(self, "markers_max_hz", 10.0,
+                                                           "max rate of Path + MarkerArray", common.above(0)))
+        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)",
+                                     common.at_least(0, "0 = torch's default")))
         self._markers_at = 0.0
         self.stats_json = str(common.declare(self, "stats_json", "", "write counts here at exit"))
-        in_topic = str(common.declare(self, "input_topic", CANDIDATES_TOPIC, "candidate pool topic"))
-        out_topic = str(common.declare(self, "output_topic", SELECTION_TOPIC, "selection topic"))
+        in_topic = str(common.declare(self, "input_topic", CANDIDATES_TOPIC, "candidate pool topic",
+                                      common.topic_name))
+        out_topic = str(common.declare(self, "output_topic", SELECTION_TOPIC, "selection topic", common.topic_name))
+        common.refuse_unknown_parameters(self)
+        common.set_torch_threads(threads)
         self.scorers = self._load(checkpoint, planner, composition or None, device)
         self.counts = common.Counts("scorer_node", ("received", "selected"))
         self.latency_ms: list[float] = []
@@ -93,12 +97,7 @@ class ScorerNode(Node):
         from navscore_ros.core.scorer.runtime import PoolScorer
 
         try:
-            dev = str(pick_device(device))
-            if dev.startswith("cuda"):
-                import torch
-
-                if not torch.cuda.is_available():
-                    raise ValueError(f"parameter 'device' is {device!r} but CUDA is not available")
+            dev = str(pick_device(device))  # CUDA availability: checked by common.torch_device
             if checkpoint:
                 scorer = PoolScorer.load(checkpoint, planner or None, composition, dev)
                 return {scorer.planner or planner or "": scorer}

@@ -47,12 +47,15 @@ class SelectionRecorderNode(Node):
     def __init__(self):
         super().__init__("selection_recorder_node")
         bag = str(common.declare(self, "bag", "", "output bag directory (must not exist)"))
-        self.flush_period_s = float(common.declare(self, "flush_period_s", 1.0, "flush period [s] (0 = chunks only)"))
+        self.flush_period_s = float(common.declare(self, "flush_period_s", 1.0, "flush period [s] (0 = chunks only)",
+                                                   common.at_least(0, "0 = only rosbags' 1 MiB chunks")))
         self.stop_after_replay = bool(common.declare(self, "stop_after_replay", False,
                                                      "exit once the replay is done and drained"))
-        self.drain_timeout_s = float(common.declare(self, "drain_timeout_s", 10.0, "max wait after replay done"))
+        self.drain_timeout_s = float(common.declare(self, "drain_timeout_s", 10.0, "max wait after replay done",
+                                                    common.above(0)))
         self.stats_json = str(common.declare(self, "stats_json", "", "write counts here at exit"))
-        depth = int(common.declare(self, "depth", 1000, "subscription queue depth"))
+        depth = int(common.declare(self, "depth", 1000, "subscription queue depth", common.at_least(1)))
+        common.refuse_unknown_parameters(self)  # before the writer opens its staging directory
         if not bag:
             raise common.NodeStartupError("parameter 'bag' is required (-p bag:=runs/NAME/bag)")
         self.writer = BagWriter(bag, keep_partial=True)  # staged beside `bag`, moved there at exit
