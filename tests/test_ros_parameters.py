@@ -58,6 +58,8 @@ REFUSED = [
                  "parameter 'depth' must be >= 1, got 0", id="recorder-depth"),
     pytest.param("selection_recorder_node", ["-p", "bag:=BAG", "-p", "drain_timeout_s:=0"],
                  "parameter 'drain_timeout_s' must be > 0, got 0.0", id="recorder-drain-timeout"),
+    pytest.param("scorer_node", ["-p", "composition:=bogus"], "parameter 'composition' must be one of ''",
+                 id="scorer-composition"),
     pytest.param("pool_inspector_node", ["-p", "designs:=lateral,bogus"],
                  "parameter 'designs' has unknown 'bogus' (known: lateral, longitudinal", id="inspector-designs"),
     pytest.param("rung_generator_node", ["-p", "n_grid:=-3"], "parameter 'n_grid' must be 0 (the config's) or >= 2",
@@ -119,6 +121,15 @@ def test_an_unknown_key_in_a_params_file_is_refused(tmp_path):
     assert rc == 2, out
     line = _one_cannot_start_line(out)
     assert "unknown parameter 'wait_for_subscriber' (did you mean 'wait_for_subscribers'?)" in line, out
+
+
+@ros
+def test_ros_own_parameters_stay_allowed():
+    proc = start_node("scene_counter_node", "--ros-args", "-p", "use_sim_time:=false",
+                      "-p", "start_type_description_service:=false", "-p", "timeout_s:=1.0", env=ros_env())
+    rc, out = wait_output(proc, timeout=60)
+    assert rc == 0 and "cannot start" not in out, out
+    assert "timeout: received 0/? scenes" in out, out
 
 
 @ros

@@ -13,7 +13,8 @@ the labeler) is answered ``success=false`` with a message naming the scene and f
 warning and keeps serving. Counts (requests received, answered, rejected by exception type) are logged
 at exit.
 
-Parameters: ``service`` (default /navscore/label_candidates).
+Parameters: ``service`` (default /navscore/label_candidates; a name ROS refuses, or a parameter this node
+does not declare, is one ``cannot start: ...`` line and exit status 2).
 Run: ``make run NODE=labeler_node`` (or ``ros2 run navscore_ros labeler_node``).
 """
 

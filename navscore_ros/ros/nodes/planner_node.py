@@ -4,7 +4,7 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/planners.yam
 
     profile       (str)  dd20 | mf8 (built-in learned planners) | logged (replay recorded pools)
     checkpoint    (str)  built-in planners: checkpoint path ('' = the shipped checkpoints/planners/<profile>.pt)
-    device        (str)  cpu | cuda | auto (CUDA when present)
+    device        (str)  cpu | cuda | cuda:N | auto (CUDA when present); cuda without CUDA: a startup error
     threads       (int)  torch CPU threads (default 1: fastest in a graph of several processes on few cores;
                          0 = torch's default)
     pools         (str)  logged: bag (with /navscore/candidates) or .npz dump with the recorded pools
@@ -12,8 +12,9 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/planners.yam
     input_topic   (str)  default /navscore/scene; output_topic (str) default /navscore/candidates
 
 Behaviour: each Scene message is converted, planned on, and answered with one CandidatePool message
-(same header stamp as the scene). A missing, corrupt or incompatible checkpoint (or pool source) is a
-clear startup error (exit status 2). A scene that fails conversion/validation, or that the planner
+(same header stamp as the scene). A missing, corrupt or incompatible checkpoint (or pool source), an
+unknown profile or device, a bad topic name or a parameter this node does not declare is a clear
+startup error (one ``cannot start: ...`` line, exit status 2). A scene that fails conversion/validation, or that the planner
 cannot plan on (e.g. no recorded pool for its token), is logged as one warning and skipped; the node
 keeps serving. Counts (received, published, skipped by reason, dropped: scenes lost before this node took
 them, seen from the publisher's sequence numbers and warned) are logged at exit.

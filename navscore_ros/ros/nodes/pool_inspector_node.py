@@ -34,8 +34,9 @@ Parameters (``--ros-args -p name:=value``):
     timeout_s          (float)  stop after this long [s]; 0 = no limit. Exit status 1 when it stops with
                                 fewer than ``expect`` inspected scenes
     summary_json       (str)    write the totals to this file at the end ('' = don't)
-    service_timeout_s  (float)  a service call unanswered after this long counts as failed (default 60)
-    designs            (str)    rung designs, comma-separated ('' = the rung generator's configured ones)
+    service_timeout_s  (float)  a service call unanswered after this long counts as failed (> 0; default 60)
+    designs            (str)    rung designs, comma-separated ('' = the rung generator's configured ones;
+                                an unknown one is a startup error)
     max_in_flight      (int)    scene pairs being labeled at once (default 4)
     buffer             (int)    unmatched scenes / pools kept while waiting for their partner (default 64);
                                 the oldest is dropped (and counted as unmatched) beyond that

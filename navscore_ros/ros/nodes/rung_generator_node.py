@@ -9,8 +9,8 @@ Parameters (``--ros-args -p name:=value``):
 
     config      (str)   rung config YAML ('' = the package's config/rungs.yaml)
     evaluator   (str)   '' = the config's; sim | identity
-    n_grid      (int)   0 = the config's; N_Delta trial magnitudes
-    n_bisect    (int)   -1 = the config's; bisection iterations
+    n_grid      (int)   0 = the config's; N_Delta trial magnitudes (else >= 2)
+    n_bisect    (int)   -1 = the config's; bisection iterations (else >= 0)
     label       (bool)  true: label the emitted rungs with labeling.label (one call per request)
     service     (str)   default /navscore/generate_rungs
 
@@ -19,8 +19,9 @@ config's ``designs``. Masked rungs carry the human trajectory, NaN delta / achie
 
 A bad request (scene or pool that fails validation, a pool of another scene: its ``scene_token`` is not
 the scene's, no human trajectory, empty pool, NaN poses, unknown design) is answered ``success=false``
-with a message naming the scene and field; the node logs one warning and keeps serving. A bad config is
-a startup error (exit status 2). Counts (requests received, answered, rejected by exception type) are
+with a message naming the scene and field; the node logs one warning and keeps serving. A bad config, a
+parameter out of range, a bad service name or a parameter this node does not declare is a startup error
+(one ``cannot start: ...`` line, exit status 2). Counts (requests received, answered, rejected by exception type) are
 logged at exit.
 
 Run: ``make run NODE=rung_generator_node`` (or ``ros2 run navscore_ros rung_generator_node``).

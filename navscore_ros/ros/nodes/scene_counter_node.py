@@ -4,7 +4,8 @@ A small diagnostic (and the receiving end of ``make demo``): it decodes each mes
 Scene dataclass, prints ``scene <n>: <token> log=<log> agents=<A> polygons=<P>``, and exits 0 once it has
 ``expect`` scenes, or 1 after ``timeout_s`` with fewer (``expect`` = 0: run until Ctrl-C).
 
-Parameters: ``topic`` (default /navscore/scene), ``expect`` (int, default 0), ``timeout_s`` (default 30.0).
+Parameters: ``topic`` (default /navscore/scene), ``expect`` (int >= 0, default 0), ``timeout_s`` (> 0,
+default 30.0).
 
 Counts (received, counted, skipped bad messages, dropped: scenes published before it matched or lost in a
 full queue, seen from the publisher's sequence numbers and warned) are logged at exit. Start it before the

@@ -8,7 +8,7 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
     topic                 (str)    output topic (default /navscore/scene), RELIABLE, KEEP_LAST 10
     wait_for_subscribers  (int)    wait until this many subscribers matched before the first scene
                                    (default 0); a VOLATILE topic drops what is sent before a match
-    wait_timeout_s        (float)  give up waiting after this long and start anyway (default 10.0)
+    wait_timeout_s        (float)  give up waiting after this long and start anyway (> 0; default 10.0)
     linger_s              (float)  stay alive this long after the last scene so it is delivered (default 1.0)
     max_scenes            (int)    stop after publishing this many scenes (default 0 = the whole bag; with
                                    ``loop``, the count runs across passes)
@@ -26,7 +26,7 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
                                    subscription has not matched the planner yet loses the first pools)
     selection_subscribers (int)    with ``wait_for_scorer``: wait for this many subscribers of the selection topic,
                                    this node's own (paced) included (default 0; 2 with a recorder)
-    max_in_flight         (int)    paced: scenes sent but not yet selected (default 4)
+    max_in_flight         (int)    paced: scenes sent but not yet selected (>= 1; default 4)
     pace_timeout_s        (float)  paced: a scene without a selection after this long is counted lost and its
                                    slot freed (default 10.0)
     selection_topic       (str)    paced: default /navscore/selection
@@ -46,7 +46,8 @@ pools must be up too), and use ``paced`` in a graph with a scorer (or a rate the
 
 Behaviour: the bag is streamed (memory independent of its size). A message that fails to decode or
 validate is logged (scene index and reason) and skipped; the node keeps going. A missing, corrupt or
-truncated bag, or one written with other message definitions, is a clear startup error (exit status 2);
+truncated bag, one written with other message definitions, a parameter out of range, a bad topic name or a
+parameter this node does not declare is a clear startup error (one ``cannot start: ...`` line, exit status 2);
 damage found mid-bag is logged and ends the replay with exit status 1. ``header.stamp`` is the scene's
 t0, as in the bag (the message mirrors the Scene dataclass).
 

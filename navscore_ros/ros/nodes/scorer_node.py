@@ -20,8 +20,8 @@ Parameters (``--ros-args -p name:=value``):
     composition   (str)  epdms | epdms_no_ec ('' = the checkpoint's own)
     device        (str)  cpu | cuda | auto (CUDA when present)
     markers       (bool) also publish the Path and MarkerArray (default true)
-    markers_max_hz (float) ... at most this often (default 10.0: the latest pool; building a MarkerArray in
-                         Python costs ~2 ms, more than scoring, and a display needs no more)
+    markers_max_hz (float) ... at most this often (> 0; default 10.0: the latest pool; building a MarkerArray
+                         in Python costs ~2 ms, more than scoring, and a display needs no more)
     threads       (int)  torch CPU threads (default 1: in a graph of several processes on few cores, one
                          thread each is fastest; 0 = torch's default)
     stats_json    (str)  write the counts to this file at exit ('' = don't)
@@ -33,7 +33,8 @@ offline from the recorded previous selections of each log (``navscore eval-bag``
 
 Startup errors (exit status 2, one ``cannot start: ...`` line): a missing or corrupt checkpoint, one
 trained on another planner or reading another context width than the planner's, an unknown
-composition or device. A pool that cannot be scored (NaN or wrong-shaped trajectories, an empty pool, a
+composition or device, ``device:=cuda`` without CUDA, a parameter out of range, a bad topic name, or a
+parameter this node does not declare (``ros/common.py::declare``, ``refuse_unknown_parameters``). A pool that cannot be scored (NaN or wrong-shaped trajectories, an empty pool, a
 planner without a scorer, another context width) is logged as one warning naming the scene and the
 reason, counted, and skipped; the node keeps serving. Counts (received, selected, skipped by reason,
 dropped: pools lost before this node took them, seen from the publisher's sequence numbers and warned)
@@ -60,12 +61,20 @@ from navscore_ros.ros import common, convert
 BUILT_IN = ("dd20", "mf8")
 
 
+def _composition_check(node: Node, value: str) -> str | None:
+    """'' (the checkpoint's own) or one of the scorer's compositions."""
+    from navscore_ros.core.scorer.compose import COMPOSITIONS  # imports torch, as _load does next anyway
+
+    return common.one_of("", *COMPOSITIONS)(node, value)
+
+
 class ScorerNode(Node):
     def __init__(self):
         super().__init__("scorer_node")
         checkpoint = str(common.declare(self, "checkpoint", "", "scorer checkpoint ('' = shipped per planner)"))
         planner = str(common.declare(self, "planner", "", "the pools' planner ('' = the checkpoint's)"))
-        composition = str(common.declare(self, "composition", "", "epdms | epdms_no_ec ('' = checkpoint's)"))
+        composition = str(common.declare(self, "composition", "", "epdms | epdms_no_ec ('' = checkpoint's)",
+                                         _composition_check))
         device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
         self.markers = bool(common.declare(self, "markers", True, "publish Path + MarkerArray"))
         self.markers_period_s = 1.0 / float(common.declare(self, "markers_max_hz", 10.0,

@@ -15,9 +15,12 @@ Parameters (``--ros-args -p name:=value``):
     stop_after_replay (bool)  exit by itself once ``/navscore/replay_status`` says done and a selection of
                               every sent scene (minus the replay's lost ones) is recorded, or ``drain_timeout_s``
                               after done without a new message (default false: run until SIGINT/SIGTERM)
-    drain_timeout_s  (float)  see stop_after_replay (default 10.0)
+    drain_timeout_s  (float)  see stop_after_replay (> 0; default 10.0)
     stats_json       (str)    write the counts (per topic: received, recorded, bad; replay status) at exit
-    depth            (int)    subscription queue depth (default 1000, RELIABLE)
+    depth            (int)    subscription queue depth (>= 1; default 1000, RELIABLE)
+
+A value out of range or a parameter this node does not declare is one ``cannot start: ...`` line (exit
+status 2) before the bag's staging directory is made.
 
 Shutdown: SIGINT or SIGTERM closes the bag (summary, index, metadata.yaml) and moves it from its staging
 directory ``.<name>.partial/<name>`` (beside ``bag``) to ``bag``: nothing received is lost. Nothing received
