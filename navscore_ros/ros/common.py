@@ -17,7 +17,8 @@ API
     parameter (``-p rate_hz:=4``) is taken as that float. ``check`` validates the value: a callable
     ``(node, value) -> problem | None`` (the problem, e.g. "must be > 0, got -1.0", follows "parameter 'name' ");
     the checks of every node are built here: ``above(x)``, ``at_least(x, zero=...)``, ``one_of(...)``,
-    ``each_of(...)`` (a comma-separated list), ``topic_name``, ``service_name``, ``torch_device``.
+    ``each_of(...)`` (a comma-separated list), ``topic_name``, ``service_name``, ``torch_device``,
+    ``torch_threads``.
 
 ``refuse_unknown_parameters(node)``
     After a node declared its parameters: a NodeStartupError for an override (``-p name:=value`` or a
@@ -230,6 +231,9 @@ def torch_device(_node: Node, value: str) -> str | None:
     return None
 
 
+torch_threads = at_least(0, "0 = torch's default")  # planner_node's and scorer_node's ``threads``
+
+
 def refuse_unknown_parameters(node: Node) -> None:
     """NodeStartupError for a parameter override that names no declared parameter (see module docstring).
 
@@ -402,9 +406,8 @@ def qos_to_rosbags(profile: QoSProfile):
 
 
 def set_torch_threads(threads: int) -> None:
-    """torch CPU threads for this process (0 = leave torch's default); imports torch."""
-    if threads < 0:
-        raise NodeStartupError(f"parameter 'threads' must be >= 0 (0 = torch's default), got {threads}")
+    """torch CPU threads for this process (0 = leave torch's default; ``threads`` checked by
+    :data:`torch_threads` when it was declared); imports torch."""
     if threads:
         import torch
 

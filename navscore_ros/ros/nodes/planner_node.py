@@ -39,8 +39,7 @@ class PlannerNode(Node):
                                           common.one_of("dd20", "mf8", "logged")))
         self.checkpoint = str(common.declare(self, "checkpoint", "", "checkpoint path ('' = shipped)"))
         self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
-        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)",
-                                     common.at_least(0, "0 = torch's default")))
+        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)", common.torch_threads))
         self.pools = str(common.declare(self, "pools", "", "logged: bag or .npz with recorded pools"))
         self.pool_planner = str(common.declare(self, "pool_planner", "", "logged: planner name to replay"))
         in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic", common.topic_name))

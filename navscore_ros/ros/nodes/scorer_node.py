@@ -79,8 +79,7 @@ class ScorerNode(Node):
         self.markers = bool(common.declare(self, "markers", True, "publish Path + MarkerArray"))
         self.markers_period_s = 1.0 / float(common.declare(self, "markers_max_hz", 10.0,
                                                            "max rate of Path + MarkerArray", common.above(0)))
-        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)",
-                                     common.at_least(0, "0 = torch's default")))
+        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)", common.torch_threads))
         self._markers_at = 0.0
         self.stats_json = str(common.declare(self, "stats_json", "", "write counts here at exit"))
         in_topic = str(common.declare(self, "input_topic", CANDIDATES_TOPIC, "candidate pool topic",
