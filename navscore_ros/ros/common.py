@@ -56,13 +56,13 @@ API
     Returns when rclpy is shut down or ``until()`` becomes true.
 
 ``run_node(node_factory, args=None, executor=None)``
-    ``main()`` for a node: ``rclpy.init``, build the node (a startup error, e.g. a missing bag or an
-    unknown parameter, is logged as one clear line and exits with status 2 instead of a traceback), spin
-    it with :func:`spin`, then destroy the node and shut rclpy down cleanly (also on Ctrl-C or SIGTERM, which stop the spin loop
-    within 0.25 s; a repeated signal during cleanup is ignored). Returns the process exit status. If the
-    node has a ``done()`` method, spinning stops when it returns true (e.g. the replay node at the end of
-    its bag) and ``exit_code`` (attribute, default 0, read after ``destroy_node``) becomes the status. At exit the node's ``counts``
-    are logged (:func:`log_counts`), also after Ctrl-C or SIGTERM.
+    ``main()`` for a node: ``rclpy.init``, build the node (a startup error, e.g. a missing bag or an unknown
+    parameter, is logged as one clear line and exits with status 2 instead of a traceback), spin it with
+    :func:`spin`, then destroy the node and shut rclpy down cleanly (also on Ctrl-C or SIGTERM, which stop the
+    spin loop within 0.25 s; a repeated signal during cleanup is ignored). Returns the process exit status. If
+    the node has a ``done()`` method, spinning stops when it returns true (e.g. the replay node at the end of
+    its bag) and ``exit_code`` (attribute, default 0, read after ``destroy_node``) becomes the status. At exit
+    the node's ``counts`` are logged (:func:`log_counts`), also after Ctrl-C or SIGTERM.
 
     def main(args=None) -> int:
         return run_node(lambda: MyNode(), args)

@@ -11,13 +11,13 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/planners.yam
     pool_planner  (str)  logged: which planner's pools, when the source holds several ('' = the only one)
     input_topic   (str)  default /navscore/scene; output_topic (str) default /navscore/candidates
 
-Behaviour: each Scene message is converted, planned on, and answered with one CandidatePool message
-(same header stamp as the scene). A missing, corrupt or incompatible checkpoint (or pool source), an
-unknown profile or device, a bad topic name or a parameter this node does not declare is a clear
-startup error (one ``cannot start: ...`` line, exit status 2). A scene that fails conversion/validation, or that the planner
-cannot plan on (e.g. no recorded pool for its token), is logged as one warning and skipped; the node
-keeps serving. Counts (received, published, skipped by reason, dropped: scenes lost before this node took
-them, seen from the publisher's sequence numbers and warned) are logged at exit.
+Behaviour: each Scene message is converted, planned on, and answered with one CandidatePool message (same
+header stamp as the scene). A missing, corrupt or incompatible checkpoint (or pool source), an unknown profile
+or device, a bad topic name or a parameter this node does not declare is a clear startup error (one ``cannot
+start: ...`` line, exit status 2). A scene that fails conversion/validation, or that the planner cannot plan
+on (e.g. no recorded pool for its token), is logged as one warning and skipped; the node keeps serving. Counts
+(received, published, skipped by reason, dropped: scenes lost before this node took them, seen from the
+publisher's sequence numbers and warned) are logged at exit.
 
 Run: ``make run NODE=planner_node ARGS="--ros-args -p profile:=dd20"``.
 """

@@ -17,12 +17,12 @@ Parameters (``--ros-args -p name:=value``):
 Request ``designs``: any of lateral, longitudinal, random_lateral, random_longitudinal; empty = the
 config's ``designs``. Masked rungs carry the human trajectory, NaN delta / achieved margin and NaN labels.
 
-A bad request (scene or pool that fails validation, a pool of another scene: its ``scene_token`` is not
-the scene's, no human trajectory, empty pool, NaN poses, unknown design) is answered ``success=false``
-with a message naming the scene and field; the node logs one warning and keeps serving. A bad config, a
-parameter out of range, a bad service name or a parameter this node does not declare is a startup error
-(one ``cannot start: ...`` line, exit status 2). Counts (requests received, answered, rejected by exception type) are
-logged at exit.
+A bad request (scene or pool that fails validation, a pool of another scene: its ``scene_token`` is not the
+scene's, no human trajectory, empty pool, NaN poses, unknown design) is answered ``success=false`` with a
+message naming the scene and field; the node logs one warning and keeps serving. A bad config, a parameter out
+of range, a bad service name or a parameter this node does not declare is a startup error (one ``cannot start:
+...`` line, exit status 2). Counts (requests received, answered, rejected by exception type) are logged at
+exit.
 
 Run: ``make run NODE=rung_generator_node`` (or ``ros2 run navscore_ros rung_generator_node``).
 """

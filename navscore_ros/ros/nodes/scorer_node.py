@@ -31,14 +31,14 @@ The shipped scorers predict EC from the candidate and the context alone (no prev
 so the composition needs no memory of earlier selections; the realised EC of the driven picks is computed
 offline from the recorded previous selections of each log (``navscore eval-bag``).
 
-Startup errors (exit status 2, one ``cannot start: ...`` line): a missing or corrupt checkpoint, one
-trained on another planner or reading another context width than the planner's, an unknown
-composition or device, ``device:=cuda`` without CUDA, a parameter out of range, a bad topic name, or a
-parameter this node does not declare (``ros/common.py::declare``, ``refuse_unknown_parameters``). A pool that cannot be scored (NaN or wrong-shaped trajectories, an empty pool, a
-planner without a scorer, another context width) is logged as one warning naming the scene and the
-reason, counted, and skipped; the node keeps serving. Counts (received, selected, skipped by reason,
-dropped: pools lost before this node took them, seen from the publisher's sequence numbers and warned)
-are logged at exit (``ros/common.py::run_node``).
+Startup errors (exit status 2, one ``cannot start: ...`` line): a missing or corrupt checkpoint, one trained
+on another planner or reading another context width than the planner's, an unknown composition or device,
+``device:=cuda`` without CUDA, a parameter out of range, a bad topic name, or a parameter this node does not
+declare (``ros/common.py::declare``, ``refuse_unknown_parameters``). A pool that cannot be scored (NaN or
+wrong-shaped trajectories, an empty pool, a planner without a scorer, another context width) is logged as one
+warning naming the scene and the reason, counted, and skipped; the node keeps serving. Counts (received,
+selected, skipped by reason, dropped: pools lost before this node took them, seen from the publisher's
+sequence numbers and warned) are logged at exit (``ros/common.py::run_node``).
 
 Run: ``make run NODE=scorer_node`` or ``ros2 run navscore_ros scorer_node --ros-args -p planner:=mf8``.
 """
