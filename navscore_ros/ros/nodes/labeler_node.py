@@ -13,7 +13,8 @@ the labeler) is answered ``success=false`` with a message naming the scene and f
 warning and keeps serving. Counts (requests received, answered, rejected by exception type) are logged
 at exit.
 
-Parameters: ``service`` (default /navscore/label_candidates).
+Parameters: ``service`` (default /navscore/label_candidates; a name ROS refuses, or a parameter this node
+does not declare, is one ``cannot start: ...`` line and exit status 2).
 Run: ``make run NODE=labeler_node`` (or ``ros2 run navscore_ros labeler_node``).
 """
 
@@ -35,7 +36,8 @@ class LabelerNode(Node):
     def __init__(self):
         super().__init__("labeler_node")
         self._label = labeling.label
-        self.service_name = str(common.declare(self, "service", LABEL_SERVICE, "service name"))
+        self.service_name = str(common.declare(self, "service", LABEL_SERVICE, "service name", common.service_name))
+        common.refuse_unknown_parameters(self)
         self.counts = common.Counts("labeler_node", ("received", "answered"))
         self.create_service(LabelCandidates, self.service_name, self._serve)
         self.get_logger().info(f"serving LabelCandidates on {self.service_name}")

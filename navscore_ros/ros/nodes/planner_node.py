@@ -4,19 +4,20 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/planners.yam
 
     profile       (str)  dd20 | mf8 (built-in learned planners) | logged (replay recorded pools)
     checkpoint    (str)  built-in planners: checkpoint path ('' = the shipped checkpoints/planners/<profile>.pt)
-    device        (str)  cpu | cuda | auto (CUDA when present)
+    device        (str)  cpu | cuda | cuda:N | auto (CUDA when present); cuda without CUDA: a startup error
     threads       (int)  torch CPU threads (default 1: fastest in a graph of several processes on few cores;
                          0 = torch's default)
     pools         (str)  logged: bag (with /navscore/candidates) or .npz dump with the recorded pools
     pool_planner  (str)  logged: which planner's pools, when the source holds several ('' = the only one)
     input_topic   (str)  default /navscore/scene; output_topic (str) default /navscore/candidates
 
-Behaviour: each Scene message is converted, planned on, and answered with one CandidatePool message
-(same header stamp as the scene). A missing, corrupt or incompatible checkpoint (or pool source) is a
-clear startup error (exit status 2). A scene that fails conversion/validation, or that the planner
-cannot plan on (e.g. no recorded pool for its token), is logged as one warning and skipped; the node
-keeps serving. Counts (received, published, skipped by reason, dropped: scenes lost before this node took
-them, seen from the publisher's sequence numbers and warned) are logged at exit.
+Behaviour: each Scene message is converted, planned on, and answered with one CandidatePool message (same
+header stamp as the scene). A missing, corrupt or incompatible checkpoint (or pool source), an unknown profile
+or device, a bad topic name or a parameter this node does not declare is a clear startup error (one ``cannot
+start: ...`` line, exit status 2). A scene that fails conversion/validation, or that the planner cannot plan
+on (e.g. no recorded pool for its token), is logged as one warning and skipped; the node keeps serving. Counts
+(received, published, skipped by reason, dropped: scenes lost before this node took them, seen from the
+publisher's sequence numbers and warned) are logged at exit.
 
 Run: ``make run NODE=planner_node ARGS="--ros-args -p profile:=dd20"``.
 """
@@ -34,14 +35,18 @@ from navscore_ros.ros import common, convert
 class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner_node")
-        self.profile = str(common.declare(self, "profile", "dd20", "dd20 | mf8 | logged"))
+        self.profile = str(common.declare(self, "profile", "dd20", "dd20 | mf8 | logged",
+                                          common.one_of("dd20", "mf8", "logged")))
         self.checkpoint = str(common.declare(self, "checkpoint", "", "checkpoint path ('' = shipped)"))
-        self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto"))
-        common.set_torch_threads(int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)")))
+        self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
+        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)", common.torch_threads))
         self.pools = str(common.declare(self, "pools", "", "logged: bag or .npz with recorded pools"))
         self.pool_planner = str(common.declare(self, "pool_planner", "", "logged: planner name to replay"))
-        in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic"))
-        out_topic = str(common.declare(self, "output_topic", CANDIDATES_TOPIC, "candidate pool topic"))
+        in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic", common.topic_name))
+        out_topic = str(common.declare(self, "output_topic", CANDIDATES_TOPIC, "candidate pool topic",
+                                       common.topic_name))
+        common.refuse_unknown_parameters(self)
+        common.set_torch_threads(threads)
         self.planner = self._load_planner()
         self.counts = common.Counts("planner_node", ("received", "published"))
         self.publisher = self.create_publisher(CandidatePool, out_topic, common.reliable_qos(10))
@@ -59,8 +64,6 @@ class PlannerNode(Node):
                 if self.pools.endswith(".npz"):
                     return LoggedPoolPlanner.from_npz(self.pools, planner_name)
                 return LoggedPoolPlanner.from_bag(self.pools, planner_name)
-            if self.profile not in ("dd20", "mf8"):
-                raise common.NodeStartupError(f"parameter 'profile' must be dd20, mf8 or logged, got {self.profile!r}")
             # core.planners.load_planner imports torch (core.planners.learned) only now
             return load_planner(self.checkpoint or None, self.profile, self.device)
         except (PlannerCheckpointError, PlannerInputError, ValueError, RuntimeError) as exc:

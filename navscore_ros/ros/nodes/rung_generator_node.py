@@ -9,19 +9,20 @@ Parameters (``--ros-args -p name:=value``):
 
     config      (str)   rung config YAML ('' = the package's config/rungs.yaml)
     evaluator   (str)   '' = the config's; sim | identity
-    n_grid      (int)   0 = the config's; N_Delta trial magnitudes
-    n_bisect    (int)   -1 = the config's; bisection iterations
+    n_grid      (int)   0 = the config's; N_Delta trial magnitudes (else >= 2)
+    n_bisect    (int)   -1 = the config's; bisection iterations (else >= 0)
     label       (bool)  true: label the emitted rungs with labeling.label (one call per request)
     service     (str)   default /navscore/generate_rungs
 
 Request ``designs``: any of lateral, longitudinal, random_lateral, random_longitudinal; empty = the
 config's ``designs``. Masked rungs carry the human trajectory, NaN delta / achieved margin and NaN labels.
 
-A bad request (scene or pool that fails validation, a pool of another scene: its ``scene_token`` is not
-the scene's, no human trajectory, empty pool, NaN poses, unknown design) is answered ``success=false``
-with a message naming the scene and field; the node logs one warning and keeps serving. A bad config is
-a startup error (exit status 2). Counts (requests received, answered, rejected by exception type) are
-logged at exit.
+A bad request (scene or pool that fails validation, a pool of another scene: its ``scene_token`` is not the
+scene's, no human trajectory, empty pool, NaN poses, unknown design) is answered ``success=false`` with a
+message naming the scene and field; the node logs one warning and keeps serving. A bad config, a parameter out
+of range, a bad service name or a parameter this node does not declare is a startup error (one ``cannot start:
+...`` line, exit status 2). Counts (requests received, answered, rejected by exception type) are logged at
+exit.
 
 Run: ``make run NODE=rung_generator_node`` (or ``ros2 run navscore_ros rung_generator_node``).
 """
@@ -40,15 +41,23 @@ from navscore_ros.names import RUNGS_SERVICE
 from navscore_ros.ros import common, convert
 
 
+def _n_grid_check(_node: Node, value: int) -> str | None:
+    """0 (the config's) or a grid of at least 2 magnitudes (what RungConfig accepts)."""
+    return None if value == 0 or value >= 2 else f"must be 0 (the config's) or >= 2, got {value}"
+
+
 class RungGeneratorNode(Node):
     def __init__(self):
         super().__init__("rung_generator_node")
         config = str(common.declare(self, "config", "", "rung config YAML ('' = config/rungs.yaml)"))
-        evaluator = str(common.declare(self, "evaluator", "", "'' = config | sim | identity"))
-        n_grid = int(common.declare(self, "n_grid", 0, "0 = config; N_Delta trial magnitudes"))
-        n_bisect = int(common.declare(self, "n_bisect", -1, "-1 = config; bisection iterations"))
+        evaluator = str(common.declare(self, "evaluator", "", "'' = config | sim | identity",
+                                       common.one_of("", "sim", "identity")))
+        n_grid = int(common.declare(self, "n_grid", 0, "0 = config; N_Delta trial magnitudes", _n_grid_check))
+        n_bisect = int(common.declare(self, "n_bisect", -1, "-1 = config; bisection iterations",
+                                      common.at_least(-1, "-1 = the config's")))
         self.label = bool(common.declare(self, "label", True, "label emitted rungs (EPDMS sub-scores)"))
-        service = str(common.declare(self, "service", RUNGS_SERVICE, "service name"))
+        service = str(common.declare(self, "service", RUNGS_SERVICE, "service name", common.service_name))
+        common.refuse_unknown_parameters(self)
         path = Path(config) if config else rungs.DEFAULT_CONFIG_PATH  # checkout's, else the installed one
         try:
             cfg = rungs.load_config(path)

@@ -4,7 +4,8 @@ A small diagnostic (and the receiving end of ``make demo``): it decodes each mes
 Scene dataclass, prints ``scene <n>: <token> log=<log> agents=<A> polygons=<P>``, and exits 0 once it has
 ``expect`` scenes, or 1 after ``timeout_s`` with fewer (``expect`` = 0: run until Ctrl-C).
 
-Parameters: ``topic`` (default /navscore/scene), ``expect`` (int, default 0), ``timeout_s`` (default 30.0).
+Parameters: ``topic`` (default /navscore/scene), ``expect`` (int >= 0, default 0), ``timeout_s`` (> 0,
+default 30.0).
 
 Counts (received, counted, skipped bad messages, dropped: scenes published before it matched or lost in a
 full queue, seen from the publisher's sequence numbers and warned) are logged at exit. Start it before the
@@ -25,9 +26,11 @@ from navscore_ros.ros import common, convert
 class SceneCounterNode(Node):
     def __init__(self):
         super().__init__("scene_counter_node")
-        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "Scene topic"))
-        self.expect = int(common.declare(self, "expect", 0, "exit 0 after this many scenes (0 = never)"))
-        self.timeout_s = float(common.declare(self, "timeout_s", 30.0, "exit 1 after this long"))
+        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "Scene topic", common.topic_name))
+        self.expect = int(common.declare(self, "expect", 0, "exit 0 after this many scenes (0 = never)",
+                                         common.at_least(0, "0 = run until Ctrl-C or timeout_s")))
+        self.timeout_s = float(common.declare(self, "timeout_s", 30.0, "exit 1 after this long", common.above(0)))
+        common.refuse_unknown_parameters(self)
         self.count = 0
         self.bad = 0
         self.exit_code = 0

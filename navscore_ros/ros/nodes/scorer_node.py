@@ -20,8 +20,8 @@ Parameters (``--ros-args -p name:=value``):
     composition   (str)  epdms | epdms_no_ec ('' = the checkpoint's own)
     device        (str)  cpu | cuda | auto (CUDA when present)
     markers       (bool) also publish the Path and MarkerArray (default true)
-    markers_max_hz (float) ... at most this often (default 10.0: the latest pool; building a MarkerArray in
-                         Python costs ~2 ms, more than scoring, and a display needs no more)
+    markers_max_hz (float) ... at most this often (> 0; default 10.0: the latest pool; building a MarkerArray
+                         in Python costs ~2 ms, more than scoring, and a display needs no more)
     threads       (int)  torch CPU threads (default 1: in a graph of several processes on few cores, one
                          thread each is fastest; 0 = torch's default)
     stats_json    (str)  write the counts to this file at exit ('' = don't)
@@ -31,13 +31,14 @@ The shipped scorers predict EC from the candidate and the context alone (no prev
 so the composition needs no memory of earlier selections; the realised EC of the driven picks is computed
 offline from the recorded previous selections of each log (``navscore eval-bag``).
 
-Startup errors (exit status 2, one ``cannot start: ...`` line): a missing or corrupt checkpoint, one
-trained on another planner or reading another context width than the planner's, an unknown
-composition or device. A pool that cannot be scored (NaN or wrong-shaped trajectories, an empty pool, a
-planner without a scorer, another context width) is logged as one warning naming the scene and the
-reason, counted, and skipped; the node keeps serving. Counts (received, selected, skipped by reason,
-dropped: pools lost before this node took them, seen from the publisher's sequence numbers and warned)
-are logged at exit (``ros/common.py::run_node``).
+Startup errors (exit status 2, one ``cannot start: ...`` line): a missing or corrupt checkpoint, one trained
+on another planner or reading another context width than the planner's, an unknown composition or device,
+``device:=cuda`` without CUDA, a parameter out of range, a bad topic name, or a parameter this node does not
+declare (``ros/common.py::declare``, ``refuse_unknown_parameters``). A pool that cannot be scored (NaN or
+wrong-shaped trajectories, an empty pool, a planner without a scorer, another context width) is logged as one
+warning naming the scene and the reason, counted, and skipped; the node keeps serving. Counts (received,
+selected, skipped by reason, dropped: pools lost before this node took them, seen from the publisher's
+sequence numbers and warned) are logged at exit (``ros/common.py::run_node``).
 
 Run: ``make run NODE=scorer_node`` or ``ros2 run navscore_ros scorer_node --ros-args -p planner:=mf8``.
 """
@@ -60,21 +61,32 @@ from navscore_ros.ros import common, convert
 BUILT_IN = ("dd20", "mf8")
 
 
+def _composition_check(node: Node, value: str) -> str | None:
+    """'' (the checkpoint's own) or one of the scorer's compositions."""
+    from navscore_ros.core.scorer.compose import COMPOSITIONS  # imports torch, as _load does next anyway
+
+    return common.one_of("", *COMPOSITIONS)(node, value)
+
+
 class ScorerNode(Node):
     def __init__(self):
         super().__init__("scorer_node")
         checkpoint = str(common.declare(self, "checkpoint", "", "scorer checkpoint ('' = shipped per planner)"))
         planner = str(common.declare(self, "planner", "", "the pools' planner ('' = the checkpoint's)"))
-        composition = str(common.declare(self, "composition", "", "epdms | epdms_no_ec ('' = checkpoint's)"))
-        device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto"))
+        composition = str(common.declare(self, "composition", "", "epdms | epdms_no_ec ('' = checkpoint's)",
+                                         _composition_check))
+        device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
         self.markers = bool(common.declare(self, "markers", True, "publish Path + MarkerArray"))
-        self.markers_period_s = 1.0 / max(float(common.declare(self, "markers_max_hz", 10.0,
-                                                               "max rate of Path + MarkerArray")), 1e-6)
-        common.set_torch_threads(int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)")))
+        self.markers_period_s = 1.0 / float(common.declare(self, "markers_max_hz", 10.0,
+                                                           "max rate of Path + MarkerArray", common.above(0)))
+        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)", common.torch_threads))
         self._markers_at = 0.0
         self.stats_json = str(common.declare(self, "stats_json", "", "write counts here at exit"))
-        in_topic = str(common.declare(self, "input_topic", CANDIDATES_TOPIC, "candidate pool topic"))
-        out_topic = str(common.declare(self, "output_topic", SELECTION_TOPIC, "selection topic"))
+        in_topic = str(common.declare(self, "input_topic", CANDIDATES_TOPIC, "candidate pool topic",
+                                      common.topic_name))
+        out_topic = str(common.declare(self, "output_topic", SELECTION_TOPIC, "selection topic", common.topic_name))
+        common.refuse_unknown_parameters(self)
+        common.set_torch_threads(threads)
         self.scorers = self._load(checkpoint, planner, composition or None, device)
         self.counts = common.Counts("scorer_node", ("received", "selected"))
         self.latency_ms: list[float] = []
@@ -93,12 +105,7 @@ class ScorerNode(Node):
         from navscore_ros.core.scorer.runtime import PoolScorer
 
         try:
-            dev = str(pick_device(device))
-            if dev.startswith("cuda"):
-                import torch
-
-                if not torch.cuda.is_available():
-                    raise ValueError(f"parameter 'device' is {device!r} but CUDA is not available")
+            dev = str(pick_device(device))  # CUDA availability: checked by common.torch_device
             if checkpoint:
                 scorer = PoolScorer.load(checkpoint, planner or None, composition, dev)
                 return {scorer.planner or planner or "": scorer}

@@ -15,9 +15,12 @@ Parameters (``--ros-args -p name:=value``):
     stop_after_replay (bool)  exit by itself once ``/navscore/replay_status`` says done and a selection of
                               every sent scene (minus the replay's lost ones) is recorded, or ``drain_timeout_s``
                               after done without a new message (default false: run until SIGINT/SIGTERM)
-    drain_timeout_s  (float)  see stop_after_replay (default 10.0)
+    drain_timeout_s  (float)  see stop_after_replay (> 0; default 10.0)
     stats_json       (str)    write the counts (per topic: received, recorded, bad; replay status) at exit
-    depth            (int)    subscription queue depth (default 1000, RELIABLE)
+    depth            (int)    subscription queue depth (>= 1; default 1000, RELIABLE)
+
+A value out of range or a parameter this node does not declare is one ``cannot start: ...`` line (exit
+status 2) before the bag's staging directory is made.
 
 Shutdown: SIGINT or SIGTERM closes the bag (summary, index, metadata.yaml) and moves it from its staging
 directory ``.<name>.partial/<name>`` (beside ``bag``) to ``bag``: nothing received is lost. Nothing received
@@ -47,12 +50,15 @@ class SelectionRecorderNode(Node):
     def __init__(self):
         super().__init__("selection_recorder_node")
         bag = str(common.declare(self, "bag", "", "output bag directory (must not exist)"))
-        self.flush_period_s = float(common.declare(self, "flush_period_s", 1.0, "flush period [s] (0 = chunks only)"))
+        self.flush_period_s = float(common.declare(self, "flush_period_s", 1.0, "flush period [s] (0 = chunks only)",
+                                                   common.at_least(0, "0 = only rosbags' 1 MiB chunks")))
         self.stop_after_replay = bool(common.declare(self, "stop_after_replay", False,
                                                      "exit once the replay is done and drained"))
-        self.drain_timeout_s = float(common.declare(self, "drain_timeout_s", 10.0, "max wait after replay done"))
+        self.drain_timeout_s = float(common.declare(self, "drain_timeout_s", 10.0, "max wait after replay done",
+                                                    common.above(0)))
         self.stats_json = str(common.declare(self, "stats_json", "", "write counts here at exit"))
-        depth = int(common.declare(self, "depth", 1000, "subscription queue depth"))
+        depth = int(common.declare(self, "depth", 1000, "subscription queue depth", common.at_least(1)))
+        common.refuse_unknown_parameters(self)  # before the writer opens its staging directory
         if not bag:
             raise common.NodeStartupError("parameter 'bag' is required (-p bag:=runs/NAME/bag)")
         self.writer = BagWriter(bag, keep_partial=True)  # staged beside `bag`, moved there at exit
