@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,7 +27,8 @@ def register(subparsers, bench) -> None:
                                                    "ROS domain; records runs/NAME/bag")
     r.add_argument("--scenes", required=True, help="scene bag to replay")
     r.add_argument("--planner", required=True, choices=("dd20", "mf8"))
-    r.add_argument("--scorer", default="", help="scorer checkpoint (default: the shipped design scorer of the planner)")
+    r.add_argument("--scorer", default="", help="scorer checkpoint (default: the shipped plain scorer of the planner, "
+                                                 "checkpoints/scorers/<planner>_plain.pt)")
     r.add_argument("--out", required=True, help="run directory: bag/, logs/, stats/, pipeline.json")
     pace = r.add_mutually_exclusive_group()
     pace.add_argument("--paced", action="store_true", default=True,
@@ -34,7 +36,8 @@ def register(subparsers, bench) -> None:
     pace.add_argument("--rate", type=float, default=None, metavar="HZ", help="publish at a fixed rate instead")
     r.add_argument("--max-in-flight", type=int, default=4, help="paced: scenes awaiting their selection at once")
     r.add_argument("--max-scenes", type=int, default=0, help="replay only the first N scenes (0 = all)")
-    r.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
+    r.add_argument("--timeout", type=float, default=600.0,
+                   help="give up after this many seconds (at least 30: the nodes take about 10 s to start)")
     r.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one, reserved)")
     r.add_argument("--device", default="cpu", help="planner and scorer device: cpu | cuda | auto")
     r.set_defaults(func=cmd_run_pipeline)
@@ -64,10 +67,24 @@ def _config(args, out: str, **kw):
 
 
 def cmd_run_pipeline(args) -> int:
-    from navscore_ros.ros.pipeline import run_pipeline
+    """Exit 0: every sent scene recorded; 1: some lost; 2: it could not start (one ``cannot start: ...`` line,
+    nothing started or written) or failed while running (one ``error: ...`` line; the recording is kept);
+    130: interrupted (one line saying what was recorded)."""
+    from navscore_ros.ros.pipeline import PipelineError, PipelineStartError, recorded_state, run_pipeline
 
     cfg = _config(args, args.out, timeout_s=args.timeout, domain=args.domain, device=args.device)
-    res = run_pipeline(cfg)
+    try:
+        res = run_pipeline(cfg)
+    except PipelineStartError as exc:
+        print(f"navscore run-pipeline: cannot start: {exc}", file=sys.stderr)
+        return 2
+    except PipelineError as exc:
+        print(f"navscore run-pipeline: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"navscore run-pipeline: interrupted (no node left running); {recorded_state(Path(args.out))}",
+              file=sys.stderr)
+        return 130
     print(f"pipeline: {res.line()}")
     summary = {**res.counts(), "seconds": round(res.seconds, 2), "domain": res.domain, "bag": str(res.bag),
                "scorer": res.scorer.get("scorers"), "exit_codes": res.exit_codes}

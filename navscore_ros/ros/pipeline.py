@@ -15,6 +15,13 @@ be lost), then SIGKILL; also on a failure, a timeout or Ctrl-C. The processes' l
 their counts ``OUT/stats/*.json``, and :class:`PipelineResult` adds them up (sent, pooled, selected,
 recorded, lost). Nothing here imports rclpy: the nodes do.
 
+Check first: :func:`check_config` validates every argument and input before anything starts or is written
+(the scene bag readable, the scorer checkpoint loadable and trained on the planner's pools, the device there,
+numbers in range, ``--out`` free of an earlier run's files, the workspace built) and raises
+:class:`PipelineStartError` naming the problem; :func:`run_pipeline` calls it first. An earlier run's files
+(``bag/``, a killed recorder's ``.bag.partial/``, ``logs/``, ``stats/``, ``pipeline.json``) are never touched:
+such an ``--out`` is refused, naming what is there and how to recover it.
+
 Private domain: :func:`reserve_domain` takes a ROS_DOMAIN_ID in 1..101 no other navscore pipeline on this
 machine holds (an exclusive ``flock`` on ``$TMPDIR/navscore-ros-domain-<id>.lock``, held for the run), so two
 pipelines at once never hear each other; the ROS tests hold their session's domain with the same lock.
@@ -26,6 +33,7 @@ import contextlib
 import fcntl
 import functools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -44,6 +52,17 @@ NODES = ("selection_recorder_node", "scorer_node", "planner_node", "scene_replay
 
 class PipelineError(RuntimeError):
     """The pipeline could not run (workspace missing, a node failed to start, timeout); the message says why."""
+
+
+class PipelineStartError(PipelineError):
+    """An argument or input is wrong (found by :func:`check_config`): nothing was started or written."""
+
+
+#: The files a run writes under ``--out``; any of them there means an earlier run, whose files are kept.
+RUN_FILES = ("bag", ".bag.partial", "logs", "stats", "pipeline.json")
+#: The shortest ``--timeout``: the four nodes alone take about 10 s to start (more on a loaded machine).
+MIN_TIMEOUT_S = 30.0
+DEVICES = ("cpu", "cuda", "auto")
 
 
 @functools.cache
@@ -136,7 +155,7 @@ class PipelineConfig:
     scenes: str
     planner: str
     out: str
-    scorer: str = ""  # '' = the shipped design scorer of the planner
+    scorer: str = ""  # '' = the shipped plain scorer of the planner (runtime.shipped_scorer)
     paced: bool = True
     rate_hz: float = 10.0
     max_in_flight: int = 4
@@ -177,6 +196,106 @@ class PipelineResult:
                 f"wall, startup included), ROS domain {self.domain}, bag {self.bag}")
 
 
+def earlier_run(out: Path) -> str | None:
+    """What an earlier run left in ``out`` (one phrase, with how to recover it), or None when nothing is there."""
+    partial = out / ".bag.partial" / "bag"
+    if (out / ".bag.partial").exists():
+        mcaps = sorted(partial.glob("*.mcap"))
+        src = mcaps[0] if mcaps else partial / "bag.mcap"
+        return (f"{out} holds the partial recording of a run whose recorder was killed ({out / '.bag.partial'}); "
+                f"it is kept: recover it with `navscore bags recover {src} NEW_BAG`, and give this run another --out")
+    if (out / "bag").exists():
+        return f"{out} holds a finished run (its bag {out / 'bag'} is kept): give this run another --out"
+    there = [name for name in RUN_FILES if (out / name).exists()]
+    if there:
+        return (f"{out} holds an earlier run's {', '.join(there)} (kept as they are): give this run another --out "
+                "or remove them")
+    return None
+
+
+def _nearest_existing(path: Path) -> Path:
+    path = path.absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _check_numbers(cfg: PipelineConfig) -> None:
+    if cfg.max_in_flight < 1:
+        raise PipelineStartError(f"--max-in-flight {cfg.max_in_flight}: must be at least 1 (scenes awaiting "
+                                 "their selection at once)")
+    if cfg.max_scenes < 0:
+        raise PipelineStartError(f"--max-scenes {cfg.max_scenes}: must be 0 (all) or more")
+    if not cfg.paced and not (math.isfinite(cfg.rate_hz) and cfg.rate_hz > 0):
+        raise PipelineStartError(f"--rate {cfg.rate_hz:g}: must be a positive number of scenes per second")
+    if not (math.isfinite(cfg.timeout_s) and cfg.timeout_s >= MIN_TIMEOUT_S):
+        raise PipelineStartError(f"--timeout {cfg.timeout_s:g}: must be at least {MIN_TIMEOUT_S:g} s (the four "
+                                 "nodes alone take about 10 s to start)")
+    if cfg.domain is not None and cfg.domain not in DOMAINS:
+        raise PipelineStartError(f"--domain {cfg.domain}: must be a ROS_DOMAIN_ID in {DOMAINS.start}.."
+                                 f"{DOMAINS.stop - 1}")
+
+
+def _check_scenes(scenes: str) -> None:
+    from navscore_ros.core.data.bags import BagError, message_counts, read_scenes
+    from navscore_ros.names import SCENE_TYPE
+
+    path = Path(scenes)
+    if not path.exists():
+        raise PipelineStartError(f"--scenes {scenes}: scene bag does not exist")
+    try:
+        if not message_counts(path).get(SCENE_TYPE, 0):
+            raise PipelineStartError(f"--scenes {scenes}: the bag holds no scene")
+        next(iter(read_scenes(path)))  # the first scene decodes and validates
+    except BagError as exc:
+        raise PipelineStartError(f"--scenes {scenes}: {exc}") from exc
+
+
+def _check_device_and_scorer(cfg: PipelineConfig) -> None:
+    # deferred: torch is loaded only by a run that is about to start, never by `navscore --help`
+    import torch
+
+    from navscore_ros.core.scorer.model import ScorerCheckpointError
+    from navscore_ros.core.scorer.runtime import PoolScorer, shipped_scorer
+
+    if cfg.device not in DEVICES:
+        raise PipelineStartError(f"--device {cfg.device!r}: expected one of {', '.join(DEVICES)}")
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise PipelineStartError("--device cuda: CUDA is not available on this machine (torch "
+                                 f"{torch.__version__}); use --device cpu or auto")
+    path = cfg.scorer or str(shipped_scorer(cfg.planner))
+    try:
+        PoolScorer.load(path, cfg.planner, device="cpu")
+    except ScorerCheckpointError as exc:
+        raise PipelineStartError(f"--scorer: {exc}") from exc
+
+
+def check_config(cfg: PipelineConfig) -> None:
+    """Everything a run needs, checked before anything starts or is written (see the module docstring):
+    PipelineStartError naming the first problem."""
+    from navscore_ros.core.planners.config import PROFILES
+
+    if cfg.planner not in PROFILES:
+        raise PipelineStartError(f"--planner {cfg.planner!r}: expected one of {', '.join(PROFILES)}")
+    _check_numbers(cfg)
+    out = Path(cfg.out)
+    if out.exists() and not out.is_dir():
+        raise PipelineStartError(f"--out {out}: exists and is not a directory")
+    if (what := earlier_run(out)) is not None:
+        raise PipelineStartError(what)
+    base = _nearest_existing(out)
+    if not base.is_dir() or not os.access(base, os.W_OK | os.X_OK):
+        raise PipelineStartError(f"--out {out}: cannot write there ({base} is not a writable directory)")
+    _check_scenes(cfg.scenes)
+    try:
+        workspace_env()
+        for name in NODES:
+            executable(name)
+    except PipelineError as exc:
+        raise PipelineStartError(str(exc)) from exc
+    _check_device_and_scorer(cfg)
+
+
 def _node_args(cfg: PipelineConfig, stats: Path, bag: Path) -> dict[str, list[str]]:
     p = lambda **kw: [x for k, v in kw.items() for x in ("-p", f"{k}:={_ros_value(v)}")]  # noqa: E731
     # the recorder subscribes to all three topics: wait until it is seen on each, or it loses the first pools and
@@ -202,49 +321,22 @@ def _ros_value(v) -> str:
 
 
 def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
-    """Run the graph once (see the module docstring); raises PipelineError when it cannot run to the end."""
+    """Run the graph once (see the module docstring): :func:`check_config` first (PipelineStartError, nothing
+    started or written); then PipelineError when it cannot run to the end (what was recorded is kept)."""
+    check_config(cfg)
     out = Path(cfg.out)
     bag = out / "bag"
-    if bag.exists():
-        raise PipelineError(f"{bag} exists already: choose another --out or remove it (a bag is never overwritten)")
-    if not Path(cfg.scenes).exists():
-        raise PipelineError(f"scene bag {cfg.scenes!r} does not exist")
     logs, stats = out / "logs", out / "stats"
     logs.mkdir(parents=True, exist_ok=True)
     stats.mkdir(parents=True, exist_ok=True)
-    for f in stats.glob("*.json"):
-        f.unlink()
     args = _node_args(cfg, stats, bag)
     procs: dict[str, subprocess.Popen] = {}
     t0 = time.monotonic()
-    with reserve_domain(cfg.domain) as domain:
-        env = ros_env(domain)
-        try:
-            for name in NODES:  # the recorder first, the replay last (it waits for the others anyway)
-                with (logs / f"{name}.log").open("w") as log:
-                    procs[name] = subprocess.Popen([str(executable(name)), "--ros-args", *args[name]], cwd=REPO,
-                                                   env=env, stdout=log, stderr=subprocess.STDOUT)
-            say(f"pipeline: {', '.join(NODES)} on ROS domain {domain} (logs {logs}/)")
-            recorder = procs["selection_recorder_node"]
-            while recorder.poll() is None:
-                if time.monotonic() - t0 > cfg.timeout_s:
-                    raise PipelineError(f"timeout after {cfg.timeout_s:g} s (logs: {logs}/)")
-                dead = [n for n, p in procs.items() if n != "selection_recorder_node" and n != "scene_replay_node"
-                        and p.poll() is not None]
-                if dead:
-                    raise PipelineError(f"{dead[0]} exited with status {procs[dead[0]].returncode}: "
-                                        f"{_tail(logs / f'{dead[0]}.log')}")
-                if procs["scene_replay_node"].poll() not in (None, 0):
-                    raise PipelineError(f"scene_replay_node exited with status {procs['scene_replay_node'].returncode}: "
-                                        f"{_tail(logs / 'scene_replay_node.log')}")
-                time.sleep(0.1)
-            if recorder.returncode != 0:
-                raise PipelineError(f"selection_recorder_node exited with status {recorder.returncode}: "
-                                    f"{_tail(logs / 'selection_recorder_node.log')}")
-        finally:
-            if killed := stop(procs):
-                say(f"pipeline: warning: {', '.join(killed)} did not stop on SIGINT and was killed (stacks in "
-                    f"{logs}/)")
+    try:
+        with reserve_domain(cfg.domain) as domain:
+            _run_nodes(cfg, args, procs, logs, t0, domain, say)
+    except PipelineError as exc:  # the nodes are stopped: say what the recorder left
+        raise PipelineError(f"{exc}; {recorded_state(out)}") from None
     seconds = time.monotonic() - t0
     rec = _read_json(stats / "recorder.json")
     sco = _read_json(stats / "scorer.json")
@@ -254,6 +346,60 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
                           pooled=int(rec.get("pools", {}).get("received", 0)),
                           selected=int(sco.get("selected", 0)), recorded=recorded, lost=max(sent - recorded, 0),
                           exit_codes={n: p.returncode for n, p in procs.items()}, recorder=rec, scorer=sco)
+
+
+def _run_nodes(cfg: PipelineConfig, args: dict[str, list[str]], procs: dict[str, subprocess.Popen], logs: Path,
+               t0: float, domain: int, say) -> None:
+    """Start the nodes, wait for the recorder to finish, stop them all (also on an error or Ctrl-C)."""
+    env = ros_env(domain)
+    try:
+        for name in NODES:  # the recorder first, the replay last (it waits for the others anyway)
+            with (logs / f"{name}.log").open("w") as log:
+                procs[name] = subprocess.Popen([str(executable(name)), "--ros-args", *args[name]], cwd=REPO,
+                                               env=env, stdout=log, stderr=subprocess.STDOUT)
+        say(f"pipeline: {', '.join(NODES)} on ROS domain {domain} (logs {logs}/)")
+        recorder = procs["selection_recorder_node"]
+        while recorder.poll() is None:
+            if time.monotonic() - t0 > cfg.timeout_s:
+                raise PipelineError(f"timeout after {cfg.timeout_s:g} s (logs: {logs}/)")
+            for name in ("scorer_node", "planner_node", "scene_replay_node"):
+                rc = procs[name].poll()
+                if rc is not None and (rc != 0 or name != "scene_replay_node"):
+                    raise PipelineError(_failed(name, rc, logs))
+            time.sleep(0.1)
+        if recorder.returncode != 0:
+            raise PipelineError(_failed("selection_recorder_node", recorder.returncode, logs))
+    finally:
+        if killed := stop(procs):
+            say(f"pipeline: warning: {', '.join(killed)} did not stop on SIGINT and was killed (stacks in "
+                f"{logs}/)")
+
+
+def _failed(name: str, rc: int, logs: Path) -> str:
+    log = logs / f"{name}.log"
+    return f"{name} exited with status {rc} (log {log}: {_tail(log)})"
+
+
+def recorded_state(out: Path) -> str:
+    """What a stopped run left in ``out``, in words: the bag and its counts, the killed recorder's partial
+    recording (and how to recover it), or nothing."""
+    from navscore_ros.core.data.bags import BagError, message_counts
+    from navscore_ros.names import SCENE_TYPE, SELECTION_TYPE
+
+    bag = Path(out) / "bag"
+    if bag.exists():
+        try:
+            counts = message_counts(bag)
+        except BagError as exc:
+            return f"the recording {bag} is kept but cannot be read ({exc})"
+        return (f"recorded data kept: {bag} ({counts.get(SCENE_TYPE, 0)} scenes, {counts.get(SELECTION_TYPE, 0)} "
+                "selections)")
+    partial = Path(out) / ".bag.partial" / "bag"
+    mcaps = sorted(partial.glob("*.mcap"))
+    if mcaps:
+        return (f"the recorder's partial recording is kept in {partial}: recover it with `navscore bags recover "
+                f"{mcaps[0]} NEW_BAG`")
+    return "nothing was recorded"
 
 
 def _read_json(path: Path) -> dict:
