@@ -114,7 +114,7 @@ def test_scenarionet_module_on_a_mistyped_dir_keeps_the_shipped_bag(shipped, tmp
     command) exited 1 after replacing BAG with an empty one."""
     before = snapshot(shipped)
     proc = run(sys.executable, "-m", "navscore_ros.core.data.scenarionet", str(tmp_path / "no_such_dir"),
-               "--out", str(shipped))
+               "--out", str(shipped), "--replace")
     assert_one_error_line(proc, 1, "no scene to write", "no_such_dir", "left as it was")
     assert snapshot(shipped) == before
     assert sorted(p.name for p in shipped.parent.iterdir()) == ["shipped"]
@@ -182,3 +182,54 @@ def test_generate_replace_interrupted_keeps_the_bag(shipped):
     assert_one_error_line(subprocess.CompletedProcess(proc.args, proc.returncode, out, err), 130, "interrupted")
     assert snapshot(shipped) == before
     assert sorted(p.name for p in shipped.parent.iterdir()) == ["shipped"]
+
+
+# ------------------------------------------------------------- issue 22, item 6: every writer refuses an existing bag
+SCENARIONET_FILE = REPO.parent / "shared" / "data" / "scenarionet_nuscenes_mini" / "sd_nuscenes_v1.0-mini_scene-0757.pkl"
+SAMPLE_TINY = REPO / "bags" / "sample_tiny"
+
+# entry point -> (argv with OUT for the existing bag and TMP for the test's directory, offers --replace)
+WRITERS = {
+    "python -m ...scenarionet": ([sys.executable, "-m", "navscore_ros.core.data.scenarionet", str(SCENARIONET_FILE),
+                                  "--out", "OUT"], True),
+    "python -m ...make_sample_tiny": ([sys.executable, "-m", "navscore_ros.core.data.make_sample_tiny", "OUT"], True),
+    "scenes generate": ([*NAVSCORE, "scenes", "generate", "--split", "test", "--logs", "1", "--out", "OUT"], True),
+    "scenes import-scenarionet": ([*NAVSCORE, "scenes", "import-scenarionet", str(SCENARIONET_FILE), "--out", "OUT"],
+                                  True),
+    "bags upgrade": ([*NAVSCORE, "bags", "upgrade", str(SAMPLE_TINY), "OUT"], True),
+    "bags recover": ([*NAVSCORE, "bags", "recover", "TMP/damaged.mcap", "OUT"], False),
+    "planners propose": ([*NAVSCORE, "planners", "propose", "--planner", "dd20", "--scenes", str(SAMPLE_TINY),
+                          "--max-scenes", "2", "--out", "OUT"], False),
+    "planners import-pools": ([*NAVSCORE, "planners", "import-pools", "--npz", "TMP/dump.npz", "--scenes",
+                               str(SAMPLE_TINY), "--out", "OUT"], False),
+}
+
+
+@pytest.mark.parametrize("name", list(WRITERS))
+def test_every_bag_writer_refuses_an_existing_bag_without_replace(name, shipped, tmp_path):
+    """Item 6: `python -m navscore_ros.core.data.scenarionet DIR --out <an existing bag>` exited 0 after replacing
+    the bag with other scenes. Every entry point that writes a bag refuses an existing one (naming --replace
+    where it offers it) and leaves every byte of it."""
+    from navscore_ros.core.data.bags import read_pools
+    from navscore_ros.core.planners.logged import write_npz_pools
+
+    (tmp_path / "damaged.mcap").write_bytes((SAMPLE_TINY / "sample_tiny.mcap").read_bytes()[:20000])
+    write_npz_pools(tmp_path / "dump.npz", list(read_pools(SAMPLE_TINY)))
+    argv, offers_replace = WRITERS[name]
+    argv = [a.replace("OUT", str(shipped)).replace("TMP", str(tmp_path)) for a in argv]
+    before = snapshot(shipped)
+    proc = run(*argv)
+    assert_one_error_line(proc, 1, str(shipped), "exists already", *(["--replace"] if offers_replace else []))
+    assert snapshot(shipped) == before
+    assert sorted(p.name for p in shipped.parent.iterdir()) == ["shipped"]
+
+
+def test_scenarionet_module_replaces_only_with_replace(shipped):
+    """With --replace the module swaps the bag files (the scenes of the given file) and keeps README.md."""
+    readme = (shipped / "README.md").read_bytes()
+    proc = run(sys.executable, "-m", "navscore_ros.core.data.scenarionet", str(SCENARIONET_FILE), "--out",
+               str(shipped), "--replace", "--quiet")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    logs = {s.log_name for s in read_scenes(shipped)}
+    assert len(logs) == 1 and "0757" in logs.pop()
+    assert (shipped / "README.md").read_bytes() == readme

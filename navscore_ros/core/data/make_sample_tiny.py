@@ -1,6 +1,7 @@
 """Build the tiny hand-made sample bag ``bags/sample_tiny/`` (synthetic scenes, no real data).
 
-Run ``python -m navscore_ros.core.data.make_sample_tiny [OUT_DIR]`` (``make sample-tiny`` does it): it
+Run ``python -m navscore_ros.core.data.make_sample_tiny [OUT_DIR] [--replace]`` (``make sample-tiny`` does it; an
+existing bag is refused without ``--replace``, alias ``--force``): it
 writes 2 logs x 3 scenes of a straight two-lane road with an intersection ahead (a lane connector with
 a traffic light that turns red), a lead vehicle, an oncoming vehicle, a pedestrian and a cone, plus one
 CandidatePool per scene (8 proposals, 4 x 16 context tokens). Deterministic (fixed seed). It stands in
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from navscore_ros.core.data.bags import write_scenes
+from navscore_ros.core.data.bags import BagError, write_scenes
 from navscore_ros.core.scene import (
     SIM_DT,
     SIM_STEPS,
@@ -177,13 +178,15 @@ def sample_scenes(logs: int = 2, per_log: int = 3, seed: int = 7) -> tuple[list[
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("out", nargs="?", type=Path, default=DEFAULT_OUT, help=f"bag directory (default {DEFAULT_OUT})")
-    parser.add_argument("--force", action="store_true", help="replace an existing bag")
+    parser.add_argument("--replace", "--force", dest="replace", action="store_true",
+                        help="replace the bag files of an existing bag (other files there kept)")
     args = parser.parse_args(argv)
-    if args.out.exists() and not args.force:
-        print(f"{args.out} exists (use --force to replace it)", file=sys.stderr)
-        return 1
     scenes, pools = sample_scenes()
-    n = write_scenes(args.out, scenes, pools=pools, replace=args.force)  # the old bag stays until this is complete
+    try:  # an existing bag is refused unless --replace; the old one stays until the new one is complete
+        n = write_scenes(args.out, scenes, pools=pools, replace=args.replace)
+    except BagError as exc:
+        print(f"make_sample_tiny: error: {exc}", file=sys.stderr)
+        return 1
     size = sum(p.stat().st_size for p in args.out.iterdir())
     print(f"wrote {n} messages ({len(scenes)} scenes, {len(pools)} pools) to {args.out} ({size / 1024:.1f} KiB)")
     return 0

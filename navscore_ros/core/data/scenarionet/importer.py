@@ -128,21 +128,26 @@ def add_import_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m navscore_ros.core.data.scenarionet FILE_OR_DIR... --out DIR [--stride S] [--ego-reference R]``.
+    """``python -m navscore_ros.core.data.scenarionet FILE_OR_DIR... --out DIR [--replace] [--stride S] [--ego-reference R]``.
 
-    The same conversion as ``navscore scenes import-scenarionet``; prints the report, exit code 0 when
-    at least one scene was written, 1 otherwise.
+    The same conversion as ``navscore scenes import-scenarionet``: an existing bag at ``--out`` is refused
+    (before anything is read) unless ``--replace`` is given, then only its bag files are swapped (README.md,
+    NOTICE kept) once the new bag is complete. Prints the report; exit code 0 when at least one scene was
+    written, 1 otherwise.
     """
     parser = argparse.ArgumentParser(prog="python -m navscore_ros.core.data.scenarionet", description=main.__doc__)
     parser.add_argument("paths", nargs="+", help="ScenarioNet .pkl files or directories of them")
-    parser.add_argument("--out", required=True, help="output bag directory (its bag files are replaced)")
+    parser.add_argument("--out", required=True, help="output bag directory (must not exist unless --replace)")
+    parser.add_argument("--replace", action="store_true",
+                        help="replace the bag files of an existing --out once the new bag is complete (README.md, "
+                             "NOTICE and other files there kept)")
     add_import_arguments(parser)
     parser.add_argument("--split", default="test", choices=("train", "val", "test", ""))
     parser.add_argument("--quiet", action="store_true", help="no progress bar (none either when stderr is not a terminal)")
     args = parser.parse_args(argv)
     try:
-        report = regenerate_bag(args.paths, args.out, args.stride, split=args.split, ego_reference=args.ego_reference,
-                                progress=not args.quiet and sys.stderr.isatty())
+        report = import_scenarionet(args.paths, args.out, args.stride, replace=args.replace, split=args.split,
+                                    ego_reference=args.ego_reference, progress=not args.quiet and sys.stderr.isatty())
     except BagError as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 1
