@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from navscore_ros.cli.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress
 from navscore_ros.core.scorer.files import json_text
 
@@ -97,6 +98,8 @@ def cmd_eval_bag(args) -> int:
     from navscore_ros.cli.scorer import print_report
     from navscore_ros.core.scorer.recorded import evaluate_recorded
 
+    check_output_file(args.csv, "--csv")  # both are written after the whole recording is labelled
+    check_output_file(args.figure, "--figure")
     t0 = time.perf_counter()
     with progress(quiet=args.quiet, desc="labeling", unit="scene") as bar:
         rec = evaluate_recorded(args.run, progress=bar.update)

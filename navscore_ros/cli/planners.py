@@ -24,6 +24,7 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
+from navscore_ros.cli.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress, show_progress
 from navscore_ros.core.data.bags import BagWriter, message_counts, read_scenes
 from navscore_ros.core.data.procedural import generate_scenes, load_config
@@ -143,6 +144,7 @@ def cmd_train(args) -> int:
     from navscore_ros.core.planners.learned import default_checkpoint, pick_device, save_checkpoint
     from navscore_ros.core.planners.train import train_planner
 
+    check_output_file(args.out or default_checkpoint(args.profile), "--out")  # written after the training
     if args.threads:
         torch.set_num_threads(args.threads)
     overrides = _load_overrides(args.config, args.profile)
@@ -198,6 +200,7 @@ def _metric_version() -> str:
 
 
 def cmd_stats(args) -> int:
+    check_output_file(args.json, "--json")  # written after every scene is planned and labelled
     planner = make_planner(args)
     t0 = time.perf_counter()
     with progress(total=_scene_total(args.scenes, args.max_scenes), quiet=args.quiet, desc="pool stats",

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from navscore_ros.cli.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress
 from navscore_ros.core import metric, rungs, sim
 from navscore_ros.core.data.bags import message_counts, read_pools, read_scenes
@@ -275,6 +276,7 @@ def cmd_stats(args) -> int:
     if unknown or not base:
         raise rungs.RungError(f"--designs {args.designs!r}: unknown {unknown} (known: {rungs.DESIGNS})")
     designs = base + (tuple(f"random_{d}" for d in base) if args.random else ())
+    check_output_file(args.json, "--json")  # written after every scene is labelled
     records, scenes, sims, headroom_masked, headrooms = [], 0, 0, 0, []
     t0 = time.perf_counter()
     for scene, pool in progress(scenes_with_pools(args), args.quiet, total=scene_total(args), desc="rungs",

@@ -22,8 +22,10 @@ from pathlib import Path
 
 import yaml
 
+from navscore_ros.cli.checks import check_output_dir, check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.metric import SUBSCORES
+from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
 from navscore_ros.core.scorer.files import REPO, json_text, jsonable, repo_path
@@ -110,6 +112,7 @@ def cmd_train(args) -> int:
     from navscore_ros.core.scorer.train import train_scorer
 
     cfg = load_train_config(args.config, args.set)
+    check_output_file(args.out, "--out")  # before the datasets are loaded and trained on
     train = load_dataset(_repo_path(cfg.train), sources=cfg.sources)
     val = load_dataset(_repo_path(cfg.val), sources=())
     res = train_scorer(train, val, cfg, args.out, progress=show_progress(args.quiet), command=_command())
@@ -132,9 +135,21 @@ def cmd_eval(args) -> int:
 
     from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
     from navscore_ros.core.scorer.evaluate import realise, scorer_picks, scorer_predictions
-    from navscore_ros.core.scorer.runtime import load_checked_scorer, shipped_scorer
+    from navscore_ros.core.scorer.runtime import check_fit, load_checked_scorer, shipped_scorer
 
     scorer_path = Path(args.scorer) if args.scorer else shipped_scorer(args.planner)
+    # check first (before the pools are labelled, a minute on nuScenes): both scorers load and fit the planner,
+    # the scene bags are there, the CSV and the dataset directory can be written
+    width = PROFILES[args.planner].d_model
+    model, cfg, meta = load_checked_scorer(scorer_path, args.planner, width, args.device)
+    m2 = cfg2 = meta2 = None
+    if args.against:
+        m2, cfg2, meta2 = load_checked_scorer(args.against, args.planner, width, args.device)
+    for bag in args.scenes:
+        if not Path(bag).exists():
+            raise FileNotFoundError(f"--scenes {bag}: scene bag does not exist")
+    check_output_file(args.csv, "--csv")
+    check_output_dir(args.dataset, "--dataset")
     tmp = None
     out = Path(args.dataset) if args.dataset else Path(tmp := tempfile.mkdtemp(prefix="navscore-eval-"))
     try:
@@ -142,11 +157,11 @@ def cmd_eval(args) -> int:
         build_dataset(args.scenes, args.planner, out, design="none", checkpoint=args.checkpoint,
                       workers=args.workers, max_scenes=args.max_scenes, progress=show_progress(args.quiet))
         data = load_dataset(out)
-        model, _, meta = load_checked_scorer(scorer_path, args.planner, int(data.context.shape[-1]), args.device)
+        check_fit(scorer_path, cfg, meta, args.planner, int(data.context.shape[-1]))
         ev = evaluate(data, scorer_predictions(model, data, device=args.device), meta.get("composition", "epdms"))
         against = None
         if args.against:
-            m2, _, meta2 = load_checked_scorer(args.against, args.planner, int(data.context.shape[-1]), args.device)
+            check_fit(args.against, cfg2, meta2, args.planner, int(data.context.shape[-1]))
             picks2, _ = scorer_picks(scorer_predictions(m2, data, device=args.device), meta2.get("composition", "epdms"))
             against = (Path(args.against).name,
                        realise("against", picks2, data.pool_labels, data.pool_ec_pairs, data.previous).summary())
@@ -198,6 +213,8 @@ def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, 
 # ------------------------------------------------------------------------------------------ experiment
 def cmd_experiment(args) -> int:
     cfg = ExperimentConfig.load(args.config)
+    check_output_dir(args.out, "--out")
+    check_output_dir(args.export, "--export")  # written at the very end of a long run: checked first
     res = run_experiment(cfg, args.out, progress=show_progress(args.quiet))
     print((Path(args.out) / "tables.md").read_text())
     if args.export:
