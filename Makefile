@@ -89,11 +89,14 @@ demo: setup
 demo-inspect: setup
 	DEMO_DOMAIN=$(DEMO_DOMAIN) scripts/demo_inspect.sh
 
+# The node executables (install/navscore_ros/lib/navscore_ros/ also holds the `navscore` console script).
+NODE_EXES = $(sort $(notdir $(wildcard install/navscore_ros/lib/navscore_ros/*_node)))
+
 run: setup
-	@[ -n "$(NODE)" ] || { echo "usage: make run NODE=<executable> ARGS='--ros-args -p name:=value'"; \
-	  echo "executables:"; ls install/navscore_ros/lib/navscore_ros/; exit 2; }
-	@[ -x install/navscore_ros/lib/navscore_ros/$(NODE) ] || { echo "no executable '$(NODE)' in" \
-	  "install/navscore_ros/lib/navscore_ros/ (have: $$(ls install/navscore_ros/lib/navscore_ros/ | xargs))"; exit 2; }
+	@[ -n "$(NODE)" ] || { printf '%s\n' "usage: make run NODE=<executable> ARGS='--ros-args -p name:=value'" \
+	  "executables:" $(addprefix '  ',$(NODE_EXES)) >&2; exit 2; }
+	@[ -x install/navscore_ros/lib/navscore_ros/$(NODE) ] && [[ "$(NODE)" == *_node ]] || { \
+	  echo "no executable '$(NODE)' in install/navscore_ros/lib/navscore_ros/ (have: $(NODE_EXES))" >&2; exit 2; }
 	@$(ROS_ENV) && exec install/navscore_ros/lib/navscore_ros/$(NODE) $(ARGS)
 
 lint: venv

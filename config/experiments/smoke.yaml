@@ -1,5 +1,5 @@
-# A tiny run of the experiment runner for CI (tests/test_scorer_experiment.py): one planner, two variants,
-# two short logs, 20 test scenes, one epoch. Its numbers mean nothing; it checks that every step runs.
+# A tiny run of the experiment runner for CI (tests/test_scorer_train.py::test_experiment_smoke): one planner,
+# two variants, two short logs, 20 test scenes, one epoch. Its numbers mean nothing; it checks that every step runs.
 experiment:
   name: smoke
   planners: [mf8]

@@ -42,6 +42,10 @@ def recover(mcap_file: str | os.PathLike, out_dir: str | os.PathLike) -> int:
     A file that is not MCAP, or holds no complete chunk, is a :class:`BagError` and writes nothing.
     """
     src = Path(mcap_file)
+    if src.is_dir():
+        inside = sorted(src.glob("*.mcap")) + sorted(src.glob(".*.partial/*/*.mcap"))
+        hint = f"pass the .mcap file in it: {inside[0]}" if inside else "it holds no .mcap file"
+        raise BagError(src, f"is a directory, not the .mcap file of a damaged bag ({hint})")
     if not src.is_file():
         raise BagError(src, "does not exist (expected the .mcap file of a damaged bag)")
     with src.open("rb") as stream:
