@@ -2,7 +2,10 @@
 
 - ``run-pipeline --scenes BAG --planner P [--scorer CKPT] --out runs/NAME [--paced | --rate HZ]``: replay ->
   planner -> scorer -> recorder as separate processes on a private ROS domain (``navscore_ros/ros/pipeline.py``);
-  prints the counts; the recording is ``runs/NAME/bag``.
+  prints the counts; the recording is ``runs/NAME/bag``. Every argument and input is checked before a node
+  starts (one ``cannot start: ...`` line, exit 2; an earlier run's ``--out`` is refused and left as it was); a
+  node failing while running is one ``error: ...`` line (exit 2) and Ctrl-C one line (exit 130), each saying
+  what was recorded.
 - ``eval-bag runs/NAME``: offline EPDMS of the recorded selections (``core/scorer/recorded.py``), the table of
   ``navscore eval``; with ``--figure``, one scene where the scorer's pick differs from the planner's.
 - ``bench pipeline``: scenes/s end to end and per-hop latency; last line JSON.
@@ -156,13 +159,17 @@ def _figure(rec, path: str) -> str:
 
 def cmd_bench_pipeline(args) -> int:
     from navscore_ros.core.scorer.bench import bench_chain_in_process
-    from navscore_ros.ros.pipeline import bench_pipeline
+    from navscore_ros.ros.pipeline import PipelineError, PipelineStartError, bench_pipeline
 
     tmp = None
     out = args.keep or (tmp := tempfile.mkdtemp(prefix="navscore-bench-pipeline-"))
     try:
         r = bench_pipeline(_config(args, str(Path(out) / "run")))
         base = bench_chain_in_process(args.scenes, args.planner, args.max_scenes, out)
+    except PipelineError as exc:
+        word = "cannot start" if isinstance(exc, PipelineStartError) else "error"
+        print(f"navscore bench pipeline: {word}: {exc}", file=sys.stderr)
+        return 2
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
