@@ -75,6 +75,8 @@ PROBES = {
     "unknown device": (["--device", "tpu"], ["--device 'tpu'", "cpu, cuda, auto"]),
     "timeout 5": (["--timeout", "5"], ["--timeout 5", "at least 30"]),
     "rate -3": (["--rate", "-3"], ["--rate -3", "positive"]),
+    "rate 0": (["--rate", "0"], ["--rate 0", "positive"]),  # was taken as 10 Hz
+    "max scenes -1": (["--max-scenes", "-1"], ["--max-scenes -1", "0 (all) or more"]),
     "max in flight 0": (["--max-in-flight", "0"], ["--max-in-flight 0", "at least 1"]),
     "half mcap": (["--scenes", "BAD/half"], ["--scenes", "half", "truncated"]),
     "domain 0": (["--domain", "0"], ["--domain 0", "1..101"]),

@@ -66,7 +66,8 @@ def _config(args, out: str, **kw):
     from navscore_ros.ros.pipeline import PipelineConfig
 
     return PipelineConfig(scenes=args.scenes, planner=args.planner, out=out, scorer=getattr(args, "scorer", ""),
-                          paced=getattr(args, "rate", None) is None, rate_hz=getattr(args, "rate", None) or 10.0,
+                          paced=getattr(args, "rate", None) is None,
+                          rate_hz=10.0 if getattr(args, "rate", None) is None else args.rate,
                           max_in_flight=args.max_in_flight, max_scenes=args.max_scenes, **kw)
 
 
