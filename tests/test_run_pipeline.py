@@ -80,6 +80,7 @@ PROBES = {
     "max in flight 0": (["--max-in-flight", "0"], ["--max-in-flight 0", "at least 1"]),
     "half mcap": (["--scenes", "BAD/half"], ["--scenes", "half", "truncated"]),
     "domain 0": (["--domain", "0"], ["--domain 0", "1..101"]),
+    "out under a file": (["--out", "BAD/truncated.pt/run"], ["--out", "truncated.pt is not a directory"]),
 }
 
 

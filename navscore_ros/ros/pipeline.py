@@ -43,6 +43,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from navscore_ros.cli.checks import OutputPathError, check_output_dir
 from navscore_ros.core.scorer.files import REPO
 
 INSTALL = REPO / "install"
@@ -213,13 +214,6 @@ def earlier_run(out: Path) -> str | None:
     return None
 
 
-def _nearest_existing(path: Path) -> Path:
-    path = path.absolute()
-    while not path.exists() and path != path.parent:
-        path = path.parent
-    return path
-
-
 def _check_numbers(cfg: PipelineConfig) -> None:
     if cfg.max_in_flight < 1:
         raise PipelineStartError(f"--max-in-flight {cfg.max_in_flight}: must be at least 1 (scenes awaiting "
@@ -279,13 +273,12 @@ def check_config(cfg: PipelineConfig) -> None:
         raise PipelineStartError(f"--planner {cfg.planner!r}: expected one of {', '.join(PROFILES)}")
     _check_numbers(cfg)
     out = Path(cfg.out)
-    if out.exists() and not out.is_dir():
-        raise PipelineStartError(f"--out {out}: exists and is not a directory")
+    try:
+        check_output_dir(out, "--out")
+    except OutputPathError as exc:
+        raise PipelineStartError(str(exc)) from None
     if (what := earlier_run(out)) is not None:
         raise PipelineStartError(what)
-    base = _nearest_existing(out)
-    if not base.is_dir() or not os.access(base, os.W_OK | os.X_OK):
-        raise PipelineStartError(f"--out {out}: cannot write there ({base} is not a writable directory)")
     _check_scenes(cfg.scenes)
     try:
         workspace_env()
