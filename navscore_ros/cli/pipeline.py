@@ -2,7 +2,10 @@
 
 - ``run-pipeline --scenes BAG --planner P [--scorer CKPT] --out runs/NAME [--paced | --rate HZ]``: replay ->
   planner -> scorer -> recorder as separate processes on a private ROS domain (``navscore_ros/ros/pipeline.py``);
-  prints the counts; the recording is ``runs/NAME/bag``.
+  prints the counts; the recording is ``runs/NAME/bag``. Every argument and input is checked before a node
+  starts (one ``cannot start: ...`` line, exit 2; an earlier run's ``--out`` is refused and left as it was); a
+  node failing while running is one ``error: ...`` line (exit 2) and Ctrl-C one line (exit 130), each saying
+  what was recorded.
 - ``eval-bag runs/NAME``: offline EPDMS of the recorded selections (``core/scorer/recorded.py``), the table of
   ``navscore eval``; with ``--figure``, one scene where the scorer's pick differs from the planner's.
 - ``bench pipeline``: scenes/s end to end and per-hop latency; last line JSON.
@@ -11,12 +14,14 @@
 from __future__ import annotations
 
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from navscore_ros.cli.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress
 from navscore_ros.core.scorer.files import json_text
 
@@ -26,7 +31,8 @@ def register(subparsers, bench) -> None:
                                                    "ROS domain; records runs/NAME/bag")
     r.add_argument("--scenes", required=True, help="scene bag to replay")
     r.add_argument("--planner", required=True, choices=("dd20", "mf8"))
-    r.add_argument("--scorer", default="", help="scorer checkpoint (default: the shipped design scorer of the planner)")
+    r.add_argument("--scorer", default="", help="scorer checkpoint (default: the shipped plain scorer of the planner, "
+                                                 "checkpoints/scorers/<planner>_plain.pt)")
     r.add_argument("--out", required=True, help="run directory: bag/, logs/, stats/, pipeline.json")
     pace = r.add_mutually_exclusive_group()
     pace.add_argument("--paced", action="store_true", default=True,
@@ -34,7 +40,8 @@ def register(subparsers, bench) -> None:
     pace.add_argument("--rate", type=float, default=None, metavar="HZ", help="publish at a fixed rate instead")
     r.add_argument("--max-in-flight", type=int, default=4, help="paced: scenes awaiting their selection at once")
     r.add_argument("--max-scenes", type=int, default=0, help="replay only the first N scenes (0 = all)")
-    r.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
+    r.add_argument("--timeout", type=float, default=600.0,
+                   help="give up after this many seconds (at least 30: the nodes take about 10 s to start)")
     r.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one, reserved)")
     r.add_argument("--device", default="cpu", help="planner and scorer device: cpu | cuda | auto")
     r.set_defaults(func=cmd_run_pipeline)
@@ -59,15 +66,30 @@ def _config(args, out: str, **kw):
     from navscore_ros.ros.pipeline import PipelineConfig
 
     return PipelineConfig(scenes=args.scenes, planner=args.planner, out=out, scorer=getattr(args, "scorer", ""),
-                          paced=getattr(args, "rate", None) is None, rate_hz=getattr(args, "rate", None) or 10.0,
+                          paced=getattr(args, "rate", None) is None,
+                          rate_hz=10.0 if getattr(args, "rate", None) is None else args.rate,
                           max_in_flight=args.max_in_flight, max_scenes=args.max_scenes, **kw)
 
 
 def cmd_run_pipeline(args) -> int:
-    from navscore_ros.ros.pipeline import run_pipeline
+    """Exit 0: every sent scene recorded; 1: some lost; 2: it could not start (one ``cannot start: ...`` line,
+    nothing started or written) or failed while running (one ``error: ...`` line; the recording is kept);
+    130: interrupted (one line saying what was recorded)."""
+    from navscore_ros.ros.pipeline import PipelineError, PipelineStartError, recorded_state, run_pipeline
 
     cfg = _config(args, args.out, timeout_s=args.timeout, domain=args.domain, device=args.device)
-    res = run_pipeline(cfg)
+    try:
+        res = run_pipeline(cfg)
+    except PipelineStartError as exc:
+        print(f"navscore run-pipeline: cannot start: {exc}", file=sys.stderr)
+        return 2
+    except PipelineError as exc:
+        print(f"navscore run-pipeline: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"navscore run-pipeline: interrupted (no node left running); {recorded_state(Path(args.out))}",
+              file=sys.stderr)
+        return 130
     print(f"pipeline: {res.line()}")
     summary = {**res.counts(), "seconds": round(res.seconds, 2), "domain": res.domain, "bag": str(res.bag),
                "scorer": res.scorer.get("scorers"), "exit_codes": res.exit_codes}
@@ -80,6 +102,8 @@ def cmd_eval_bag(args) -> int:
     from navscore_ros.cli.scorer import print_report
     from navscore_ros.core.scorer.recorded import evaluate_recorded
 
+    check_output_file(args.csv, "--csv")  # both are written after the whole recording is labelled
+    check_output_file(args.figure, "--figure")
     t0 = time.perf_counter()
     with progress(quiet=args.quiet, desc="labeling", unit="scene") as bar:
         rec = evaluate_recorded(args.run, progress=bar.update)
@@ -136,13 +160,17 @@ def _figure(rec, path: str) -> str:
 
 def cmd_bench_pipeline(args) -> int:
     from navscore_ros.core.scorer.bench import bench_chain_in_process
-    from navscore_ros.ros.pipeline import bench_pipeline
+    from navscore_ros.ros.pipeline import PipelineError, PipelineStartError, bench_pipeline
 
     tmp = None
     out = args.keep or (tmp := tempfile.mkdtemp(prefix="navscore-bench-pipeline-"))
     try:
         r = bench_pipeline(_config(args, str(Path(out) / "run")))
         base = bench_chain_in_process(args.scenes, args.planner, args.max_scenes, out)
+    except PipelineError as exc:
+        word = "cannot start" if isinstance(exc, PipelineStartError) else "error"
+        print(f"navscore bench pipeline: {word}: {exc}", file=sys.stderr)
+        return 2
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
