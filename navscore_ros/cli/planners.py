@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from navscore_ros.cli.checks import check_output_file
+from navscore_ros.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress, show_progress
 from navscore_ros.core.data.bags import BagWriter, message_counts, read_scenes
 from navscore_ros.core.data.procedural import generate_scenes, load_config

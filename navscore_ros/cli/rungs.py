@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from navscore_ros.cli.checks import check_output_file
+from navscore_ros.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress
 from navscore_ros.core import metric, rungs, sim
 from navscore_ros.core.data.bags import message_counts, read_pools, read_scenes

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import yaml
 
-from navscore_ros.cli.checks import check_output_dir, check_output_file
+from navscore_ros.checks import check_output_dir, check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.planners.config import PROFILES

@@ -43,7 +43,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from navscore_ros.cli.checks import OutputPathError, check_output_dir
+from navscore_ros.checks import OutputPathError, check_output_dir
 from navscore_ros.core.scorer.files import REPO
 
 INSTALL = REPO / "install"
