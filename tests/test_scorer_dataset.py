@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import secrets
 import shutil
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from navscore_ros.core.planners import PlannerInputError, load_planner
 from navscore_ros.core.rungs import generate_rungs, load_config
 from navscore_ros.core.scorer import dataset as ds
 from navscore_ros.core.scorer.executors import single_threaded
+from tests.raycluster import require_ray
 
 REPO = Path(__file__).resolve().parents[1]
 EC = SUBSCORES.index("EC")
@@ -305,8 +307,11 @@ def test_workers_2_bitwise_equal_to_workers_1(built, bag, tmp_path):
     assert keys == [e["key"] for e in json.loads((built[0] / "manifest.json").read_text())["shards"]]
 
 
-def test_ray_executor(built, bag, tmp_path):
-    pytest.importorskip("ray")
+def test_ray_executor(built, bag, tmp_path, monkeypatch):
+    require_ray()  # a failure, not a skip, under `make test` (NAVSCORE_REQUIRE_RAY=1)
+    token = tmp_path / "auth_token"  # the local instance's token here, not in ~/.ray (ray.init would make one)
+    token.write_text(secrets.token_hex(32))
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
     # one log, one local Ray CPU: what matters is that a Ray worker gives the in-process arrays bit for bit
     r = ds.build_dataset([bag], "mf8", tmp_path / "ray", design="both", executor="ray", workers=1,
                          max_scenes=6, progress=False)

@@ -25,6 +25,7 @@ import yaml
 from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
+from navscore_ros.core.scorer.executors import EXECUTORS, ExecutorError
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
 from navscore_ros.core.scorer.files import REPO, json_text, jsonable, repo_path
 
@@ -64,6 +65,9 @@ def register(subparsers, bench) -> None:
     x.add_argument("--export", default=None,
                    help="copy each planner's plain and design scorer (first seed) to this directory, e.g. "
                         "checkpoints/scorers")
+    x.add_argument("--executor", default="local", choices=EXECUTORS,
+                   help="how the datasets are built: local (the config's workers processes) | ray")
+    x.add_argument("--address", default=None, help="--executor ray: address of a running Ray cluster")
     add_quiet_argument(x)
     x.set_defaults(func=cmd_experiment)
 
@@ -198,7 +202,10 @@ def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, 
 # ------------------------------------------------------------------------------------------ experiment
 def cmd_experiment(args) -> int:
     cfg = ExperimentConfig.load(args.config)
-    res = run_experiment(cfg, args.out, progress=show_progress(args.quiet))
+    if args.address and args.executor != "ray":
+        raise ExecutorError("--address is for --executor ray only")
+    res = run_experiment(cfg, args.out, progress=show_progress(args.quiet), executor=args.executor,
+                         address=args.address)
     print((Path(args.out) / "tables.md").read_text())
     if args.export:
         export_scorers(res, cfg, Path(args.out), Path(args.export), _command())

@@ -9,7 +9,10 @@ boundaries).
   ``concurrent.futures.ProcessPoolExecutor`` with the "spawn" start method (no forked torch / BLAS
   state) whose initializer pins every worker to one torch thread and one BLAS thread.
 - :class:`RayExecutor` ``(address)``: the same worker function as a ``ray.remote`` task, one CPU each,
-  results collected with ``ray.wait``. ``ray`` is an optional dependency, imported only here.
+  results collected with ``ray.wait``. A task whose worker process or node dies is retried on another
+  worker (``max_retries``, default :data:`RAY_TASK_RETRIES`; the tasks are pure, so a retry gives the same
+  result); a task that raises is not retried. Any Ray failure that remains is one :class:`ExecutorError`
+  line. ``ray`` is an optional dependency (``requirements-ray.txt``), imported only here.
 
 Every executor runs the worker function single-threaded (torch and BLAS), the in-process one included,
 so the same task gives bit-identical results on every executor and for any number of workers.
@@ -26,7 +29,8 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-RAY_VERSION = "2.61.0"  # the version the Ray executor was tested with (optional extra; see docs)
+RAY_VERSION = "2.61.0"  # the version the Ray executor is tested with (requirements-ray.txt; see docs)
+RAY_TASK_RETRIES = 3  # re-runs of a task whose worker or node died (system failures only)
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[3])  # the directory holding navscore_ros/
 
@@ -128,6 +132,29 @@ def _ray_call(fn: Callable[[Any], Any], task: Any) -> Any:
     return fn(task)
 
 
+def current_worker() -> str:
+    """Where the calling code runs: ``ray node <node id, 12 hex digits>`` in a Ray worker, else ``""``."""
+    ray = sys.modules.get("ray")  # never imported here: only a Ray worker has it loaded and initialised
+    if ray is None or not ray.is_initialized():
+        return ""
+    ctx = ray.get_runtime_context()
+    if ctx.worker.mode != ray.WORKER_MODE:
+        return ""
+    return f"ray node {ctx.get_node_id()[:12]}"
+
+
+def _ray_failure(ray, exc: Exception) -> ExecutorError:
+    """One line for a Ray failure: a task's own error (its message), or what Ray reports (first line)."""
+    if isinstance(exc, ray.exceptions.RayTaskError) and isinstance(exc.cause, Exception):
+        cause = exc.cause
+        what = f"a Ray task raised {type(cause).__name__}: {cause}"
+    else:
+        first = (str(exc).strip().splitlines() or [""])[0]
+        what = f"Ray failed ({type(exc).__name__}: {first})"
+    return ExecutorError(f"{what}; every result finished before it was kept: run the same command again to "
+                         "compute the rest")
+
+
 def _import_ray():
     try:
         import ray
@@ -142,11 +169,15 @@ class RayExecutor:
     address: a running cluster (``ray://host:10001``, ``auto``, ``host:6379``), or None to start a local
     instance with ``num_cpus`` CPUs (default: all). A Ray session started here is shut down by
     :meth:`close`; one the caller started is reused and left running. On a cluster every node needs
-    navscore_ros and its requirements installed and the planner checkpoint at the same path; the
-    workers only read, the parent writes every file.
+    navscore_ros importable by its Ray workers (``PYTHONPATH=<checkout> ray start ...``), the pinned
+    requirements and the planner checkpoint at the same path; the workers only read, the parent writes
+    every file. max_retries: re-runs of a task whose worker or node died (docs/SCORER.md, "Ray").
     """
 
-    def __init__(self, address: str | None = None, num_cpus: int | None = None, max_in_flight: int | None = None):
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, max_in_flight: int | None = None,
+                 max_retries: int = RAY_TASK_RETRIES):
+        if int(max_retries) < 0:
+            raise ExecutorError(f"max_retries must be >= 0, got {max_retries}")
         self.ray = ray = _import_ray()
         self._owned = False
         if not ray.is_initialized():
@@ -160,11 +191,17 @@ class RayExecutor:
                 path = os.environ.get("PYTHONPATH", "")
                 if _PACKAGE_ROOT not in path.split(os.pathsep):
                     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (_PACKAGE_ROOT, path) if p)
-            ray.init(**kwargs)
+            try:
+                ray.init(**kwargs)
+            except Exception as exc:  # ConnectionError, AuthenticationError, RuntimeError, ValueError, ...
+                first = (str(exc).strip().splitlines() or [""])[0]
+                where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+                raise ExecutorError(f"cannot connect to {where}: {type(exc).__name__}: {first}") from None
             self._owned = True
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.max_in_flight = max_in_flight or max(2 * cpus, 2)
-        self._remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
+        # system failures (worker or node died) are retried, a task's own exception is not (it would recur)
+        self._remote = ray.remote(num_cpus=1, max_retries=int(max_retries), retry_exceptions=False)(_ray_call)
 
     def map_unordered(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[Any]:
         ray = self.ray
@@ -178,7 +215,11 @@ class RayExecutor:
                     pending.append(self._remote.remote(fn_ref, queue.pop()))
                 done, pending = ray.wait(pending, num_returns=1)
                 for ref in done:
-                    yield ray.get(ref)
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayError as exc:
+                        raise _ray_failure(ray, exc) from None
+                    yield result
         finally:
             for ref in pending:
                 with contextlib.suppress(Exception):

@@ -144,8 +144,13 @@ def _reusable(ckpt: Path, tcfg, train_dir: Path, val_dir: Path) -> bool:
     return got == want and prints == [dataset_fingerprint(read_manifest(d)[1]) for d in (train_dir, val_dir)]
 
 
-def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True, log=print) -> dict:
-    """Run the whole experiment into ``out``; returns the results dict (also written as results.json)."""
+def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True, log=print,
+                   executor: str = "local", address: str | None = None) -> dict:
+    """Run the whole experiment into ``out``; returns the results dict (also written as results.json).
+
+    executor / address: how the datasets are built (``executors.make_executor``: ``local`` with
+    ``cfg.workers`` processes, or ``ray``, on a running cluster when ``address`` is given). Every executor
+    gives the same shards, so they are not part of the configuration (config.json, results.json)."""
     import torch  # noqa: F401  (fail early when torch is missing)
 
     from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
@@ -176,7 +181,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
     for planner in cfg.planners:
         t = time.perf_counter()
         ds = out / "datasets"
-        common = dict(workers=cfg.workers, progress=progress)
+        common = dict(workers=cfg.workers, executor=executor, address=address, progress=progress)
         build_dataset([train_bag], planner, ds / f"{planner}_train", design="all", rung_config=rcfg, **common)
         build_dataset([val_bag], planner, ds / f"{planner}_val", design="none", rung_config=rcfg, **common)
         for name, bag in tests.items():

@@ -288,7 +288,8 @@ def build_dataset(scene_bags: Sequence[str | os.PathLike], planner_profile: str,
                     report.shards_rebuilt_stale += 1
                 what = {"missing": "built", "damaged": "damaged, rebuilt", "stale": "stale, rebuilt"}[st]
                 say(f"shards/{path.name}: {what} ({sidecar['scenes']} scenes, "
-                    f"{sum(sidecar['extra_rows'].values())} extra rows, {len(res.errors)} errors, {res.seconds:.1f} s)")
+                    f"{sum(sidecar['extra_rows'].values())} extra rows, {len(res.errors)} errors, {res.seconds:.1f} s"
+                    f"{f', {res.worker}' if res.worker else ''})")
                 bar.update(1)
         finally:
             bar.close()

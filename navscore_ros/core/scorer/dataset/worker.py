@@ -38,6 +38,7 @@ from navscore_ros.core.scorer.dataset.format import (
     empty_arrays,
     file_sha256,
 )
+from navscore_ros.core.scorer.executors import current_worker
 
 
 @dataclass
@@ -223,6 +224,7 @@ class LogResult:
     arrays: dict[str, np.ndarray]
     errors: list[str]
     seconds: float
+    worker: str = ""  # where it ran when that is worth saying: "ray node <id>" (executors.current_worker)
 
 
 _PLANNERS: dict[PlannerSpec, Any] = {}  # per process: the loaded planner of the last spec
@@ -249,4 +251,4 @@ def run_log_task(task: LogTask) -> LogResult:
     """What an executor runs: one log -> its arrays and error lines (no file is written here)."""
     t0 = time.perf_counter()
     arrays, errors = build_log(task.scenes, cached_planner(task.planner), task.design, task.rung_config)
-    return LogResult(task.log_name, arrays, errors, time.perf_counter() - t0)
+    return LogResult(task.log_name, arrays, errors, time.perf_counter() - t0, current_worker())
