@@ -4,7 +4,7 @@
   pool (+ rungs of the design) into one shard per log; re-running skips every shard that is still valid
   (same build key, intact file), rebuilds damaged and stale ones. ``--workers N`` runs N processes
   (``--executor local``) or N local Ray CPUs (``--executor ray``, optional package; ``--address`` for a
-  running cluster). Last line JSON {"out", "scenes", "pool_rows", "extra_rows", "errors", "shards_valid",
+  running cluster, whose size is its own; a task whose worker or node dies is retried elsewhere). Last line JSON {"out", "scenes", "pool_rows", "extra_rows", "errors", "shards_valid",
   "shards_built", "shards_rebuilt_damaged", "shards_rebuilt_stale", "seconds"}.
 - ``dataset info DIR``: planner, design, counts, label rates per component (pool rows and each extra
   source), rung margin error, errors, damaged shards and what is stale against the current checkpoint,

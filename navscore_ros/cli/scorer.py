@@ -4,7 +4,8 @@
   (``navscore dataset build``), checkpoint = the epoch with the best realised EPDMS on the val logs.
 - ``eval --planner P --scorer CKPT --scenes BAG``: realised EPDMS of the planner's own pick, the
   scorer's pick (and a second scorer's) and best-of-N on consecutive scenes; last line JSON.
-- ``experiment --config config/experiments/<name>.yaml --out runs/NAME``: the paper's Tables 2-5.
+- ``experiment --config config/experiments/<name>.yaml --out runs/NAME``: the paper's Tables 2-5;
+  ``--executor ray --address HOST:PORT`` builds its datasets on a running Ray cluster.
 - ``bench scorer``: single-pool latency (one thread) and training rows/s; last line JSON.
 
 torch is imported inside the command functions (``navscore --help`` does not load it).
@@ -25,7 +26,7 @@ import yaml
 from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
-from navscore_ros.core.scorer.executors import EXECUTORS, ExecutorError
+from navscore_ros.core.scorer.executors import EXECUTORS
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
 from navscore_ros.core.scorer.files import REPO, json_text, jsonable, repo_path
 
@@ -202,8 +203,6 @@ def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, 
 # ------------------------------------------------------------------------------------------ experiment
 def cmd_experiment(args) -> int:
     cfg = ExperimentConfig.load(args.config)
-    if args.address and args.executor != "ray":
-        raise ExecutorError("--address is for --executor ray only")
     res = run_experiment(cfg, args.out, progress=show_progress(args.quiet), executor=args.executor,
                          address=args.address)
     print((Path(args.out) / "tables.md").read_text())

@@ -20,6 +20,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import time
@@ -31,6 +32,7 @@ import yaml
 
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.scorer.evaluate import evaluate, gap_closed, write_scene_csv
+from navscore_ros.core.scorer.executors import make_executor
 from navscore_ros.core.scorer.files import jsonable, repo_path
 
 VARIANTS: dict[str, tuple[str, ...]] = {
@@ -149,8 +151,14 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
     """Run the whole experiment into ``out``; returns the results dict (also written as results.json).
 
     executor / address: how the datasets are built (``executors.make_executor``: ``local`` with
-    ``cfg.workers`` processes, or ``ray``, on a running cluster when ``address`` is given). Every executor
-    gives the same shards, so they are not part of the configuration (config.json, results.json)."""
+    ``cfg.workers`` processes, or ``ray``, on a running cluster when ``address`` is given), one executor
+    for every build, made (and a cluster connected) before anything else. Every executor gives the same
+    shards, so they are not part of the configuration (config.json, results.json)."""
+    with contextlib.closing(make_executor(executor, cfg.workers, address)) as ex:
+        return _run(cfg, Path(out), progress, log, ex)
+
+
+def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
     import torch  # noqa: F401  (fail early when torch is missing)
 
     from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
@@ -181,7 +189,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
     for planner in cfg.planners:
         t = time.perf_counter()
         ds = out / "datasets"
-        common = dict(workers=cfg.workers, executor=executor, address=address, progress=progress)
+        common = dict(workers=cfg.workers, executor=ex, progress=progress)
         build_dataset([train_bag], planner, ds / f"{planner}_train", design="all", rung_config=rcfg, **common)
         build_dataset([val_bag], planner, ds / f"{planner}_val", design="none", rung_config=rcfg, **common)
         for name, bag in tests.items():

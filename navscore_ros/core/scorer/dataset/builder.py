@@ -43,7 +43,7 @@ from navscore_ros.core.scorer.dataset.format import (
     write_shard,
 )
 from navscore_ros.core.scorer.dataset.worker import LogResult, LogTask, PlannerSpec, cached_planner, run_log_task
-from navscore_ros.core.scorer.executors import make_executor
+from navscore_ros.core.scorer.executors import Executor, make_executor
 from navscore_ros.core.scorer.files import repo_relative
 from navscore_ros.paths import data_path
 
@@ -163,14 +163,15 @@ def _entry(log: str, sidecar: dict, shards_dir: Path) -> dict:
 def build_dataset(scene_bags: Sequence[str | os.PathLike], planner_profile: str, out: str | os.PathLike,
                   design: str = "none", checkpoint: str | os.PathLike | None = None,
                   rung_config: RungConfig | str | os.PathLike | None = None, workers: int = 1,
-                  executor: str = "local", address: str | None = None, force: bool = False,
+                  executor: str | Executor = "local", address: str | None = None, force: bool = False,
                   max_scenes: int | None = None, progress: bool = True,
                   echo: Callable[[str], None] | None = None, command: str | None = None) -> BuildReport:
     """Build (or bring up to date) the dataset in ``out``; see the package doc for what is written.
 
     planner_profile: dd20 | mf8 (``checkpoint`` default: the shipped one). rung_config: a RungConfig,
     a YAML path, or None = ``config/rungs.yaml``. workers / executor / address: see
-    ``executors.make_executor``. force: build even if ``out`` holds another planner's or design's dataset
+    ``executors.make_executor``; ``executor`` may also be an executor the caller made (and closes), so
+    several builds share one (one Ray connection, warm workers). force: build even if ``out`` holds another planner's or design's dataset
     (its shards are then stale and rebuilt). max_scenes: only the first N scenes over all bags (tests).
     echo: called with each report line as it happens (None = quiet). command: recorded in the manifest
     (default: this process's command line).
@@ -271,7 +272,7 @@ def build_dataset(scene_bags: Sequence[str | os.PathLike], planner_profile: str,
     if tasks:
         tasks.sort(key=lambda t: -len(t.scenes))  # longest first: better balance
         bar = tqdm(total=len(tasks), desc="shards", unit="shard", disable=not progress)
-        ex = make_executor(executor, workers, address)
+        ex = executor if isinstance(executor, Executor) else make_executor(executor, workers, address)
         try:
             for res in ex.map_unordered(run_log_task, tasks):
                 path, sha = write_shard(shards_dir, res.log_name, res.arrays)
@@ -293,7 +294,8 @@ def build_dataset(scene_bags: Sequence[str | os.PathLike], planner_profile: str,
                 bar.update(1)
         finally:
             bar.close()
-            ex.close()
+            if ex is not executor:
+                ex.close()
 
     listed = [entries[log] for log in logs]
     report.scenes = sum(e["scenes"] for e in listed)
