@@ -166,3 +166,13 @@ def test_make_test_installs_the_pinned_ray_extra():
     assert dry.returncode == 0, dry.stderr
     assert "-r requirements-ray.txt -c requirements.txt" in dry.stdout
     assert "NAVSCORE_REQUIRE_RAY=1" in dry.stdout and "pytest" in dry.stdout
+
+
+def test_experiment_address_without_ray_is_refused_before_anything_is_written(tmp_path, capsys):
+    from navscore_ros.cli import main
+
+    out = tmp_path / "run"
+    assert main(["experiment", "--config", str(REPO / "config" / "experiments" / "smoke.yaml"), "--out", str(out),
+                 "--address", "127.0.0.1:6379", "--quiet"]) == 1
+    assert capsys.readouterr().err.strip() == "navscore: error: --address is for --executor ray only"
+    assert not out.exists()

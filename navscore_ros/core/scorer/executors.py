@@ -151,7 +151,7 @@ def _ray_failure(ray, exc: Exception) -> ExecutorError:
     else:
         first = (str(exc).strip().splitlines() or [""])[0]
         what = f"Ray failed ({type(exc).__name__}: {first})"
-    return ExecutorError(f"{what}; every result finished before it was kept: run the same command again to "
+    return ExecutorError(f"{what}; the results delivered before it are kept: run the same command again to "
                          "compute the rest")
 
 
