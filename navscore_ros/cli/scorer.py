@@ -4,7 +4,8 @@
   (``navscore dataset build``), checkpoint = the epoch with the best realised EPDMS on the val logs.
 - ``eval --planner P --scorer CKPT --scenes BAG``: realised EPDMS of the planner's own pick, the
   scorer's pick (and a second scorer's) and best-of-N on consecutive scenes; last line JSON.
-- ``experiment --config config/experiments/<name>.yaml --out runs/NAME``: the paper's Tables 2-5.
+- ``experiment --config config/experiments/<name>.yaml --out runs/NAME``: the paper's Tables 2-5;
+  ``--executor ray --address HOST:PORT`` builds its datasets on a running Ray cluster.
 - ``bench scorer``: single-pool latency (one thread) and training rows/s; last line JSON.
 
 torch is imported inside the command functions (``navscore --help`` does not load it).
@@ -27,6 +28,7 @@ from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
+from navscore_ros.core.scorer.executors import EXECUTORS
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
 from navscore_ros.core.scorer.files import REPO, json_text, jsonable, repo_path
 
@@ -66,6 +68,9 @@ def register(subparsers, bench) -> None:
     x.add_argument("--export", default=None,
                    help="copy each planner's plain and design scorer (first seed) to this directory, e.g. "
                         "checkpoints/scorers")
+    x.add_argument("--executor", default="local", choices=EXECUTORS,
+                   help="how the datasets are built: local (the config's workers processes) | ray")
+    x.add_argument("--address", default=None, help="--executor ray: address of a running Ray cluster")
     add_quiet_argument(x)
     x.set_defaults(func=cmd_experiment)
 
@@ -215,7 +220,8 @@ def cmd_experiment(args) -> int:
     cfg = ExperimentConfig.load(args.config)
     check_output_dir(args.out, "--out")
     check_output_dir(args.export, "--export")  # written at the very end of a long run: checked first
-    res = run_experiment(cfg, args.out, progress=show_progress(args.quiet))
+    res = run_experiment(cfg, args.out, progress=show_progress(args.quiet), executor=args.executor,
+                         address=args.address)
     print((Path(args.out) / "tables.md").read_text())
     if args.export:
         export_scorers(res, cfg, Path(args.out), Path(args.export), _command())
