@@ -14,6 +14,7 @@ import pytest
 from navscore_ros import names
 from navscore_ros.core.data import bags
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
+from navscore_ros.core.scene import scene_sha256
 from tests.rosutil import INSTALL, PYTHON, REPO, assert_same, ros_env
 
 pytestmark = pytest.mark.ros
@@ -93,6 +94,8 @@ def test_round_trip_rclpy_and_rosbags(tmp_path):
         assert canon == rosbags_bytes[i]
     for i, pool in enumerate(pools):
         assert_same(pool, out["pools"][i])
+        # the scene checksum travels with the pool and is the decoded scene's (issue 22, item 14)
+        assert out["pools"][i].scene_sha256 == scene_sha256(out["scenes"][i]) == scene_sha256(scenes[i])
         assert_same(pool, bags.msg_to_pool(bags.deserialize(out["pool_bytes"][i], names.POOL_TYPE)))
     n_traj, subscores, designs = out["srv"]
     assert n_traj == len(pools[0])

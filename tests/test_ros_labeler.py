@@ -33,6 +33,10 @@ CLIENT = textwrap.dedent("""
             msgs[2].poses = list(msgs[2].poses)[:23]
         req = LabelCandidates.Request(scene=convert.scene_to_msg(scene), trajectories=msgs,
                                       previous_states=np.asarray(prev, np.float64).ravel())
+        if kind == "scene_heading":  # a scene heading no constructor would accept, set on the message
+            poses = list(req.scene.ego.history_poses)
+            poses[2] = 1e300
+            req.scene.ego.history_poses = poses
         future = client.call_async(req)
         rclpy.spin_until_future_complete(node, future, timeout_sec=60)
         res = future.result()
@@ -65,3 +69,34 @@ def test_labeler_service_answers_and_rejects(tmp_path):
         np.testing.assert_array_equal(np.array(a["states"]).reshape(4, 41, 11), want.states)
         np.testing.assert_array_equal([s["epdms"] for s in a["scores"]], want.epdms)
     assert node_out.count("rejected") >= 3
+
+
+def test_labeler_service_rejects_non_physical_values_naming_the_field(tmp_path):
+    """Issue 22, item 15: a heading of 1e300 (in a trajectory or in the scene) and previous_states of 1e300
+    are answered success=false naming the field (they were labeled with success=true, and EC overflowed);
+    the node keeps serving and the next good request gets the in-process labels."""
+    from navscore_ros.core.labeling import label
+
+    scenes, pools = sample_scenes()
+    scene, trajs = scenes[0], pools[0].trajectories[:3]
+    turned = trajs.copy()
+    turned[2, 5, 2] = 1e300
+    good_prev = label(scene, trajs).states
+    huge_prev = good_prev.copy()
+    huge_prev[1, 7, 2] = 1e300
+    fast_prev = good_prev.copy()
+    fast_prev[0, 3, 3] = 1e300
+    requests = [("heading", scene, turned, []), ("prev_heading", scene, trajs, huge_prev),
+                ("prev_speed", scene, trajs, fast_prev), ("scene_heading", scene, trajs, []),
+                ("good", scene, trajs, good_prev)]
+    answers, node_out = call_service_node("labeler_node", CLIENT, requests, tmp_path, timeout=180)
+    assert [a["success"] for a in answers] == [False, False, False, False, True], answers
+    assert "field 'trajectories[2]': heading 1e+300 rad is beyond the physical bound 100 rad" in answers[0]["message"]
+    assert "field 'previous_states[1]': heading 1e+300 at step 7 is beyond the physical bound 100" in answers[1]["message"]
+    assert "field 'previous_states[0]': vx 1e+300 at step 3 is beyond the physical bound 70" in answers[2]["message"]
+    assert "field 'ego.history_poses': heading 1e+300 rad" in answers[3]["message"]
+    assert all(a["scores"] == [] for a in answers[:4])
+    want = label(scene, trajs, previous=good_prev)
+    np.testing.assert_array_equal([s["EC"] for s in answers[4]["scores"]], want.EC)
+    assert "overflow" not in node_out
+    assert "labeler_node counts: received 5, answered 1, skipped 4" in node_out

@@ -7,6 +7,8 @@ serving. The answers are compared with the same core call made in-process.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from rosutil import call_service_node
@@ -44,6 +46,14 @@ for kind, scene, pool, designs in requests:
         req.pool.planner_scores = []
     elif kind == "wrong_token":
         req.pool.scene_token = "someone_else"
+    elif kind == "huge_heading":
+        poses = list(req.pool.trajectories[1].poses)
+        poses[5] = 1e300
+        req.pool.trajectories[1].poses = poses
+    elif kind == "scene_heading":
+        poses = list(req.scene.ego.history_poses)
+        poses[2] = 1e300
+        req.scene.ego.history_poses = poses
     elif kind == "nan_pool":
         poses = list(req.pool.trajectories[1].poses)
         poses[4] = float("nan")
@@ -115,3 +125,22 @@ def test_rung_service_rejects_a_pool_of_another_scene_and_keeps_serving(tmp_path
     assert "pool.scene_token" in answers[0]["message"] and not answers[0]["rungs"]
     assert len(answers[1]["rungs"]) == 4
     assert "rung_generator_node counts: received 2, answered 1, skipped 1 (rejected (RungError): 1)" in node_out
+
+
+def test_rung_service_rejects_non_physical_values_and_other_content(tmp_path):
+    """Issue 22: a heading of 1e300 in the pool or the scene (item 15) and a pool planned on other content
+    of the same token (item 14, ``scene_sha256``) are answered success=false naming the field."""
+    from navscore_ros.core.scene import scene_sha256
+
+    curb = straight_scene(left=1.8, token="curb")
+    wider = straight_scene(left=2.4, token="curb")  # same token, other content
+    pool = dataclasses.replace(_pool(curb), scene_sha256=scene_sha256(curb))
+    requests = [("huge_heading", curb, pool, ["lateral"]), ("scene_heading", curb, pool, ["lateral"]),
+                ("other_content", wider, pool, ["lateral"]), ("good", curb, pool, ["lateral"])]
+    answers, node_out = call_service_node("rung_generator_node", CLIENT, requests, tmp_path, timeout=120)
+    assert [a["success"] for a in answers] == [False, False, False, True], answers
+    assert "field 'pool.trajectories[1]': heading 1e+300 rad is beyond the physical bound 100 rad" in answers[0]["message"]
+    assert "field 'ego.history_poses': heading 1e+300 rad" in answers[1]["message"]
+    assert "field 'pool.scene_sha256': the pool was made for other content of scene 'curb'" in answers[2]["message"]
+    assert all(not a["rungs"] for a in answers[:3]) and len(answers[3]["rungs"]) == 4
+    assert "rung_generator_node counts: received 4, answered 1, skipped 3" in node_out

@@ -194,3 +194,35 @@ def test_recorded_run_errors_name_what_is_missing(tmp_path, scenes, pools, score
     rec = evaluate_recorded(tmp_path / "lost")
     assert rec.unselected == [scenes[-1].token] and rec.evaluation.scenes == N_SCENES - 1
     assert len(list(read_pools(tmp_path / "lost"))) == N_SCENES
+
+
+def test_a_recording_spliced_from_other_scenes_is_refused(tmp_path, scenes, pools, scorer):
+    """Same tokens, logs and timestamps, other content (issue 22, item 14): every pool and selection carries
+    the checksum of the scene it was made for, and eval-bag checks it against the recorded scene."""
+    import dataclasses
+
+    from navscore_ros.core.data.bags.upgrade import upgrade
+    from navscore_ros.core.scene import scene_sha256
+
+    sels = [scorer.select(p) for p in pools]
+    assert all(p.scene_sha256 == s.scene_sha256 == scene_sha256(sc) for p, s, sc in zip(pools, sels, scenes, strict=True))
+    others = list(itertools.islice(read_scenes(REPO / "bags" / "procedural_test"), 100, 100 + N_SCENES))
+    spliced = [dataclasses.replace(o, token=s.token, log_name=s.log_name, previous_token=s.previous_token,
+                                   split=s.split, timestamp_us=s.timestamp_us) for o, s in zip(others, scenes, strict=True)]
+    _record(tmp_path / "spliced", spliced, pools, sels)
+    with pytest.raises(RecordedRunError, match=rf"scene '{scenes[0].token}'.*the pool was made for other content"):
+        evaluate_recorded(tmp_path / "spliced")
+    # one scene swapped; its pool and selection are the recorded ones
+    _record(tmp_path / "one", [*scenes[:3], spliced[3], *scenes[4:]], pools, sels)
+    with pytest.raises(RecordedRunError, match=rf"scene '{scenes[3].token}'.*other content"):
+        read_run(tmp_path / "one")
+    # a recording without checksums is refused, naming the upgrade; upgraded, it evaluates as before
+    bare = [dataclasses.replace(p, scene_sha256="") for p in pools]
+    bare_sels = [dataclasses.replace(s, scene_sha256="") for s in sels]
+    _record(tmp_path / "bare", scenes, bare, bare_sels)
+    with pytest.raises(RecordedRunError, match="carries no checksum of its scene.*bags upgrade"):
+        read_run(tmp_path / "bare")
+    upgrade(tmp_path / "bare", tmp_path / "upgraded")
+    _record(tmp_path / "run", scenes, pools, sels)
+    assert evaluate_recorded(tmp_path / "upgraded").evaluation.summary() == \
+        evaluate_recorded(tmp_path / "run").evaluation.summary()

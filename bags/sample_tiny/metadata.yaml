@@ -34,5 +34,5 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: navscore_msgs/msg/CandidatePool
       type_description_hash: 
-        RIHS01_4ce72b158bc899aac09b6b4e2ec42d65eab9dd4c682f4405d80599f8f21b5895
+        RIHS01_52af804d1610fbaba510a4e3a26c84f86cc7dd09b805f6f4cac440283e1182f6
   version: 9

@@ -4,6 +4,9 @@
 # header.stamp = the scene's t0; header.frame_id = "ego_t0".
 std_msgs/Header header
 string scene_token
+# sha256 (64 hex digits) of the scene's content (navscore_ros.core.scene.scene_sha256) the pool was
+# planned on; "" = unknown (an older writer). Readers joining scene and pool compare it.
+string scene_sha256
 # Planner profile name (e.g. "dd20", "mf8", "logged").
 string planner
 # N >= 1 proposals (8 poses each).

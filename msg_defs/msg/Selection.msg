@@ -4,6 +4,8 @@
 # header.stamp = the pool's stamp (the scene's t0); header.frame_id = "ego_t0".
 std_msgs/Header header
 string scene_token
+# The pool's scene_sha256 (the checksum of the scene the pool was planned on; "" = unknown).
+string scene_sha256
 # Planner that produced the pool, and the scorer that picked: "<checkpoint file>@<sha256 prefix>".
 string planner
 string scorer

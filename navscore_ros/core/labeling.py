@@ -87,4 +87,5 @@ def score_states(scene: Scene, states: np.ndarray, *, reference_states: np.ndarr
         reference = proposal_metrics(maps, check_states(scene.token, reference_states, "reference_states", 1))
     if human_states is not None and config.human_filter:
         human = proposal_metrics(maps, check_states(scene.token, human_states, "human_states", 1))
+    states = check_states(scene.token, states, "states")  # simulated elsewhere: physical bounds too
     return score(maps, states, reference=reference, human=human, previous_states=previous_states)

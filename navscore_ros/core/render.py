@@ -31,7 +31,14 @@ from matplotlib.path import Path as MplPath  # noqa: E402
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar  # noqa: E402
 
 from navscore_ros.core.geometry import oriented_box_corners  # noqa: E402
-from navscore_ros.core.scene import AgentType, CandidatePool, MapType, Scene, validate_trajectories  # noqa: E402
+from navscore_ros.core.scene import (  # noqa: E402
+    AgentType,
+    CandidatePool,
+    MapType,
+    Scene,
+    check_pool_matches,
+    validate_trajectories,
+)
 
 # nuPlan Chrysler Pacifica about the rear axle (the metric's ego footprint): front 4.049 m, rear 1.127 m,
 # width 2.297 m. Kept here so rendering does not depend on the simulator module.
@@ -107,8 +114,8 @@ def render_scene(scene: Scene, out_png: str | Path, *, pool: CandidatePool | Non
     """Draw ``scene`` (and overlays) to ``out_png``; returns the path. See the module docstring."""
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    if pool is not None and pool.scene_token != scene.token:
-        raise ValueError(f"render: pool is for scene {pool.scene_token!r}, not {scene.token!r}")
+    if pool is not None:
+        check_pool_matches(scene, pool)  # another scene's pool (token or content) is refused by name
     sel = [(_trajectory_of(selection), "selection", COLORS["selection"])] if selection is not None else []
     xmin, xmax, ymin, ymax = extent if extent is not None else _scene_extent(scene, pool, rungs, sel)
     fig, ax = plt.subplots(figsize=(9, 9 * (ymax - ymin) / max(xmax - xmin, 1e-6) + 0.8))

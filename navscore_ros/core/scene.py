@@ -10,12 +10,17 @@ Time grids (NAVSIM's, see ``spec/epdms_navsim.md`` §1, §3, §6.2):
 - ego history: logged states at t = -1.5, -1.0, -0.5, 0.0 s (any >= 2 increasing times <= 0).
 
 Every constructor validates shapes, finiteness and units and raises :class:`SceneValidationError`
-naming the scene token and the field. The ROS messages in ``msg_defs/`` mirror these classes field by
+naming the scene token and the field. Physical bounds (one set, shared by bags, services and the CLI):
+ego-frame coordinates within ``MAX_COORD`` (2 km), headings within ``MAX_HEADING`` (|h| <= 100 rad; not
+normalised), speeds up to ``MAX_SPEED`` (70 m/s), accelerations up to ``MAX_ACCEL`` (100 m/s^2), the
+global pose within ``MAX_GLOBAL_COORD`` (1e8 m) and ``MAX_HEADING``. The ROS messages in ``msg_defs/`` mirror these classes field by
 field; ``navscore_ros.ros.convert`` and ``navscore_ros.core.data.bags`` convert between the two.
 """
 
 from __future__ import annotations
 
+import hashlib
+import re
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -27,6 +32,10 @@ SIM_STEPS = 41  # 10 Hz states over 4 s, t0 included
 SIM_DT = 0.1  # s
 MAX_SPEED = 70.0  # m/s: anything faster is a unit error (km/h, mph) rather than driving
 MAX_COORD = 2000.0  # m from the ego: ego-frame coordinates beyond this are a frame error
+MAX_HEADING = 100.0  # rad: a heading is an angle, taken as given (not normalised); |h| <= 100 (16 turns
+#                      of unwrapped heading) or it is a unit or frame error (degrees, garbage, 1e300)
+MAX_ACCEL = 100.0  # m/s^2 (about 10 g): any larger acceleration is a unit error rather than driving
+MAX_GLOBAL_COORD = 1e8  # m: map-frame coordinates of ego_pose_global (UTM-like values are ~1e6)
 
 
 class SceneValidationError(ValueError):
@@ -104,8 +113,23 @@ def _array(token: str, name: str, value, shape: tuple, dtype=np.float64, finite:
 def _check_coords(token: str, name: str, arr: np.ndarray) -> None:
     if arr.size and np.abs(arr[..., :2]).max() > MAX_COORD:
         raise SceneValidationError(
-            token, name, f"coordinate {np.abs(arr[..., :2]).max():.1f} m from the ego: not in the ego frame?"
+            token, name, f"coordinate {np.abs(arr[..., :2]).max():.3g} m from the ego: not in the ego frame?"
         )
+
+
+def check_bound(token: str, name: str, values: np.ndarray, bound: float, what: str, unit: str) -> None:
+    """SceneValidationError naming ``name``, the index and the value unless every ``|values| <= bound``."""
+    arr = np.abs(np.asarray(values, np.float64))
+    if arr.size and arr.max() > bound:
+        at = tuple(int(i) for i in np.unravel_index(int(np.argmax(arr)), arr.shape))
+        raise SceneValidationError(token, name, f"{what} {np.asarray(values, np.float64)[at]:.3g} {unit} at index "
+                                                f"{at} is beyond the physical bound {bound:g} {unit}")
+
+
+def _check_poses(token: str, name: str, poses: np.ndarray) -> None:
+    """Ego-frame (..., 3) poses: x, y within MAX_COORD, heading within MAX_HEADING."""
+    _check_coords(token, name, poses)
+    check_bound(token, name, poses[..., 2], MAX_HEADING, "heading", "rad")
 
 
 @dataclass(frozen=True)
@@ -130,7 +154,8 @@ class EgoStatus:
         vel = _array(token, "ego.velocity", self.velocity, (2,))
         acc = _array(token, "ego.acceleration", self.acceleration, (2,))
         if np.hypot(*vel) > MAX_SPEED:
-            raise SceneValidationError(token, "ego.velocity", f"speed {np.hypot(*vel):.1f} m/s exceeds {MAX_SPEED}")
+            raise SceneValidationError(token, "ego.velocity", f"speed {np.hypot(*vel):.3g} m/s exceeds {MAX_SPEED}")
+        check_bound(token, "ego.acceleration", acc, MAX_ACCEL, "acceleration", "m/s^2")
         times = _array(token, "ego.history_times", self.history_times, (-1,))
         h = len(times)
         poses = _array(token, "ego.history_poses", self.history_poses, (h, 3))
@@ -139,7 +164,9 @@ class EgoStatus:
         if h:
             if np.any(np.diff(times) <= 0) or times[-1] > 1e-9:
                 raise SceneValidationError(token, "ego.history_times", f"must increase and end at <= 0, got {times}")
-            _check_coords(token, "ego.history_poses", poses)
+            _check_poses(token, "ego.history_poses", poses)
+            check_bound(token, "ego.history_velocities", hvel, MAX_SPEED, "velocity", "m/s")
+            check_bound(token, "ego.history_accelerations", hacc, MAX_ACCEL, "acceleration", "m/s^2")
         try:
             cmd = DrivingCommand(int(self.driving_command))
         except ValueError:
@@ -194,7 +221,7 @@ class AgentTracks:
             i, t = np.argwhere(bad)[0]
             raise SceneValidationError(token, "agents.states", f"non-finite state of track {ids[i]!r} at step {t}")
         states = np.where(valid[..., None], states, 0.0)
-        _check_coords(token, "agents.states", states)
+        _check_poses(token, "agents.states", states[..., :3])
         speed = np.hypot(states[..., 3], states[..., 4])
         if a and speed.max() > MAX_SPEED:
             i = int(np.argmax(speed.max(axis=1)))
@@ -289,6 +316,11 @@ def validate_trajectories(token: str, trajectories, name: str = "trajectories") 
     far = np.abs(arr[..., :2]).max(axis=(1, 2)) > MAX_COORD
     if far.any():
         raise SceneValidationError(token, f"{name}[{int(np.argmax(far))}]", "pose beyond 2 km: not in the ego frame?")
+    turned = np.abs(arr[..., 2]).max(axis=1) > MAX_HEADING
+    if turned.any():
+        i = int(np.argmax(turned))
+        raise SceneValidationError(token, f"{name}[{i}]", f"heading {arr[i, np.argmax(np.abs(arr[i, :, 2])), 2]:.3g} "
+                                                          f"rad is beyond the physical bound {MAX_HEADING:g} rad")
     return arr
 
 
@@ -328,7 +360,10 @@ class Scene:
         set_(self, "agents", self.agents.validated(token))
         set_(self, "map", self.map.validated(token))
         set_(self, "timestamp_us", int(self.timestamp_us))
-        set_(self, "ego_pose_global", _array(token, "ego_pose_global", self.ego_pose_global, (3,)))
+        pose = _array(token, "ego_pose_global", self.ego_pose_global, (3,))
+        check_bound(token, "ego_pose_global", pose[:2], MAX_GLOBAL_COORD, "coordinate", "m")
+        check_bound(token, "ego_pose_global", pose[2:], MAX_HEADING, "heading", "rad")
+        set_(self, "ego_pose_global", pose)
         if self.human_trajectory is not None:
             set_(self, "human_trajectory", validate_trajectories(token, self.human_trajectory, "human_trajectory")[0])
 
@@ -339,7 +374,8 @@ class CandidatePool:
 
     trajectories: (N, 8, 3) ego-frame poses; planner_scores: (N,) the planner's own confidence
     (higher is better; its own pick is the argmax); context: (T, D) float32 scene-context tokens that
-    the scorer reads (D = 256 for dd20, 128 for mf8).
+    the scorer reads (D = 256 for dd20, 128 for mf8). scene_sha256: :func:`scene_sha256` of the scene the
+    pool was planned on ('' = unknown: a pool of an older writer or of an external dump).
     """
 
     scene_token: str
@@ -347,11 +383,13 @@ class CandidatePool:
     trajectories: np.ndarray
     planner_scores: np.ndarray
     context: np.ndarray
+    scene_sha256: str = ""
 
     def __post_init__(self):
         token = str(self.scene_token)
         if not token:
             raise SceneValidationError("<empty>", "pool.scene_token", "must be a non-empty string")
+        object.__setattr__(self, "scene_sha256", _checked_sha256(token, "pool.scene_sha256", self.scene_sha256))
         trajs = validate_trajectories(token, self.trajectories, "pool.trajectories")
         if len(trajs) == 0:
             raise SceneValidationError(token, "pool.trajectories", "empty pool")
@@ -365,13 +403,104 @@ class CandidatePool:
         return len(self.trajectories)
 
 
-def check_pool_matches(scene: Scene, pool: CandidatePool) -> None:
-    """Raise SceneValidationError unless ``pool`` was planned on ``scene`` (``pool.scene_token`` is the
-    scene's token). Every place that pairs a scene with a pool calls it, so a pool of another scene is
-    rejected by name instead of being labeled, ranked or drawn against the wrong map and agents."""
+def scene_sha256(scene: Scene) -> str:
+    """sha256 (hex) of everything a scene holds, the checksum a pool or selection carries of its scene.
+
+    Fixed order, canonical bytes: strings as UTF-8 with their length, integers as int64, floats as
+    little-endian float64 (every NaN as the one canonical NaN), booleans as bytes, each array preceded by
+    its shape; identity (token, log, previous token, split, map name, t0, global pose), ego status, human
+    trajectory, agents in track order, map polygons in order (id, type, speed limit, rings), the sorted
+    route lane ids, the centerline and the traffic lights. No pickles, no Python hashes: a scene and its
+    decoded round trip through a bag or a topic (the same float64 values) give the same digest, on any
+    machine.
+    """
+    h = hashlib.sha256(b"navscore-scene/1")
+
+    def put_int(*values: int) -> None:
+        h.update(np.asarray(values, "<i8").tobytes())
+
+    def put_text(*values: str) -> None:
+        for v in values:
+            b = str(v).encode("utf-8")
+            put_int(len(b))
+            h.update(b)
+
+    def put_array(value, dtype: str) -> None:
+        arr = np.ascontiguousarray(value, dtype=dtype)
+        if arr.dtype.kind == "f":
+            arr = np.where(np.isnan(arr), np.nan, arr).astype(dtype)
+        put_int(arr.ndim, *arr.shape)
+        h.update(arr.tobytes())
+
+    put_text(scene.token, scene.log_name, scene.previous_token, scene.split, scene.map_name)
+    put_int(scene.timestamp_us)
+    put_array(scene.ego_pose_global, "<f8")
+    e = scene.ego
+    put_int(int(e.driving_command))
+    for arr in (e.velocity, e.acceleration, e.history_times, e.history_poses, e.history_velocities,
+                e.history_accelerations):
+        put_array(arr, "<f8")
+    put_int(scene.human_trajectory is not None)
+    if scene.human_trajectory is not None:
+        put_array(scene.human_trajectory, "<f8")
+    ag = scene.agents
+    put_int(len(ag))
+    put_text(*ag.ids)
+    put_array(ag.types, "<i8")
+    for arr in (ag.length, ag.width, ag.height, ag.states):
+        put_array(arr, "<f8")
+    put_array(ag.valid, "|b1")
+    put_int(len(scene.map.polygons))
+    for p in scene.map.polygons:
+        put_text(p.id)
+        put_int(int(p.type), len(p.holes))
+        put_array([p.speed_limit], "<f8")
+        for ring in (p.exterior, *p.holes):
+            put_array(ring, "<f8")
+    route = sorted(scene.map.route_lane_ids)
+    put_int(len(route))
+    put_text(*route)
+    put_array(scene.map.centerline, "<f8")
+    put_int(len(scene.map.traffic_lights))
+    for light in scene.map.traffic_lights:
+        put_text(light.lane_connector_id)
+        put_array(light.red, "|b1")
+    return h.hexdigest()
+
+
+_SHA256_HEX = re.compile(r"[0-9a-f]{64}")
+
+
+def _checked_sha256(token: str, name: str, value) -> str:
+    """'' (unknown) or 64 lower-case hex digits, else SceneValidationError naming the field."""
+    text = str(value)
+    if text and not _SHA256_HEX.fullmatch(text):
+        raise SceneValidationError(token, name, f"{text[:80]!r} is not a sha256 (64 lower-case hex digits) nor ''")
+    return text
+
+
+def check_pool_matches(scene: Scene, pool: CandidatePool | Selection, *, require_sha256: bool = False) -> None:
+    """Raise SceneValidationError unless ``pool`` (a CandidatePool or a Selection) was made for ``scene``:
+    its ``scene_token`` is the scene's token and its ``scene_sha256``, when known, is :func:`scene_sha256`
+    of the scene (``require_sha256``: an unknown checksum is an error too). Every place that pairs a scene
+    with a pool or selection calls it, so a pool of another scene, or of the same token with other content
+    (a spliced recording), is rejected by name instead of being labeled, ranked or drawn against the wrong
+    map and agents."""
+    what = "selection" if isinstance(pool, Selection) else "pool"
     if str(pool.scene_token) != str(scene.token):
-        raise SceneValidationError(scene.token, "pool.scene_token",
-                                   f"the pool is for scene {pool.scene_token!r}, not for scene {scene.token!r}")
+        raise SceneValidationError(scene.token, f"{what}.scene_token",
+                                   f"the {what} is for scene {pool.scene_token!r}, not for scene {scene.token!r}")
+    if not pool.scene_sha256:
+        if require_sha256:
+            raise SceneValidationError(scene.token, f"{what}.scene_sha256",
+                                       f"the {what} carries no checksum of its scene (recorded by an older writer? "
+                                       "`navscore bags upgrade` fills it in from the recorded scene)")
+        return
+    actual = scene_sha256(scene)
+    if pool.scene_sha256 != actual:
+        raise SceneValidationError(scene.token, f"{what}.scene_sha256",
+                                   f"the {what} was made for other content of scene {scene.token!r} (scene sha256 "
+                                   f"{pool.scene_sha256[:12]}..., this scene's is {actual[:12]}...)")
 
 
 #: Predicted sub-scores per candidate in a Selection (NC DAC DDC TLC EP TTC LK HC EC).
@@ -385,7 +514,8 @@ class Selection:
     scorer: checkpoint id ``"<file>@<sha256 prefix>"``; composition: how predictions were composed
     ("epdms" | "epdms_no_ec"); index: the chosen candidate; trajectory: (8, 3) its poses; predictions:
     (N, 9) predicted sub-scores of every candidate (NC..EC); scores: (N,) their composed scores;
-    planner_index: the planner's own pick (argmax of the pool's planner scores).
+    planner_index: the planner's own pick (argmax of the pool's planner scores); scene_sha256: the pool's
+    checksum of its scene ('' = unknown).
     """
 
     scene_token: str
@@ -397,11 +527,13 @@ class Selection:
     predictions: np.ndarray
     scores: np.ndarray
     planner_index: int
+    scene_sha256: str = ""
 
     def __post_init__(self):
         token = str(self.scene_token)
         if not token:
             raise SceneValidationError("<empty>", "selection.scene_token", "must be a non-empty string")
+        object.__setattr__(self, "scene_sha256", _checked_sha256(token, "selection.scene_sha256", self.scene_sha256))
         scores = _array(token, "selection.scores", self.scores, (-1,))
         n = len(scores)
         if n == 0:

@@ -34,6 +34,7 @@ from navscore_ros.core.scene import (
     MapType,
     Scene,
     TrafficLight,
+    scene_sha256,
 )
 
 DEFAULT_OUT = Path(__file__).resolve().parents[3] / "bags" / "sample_tiny"
@@ -154,7 +155,7 @@ def synthetic_pool(rng: np.random.Generator, scene: Scene, planner: str = "synth
     offset = rng.normal(0, 0.8, (n, 1)) * (t / t[-1])
     trajs = np.stack([speed * scale * t, offset, np.arctan2(np.gradient(offset, axis=1), 1.0)], axis=-1)
     return CandidatePool(scene.token, planner, trajs, rng.uniform(0, 1, n),
-                         rng.normal(0, 1, context_shape).astype(np.float32))
+                         rng.normal(0, 1, context_shape).astype(np.float32), scene_sha256(scene))
 
 
 def sample_scenes(logs: int = 2, per_log: int = 3, seed: int = 7) -> tuple[list[Scene], list[CandidatePool]]:

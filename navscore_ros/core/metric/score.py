@@ -23,8 +23,15 @@ from navscore_ros.core.metric.contacts import box_contacts, no_collision, time_t
 from navscore_ros.core.metric.map_rules import drivable_area_compliance, driving_direction, lane_keeping, traffic_lights
 from navscore_ros.core.metric.maps import SceneMaps
 from navscore_ros.core.metric.progress import batch_ego_progress, ego_progress, raw_progress
-from navscore_ros.core.scene import SIM_STEPS, SceneValidationError
-from navscore_ros.core.sim import N_STATE
+from navscore_ros.core.scene import MAX_ACCEL, MAX_COORD, MAX_HEADING, MAX_SPEED, SIM_STEPS, SceneValidationError
+from navscore_ros.core.sim import MAX_STEERING_ANGLE, N_STATE, STATE_COLUMNS
+
+#: Physical bounds of a simulated state's columns (``sim.STATE_COLUMNS`` order: |value| <= bound): positions
+#: and heading as for poses (core/scene.py), velocity and acceleration components as for the ego, the
+#: simulator's steering clip, and rates no car reaches (steering 100 rad/s, yaw 100 rad/s, yaw acceleration
+#: 1e4 rad/s^2). Every state given from outside (previous_states of EC, reference and human states) is checked.
+STATE_BOUNDS = (MAX_COORD, MAX_COORD, MAX_HEADING, MAX_SPEED, MAX_SPEED, MAX_ACCEL, MAX_ACCEL,
+                MAX_STEERING_ANGLE + 1e-9, 100.0, 100.0, 1e4)
 
 
 @dataclass(frozen=True)
@@ -123,8 +130,10 @@ class Labels:
         return np.stack([getattr(self, k) for k in SUBSCORES], axis=1)
 
 
-def check_states(token: str, states, name: str, n: int | None = None) -> np.ndarray:
-    """Simulated states as float64 (B, 41, 11) ((41, 11) is one proposal), finite; ``n``: B must be 1 or n."""
+def check_states(token: str, states, name: str, n: int | None = None, physical: bool = True) -> np.ndarray:
+    """Simulated states as float64 (B, 41, 11) ((41, 11) is one proposal), finite; ``n``: B must be 1 or n.
+    physical: every column within :data:`STATE_BOUNDS` (off only for the states this process simulated
+    itself from validated trajectories; everything given from outside is checked)."""
     arr = np.asarray(states, dtype=np.float64)
     if arr.ndim == 2:
         arr = arr[None]
@@ -134,6 +143,11 @@ def check_states(token: str, states, name: str, n: int | None = None) -> np.ndar
     finite = np.all(np.isfinite(arr), axis=(1, 2))
     if not finite.all():
         raise SceneValidationError(token, f"{name}[{int(np.argmin(finite))}]", "non-finite simulated state")
+    beyond = np.abs(arr) > np.asarray(STATE_BOUNDS) if physical else np.zeros(0, bool)
+    if beyond.any():
+        b, t, c = (int(i) for i in np.argwhere(beyond)[0])
+        raise SceneValidationError(token, f"{name}[{b}]", f"{STATE_COLUMNS[c]} {arr[b, t, c]:.3g} at step {t} is beyond "
+                                                          f"the physical bound {STATE_BOUNDS[c]:g}")
     return arr
 
 
@@ -158,7 +172,7 @@ def score(maps: SceneMaps, states: np.ndarray, *, reference: ProposalMetrics | N
     """
     config = maps.config
     token = maps.token
-    states = check_states(token, states, "states")
+    states = check_states(token, states, "states", physical=False)  # the caller's: labeling or score_states
     n = len(states)
     if n == 0:
         raise SceneValidationError(token, "states", "empty pool")

@@ -32,7 +32,7 @@ from navscore_ros.core.planners.dd20 import DD20
 from navscore_ros.core.planners.encoder import features_to_tensors
 from navscore_ros.core.planners.features import SceneFeatures, featurize
 from navscore_ros.core.planners.mf8 import MF8
-from navscore_ros.core.scene import CandidatePool, Scene
+from navscore_ros.core.scene import CandidatePool, Scene, scene_sha256
 from navscore_ros.paths import data_path
 
 CHECKPOINT_FORMAT = "navscore-planner-v1"
@@ -106,7 +106,8 @@ class LearnedPlanner:
                 raise PlannerInputError(f"{self.name}: {exc}") from None
             traj, scores, context = self.infer(feats, [s.token for s in chunk])
             for i, scene in enumerate(chunk):
-                pools.append(CandidatePool(scene.token, self.name, traj[i], scores[i], context[i]))
+                pools.append(CandidatePool(scene.token, self.name, traj[i], scores[i], context[i],
+                                           scene_sha256(scene)))
         return pools
 
     @torch.no_grad()

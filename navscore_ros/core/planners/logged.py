@@ -13,6 +13,7 @@ them back by token. Two sources (see docs/PLANNERS.md for the exact formats):
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from navscore_ros.core.data.bags import read_pools
 from navscore_ros.core.planners.base import PlannerCheckpointError, PlannerInputError
-from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError
+from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError, check_pool_matches, scene_sha256
 
 NPZ_KEYS = ("scene_tokens", "trajectories", "planner_scores", "context")
 
@@ -65,12 +66,23 @@ class LoggedPoolPlanner:
         return token in self.pools
 
     def propose(self, scene: Scene | str) -> CandidatePool:
+        """The recorded pool of ``scene`` (a Scene or its token). For a Scene the pool's checksum of its
+        scene, when recorded, must be the scene's (``check_pool_matches``: a pool recorded on other
+        content of the same token is a PlannerInputError); an unknown one ('') is filled in with it, so
+        what a planner node publishes always carries the checksum of the scene it got."""
         token = scene if isinstance(scene, str) else scene.token
         try:
-            return self.pools[token]
+            pool = self.pools[token]
         except KeyError:
             raise PlannerInputError(f"{self.source}: no recorded pool of planner {self.name!r} "
                                     f"for scene {token!r}") from None
+        if isinstance(scene, str):
+            return pool
+        try:
+            check_pool_matches(scene, pool)
+        except SceneValidationError as exc:
+            raise PlannerInputError(f"{self.source}: {exc}") from None
+        return pool if pool.scene_sha256 else dataclasses.replace(pool, scene_sha256=scene_sha256(scene))
 
     def propose_batch(self, scenes: Sequence[Scene | str]) -> list[CandidatePool]:
         return [self.propose(s) for s in scenes]

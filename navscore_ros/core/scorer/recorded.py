@@ -12,7 +12,9 @@ greedy best-of-N ceiling. Since the live planner and scorer compute what offline
 
 Errors (:class:`RecordedRunError`, a ValueError naming the bag and what is missing): no selections; a
 selection without its pool or its scene; two selections of one scene; a selection that does not match
-its pool (other size or trajectory); selections of several planners or scorers.
+its pool (other size or trajectory); selections of several planners or scorers; a pool or selection
+whose scene checksum (``scene_sha256``) is missing or is not the checksum of the recorded scene of its
+token (a recording spliced from other scenes with the same tokens; ``core.scene.check_pool_matches``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 
 from navscore_ros.core.data.bags import read_pools, read_scenes, read_selections
 from navscore_ros.core.planners import LoggedPoolPlanner
-from navscore_ros.core.scene import CandidatePool, Scene, Selection
+from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError, Selection, check_pool_matches
 from navscore_ros.core.scorer.dataset import arrays_to_data, build_log, group_by_log
 from navscore_ros.core.scorer.evaluate import Evaluation, evaluate, realise
 
@@ -101,11 +103,20 @@ def read_run(path: str | os.PathLike) -> RecordedRun:
     if no_scene:
         raise RecordedRunError(f"{bag}: {len(no_scene)} of {len(tokens)} selections have no recorded scene "
                                f"(/navscore/scene), e.g. {no_scene[:3]}")
+    scene_of: dict[str, Scene] = {}
+    for scene in scenes:
+        if scene_of.setdefault(scene.token, scene) is not scene:
+            raise RecordedRunError(f"{bag}: scene {scene.token!r} is recorded twice: evaluate one run at a time")
     for sel in selections:
         pool = pool_of[sel.scene_token]
         if len(sel) != len(pool) or not np.array_equal(sel.trajectory, pool.trajectories[sel.index]):
             raise RecordedRunError(f"{bag}: the selection of scene {sel.scene_token!r} does not match its recorded "
                                    f"pool ({len(sel)} scores for {len(pool)} candidates, or another trajectory)")
+        try:
+            for made_for_scene in (pool, sel):
+                check_pool_matches(scene_of[sel.scene_token], made_for_scene, require_sha256=True)
+        except SceneValidationError as exc:
+            raise RecordedRunError(f"{bag}: {exc}") from None
     return RecordedRun(bag, scenes, pools, selections)
 
 

@@ -161,7 +161,7 @@ class PoolScorer:
         return Selection(scene_token=pool.scene_token, planner=pool.planner, scorer=self.checkpoint_id,
                          composition=self.composition, index=index, trajectory=pool.trajectories[index],
                          predictions=predictions, scores=scores,
-                         planner_index=own_pick(pool.planner_scores))
+                         planner_index=own_pick(pool.planner_scores), scene_sha256=pool.scene_sha256)
 
 
 def own_pick(planner_scores: np.ndarray) -> int:

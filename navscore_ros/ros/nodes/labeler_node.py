@@ -6,11 +6,14 @@ N x 41 x 11, NAVSIM StateIndex columns) out. The work is ``navscore_ros.core.lab
 only converts messages.
 
 Request ``previous_states``: the previous frame's simulated states for EC, N*41*11 values (paired by
-index) or 41*11 (one rollout for all), or empty (EC NaN).
+index) or 41*11 (one rollout for all), or empty (EC NaN); finite and within the physical bounds of
+``core.metric.score.STATE_BOUNDS`` (positions 2 km, heading 100 rad, speed 70 m/s, acceleration 100 m/s^2,
+...). Scene and trajectories are validated by the core (``core/scene.py``: headings within 100 rad,
+coordinates, speeds, accelerations within their bounds).
 
-A bad request (scene or trajectories that fail validation, wrong previous_states size, an error inside
-the labeler) is answered ``success=false`` with a message naming the scene and field; the node logs one
-warning and keeps serving. Counts (requests received, answered, rejected by exception type) are logged
+A bad request (scene or trajectories that fail validation, wrong previous_states size or a value beyond
+its bound, an error inside the labeler) is answered ``success=false`` with a message naming the scene and
+field; the node logs one warning and keeps serving. Counts (requests received, answered, rejected by exception type) are logged
 at exit.
 
 Parameters: ``service`` (default /navscore/label_candidates).
@@ -24,6 +27,7 @@ from navscore_msgs.srv import LabelCandidates
 from rclpy.node import Node
 
 from navscore_ros.core import labeling
+from navscore_ros.core.metric.score import check_states
 from navscore_ros.core.scene import SIM_STEPS
 from navscore_ros.names import LABEL_SERVICE
 from navscore_ros.ros import common, convert
@@ -57,6 +61,8 @@ class LabelerNode(Node):
             elif prev.size:
                 raise ValueError(f"scene {token!r}: field 'previous_states': {prev.size} values, expected "
                                  f"{len(trajs)}*{SIM_STEPS}*{STATE_DIM}, {SIM_STEPS}*{STATE_DIM} or none")
+            if previous is not None:  # finite and within the physical bounds (metric.score.STATE_BOUNDS)
+                check_states(token, previous, "previous_states", len(trajs))
             labels = self._label(scene, trajs, previous=previous)
             response.scores = convert.labels_to_subscores(labels)
             response.simulated_states = np.ascontiguousarray(labels.states, np.float64).ravel()

@@ -221,6 +221,12 @@ def msg_to_scene(msg) -> Scene:
     )
 
 
+def _sha256_field(msg) -> str:
+    """A pool's or selection's ``scene_sha256``; '' (unknown) for a message of the definitions before the
+    field existed (``navscore bags upgrade`` decodes old bags with their own definitions)."""
+    return str(getattr(msg, "scene_sha256", ""))
+
+
 def pool_to_msg(pool: CandidatePool, make: MessageFactory, timestamp_us: int = 0):
     """A :class:`CandidatePool` -> ``navscore_msgs/msg/CandidatePool`` (header stamp = the scene's t0)."""
     ctx = np.ascontiguousarray(pool.context, np.float32)
@@ -228,6 +234,7 @@ def pool_to_msg(pool: CandidatePool, make: MessageFactory, timestamp_us: int = 0
         POOL_TYPE,
         header=_header(make, timestamp_us),
         scene_token=pool.scene_token,
+        scene_sha256=pool.scene_sha256,
         planner=pool.planner,
         trajectories=trajectories_to_msgs(make, pool.trajectories),
         planner_scores=np.asarray(pool.planner_scores, np.float64),
@@ -250,6 +257,7 @@ def msg_to_pool(msg) -> CandidatePool:
         trajectories=msgs_to_trajectories(msg.trajectories, token, "pool.trajectories"),
         planner_scores=np.asarray(msg.planner_scores, np.float64),
         context=ctx.reshape(rows, cols),
+        scene_sha256=_sha256_field(msg),
     )
 
 
@@ -267,6 +275,7 @@ def selection_to_msg(selection: Selection, make: MessageFactory, timestamp_us: i
         SELECTION_TYPE,
         header=_header(make, timestamp_us),
         scene_token=selection.scene_token,
+        scene_sha256=selection.scene_sha256,
         planner=selection.planner,
         scorer=selection.scorer,
         composition=selection.composition,
@@ -298,4 +307,5 @@ def msg_to_selection(msg) -> Selection:
         predictions=preds.reshape(len(scores), NUM_SUBSCORES),
         scores=scores,
         planner_index=int(msg.planner_index),
+        scene_sha256=_sha256_field(msg),
     )

@@ -8,11 +8,15 @@ connection's embedded ``.msg`` text), mapped to the validated dataclasses by the
 readers (``mapping.msg_to_*``; the fields' names are what both versions share) and written with the
 current definitions by :class:`BagWriter` (staged; ``replace`` swaps the bag files of an existing
 directory and keeps its README/NOTICE). Order, topics and offered QoS profiles are kept; decoded
-contents are identical (``navscore bags diff`` says so).
+contents are identical (``navscore bags diff`` says so), except one thing an older bag cannot hold: a pool
+or selection without ``scene_sha256`` (recorded before the field existed, or '' = unknown) is given the
+checksum of the scene of its token recorded before it in the same bag (``scene.scene_sha256``); one whose
+scene is not in the bag stays unknown. A checksum already recorded is kept as it is.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -22,6 +26,7 @@ from navscore_ros.core.data.bags.errors import BagError
 from navscore_ros.core.data.bags.mapping import msg_to_pool, msg_to_scene, msg_to_selection
 from navscore_ros.core.data.bags.reader import open_reader
 from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter
+from navscore_ros.core.scene import CandidatePool, Scene, Selection, scene_sha256
 from navscore_ros.names import CANDIDATES_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
 
 
@@ -35,6 +40,13 @@ def _bag_typestore(path: Path, conn):
     except Exception as exc:  # rosbags raises several parse errors
         raise BagError(path, f"unreadable message definition on {conn.topic!r}: {type(exc).__name__}: {exc}") from exc
     return store
+
+
+def _with_scene_sha256(value: CandidatePool | Selection, sha_of: dict[str, str]):
+    """``value`` with an unknown ``scene_sha256`` filled in from the recorded scene of its token, if any."""
+    if value.scene_sha256 or value.scene_token not in sha_of:
+        return value
+    return dataclasses.replace(value, scene_sha256=sha_of[value.scene_token])
 
 
 def upgrade(src: str | os.PathLike, out: str | os.PathLike, *, replace: bool = False) -> int:
@@ -58,6 +70,7 @@ def upgrade(src: str | os.PathLike, out: str | os.PathLike, *, replace: bool = F
             write = {SCENE_TOPIC: (msg_to_scene, writer.write_scene),
                      CANDIDATES_TOPIC: (msg_to_pool, writer.write_pool),
                      SELECTION_TOPIC: (msg_to_selection, writer.write_selection)}
+            sha_of: dict[str, str] = {}  # scene token -> scene_sha256 of the last scene of that token
             for conn, _, raw in reader.messages(connections=conns):
                 convert, put = write[conn.topic]
                 try:
@@ -65,6 +78,10 @@ def upgrade(src: str | os.PathLike, out: str | os.PathLike, *, replace: bool = F
                 except Exception as exc:
                     raise BagError(path, f"message {writer.count} on {conn.topic!r} is bad: "
                                          f"{type(exc).__name__}: {exc}") from exc
+                if isinstance(value, Scene):
+                    sha_of[value.token] = scene_sha256(value)
+                else:
+                    value = _with_scene_sha256(value, sha_of)
                 put(value)
         return writer.count
     finally:
