@@ -349,3 +349,71 @@ def test_cli_build_and_info(bag, tmp_path, capsys):
     assert set(info["label_rates"]) == {"pool", "lateral"} and "rung lateral" in text
     assert main(["dataset", "info", str(tmp_path / "nothing")]) == 1
     assert "not a scorer dataset" in capsys.readouterr().err
+
+
+def test_damage_is_reported_refused_by_train_scorer_and_rebuilt(built, bag, tmp_path, capsys):
+    """Issue 22, item 13: 16 flipped bytes in one shard, another cut to a third and `{not json` in a
+    sidecar: `dataset info` reports all three, says complete: false and exits 1; train-scorer refuses the
+    dataset naming the files; a rebuild (what `experiment` runs first) rebuilds exactly those shards."""
+    import yaml
+
+    out = tmp_path / "ds"
+    shutil.copytree(built[0], out)
+    log0, log1 = WINDOWS
+    npz0, npz1 = out / "shards" / f"{log0}.npz", out / "shards" / f"{log1}.npz"
+    raw = bytearray(npz0.read_bytes())
+    mid = len(raw) // 2
+    raw[mid:mid + 16] = bytes(b ^ 0x5A for b in raw[mid:mid + 16])
+    npz0.write_bytes(bytes(raw))
+    npz1.write_bytes(npz1.read_bytes()[: npz1.stat().st_size // 3])
+    npz1.with_suffix(".json").write_text("{not json")
+
+    assert main(["dataset", "info", str(out)]) == 1
+    text = capsys.readouterr().out
+    info = json.loads(text.strip().splitlines()[-1])
+    assert info["complete"] is False and info["build_finished"] is True
+    assert info["damaged"] == [f"shards/{log0}.npz", f"shards/{log1}.npz"]
+    problems = {d["file"]: d["problem"] for d in info["damaged_problems"]}
+    assert "sha256 mismatch" in problems[f"shards/{log0}.npz"]
+    assert "sha256 mismatch" in problems[f"shards/{log1}.npz"]
+    assert f"sidecar {log1}.json is not valid JSON" in problems[f"shards/{log1}.npz"]
+    assert "DAMAGED: 2 shard(s)" in text.splitlines()[0]
+
+    with pytest.raises(ds.DatasetError, match=rf"damaged, refused.*{log0}.npz.*{log1}.npz.*not valid JSON"):
+        ds.load_dataset(out)
+    cfg = tmp_path / "train.yaml"
+    cfg.write_text(yaml.safe_dump({"scorer": {"planner": "mf8", "train": str(out), "val": str(out),
+                                              "model": {"width": 16, "heads": 2, "ffn": 32, "layers": 1},
+                                              "epochs": 1, "threads": 1}}))
+    assert main(["train-scorer", "--config", str(cfg), "--out", str(tmp_path / "s.pt"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "damaged, refused" in err and f"{log0}.npz" in err and f"{log1}.npz" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "s.pt").exists()
+
+    lines = []
+    r = ds.build_dataset([bag], "mf8", out, design="both", progress=False, echo=lines.append)
+    assert (r.shards_valid, r.shards_rebuilt_damaged) == (0, 2)
+    assert sorted(line.split(":")[0] for line in lines if "damaged, rebuilt" in line) == \
+        sorted([f"shards/{log0}.npz", f"shards/{log1}.npz"])
+    for log in WINDOWS:
+        _arrays_equal(_shard(out, log), _shard(built[0], log))
+    assert main(["dataset", "info", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["complete"] is True
+
+
+def test_a_broken_sidecar_alone_is_damage(built, tmp_path, capsys):
+    """The npz intact, its sidecar `{not json` (or gone): damaged, complete: false, exit 1 (it was exit 0,
+    complete: true, the sidecar not reported)."""
+    out = tmp_path / "ds"
+    shutil.copytree(built[0], out)
+    log0, log1 = WINDOWS
+    (out / "shards" / f"{log0}.json").write_text("{not json")
+    (out / "shards" / f"{log1}.json").unlink()
+    assert main(["dataset", "info", str(out)]) == 1
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["complete"] is False and info["damaged"] == [f"shards/{log0}.npz", f"shards/{log1}.npz"]
+    problems = [d["problem"] for d in info["damaged_problems"]]
+    assert problems == [f"sidecar {log0}.json is not valid JSON (JSONDecodeError: Expecting property name enclosed "
+                        "in double quotes: line 1 column 2 (char 1))", f"sidecar {log1}.json missing"]
+    with pytest.raises(ds.DatasetError, match="damaged, refused"):
+        ds.load_dataset(out)

@@ -152,10 +152,21 @@ def test_experiment_smoke(tmp_path, capsys):
         assert heading in tables
     assert (out / "eval" / "mf8_design_s0_procedural_test.csv").is_file()
     assert sorted(p.name for p in (tmp_path / "exported").glob("*.pt")) == ["mf8_design.pt", "mf8_plain.pt"]
-    # a rerun reuses datasets and scorers
+    # a rerun reuses datasets and scorers, after rebuilding what was damaged meanwhile (issue 22, item 13:
+    # a changed shard, a broken sidecar), saying which
+    val_npz = sorted((out / "datasets" / "mf8_val" / "shards").glob("*.npz"))[0]
+    raw = bytearray(val_npz.read_bytes())
+    raw[len(raw) // 2: len(raw) // 2 + 16] = bytes(16)
+    val_npz.write_bytes(bytes(raw))
+    test_side = sorted((out / "datasets" / "mf8_procedural_test" / "shards").glob("*.json"))[0]
+    test_side.write_text("{not json")
     assert main(["experiment", "--config", str(REPO / "config/experiments/smoke.yaml"), "--out", str(out),
                  "--quiet"]) == 0
-    assert "reused" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert f"datasets/mf8_val/shards/{val_npz.name}: damaged, rebuilt" in text
+    assert f"datasets/mf8_procedural_test/shards/{test_side.with_suffix('.npz').name}: damaged, rebuilt" in text
+    assert "reused" in text
+    assert json.loads((out / "results.json").read_text())["aggregate"] == res["aggregate"]
 
 
 @pytest.mark.parametrize("planner,width", [("dd20", 256), ("mf8", 128)])

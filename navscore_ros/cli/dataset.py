@@ -7,8 +7,11 @@
   running cluster). Last line JSON {"out", "scenes", "pool_rows", "extra_rows", "errors", "shards_valid",
   "shards_built", "shards_rebuilt_damaged", "shards_rebuilt_stale", "seconds"}.
 - ``dataset info DIR``: planner, design, counts, label rates per component (pool rows and each extra
-  source), rung margin error, errors, damaged shards and what is stale against the current checkpoint,
-  metric, rung config and (when the bags are still there) scene content. Last line JSON.
+  source), rung margin error, errors, damaged shards (npz content against its sha256, sidecars) and what
+  is stale against the current checkpoint, metric, rung config and (when the bags are still there) scene
+  content. Last line JSON; ``complete`` is false and the exit status 1 when anything is damaged or the
+  build did not finish (``train-scorer`` refuses such a dataset, ``experiment`` rebuilds the damaged
+  shards first and says which).
 """
 
 from __future__ import annotations
@@ -98,8 +101,10 @@ def _print_rates(title: str, rates: dict, rows: int) -> None:
 
 def cmd_info(args) -> int:
     info = inspect_dataset(args.dir, check_scenes=not args.no_scene_check)
-    print(f"dataset {info['out']}: planner {info['planner']}, design {info['design']}"
-          f"{'' if info['complete'] else ' (INCOMPLETE: the build did not finish; rerun it)'}")
+    state = ("" if info["complete"] else
+             f" (DAMAGED: {len(info['damaged'])} shard(s); rerun the build, it rebuilds them)" if info["damaged"] else
+             " (INCOMPLETE: the build did not finish; rerun it)")
+    print(f"dataset {info['out']}: planner {info['planner']}, design {info['design']}{state}")
     print(f"  {info['scenes']} scenes in {info['logs']} logs, {info['pool_rows']} pool rows, extra rows "
           + (", ".join(f"{k} {v}" for k, v in info["extra_rows"].items()) or "none"))
     _print_rates("pool", info["pool_label_rates"], info["pool_rows"])
@@ -113,11 +118,12 @@ def cmd_info(args) -> int:
     for note in info["notes"]:
         print(f"note: {note}")
     summary = {k: info[k] for k in ("out", "planner", "design", "scenes", "logs", "pool_rows", "extra_rows", "errors",
-                                     "complete", "scenes_checked", "notes")}
+                                     "complete", "build_finished", "scenes_checked", "notes")}
     summary["damaged"] = [d["file"] for d in info["damaged"]]
     summary["stale"] = info["stale"]
     summary["label_rates"] = {"pool": info["pool_label_rates"], **info["extra_label_rates"]}
+    summary["damaged_problems"] = info["damaged"]
     summary["rung_abs_error"] = info["rung_abs_error"]
     print(json_text(summary))
-    return 0
+    return 0 if info["complete"] else 1
 

@@ -7,8 +7,10 @@ them back by token. Two sources (see docs/PLANNERS.md for the exact formats):
 - a rosbag2 bag with ``/navscore/candidates`` (navscore_msgs/CandidatePool) messages, read with
   ``navscore_ros.core.data.bags.read_pools`` (:meth:`LoggedPoolPlanner.from_bag`);
 - a NumPy ``.npz`` dump with arrays ``scene_tokens`` (S,), ``trajectories`` (S, N, 8, 3),
-  ``planner_scores`` (S, N), ``context`` (S, T, D) and optionally ``planner`` (a 0-d string)
-  (:meth:`LoggedPoolPlanner.from_npz`), the easiest thing to write from NAVSIM's agent code.
+  ``planner_scores`` (S, N), ``context`` (S, T, D) and optionally ``planner`` (a 0-d string) and
+  ``scene_sha256`` (S,) (each scene's ``core.scene.scene_sha256``; absent or '' = unknown, filled in from
+  the scene it is served for) (:meth:`LoggedPoolPlanner.from_npz`), the easiest thing to write from
+  NAVSIM's agent code.
 """
 
 from __future__ import annotations
@@ -117,10 +119,13 @@ def read_npz_pools(path: str | Path, planner: str | None = None) -> list[Candida
             raise PlannerInputError(f"pool dump {str(path)!r}: {key} has shape {arr.shape}, expected {nd} axes "
                                     f"with {s} scenes first")
     name = planner or (str(arrays["planner"]) if "planner" in arrays else path.stem)
+    shas = [str(x) for x in arrays["scene_sha256"].tolist()] if "scene_sha256" in arrays else [""] * s
+    if len(shas) != s:
+        raise PlannerInputError(f"pool dump {str(path)!r}: scene_sha256 has {len(shas)} entries for {s} scenes")
     pools = []
     for i, token in enumerate(tokens):
         try:
-            pools.append(CandidatePool(token, name, trajs[i], scores[i], context[i]))
+            pools.append(CandidatePool(token, name, trajs[i], scores[i], context[i], shas[i]))
         except SceneValidationError as exc:
             raise PlannerInputError(f"pool dump {str(path)!r}: {exc}") from None
     return pools
@@ -137,4 +142,5 @@ def write_npz_pools(path: str | Path, pools: Sequence[CandidatePool]) -> None:
         planner_scores=np.stack([p.planner_scores for p in pools]),
         context=np.stack([p.context for p in pools]).astype(np.float32),
         planner=np.array(pools[0].planner),
+        scene_sha256=np.array([p.scene_sha256 for p in pools]),
     )

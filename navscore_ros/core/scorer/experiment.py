@@ -7,7 +7,9 @@
    trained on);
 2. **datasets** (``dataset.build_dataset``, resumable shards): train with design ``all`` (pool + designed
    rungs + matched random samples, built once, every variant selects its rows by source), val and every
-   test set with design ``none`` (pools only: deployment reverts to the planner's candidates);
+   test set with design ``none`` (pools only: deployment reverts to the planner's candidates); a rerun
+   **rebuilds** a damaged shard (its npz changed since written, its sidecar missing or broken) before
+   anything reads it, logging ``datasets/<name>/shards/<log>.npz: damaged, rebuilt``;
 3. **scorers**: one per variant and seed (``VARIANTS``: plain, random, design, lateral, longitudinal),
    ``train.train_scorer`` with the epoch chosen on the val logs; a scorer whose sidecar records the same
    configuration is reused (a rerun resumes);
@@ -177,11 +179,19 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
         t = time.perf_counter()
         ds = out / "datasets"
         common = dict(workers=cfg.workers, progress=progress)
-        build_dataset([train_bag], planner, ds / f"{planner}_train", design="all", rung_config=rcfg, **common)
-        build_dataset([val_bag], planner, ds / f"{planner}_val", design="none", rung_config=rcfg, **common)
+
+        def echo(name: str):
+            """Each build's report lines, named: a damaged shard (changed npz, broken or missing sidecar)
+            is rebuilt here before anything reads the dataset, and the line says which."""
+            return lambda line: log(f"datasets/{name}/{line}")
+
+        build_dataset([train_bag], planner, ds / f"{planner}_train", design="all", rung_config=rcfg,
+                      echo=echo(f"{planner}_train"), **common)
+        build_dataset([val_bag], planner, ds / f"{planner}_val", design="none", rung_config=rcfg,
+                      echo=echo(f"{planner}_val"), **common)
         for name, bag in tests.items():
             build_dataset([bag], planner, ds / f"{planner}_{name}", design="none", rung_config=rcfg,
-                          max_scenes=cfg.max_test_scenes or None, **common)
+                          max_scenes=cfg.max_test_scenes or None, echo=echo(f"{planner}_{name}"), **common)
         lap(f"{planner} datasets", t)
         test_data = {name: load_dataset(ds / f"{planner}_{name}") for name in tests}
         val = load_dataset(ds / f"{planner}_val")

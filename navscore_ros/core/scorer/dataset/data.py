@@ -17,6 +17,7 @@ from navscore_ros.core.scorer.dataset.format import (
     SCENE_ARRAYS,
     SOURCES,
     DatasetError,
+    damage_report,
     design_sources,
     empty_arrays,
     read_manifest,
@@ -149,15 +150,22 @@ def arrays_to_data(arrays_list: Sequence[dict[str, np.ndarray]], planner_name: s
 
 def load_dataset(path: str | os.PathLike, sources: Sequence[str] | None = None) -> ScorerData:
     """Read a built dataset (its directory or manifest.json) as one ScorerData; every listed shard's
-    sha256 is verified (a mismatch or missing shard raises DatasetError naming the file). sources:
-    keep only these extra sources (None: all the dataset holds)."""
+    sha256 and sidecar are verified: a damaged dataset (a missing or changed shard, a missing, broken or
+    disagreeing sidecar, an unreadable npz) is refused with one DatasetError naming every damaged file
+    (``train-scorer`` refuses it so; ``experiment`` rebuilds first). sources: keep only these extra
+    sources (None: all the dataset holds)."""
     out, manifest = read_manifest(path)
     keep = _kept_sources(sources, manifest.get("sources", []), manifest.get("design"))
-    arrays_list = []
-    for _, shard, problem in verified_shards(out, manifest):
+    arrays_list, damaged = [], []
+    for entry, shard, problem in verified_shards(out, manifest):
         if problem:
-            raise DatasetError(f"shard {shard} ({problem} against {out / MANIFEST}): the dataset is incomplete "
-                               f"or damaged; rerun the build (`{manifest.get('command') or 'navscore dataset build'}`"
-                               "), it rebuilds only what is missing or damaged")
-        arrays_list.append(read_shard(shard))
+            damaged.append({"file": entry["file"], "problem": problem})
+            continue
+        try:
+            arrays_list.append(read_shard(shard))
+        except DatasetError as exc:
+            damaged.append({"file": entry["file"], "problem": str(exc)})
+    if damaged:
+        raise DatasetError(f"dataset {out} is damaged, refused (against {out / MANIFEST}): "
+                           + damage_report(damaged, manifest.get("command")))
     return arrays_to_data(arrays_list, manifest["planner"], manifest["design"], keep, manifest)

@@ -200,12 +200,40 @@ def read_manifest(path: str | os.PathLike) -> tuple[Path, dict]:
 
 
 def verified_shards(out: Path, manifest: dict) -> Iterator[tuple[dict, Path, str | None]]:
-    """(entry, path, problem or None) of every shard the manifest lists (problem: missing, sha256 mismatch)."""
+    """(entry, path, problem or None) of every shard the manifest lists: the ``.npz`` against the sha256 the
+    manifest records for it (missing, sha256 mismatch: a flipped byte that still loads is found here), then
+    its sidecar ``.json`` (missing, not valid JSON, or its key / sha256 not the manifest's)."""
     for entry in manifest.get("shards", []):
         path = out / entry["file"]
         if not path.is_file():
-            yield entry, path, "missing"
+            npz = "missing"
         elif file_sha256(path) != entry["sha256"]:
-            yield entry, path, "sha256 mismatch"
+            npz = "sha256 mismatch (the file changed since it was written)"
         else:
-            yield entry, path, None
+            npz = None
+        problems = [p for p in (npz, sidecar_problem(path.with_suffix(".json"), entry)) if p]
+        yield entry, path, "; ".join(problems) or None
+
+
+def sidecar_problem(path: Path, entry: dict) -> str | None:
+    """What is wrong with a shard's sidecar against its manifest ``entry``, or None."""
+    name = f"sidecar {path.name}"
+    if not path.is_file():
+        return f"{name} missing"
+    try:
+        sidecar = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        return f"{name} is not valid JSON ({type(exc).__name__}: {exc})"
+    if not isinstance(sidecar, dict):
+        return f"{name} is not a JSON object"
+    wrong = [k for k in ("key", "sha256") if sidecar.get(k) != entry.get(k)]
+    if wrong:
+        return f"{name}: {' and '.join(wrong)} not the manifest's"
+    return None
+
+
+def damage_report(damaged: Sequence[dict], command: str | None) -> str:
+    """One line naming every damaged file of a dataset and how to repair it (the build rebuilds exactly those)."""
+    what = "; ".join(f"{d['file']}: {d['problem']}" for d in damaged)
+    return (f"{len(damaged)} damaged shard(s): {what}; rerun the build (`{command or 'navscore dataset build'}`), "
+            "it rebuilds only what is missing or damaged")

@@ -42,6 +42,10 @@ def label_rates(labels: np.ndarray) -> dict[str, dict[str, float]]:
 def inspect_dataset(path: str | os.PathLike, check_scenes: bool = True) -> dict:
     """Everything ``navscore dataset info`` shows: counts, label rates, rung errors, damaged and stale shards.
 
+    Damage: every listed shard's npz against its recorded sha256 and its sidecar (missing, not JSON,
+    disagreeing with the manifest); ``complete`` is True only for a finished build with no damage
+    (``build_finished``: what the manifest says of the build alone).
+
     Staleness: each shard's key is recomputed against the current checkpoint, metric version and rung
     config; with the scene bags still at their recorded paths (and ``check_scenes``) against the scene
     content too, else the per-log part is taken as recorded and ``scenes_checked`` is False.
@@ -122,7 +126,9 @@ def inspect_dataset(path: str | os.PathLike, check_scenes: bool = True) -> dict:
         "out": str(out), "planner": manifest["planner"], "design": manifest["design"],
         "sources": list(data.sources), "scenes": data.num_scenes, "logs": len(data.logs()),
         "pool_rows": int(data.pool_traj.shape[0] * data.pool_traj.shape[1]), "extra_rows": extra_rows,
-        "errors": len(manifest.get("errors", [])), "complete": bool(manifest.get("complete", True)),
+        "errors": len(manifest.get("errors", [])),
+        "complete": bool(manifest.get("complete", True)) and not damaged,
+        "build_finished": bool(manifest.get("complete", True)),
         "pool_label_rates": label_rates(data.pool_labels), "extra_label_rates": extra_rates,
         "rung_abs_error": rung_error, "damaged": damaged, "stale": stale, "scenes_checked": scenes_checked,
         "notes": notes,
