@@ -17,8 +17,10 @@ Parameters (``--ros-args -p name:=value``):
 Request ``designs``: any of lateral, longitudinal, random_lateral, random_longitudinal; empty = the
 config's ``designs``. Masked rungs carry the human trajectory, NaN delta / achieved margin and NaN labels.
 
-A bad request (scene or pool that fails validation, a pool of another scene: its ``scene_token`` is not
-the scene's, no human trajectory, empty pool, NaN poses, unknown design) is answered ``success=false``
+A bad request (scene or pool that fails validation, including values beyond the physical bounds of
+``core/scene.py`` such as a heading beyond 100 rad; a pool of another scene: its ``scene_token`` is not
+the scene's, or its ``scene_sha256``, when given, is not the checksum of this scene's content; no human
+trajectory, empty pool, NaN poses, unknown design) is answered ``success=false``
 with a message naming the scene and field; the node logs one warning and keeps serving. A bad config is
 a startup error (exit status 2). Counts (requests received, answered, rejected by exception type) are
 logged at exit.
