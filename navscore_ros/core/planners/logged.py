@@ -7,12 +7,15 @@ them back by token. Two sources (see docs/PLANNERS.md for the exact formats):
 - a rosbag2 bag with ``/navscore/candidates`` (navscore_msgs/CandidatePool) messages, read with
   ``navscore_ros.core.data.bags.read_pools`` (:meth:`LoggedPoolPlanner.from_bag`);
 - a NumPy ``.npz`` dump with arrays ``scene_tokens`` (S,), ``trajectories`` (S, N, 8, 3),
-  ``planner_scores`` (S, N), ``context`` (S, T, D) and optionally ``planner`` (a 0-d string)
-  (:meth:`LoggedPoolPlanner.from_npz`), the easiest thing to write from NAVSIM's agent code.
+  ``planner_scores`` (S, N), ``context`` (S, T, D) and optionally ``planner`` (a 0-d string) and
+  ``scene_sha256`` (S,) (each scene's ``core.scene.scene_sha256``; absent or '' = unknown, filled in from
+  the scene it is served for) (:meth:`LoggedPoolPlanner.from_npz`), the easiest thing to write from
+  NAVSIM's agent code.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -20,7 +23,7 @@ import numpy as np
 
 from navscore_ros.core.data.bags import read_pools
 from navscore_ros.core.planners.base import PlannerCheckpointError, PlannerInputError
-from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError
+from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError, check_pool_matches, scene_sha256
 
 NPZ_KEYS = ("scene_tokens", "trajectories", "planner_scores", "context")
 
@@ -65,12 +68,23 @@ class LoggedPoolPlanner:
         return token in self.pools
 
     def propose(self, scene: Scene | str) -> CandidatePool:
+        """The recorded pool of ``scene`` (a Scene or its token). For a Scene the pool's checksum of its
+        scene, when recorded, must be the scene's (``check_pool_matches``: a pool recorded on other
+        content of the same token is a PlannerInputError); an unknown one ('') is filled in with it, so
+        what a planner node publishes always carries the checksum of the scene it got."""
         token = scene if isinstance(scene, str) else scene.token
         try:
-            return self.pools[token]
+            pool = self.pools[token]
         except KeyError:
             raise PlannerInputError(f"{self.source}: no recorded pool of planner {self.name!r} "
                                     f"for scene {token!r}") from None
+        if isinstance(scene, str):
+            return pool
+        try:
+            check_pool_matches(scene, pool)
+        except SceneValidationError as exc:
+            raise PlannerInputError(f"{self.source}: {exc}") from None
+        return pool if pool.scene_sha256 else dataclasses.replace(pool, scene_sha256=scene_sha256(scene))
 
     def propose_batch(self, scenes: Sequence[Scene | str]) -> list[CandidatePool]:
         return [self.propose(s) for s in scenes]
@@ -105,10 +119,13 @@ def read_npz_pools(path: str | Path, planner: str | None = None) -> list[Candida
             raise PlannerInputError(f"pool dump {str(path)!r}: {key} has shape {arr.shape}, expected {nd} axes "
                                     f"with {s} scenes first")
     name = planner or (str(arrays["planner"]) if "planner" in arrays else path.stem)
+    shas = [str(x) for x in arrays["scene_sha256"].tolist()] if "scene_sha256" in arrays else [""] * s
+    if len(shas) != s:
+        raise PlannerInputError(f"pool dump {str(path)!r}: scene_sha256 has {len(shas)} entries for {s} scenes")
     pools = []
     for i, token in enumerate(tokens):
         try:
-            pools.append(CandidatePool(token, name, trajs[i], scores[i], context[i]))
+            pools.append(CandidatePool(token, name, trajs[i], scores[i], context[i], shas[i]))
         except SceneValidationError as exc:
             raise PlannerInputError(f"pool dump {str(path)!r}: {exc}") from None
     return pools
@@ -125,4 +142,5 @@ def write_npz_pools(path: str | Path, pools: Sequence[CandidatePool]) -> None:
         planner_scores=np.stack([p.planner_scores for p in pools]),
         context=np.stack([p.context for p in pools]).astype(np.float32),
         planner=np.array(pools[0].planner),
+        scene_sha256=np.array([p.scene_sha256 for p in pools]),
     )
