@@ -34,8 +34,11 @@ API
     ``dropped`` and warned, from gaps in each publisher's sequence numbers (rmw's message info): Fast DDS
     reports no ``message_lost`` event when a KEEP_LAST queue overflows (measured on Kilted), so a gap is
     the only sign. A first message numbered n > 1 means n - 1 were sent before this subscription matched
-    (VOLATILE topics keep nothing); a later jump means the queue overflowed (the node is slower than its
-    input). Messages lost after the last one received leave no gap (the replay's ReplayStatus counts).
+    (VOLATILE topics keep nothing), unless it was published well after the match (``MATCHED_MARGIN_S``,
+    from the subscription's matched event): then they reached the queue and it overflowed before the node
+    took its first message (see :class:`SequenceGaps`); a later jump means the queue overflowed (the node
+    is slower than its input). Messages lost after the last one received leave no gap (the replay's
+    ReplayStatus counts).
 
 ``qos_to_rosbags(profile)``
     An rclpy QoSProfile -> the rosbags ``Qos`` a bag's ``metadata.yaml`` records (offered_qos_profiles).
@@ -51,7 +54,11 @@ API
     within 0.25 s; a repeated signal during cleanup is ignored). Returns the process exit status. If the
     node has a ``done()`` method, spinning stops when it returns true (e.g. the replay node at the end of
     its bag) and ``exit_code`` (attribute, default 0, read after ``destroy_node``) becomes the status. At exit the node's ``counts``
-    are logged (:func:`log_counts`), also after Ctrl-C or SIGTERM.
+    are logged (:func:`log_counts`), also after Ctrl-C or SIGTERM. Once the node is destroyed and rclpy shut
+    down, SIGINT and SIGTERM are ignored: the interpreter's own teardown (modules, torch, the DDS
+    participant; seconds on a loaded machine) runs with Python's handlers already removed, and a stop
+    request arriving then killed a finished node with status -2 (``stop`` in ``ros/pipeline.py`` sends one
+    to every node still alive). A process hung in that teardown still yields to SIGKILL.
 
     def main(args=None) -> int:
         return run_node(lambda: MyNode(), args)
@@ -63,12 +70,14 @@ import faulthandler
 import os
 import signal
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -210,13 +219,38 @@ def log_counts(node: Node) -> None:
             logger.info(counts.line())
 
 
+# A first message published at least this long after the subscription matched: the ones before it (after the
+# match too) reached the queue, which overflowed before the node took its first message (a busy machine).
+MATCHED_MARGIN_S = 0.25
+
+
 class SequenceGaps:
     """Messages a subscription never got, from each publisher's sequence numbers (1, 2, 3, ... per DDS
-    writer, rmw's ``publication_sequence_number``). ``update(info)`` returns (missed before the first
-    message of that publisher, missed since its previous message)."""
+    writer, rmw's ``publication_sequence_number``). ``update(info)`` returns (missed before the subscription
+    matched, missed in its full queue).
 
-    def __init__(self):
+    The gap before a publisher's first message (numbered n > 1) has two causes that the numbers alone do
+    not tell apart: sent before this subscription matched (VOLATILE keeps nothing), or sent after it and
+    lost in the queue before the node took its first message (a loaded machine, a small queue: seen under
+    load as "6 sent before this node matched" from a replay that had waited for this node). ``matched(t)``
+    records when the subscription matched a publisher (its matched event, wall clock ns, the clock of the
+    message's ``source_timestamp``); a first message published at least ``margin_s`` after the latest
+    match before it means its predecessors came after the match too: a queue overflow. A first message
+    published around or before the match (or before any match was seen), a sent-before-matched gap."""
+
+    def __init__(self, margin_s: float = MATCHED_MARGIN_S):
         self._last: dict[str, int] = {}
+        self._matched_ns: list[int] = []
+        self._margin_ns = int(margin_s * 1e9)
+
+    def matched(self, when_ns: int) -> None:
+        self._matched_ns.append(when_ns)
+
+    def _matched_long_before(self, published_ns: int | None) -> bool:
+        if not published_ns:
+            return False
+        before = [t for t in self._matched_ns if t <= published_ns]
+        return bool(before) and published_ns - max(before) >= self._margin_ns
 
     def update(self, info) -> tuple[int, int]:
         seq = info.get("publication_sequence_number") if info else None
@@ -227,6 +261,8 @@ class SequenceGaps:
         last = self._last.get(key)
         self._last[key] = max(seq, last or 0)
         if last is None:
+            if self._matched_long_before(info.get("source_timestamp")):
+                return 0, seq - 1
             return seq - 1, 0
         return 0, max(seq - last - 1, 0)
 
@@ -238,6 +274,10 @@ def subscribe_counted(node: Node, counts: Counts, msg_type, topic: str, callback
     ``callback(msg)``."""
     gaps = SequenceGaps()
     logger = node.get_logger()
+
+    def on_matched(status) -> None:
+        if status.current_count_change > 0:  # a publisher matched (not one that went away)
+            gaps.matched(time.time_ns())
 
     def on_message(msg, info) -> None:
         counts.add("received")
@@ -254,7 +294,8 @@ def subscribe_counted(node: Node, counts: Counts, msg_type, topic: str, callback
                            f"{counts.total_dropped} dropped so far")
         callback(msg)
 
-    return node.create_subscription(msg_type, topic, on_message, qos, raw=raw)
+    return node.create_subscription(msg_type, topic, on_message, qos, raw=raw,
+                                    event_callbacks=SubscriptionEventCallbacks(matched=on_matched))
 
 
 def write_json(path: str | os.PathLike, data: dict) -> None:
@@ -337,4 +378,6 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, ex
             finally:
                 node.destroy_node()
         rclpy.try_shutdown(uninstall_handlers=False)
+        for sig in (signal.SIGINT, signal.SIGTERM):  # the work is done: a stop request now must not kill the exit
+            signal.signal(sig, signal.SIG_IGN)
     return int(getattr(node, "exit_code", 0))  # after destroy_node: closing an output can fail (an empty recording)

@@ -10,8 +10,11 @@ ROS domain (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``)::
     scene_replay_node        (the scene bag; paced by the selections, or at a fixed rate; it waits until
                               the graph is up before its first scene)
 
-waits for the recorder to finish, then stops every process: SIGINT, wait, SIGINT again (a first one can
-be lost), then SIGKILL; also on a failure, a timeout or Ctrl-C. The processes' logs are ``OUT/logs/*.log``,
+waits for the recorder to finish, then up to ``REPLAY_EXIT_S`` for the replay to exit by itself (it has
+finished: the recorder only stops after its status), then stops every process: SIGINT, wait, SIGINT again (a
+first one can be lost), then SIGKILL; also on a failure, a timeout or Ctrl-C. A node that has finished its
+work ignores a stop request during its teardown (``common.run_node``), so it exits 0 however loaded the
+machine is. The processes' logs are ``OUT/logs/*.log``,
 their counts ``OUT/stats/*.json``, and :class:`PipelineResult` adds them up (sent, pooled, selected,
 recorded, lost). Nothing here imports rclpy: the nodes do.
 
@@ -40,6 +43,7 @@ from navscore_ros.core.scorer.files import REPO
 INSTALL = REPO / "install"
 DOMAINS = range(1, 102)  # the Linux-safe ROS_DOMAIN_ID range
 NODES = ("selection_recorder_node", "scorer_node", "planner_node", "scene_replay_node")
+REPLAY_EXIT_S = 30.0  # a finished replay lingers (linger_s) and exits; seconds on a loaded machine
 
 
 class PipelineError(RuntimeError):
@@ -241,6 +245,8 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
             if recorder.returncode != 0:
                 raise PipelineError(f"selection_recorder_node exited with status {recorder.returncode}: "
                                     f"{_tail(logs / 'selection_recorder_node.log')}")
+            with contextlib.suppress(subprocess.TimeoutExpired):  # it has finished: let it exit by itself
+                procs["scene_replay_node"].wait(timeout=REPLAY_EXIT_S)
         finally:
             if killed := stop(procs):
                 say(f"pipeline: warning: {', '.join(killed)} did not stop on SIGINT and was killed (stacks in "

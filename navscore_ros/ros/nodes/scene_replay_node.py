@@ -6,8 +6,9 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
     rate_hz               (float)  scenes per second (default 2.0)
     loop                  (bool)   start over at the end of the bag (default false: stop and exit 0)
     topic                 (str)    output topic (default /navscore/scene), RELIABLE, KEEP_LAST 10
-    wait_for_subscribers  (int)    wait until this many subscribers matched before the first scene
-                                   (default 0); a VOLATILE topic drops what is sent before a match
+    wait_for_subscribers  (int)    wait until this many subscribers matched before the first scene, then 1 s
+                                   for every endpoint to match (default 0); a VOLATILE topic drops what is
+                                   sent before a match
     wait_timeout_s        (float)  give up waiting after this long and start anyway (default 10.0)
     linger_s              (float)  stay alive this long after the last scene so it is delivered (default 1.0)
     max_scenes            (int)    stop after publishing this many scenes (default 0 = the whole bag; with
@@ -18,7 +19,7 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
                                    is then ignored. Implies ``wait_for_scorer``
     wait_for_candidates   (bool)   before the first scene, also wait until the candidates topic has a
                                    publisher and a subscriber (a planner and its consumer, e.g. the pool
-                                   inspector, are up), then 0.5 s for them to match (default false)
+                                   inspector, are up), then 1 s for them to match (default false)
     wait_for_scorer       (bool)   ``wait_for_candidates`` and the selection topic has a publisher (the
                                    planner -> scorer graph is up; default false)
     candidates_subscribers (int)   with ``wait_for_candidates``: wait for this many subscribers of the candidates
@@ -26,16 +27,25 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
                                    subscription has not matched the planner yet loses the first pools)
     selection_subscribers (int)    with ``wait_for_scorer``: wait for this many subscribers of the selection topic,
                                    this node's own (paced) included (default 0; 2 with a recorder)
-    max_in_flight         (int)    paced: scenes sent but not yet selected (default 4)
-    pace_timeout_s        (float)  paced: a scene without a selection after this long is counted lost and its
-                                   slot freed (default 10.0)
+    max_in_flight         (int)    paced: scenes sent but not yet selected (default 4; a late one frees its slot)
+    pace_timeout_s        (float)  paced: the floor of the pacing deadline (default 10.0): a scene without a
+                                   selection after max(pace_timeout_s, pace_latency_factor x p99 of the
+                                   selection latencies seen so far) is *late*: its slot is freed for the next
+                                   scene, and the replay keeps waiting for its selection (not lost)
+    pace_latency_factor   (float)  paced: that multiple of the observed p99 latency (default 5.0)
+    final_drain_s         (float)  paced: after the last scene, a scene still without a selection is counted
+                                   lost only once this long passed without any selection arriving
+                                   (default 60.0)
     selection_topic       (str)    paced: default /navscore/selection
     candidates_topic      (str)    default /navscore/candidates (only its graph is checked)
 
 Status: ``/navscore/replay_status`` (navscore_msgs/ReplayStatus, RELIABLE + TRANSIENT_LOCAL, depth 1: a late
 subscriber still gets it) is published once at the end (``done`` true, counts sent / skipped / lost,
 ``ok`` false when the bag broke mid-way): a recorder or a pipeline runner knows the replay is finished.
-Counts (published, skipped by reason, dropped: paced scenes without a selection) are logged at exit. Each
+Paced, it is published once every sent scene's selection came (late ones included: a slow machine is no
+fault, ``core/pacing.py``) or the final drain ended; ``lost`` counts only the scenes without a selection
+then. Counts (published, late: selections after the deadline, skipped by reason, dropped: paced scenes
+without a selection after the final drain) are logged at exit. Each
 scene's DDS sequence number is its publication index, so a subscriber sees a lost scene as a gap
 (``ros/common.py::subscribe_counted``).
 
@@ -62,12 +72,15 @@ from navscore_msgs.msg import ReplayStatus, Scene, Selection
 from rclpy.node import Node
 
 from navscore_ros.core.data.bags import BagError, ReadStats, read_scenes
+from navscore_ros.core.pacing import Pacer
 from navscore_ros.names import CANDIDATES_TOPIC, REPLAY_STATUS_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
 from navscore_ros.ros import common, convert
 
 # After the graph is seen (this node discovered every endpoint), the other nodes may still be matching each
-# other's endpoints; a short settle keeps the first scene's pool from reaching a scorer not yet matched.
-GRAPH_SETTLE_S = 0.5
+# other's endpoints (and this node's: a publisher counts a match before its subscriber does); a settle keeps
+# the first scene's pool from reaching a scorer not yet matched, and puts the first scene clearly after every
+# subscriber's match (common.SequenceGaps tells a queue that overflowed from a late match by that margin).
+GRAPH_SETTLE_S = 1.0
 
 
 class SceneReplayNode(Node):
@@ -92,7 +105,11 @@ class SceneReplayNode(Node):
         self.selection_subscribers = int(common.declare(self, "selection_subscribers", 0,
                                                         "with wait_for_scorer: subscribers of it to wait for"))
         self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "paced: scenes awaiting a selection"))
-        self.pace_timeout_s = float(common.declare(self, "pace_timeout_s", 10.0, "paced: a scene counts lost after"))
+        self.pace_timeout_s = float(common.declare(self, "pace_timeout_s", 10.0, "paced: deadline floor [s]"))
+        self.pace_latency_factor = float(common.declare(self, "pace_latency_factor", 5.0,
+                                                        "paced: deadline = this x p99 latency (at least the floor)"))
+        self.final_drain_s = float(common.declare(self, "final_drain_s", 60.0,
+                                                  "paced: after the last scene, wait this long without a selection"))
         selection_topic = str(common.declare(self, "selection_topic", SELECTION_TOPIC, "paced: selection topic"))
         self.candidates_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC,
                                                    "candidates topic (graph check)"))
@@ -104,13 +121,15 @@ class SceneReplayNode(Node):
             raise common.NodeStartupError(f"parameter 'max_scenes' must be >= 0 (0 = all), got {self.max_scenes}")
         if self.paced and self.max_in_flight < 1:
             raise common.NodeStartupError(f"parameter 'max_in_flight' must be >= 1, got {self.max_in_flight}")
-        if self.paced and not self.pace_timeout_s > 0:
-            raise common.NodeStartupError(f"parameter 'pace_timeout_s' must be > 0, got {self.pace_timeout_s}")
+        for name in ("pace_timeout_s", "pace_latency_factor", "final_drain_s"):
+            if self.paced and not getattr(self, name) > 0:
+                raise common.NodeStartupError(f"parameter {name!r} must be > 0, got {getattr(self, name)}")
         self.stats = ReadStats()
-        self.counts = common.Counts("scene_replay_node", ("published",))
+        self.counts = common.Counts("scene_replay_node", ("published", "late") if self.paced else ("published",))
         self.published = 0
-        self.lost = 0
-        self.in_flight: dict[str, float] = {}  # paced: token -> monotonic time it was sent
+        self.pacer = Pacer(max(self.max_in_flight, 1), max(self.pace_timeout_s, 1e-9),
+                           max(self.pace_latency_factor, 1e-9), max(self.final_drain_s, 1e-9))
+        self._ended_at = 0.0
         self.exit_code = 0
         self._finished_at: float | None = None
         self._ended = False
@@ -170,10 +189,10 @@ class SceneReplayNode(Node):
             if not self.count_publishers(self.candidates_topic) or subscribers < self.candidates_subscribers:
                 return False, f"no publisher or {subscribers}/{self.candidates_subscribers} subscribers of " \
                               f"{self.candidates_topic}"
-            if not self._graph_since:
-                self._graph_since = time.monotonic()
-            if time.monotonic() - self._graph_since < GRAPH_SETTLE_S:  # let the endpoints match each other
-                return False, "the graph settling"
+        if not self._graph_since:
+            self._graph_since = time.monotonic()
+        if time.monotonic() - self._graph_since < GRAPH_SETTLE_S:  # let the endpoints match each other
+            return False, "the graph settling"
         return True, ""
 
     def _tick(self) -> None:
@@ -193,32 +212,52 @@ class SceneReplayNode(Node):
         else:
             self._publish_next()
 
+    @property
+    def lost(self) -> int:
+        return self.pacer.lost
+
     def _expire(self) -> None:
+        """Paced: a scene past the deadline frees its slot (late, still awaited); after the last scene, the
+        final drain counts what never came lost."""
         now = time.monotonic()
-        for token, sent in list(self.in_flight.items()):
-            if now - sent > self.pace_timeout_s:
-                del self.in_flight[token]
-                self.lost += 1
-                self.counts.drop("no selection within pace_timeout_s")
-                self.get_logger().warning(f"no selection for scene {token!r} after {self.pace_timeout_s:g} s: "
-                                          f"counted lost ({self.lost} so far)")
+        for token, age in self.pacer.expire(now):
+            self.get_logger().warning(f"no selection for scene {token!r} after {age:.1f} s (deadline "
+                                      f"{self.pacer.deadline():.1f} s): slot freed, still waiting for it "
+                                      f"({len(self.pacer.late)} late)")
+        if not self._ended:
+            return
+        gone = self.pacer.drain(now, self._ended_at)
+        for token in gone:
+            self.counts.drop("no selection within final_drain_s")
+            self.get_logger().warning(f"no selection for scene {token!r} and none for {self.final_drain_s:g} s "
+                                      f"after the last scene: counted lost")
+        if gone or not self.pacer.outstanding:
+            self._finish()
 
     def _fill(self) -> None:
-        """Paced: publish while fewer than max_in_flight scenes await their selection."""
-        while self._finished_at is None and len(self.in_flight) < self.max_in_flight:
+        """Paced: publish while fewer than max_in_flight scenes hold a slot (late ones do not)."""
+        while self._finished_at is None and self.pacer.has_slot():
             if not self._publish_next():
                 return
 
     def _on_selection(self, msg) -> None:
-        if self.in_flight.pop(str(msg.scene_token), None) is not None and not self._waiting:
+        if self._finished_at is not None:
+            return
+        token = str(msg.scene_token)
+        kind = self.pacer.selected(token, time.monotonic())
+        if kind == "late":
+            self.counts.add("late")
+            self.get_logger().info(f"late selection for scene {token!r} after {self.pacer.latencies[-1]:.1f} s: "
+                                   f"accepted ({self.pacer.late_selected} late so far)")
+        if kind is not None and not self._waiting:
             self._fill()
-        if self._finished_at is None and self._ended and not self.in_flight:
+        if self._finished_at is None and self._ended and not self.pacer.outstanding:
             self._finish()
 
     def _publish_next(self) -> bool:
         """Publish the next scene; False when there is none (end of bag, max_scenes, error)."""
         if self._ended:
-            if not self.in_flight:
+            if not (self.paced and self.pacer.outstanding):
                 self._finish()
             return False
         if self.max_scenes and self.published >= self.max_scenes:
@@ -241,7 +280,7 @@ class SceneReplayNode(Node):
             common.log_bad_request(self, f"skipping scene {scene.token!r}", exc)
             return True
         if self.paced:
-            self.in_flight[scene.token] = time.monotonic()
+            self.pacer.sent(scene.token, time.monotonic())
         self.publisher.publish(msg)
         self.published += 1
         self.counts.add("published")
@@ -251,18 +290,22 @@ class SceneReplayNode(Node):
     def _end(self) -> bool:
         """No more scenes; the replay finishes now (clocked) or when the last selection arrives (paced)."""
         self._ended = True
-        if not (self.paced and self.in_flight):
+        self._ended_at = time.monotonic()
+        if not (self.paced and self.pacer.outstanding):
             self._finish()
         return False
 
     def _finish(self) -> None:
+        if self._finished_at is not None:
+            return
         self._finished_at = time.monotonic()
         status = ReplayStatus(bag=self.bag, sent=self.published, skipped=self.stats.skipped, lost=self.lost,
                               done=True, ok=self.exit_code == 0)
         status.header.stamp = self.get_clock().now().to_msg()
         self.status_pub.publish(status)
+        late = f", late {self.pacer.late_selected}" if self.paced else ""
         self.get_logger().info(f"replay finished: sent {self.published}, skipped {self.stats.skipped}, "
-                               f"lost {self.lost} (status on {REPLAY_STATUS_TOPIC})")
+                               f"lost {self.lost}{late} (status on {REPLAY_STATUS_TOPIC})")
 
     def done(self) -> bool:
         return self._finished_at is not None and time.monotonic() - self._finished_at >= self.linger_s
