@@ -10,6 +10,8 @@
 #                rung generator on 8 scenes, one PNG
 #   make run NODE=scene_replay_node ARGS="--ros-args -p bag:=bags/sample_tiny"
 #                run install/navscore_ros/lib/navscore_ros/$(NODE) with the venv + workspace environment
+#   make stress  setup, then the live-pipeline and drop-counting tests 10 times beside 4 CPU burners
+#                (STRESS_COUNT, STRESS_BURNERS, STRESS_TESTS; scripts/stress.sh; not in `make test`/CI)
 #   make lint    ruff
 #   make sample-tiny   rebuild bags/sample_tiny from code
 #   make clean   remove build/ install/ log/ (keeps .venv)
@@ -37,10 +39,10 @@ WS_INPUTS = requirements.txt package.xml setup.py setup.cfg $(wildcard resource/
 # Environment of a sourced workspace: `source install/setup.bash` (colcon-bash), after the venv.
 ROS_ENV = set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u
 
-.PHONY: help setup venv workspace test demo demo-inspect run lint sample-tiny clean
+.PHONY: help setup venv workspace test stress demo demo-inspect run lint sample-tiny clean
 
 help:
-	@sed -n '3,15p' Makefile | sed 's/^# \{0,1\}//'
+	@sed -n '3,17p' Makefile | sed 's/^# \{0,1\}//'
 
 setup: venv workspace $(VENV)/bin/navscore
 
@@ -82,6 +84,9 @@ $(VENV)/bin/navscore: Makefile | venv
 
 test: setup
 	$(VPY) -m pytest $(PYTEST_ARGS)
+
+stress: setup
+	scripts/stress.sh
 
 demo: setup
 	scripts/demo.sh

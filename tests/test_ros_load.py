@@ -2,57 +2,57 @@
 
 - a selection that comes after the replay's pacing deadline frees the slot, is accepted as late, and is
   recorded; the replay counts it late, not lost (``core/pacing.py``, scene_replay_node);
-- a node that has finished its work exits 0 when a stop request reaches it during the interpreter's
+- a node that has finished its work exits 0 when stop requests reach it during the interpreter's
   teardown (``ros/common.py::run_node``; run-pipeline's replay exited -2 under load);
 - messages that reached a subscriber's queue after it matched, and were overwritten before a busy node took
   its first message, are a queue overflow, not "sent before this node matched" (``SequenceGaps``).
 
-The load is made, not waited for: a relay that holds one selection back, a SIGINT sent from inside the
+The load is made, not waited for: a relay that holds one selection back, SIGINTs sent all through the
 teardown, an executor blocked by a callback. ROS tests use the session's domain (tests/rosutil.py).
 """
 
 from __future__ import annotations
 
 import re
+import signal
+import subprocess
 import textwrap
+import time
 
 import pytest
 
 from navscore_ros.core.data.bags import read_scenes, read_selections, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
-from tests.rosutil import REPO, ros_env, start_node, start_python, stop, wait_output
+from tests.rosutil import REPO, executable, ros_env, start_node, start_python, stop, wait_output
 
 pytestmark = pytest.mark.ros
 
 SAMPLE_TINY = REPO / "bags" / "sample_tiny"
 
-# The scene replay's real main(), with an object whose finaliser sends this process a SIGINT during the
-# interpreter's teardown (after run_node returned): what a pipeline's stop request does on a loaded machine.
-STOP_IN_TEARDOWN = textwrap.dedent("""
-    import os, signal, sys, time
-    from navscore_ros.ros.nodes.scene_replay_node import main
-
-    class StopRequestInTeardown:
-        def __del__(self):
-            print("SIGINT in teardown", flush=True)
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.5)  # the signal is delivered while the interpreter is still tearing down
-
-    stopper = StopRequestInTeardown()
-    sys.argv = ["scene_replay_node", *sys.argv[1:]]
-    rc = main()
-    print(f"main returned {rc}", flush=True)
-    sys.exit(rc)
-""")
-
-
-def test_a_finished_node_exits_0_when_a_stop_request_reaches_its_teardown():
-    proc = start_python(STOP_IN_TEARDOWN, "--ros-args", "-p", f"bag:={SAMPLE_TINY}", "-p", "rate_hz:=20.0",
-                        "-p", "max_scenes:=2", "-p", "linger_s:=0.0", env=ros_env())
-    rc, out = wait_output(proc, timeout=60)
-    assert "replay finished: sent 2" in out and "main returned 0" in out, out
-    assert "SIGINT in teardown" in out, out
-    assert rc == 0, f"exit status {rc}:\n{out}"
+def test_a_finished_node_exits_0_when_stop_requests_reach_its_teardown(tmp_path):
+    """The replay logs its counts (its work is done), then SIGINT every 10 ms until it has exited: what
+    run-pipeline's stop does on a loaded machine, where the interpreter's teardown takes seconds. Python
+    removes its signal handlers before that teardown, so a stop request there killed the node (-2)."""
+    log = tmp_path / "replay.log"
+    with log.open("w") as f:
+        proc = subprocess.Popen([str(executable("scene_replay_node")), "--ros-args", "-p", f"bag:={SAMPLE_TINY}",
+                                 "-p", "rate_hz:=20.0", "-p", "max_scenes:=2", "-p", "linger_s:=0.0"],
+                                env=ros_env(), cwd=REPO, text=True, stdout=f, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 120
+        while "scene_replay_node counts:" not in log.read_text() and proc.poll() is None \
+                and time.monotonic() < deadline:
+            time.sleep(0.01)
+        requests = 0
+        while proc.poll() is None and time.monotonic() < deadline:
+            proc.send_signal(signal.SIGINT)
+            requests += 1
+            time.sleep(0.01)
+    finally:
+        stop(proc)
+    out = log.read_text()
+    assert "replay finished: sent 2" in out and "scene_replay_node counts:" in out, out
+    assert proc.returncode == 0, f"exit status {proc.returncode} after {requests} SIGINT(s):\n{out}"
 
 
 # A relay between the real scorer (its output_topic moved to /navscore/selection_raw) and /navscore/selection
@@ -110,10 +110,10 @@ def test_a_late_selection_is_accepted_and_recorded_not_counted_lost(tmp_path):
                                      "-p", "output_topic:=/navscore/selection_raw", env=env)
         procs["planner"] = start_node("planner_node", "--ros-args", "-p", "profile:=dd20", env=env)
         procs["replay"] = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={SAMPLE_TINY}",
-                                     "-p", "paced:=true", "-p", "wait_for_subscribers:=2", "-p", "wait_timeout_s:=120.0",
+                                     "-p", "paced:=true", "-p", "wait_for_subscribers:=2",
                                      "-p", "candidates_subscribers:=2", "-p", "selection_subscribers:=2",
                                      "-p", "pace_timeout_s:=1.0", "-p", "pace_latency_factor:=0.001", env=env)
-        rc, out = wait_output(procs.pop("recorder"), timeout=240)
+        rc, out = wait_output(procs.pop("recorder"), timeout=500)
         rc_replay, out_replay = wait_output(procs.pop("replay"), timeout=60)
     finally:
         outs = {name: stop(proc) for name, proc in procs.items()}
@@ -160,7 +160,7 @@ BUSY_AT_START = textwrap.dedent("""
             self.last = msg.token
 
         def done(self):
-            return self.last == sys.argv[1] or time.monotonic() - self.start > 60
+            return self.last == sys.argv[1] or time.monotonic() - self.start > 300
 
     raise SystemExit(common.run_node(BusyAtStart))
 """)
@@ -174,10 +174,10 @@ def test_a_queue_overflowed_before_the_first_take_is_not_called_sent_before_matc
     env = ros_env()
     sub = start_python(BUSY_AT_START, scenes[-1].token, env=env)
     replay = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={tmp_path / 'bag'}", "-p", "rate_hz:=20.0",
-                        "-p", "wait_for_subscribers:=1", "-p", "wait_timeout_s:=120.0", "-p", "linger_s:=3.0",
+                        "-p", "wait_for_subscribers:=1", "-p", "linger_s:=3.0",
                         env=env)
     try:
-        rc, out = wait_output(sub, timeout=120)
+        rc, out = wait_output(sub, timeout=330)
         rc_replay, out_replay = wait_output(replay, timeout=30)
     finally:
         stop(sub)

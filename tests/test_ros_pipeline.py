@@ -83,13 +83,13 @@ def test_live_pipeline_summary_matches_the_core(tmp_path):
     env = ros_env()
     with _services(env) as (procs, outs):
         procs["planner"] = start_node("planner_node", "--ros-args", "-p", "profile:=dd20", env=env)
-        procs["inspector"] = _inspector(env, summary_path, "-p", f"expect:={n}", "-p", "timeout_s:=90")
+        procs["inspector"] = _inspector(env, summary_path, "-p", f"expect:={n}", "-p", "timeout_s:=400")
         procs["replay"] = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={BAG}", "-p",
                                      f"max_scenes:={n}", "-p", "rate_hz:=5.0", "-p", "wait_for_subscribers:=2",
                                      "-p", "wait_for_candidates:=true",  # else the first pools can precede
-                                     "-p", "wait_timeout_s:=60.0", "-p", "linger_s:=1.0", env=env)  # the match
-        rc, out = wait_output(procs.pop("inspector"), timeout=110)
-        rc_replay, out_replay = wait_output(procs.pop("replay"), timeout=15)
+                                     "-p", "wait_timeout_s:=300.0", "-p", "linger_s:=1.0", env=env)  # the match
+        rc, out = wait_output(procs.pop("inspector"), timeout=450)
+        rc_replay, out_replay = wait_output(procs.pop("replay"), timeout=60)
     logs = "\n".join([out, *outs.values()])
     assert rc == 0, logs
     assert rc_replay == 0, out_replay

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import re
 import shlex
+import subprocess
 import textwrap
 import time
 
@@ -25,7 +26,7 @@ from navscore_ros.core import rungs
 from navscore_ros.core.data.bags import read_scenes, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
 from navscore_ros.core.scene import CandidatePool, SceneValidationError, check_pool_matches
-from tests.rosutil import REPO, ros_env, start_node, start_python, stop, wait_output
+from tests.rosutil import REPO, executable, ros_env, start_node, start_python, stop, wait_output
 
 ros = pytest.mark.ros
 
@@ -129,7 +130,7 @@ SLOW_SUBSCRIBER = textwrap.dedent("""
             time.sleep(0.2)
 
         def done(self):
-            return self.last == sys.argv[1] or time.monotonic() - self.start > 40
+            return self.last == sys.argv[1] or time.monotonic() - self.start > 300
 
     raise SystemExit(common.run_node(SlowSubscriber))
 """)
@@ -152,8 +153,8 @@ def test_a_subscriber_queue_overflow_is_counted_and_warned(tmp_path):
     replay = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={bag}", "-p", "rate_hz:=20.0",
                         "-p", "wait_for_subscribers:=1", "-p", "linger_s:=3.0", env=env)
     try:
-        rc, out = wait_output(sub, timeout=60)
-        rc_replay, out_replay = wait_output(replay, timeout=20)
+        rc, out = wait_output(sub, timeout=330)
+        rc_replay, out_replay = wait_output(replay, timeout=60)
     finally:
         stop(sub)
         stop(replay)
@@ -169,12 +170,19 @@ def test_a_subscriber_queue_overflow_is_counted_and_warned(tmp_path):
 def test_scenes_sent_before_the_counter_matched_are_counted_and_warned(tmp_path):
     bag, _ = _bag(tmp_path, 2, 3)
     env = ros_env()
-    replay = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={bag}", "-p", "rate_hz:=10.0",
-                        "-p", "loop:=true", env=env)
+    log = tmp_path / "replay.log"
+    with log.open("w") as f:  # debug: one line per published scene
+        replay = subprocess.Popen([str(executable("scene_replay_node")), "--ros-args", "--log-level", "debug",
+                                   "-p", f"bag:={bag}", "-p", "rate_hz:=10.0", "-p", "loop:=true"],
+                                  env=env, cwd=REPO, text=True, stdout=f, stderr=subprocess.STDOUT)
     try:
-        time.sleep(3.0)  # the replay is well into its loop: the counter starts late
-        counter = start_node("scene_counter_node", "--ros-args", "-p", "expect:=3", env=env)
-        rc, out = wait_output(counter, timeout=30)
+        # the replay is well into its loop (10 scenes published, however long its start took): the counter
+        # starts late
+        deadline = time.monotonic() + 300
+        while log.read_text().count("published scene") < 10 and replay.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        counter = start_node("scene_counter_node", "--ros-args", "-p", "expect:=3", "-p", "timeout_s:=300.0", env=env)
+        rc, out = wait_output(counter, timeout=330)
     finally:
         stop(replay)
     assert rc == 0, out
@@ -235,7 +243,7 @@ def test_readme_manual_pipeline_loses_nothing(tmp_path):
             name = words[0].rsplit("/", 1)[1]
             procs[name] = start_node(name, *words[1:], env=env)
             time.sleep(1.0)
-        rc, out = wait_output(procs["selection_recorder_node"], timeout=180)
+        rc, out = wait_output(procs["selection_recorder_node"], timeout=500)
     finally:
         outs = {name: stop(proc) for name, proc in procs.items()}
     outs["selection_recorder_node"] = out

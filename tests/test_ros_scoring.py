@@ -120,7 +120,7 @@ def runs(tmp_path_factory) -> dict[str, Run]:
     out = {}
     for name, (bag, planner, max_scenes, n) in RUNS.items():
         cfg = PipelineConfig(scenes=str(bag), planner=planner, out=str(tmp_path_factory.mktemp(name) / "run"),
-                             max_scenes=max_scenes, timeout_s=120.0)
+                             max_scenes=max_scenes, timeout_s=600.0)
         source = _first(bag, max_scenes)
         assert len(source) == n
         out[name] = Run(run_pipeline(cfg), source, planner)
@@ -548,11 +548,11 @@ def test_recorder_sigkill_leaves_a_bag_that_recovers_to_the_last_flush(tmp_path)
 # ------------------------------------------------------------------------------------------ part 4
 def test_two_pipelines_at_once_do_not_cross_talk(tmp_path):
     jobs = {"dd20": (PROCEDURAL, 6), "mf8": (NUSCENES, 6)}
-    cfgs = {p: PipelineConfig(scenes=str(bag), planner=p, out=str(tmp_path / p), max_scenes=n, timeout_s=150.0)
+    cfgs = {p: PipelineConfig(scenes=str(bag), planner=p, out=str(tmp_path / p), max_scenes=n, timeout_s=600.0)
             for p, (bag, n) in jobs.items()}
     with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
         futures = {p: pool.submit(run_pipeline, cfg) for p, cfg in cfgs.items()}
-        results = {p: f.result(timeout=200) for p, f in futures.items()}
+        results = {p: f.result(timeout=700) for p, f in futures.items()}
     assert results["dd20"].domain != results["mf8"].domain
     for planner, res in results.items():
         bag, n = jobs[planner]

@@ -67,6 +67,7 @@ API
 from __future__ import annotations
 
 import faulthandler
+import gc
 import os
 import signal
 import threading
@@ -380,4 +381,5 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, ex
         rclpy.try_shutdown(uninstall_handlers=False)
         for sig in (signal.SIGINT, signal.SIGTERM):  # the work is done: a stop request now must not kill the exit
             signal.signal(sig, signal.SIG_IGN)
+        gc.freeze()  # the teardown's collections skip what exists now (torch's objects: 15 s on a loaded machine)
     return int(getattr(node, "exit_code", 0))  # after destroy_node: closing an output can fail (an empty recording)

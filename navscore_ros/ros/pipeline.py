@@ -108,7 +108,7 @@ def executable(name: str) -> Path:
     return path
 
 
-def stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> list[str]:
+def stop(procs: dict[str, subprocess.Popen], grace_s: float = 10.0) -> list[str]:
     """SIGINT every live process, wait up to ``grace_s``, resend SIGINT (a first one can be lost), wait,
     then SIGKILL what is left (after a SIGUSR1 that dumps its stacks to its log). Never waits unbounded.
     Returns the names of the processes that had to be killed."""
@@ -185,7 +185,9 @@ def _node_args(cfg: PipelineConfig, stats: Path, bag: Path) -> dict[str, list[st
     p = lambda **kw: [x for k, v in kw.items() for x in ("-p", f"{k}:={_ros_value(v)}")]  # noqa: E731
     # the recorder subscribes to all three topics: wait until it is seen on each, or it loses the first pools and
     # selections (seen under load: 4 of 6 pools, 2 of 6 selections sent before its subscriptions matched)
-    replay = p(bag=cfg.scenes, wait_for_subscribers=2, wait_timeout_s=60.0, wait_for_scorer=True, linger_s=0.5,
+    # the replay waits as long as the run may take: starting before the graph is up would lose scenes
+    replay = p(bag=cfg.scenes, wait_for_subscribers=2, wait_timeout_s=float(cfg.timeout_s), wait_for_scorer=True,
+               linger_s=0.5,
                candidates_subscribers=2, selection_subscribers=2 if cfg.paced else 1,
                max_scenes=cfg.max_scenes, paced=cfg.paced, max_in_flight=cfg.max_in_flight, rate_hz=float(cfg.rate_hz))
     return {

@@ -9,13 +9,16 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay
     wait_for_subscribers  (int)    wait until this many subscribers matched before the first scene, then 1 s
                                    for every endpoint to match (default 0); a VOLATILE topic drops what is
                                    sent before a match
-    wait_timeout_s        (float)  give up waiting after this long and start anyway (default 10.0)
+    wait_timeout_s        (float)  give up waiting after this long and start anyway (default 300.0: nodes
+                                   that load torch took 65 s to start on a loaded machine); what is missing
+                                   is logged every 10 s meanwhile
     linger_s              (float)  stay alive this long after the last scene so it is delivered (default 1.0)
     max_scenes            (int)    stop after publishing this many scenes (default 0 = the whole bag; with
                                    ``loop``, the count runs across passes)
     paced                 (bool)   paced by the scorer instead of the clock (default false): publish the next
                                    scene as soon as fewer than ``max_in_flight`` scenes await their
-                                   ``/navscore/selection``, so a replay never outruns the graph; ``rate_hz``
+                                   ``/navscore/selection`` (a late one frees its slot: ``pace_timeout_s``),
+                                   so a replay never outruns the graph; ``rate_hz``
                                    is then ignored. Implies ``wait_for_scorer``
     wait_for_candidates   (bool)   before the first scene, also wait until the candidates topic has a
                                    publisher and a subscriber (a planner and its consumer, e.g. the pool
@@ -81,6 +84,7 @@ from navscore_ros.ros import common, convert
 # the first scene's pool from reaching a scorer not yet matched, and puts the first scene clearly after every
 # subscriber's match (common.SequenceGaps tells a queue that overflowed from a late match by that margin).
 GRAPH_SETTLE_S = 1.0
+WAIT_LOG_S = 10.0  # while waiting for the graph, say what is missing this often
 
 
 class SceneReplayNode(Node):
@@ -92,7 +96,7 @@ class SceneReplayNode(Node):
         self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "output topic"))
         self.wait_for_subscribers = int(common.declare(self, "wait_for_subscribers", 0,
                                                        "subscribers to wait for before the first scene"))
-        self.wait_timeout_s = float(common.declare(self, "wait_timeout_s", 10.0, "max wait for subscribers"))
+        self.wait_timeout_s = float(common.declare(self, "wait_timeout_s", 300.0, "max wait for subscribers"))
         self.linger_s = float(common.declare(self, "linger_s", 1.0, "stay alive after the last scene"))
         self.max_scenes = int(common.declare(self, "max_scenes", 0, "stop after this many scenes (0 = all)"))
         self.paced = bool(common.declare(self, "paced", False, "publish when the previous selection arrived"))
@@ -134,6 +138,7 @@ class SceneReplayNode(Node):
         self._finished_at: float | None = None
         self._ended = False
         self._graph_since = 0.0
+        self._next_wait_log = WAIT_LOG_S
         self._pending = None
         try:
             self._scenes = self._open()
@@ -202,6 +207,9 @@ class SceneReplayNode(Node):
             ready, missing = self._graph_ready()
             waited = time.monotonic() - self._started
             if not ready and waited < self.wait_timeout_s:
+                if waited >= self._next_wait_log:
+                    self._next_wait_log += WAIT_LOG_S
+                    self.get_logger().info(f"waiting for {missing} ({waited:.0f} s of {self.wait_timeout_s:g})")
                 return
             if not ready:
                 self.get_logger().warning(f"{missing} after {waited:.1f} s; starting anyway")
