@@ -58,7 +58,10 @@ API
     down, SIGINT and SIGTERM are ignored: the interpreter's own teardown (modules, torch, the DDS
     participant; seconds on a loaded machine) runs with Python's handlers already removed, and a stop
     request arriving then killed a finished node with status -2 (``stop`` in ``ros/pipeline.py`` sends one
-    to every node still alive). A process hung in that teardown still yields to SIGKILL.
+    to every node still alive). A process hung in that teardown still yields to SIGKILL. The objects alive
+    then are frozen (``gc.freeze``) so that the teardown's collections skip them: with torch loaded they took
+    15 s on a loaded machine (load 18 on 2 cores; 4 s frozen), and run-pipeline SIGKILLed nodes that had
+    finished.
 
     def main(args=None) -> int:
         return run_node(lambda: MyNode(), args)
