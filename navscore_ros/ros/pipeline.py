@@ -10,8 +10,11 @@ ROS domain (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``)::
     scene_replay_node        (the scene bag; paced by the selections, or at a fixed rate; it waits until
                               the graph is up before its first scene)
 
-waits for the recorder to finish, then stops every process: SIGINT, wait, SIGINT again (a first one can
-be lost), then SIGKILL; also on a failure, a timeout or Ctrl-C. The processes' logs are ``OUT/logs/*.log``,
+waits for the recorder to finish, then up to ``REPLAY_EXIT_S`` for the replay to exit by itself (it has
+finished: the recorder only stops after its status), then stops every process: SIGINT, wait, SIGINT again (a
+first one can be lost), then SIGKILL; also on a failure, a timeout or Ctrl-C. A node that has finished its
+work ignores a stop request during its teardown (``common.run_node``), so it exits 0 however loaded the
+machine is. The processes' logs are ``OUT/logs/*.log``,
 their counts ``OUT/stats/*.json``, and :class:`PipelineResult` adds them up (sent, pooled, selected,
 recorded, lost). Nothing here imports rclpy: the nodes do.
 
@@ -49,6 +52,7 @@ from navscore_ros.core.scorer.files import REPO
 INSTALL = REPO / "install"
 DOMAINS = range(1, 102)  # the Linux-safe ROS_DOMAIN_ID range
 NODES = ("selection_recorder_node", "scorer_node", "planner_node", "scene_replay_node")
+REPLAY_EXIT_S = 30.0  # a finished replay lingers (linger_s) and exits; seconds on a loaded machine
 
 
 class PipelineError(RuntimeError):
@@ -124,7 +128,7 @@ def executable(name: str) -> Path:
     return path
 
 
-def stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> list[str]:
+def stop(procs: dict[str, subprocess.Popen], grace_s: float = 10.0) -> list[str]:
     """SIGINT every live process, wait up to ``grace_s``, resend SIGINT (a first one can be lost), wait,
     then SIGKILL what is left (after a SIGUSR1 that dumps its stacks to its log). Never waits unbounded.
     Returns the names of the processes that had to be killed."""
@@ -293,7 +297,9 @@ def _node_args(cfg: PipelineConfig, stats: Path, bag: Path) -> dict[str, list[st
     p = lambda **kw: [x for k, v in kw.items() for x in ("-p", f"{k}:={_ros_value(v)}")]  # noqa: E731
     # the recorder subscribes to all three topics: wait until it is seen on each, or it loses the first pools and
     # selections (seen under load: 4 of 6 pools, 2 of 6 selections sent before its subscriptions matched)
-    replay = p(bag=cfg.scenes, wait_for_subscribers=2, wait_timeout_s=60.0, wait_for_scorer=True, linger_s=0.5,
+    # the replay waits as long as the run may take: starting before the graph is up would lose scenes
+    replay = p(bag=cfg.scenes, wait_for_subscribers=2, wait_timeout_s=float(cfg.timeout_s), wait_for_scorer=True,
+               linger_s=0.5,
                candidates_subscribers=2, selection_subscribers=2 if cfg.paced else 1,
                max_scenes=cfg.max_scenes, paced=cfg.paced, max_in_flight=cfg.max_in_flight, rate_hz=float(cfg.rate_hz))
     return {
@@ -362,6 +368,8 @@ def _run_nodes(cfg: PipelineConfig, args: dict[str, list[str]], procs: dict[str,
             time.sleep(0.1)
         if recorder.returncode != 0:
             raise PipelineError(_failed("selection_recorder_node", recorder.returncode, logs))
+        with contextlib.suppress(subprocess.TimeoutExpired):  # it has finished: let it exit by itself
+            procs["scene_replay_node"].wait(timeout=REPLAY_EXIT_S)
     finally:
         if killed := stop(procs):
             say(f"pipeline: warning: {', '.join(killed)} did not stop on SIGINT and was killed (stacks in "
