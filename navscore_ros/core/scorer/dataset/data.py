@@ -148,14 +148,9 @@ def arrays_to_data(arrays_list: Sequence[dict[str, np.ndarray]], planner_name: s
     return ScorerData(**out, planner=planner_name, design=design, manifest=dict(manifest or {}), sources=keep)
 
 
-def load_dataset(path: str | os.PathLike, sources: Sequence[str] | None = None) -> ScorerData:
-    """Read a built dataset (its directory or manifest.json) as one ScorerData; every listed shard's
-    sha256 and sidecar are verified: a damaged dataset (a missing or changed shard, a missing, broken or
-    disagreeing sidecar, an unreadable npz) is refused with one DatasetError naming every damaged file
-    (``train-scorer`` refuses it so; ``experiment`` rebuilds first). sources: keep only these extra
-    sources (None: all the dataset holds)."""
-    out, manifest = read_manifest(path)
-    keep = _kept_sources(sources, manifest.get("sources", []), manifest.get("design"))
+def read_verified_shards(out, manifest: dict) -> tuple[list[dict], list[dict]]:
+    """The arrays of every intact listed shard, and ``{"file", "problem"}`` for each damaged one (checksum
+    or sidecar wrong, or the npz unreadable)."""
     arrays_list, damaged = [], []
     for entry, shard, problem in verified_shards(out, manifest):
         if problem:
@@ -165,6 +160,18 @@ def load_dataset(path: str | os.PathLike, sources: Sequence[str] | None = None) 
             arrays_list.append(read_shard(shard))
         except DatasetError as exc:
             damaged.append({"file": entry["file"], "problem": str(exc)})
+    return arrays_list, damaged
+
+
+def load_dataset(path: str | os.PathLike, sources: Sequence[str] | None = None) -> ScorerData:
+    """Read a built dataset (its directory or manifest.json) as one ScorerData; every listed shard's
+    sha256 and sidecar are verified: a damaged dataset (a missing or changed shard, a missing, broken or
+    disagreeing sidecar, an unreadable npz) is refused with one DatasetError naming every damaged file
+    (``train-scorer`` refuses it so; ``experiment`` rebuilds first). sources: keep only these extra
+    sources (None: all the dataset holds)."""
+    out, manifest = read_manifest(path)
+    keep = _kept_sources(sources, manifest.get("sources", []), manifest.get("design"))
+    arrays_list, damaged = read_verified_shards(out, manifest)
     if damaged:
         raise DatasetError(f"dataset {out} is damaged, refused (against {out / MANIFEST}): "
                            + damage_report(damaged, manifest.get("command")))

@@ -11,16 +11,13 @@ from navscore_ros.core.metric import DEFAULT_CONFIG, SUBSCORES
 from navscore_ros.core.reference import REFERENCE_VERSION
 from navscore_ros.core.rungs import load_config as load_rung_config
 from navscore_ros.core.scorer.dataset.builder import group_by_log, read_bags
-from navscore_ros.core.scorer.dataset.data import arrays_to_data
+from navscore_ros.core.scorer.dataset.data import arrays_to_data, read_verified_shards
 from navscore_ros.core.scorer.dataset.format import (
     SOURCES,
-    DatasetError,
     file_sha256,
     log_key,
     read_manifest,
-    read_shard,
     rung_config_sha256,
-    verified_shards,
 )
 from navscore_ros.core.scorer.files import repo_path
 
@@ -51,15 +48,7 @@ def inspect_dataset(path: str | os.PathLike, check_scenes: bool = True) -> dict:
     content too, else the per-log part is taken as recorded and ``scenes_checked`` is False.
     """
     out, manifest = read_manifest(path)
-    damaged, arrays_list = [], []
-    for entry, shard, problem in verified_shards(out, manifest):
-        if problem:
-            damaged.append({"file": entry["file"], "problem": problem})
-            continue
-        try:
-            arrays_list.append(read_shard(shard))
-        except DatasetError as exc:
-            damaged.append({"file": entry["file"], "problem": str(exc)})
+    arrays_list, damaged = read_verified_shards(out, manifest)
     data = arrays_to_data(arrays_list, manifest["planner"], manifest["design"], None, manifest)
 
     # what changed since the build: checkpoint, metric, reference planner, rung config
