@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import ast
+import os
 import re
 import shlex
 import subprocess
@@ -47,8 +48,15 @@ def _node_executables() -> list[str]:
     return names
 
 
+def _user_make(*args: str) -> subprocess.CompletedProcess:
+    """``make ARGS`` as a user types it: not a sub-make of the ``make test`` that runs this suite (its
+    MAKELEVEL would make the error line ``make[1]: ***``)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKELEVEL", "MAKEFLAGS", "MFLAGS")}
+    return subprocess.run(["make", *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+
+
 def test_make_run_without_node_prints_usage_and_the_node_executables():
-    proc = subprocess.run(["make", "-s", "run"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    proc = _user_make("-s", "run")
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = proc.stderr.splitlines()
     assert lines[0] == "usage: make run NODE=<executable> ARGS='--ros-args -p name:=value'", proc.stderr
@@ -60,8 +68,7 @@ def test_make_run_without_node_prints_usage_and_the_node_executables():
 
 
 def test_make_run_refuses_what_is_not_a_node():
-    proc = subprocess.run(["make", "-s", "run", "NODE=navscore"], cwd=REPO, capture_output=True, text=True,
-                          timeout=300)
+    proc = _user_make("-s", "run", "NODE=navscore")
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert proc.stderr.splitlines()[0].startswith("no executable 'navscore' in install/navscore_ros/lib/navscore_ros/ "
                                                   "(have: labeler_node "), proc.stderr

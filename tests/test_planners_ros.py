@@ -97,7 +97,7 @@ def test_planner_node_answers_each_scene_and_skips_a_bad_one(tmp_path, tiny_chec
 @pytest.mark.parametrize("params, message", [
     (["profile:=dd20", "checkpoint:=/nonexistent/dd20.pt"], "not found"),
     (["profile:=mf8", "checkpoint:={ckpt}"], "holds profile 'dd20', not the requested 'mf8'"),
-    (["profile:=dd99"], "must be dd20, mf8 or logged"),
+    (["profile:=dd99"], "parameter 'profile' must be one of 'dd20', 'mf8', 'logged'"),
     (["profile:=logged"], "needs parameter 'pools'"),
 ])
 def test_planner_node_startup_errors_are_clear(params, message, tiny_checkpoint):

@@ -140,8 +140,9 @@ def test_a_paced_replay_takes_the_wait_parameters_it_implies(tmp_path):
     they are declared parameters, not unknown ones."""
     proc = start_node("scene_replay_node", "--ros-args", *BAG, "-p", "paced:=true", "-p", "wait_for_scorer:=true",
                       "-p", "wait_for_candidates:=true", "-p", "max_scenes:=1", "-p", "wait_timeout_s:=0.5",
-                      "-p", "pace_timeout_s:=0.5", "-p", "linger_s:=0.0", env=ros_env())
-    rc, out = wait_output(proc, timeout=60)
+                      "-p", "pace_timeout_s:=0.5", "-p", "final_drain_s:=0.5", "-p", "linger_s:=0.0",
+                      env=ros_env())
+    rc, out = wait_output(proc, timeout=180)
     assert "cannot start" not in out, out
     assert "paced by /navscore/selection" in out and rc is not None, out
 
