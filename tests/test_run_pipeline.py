@@ -219,6 +219,7 @@ def test_killed_recorder_is_one_error_line_and_a_restart_touches_nothing(tmp_pat
             proc.send_signal(signal.SIGINT)
             proc.communicate(timeout=60)
     assert rc == 2, stdout + stderr
+    assert "on ROS domain" in stdout, stdout  # the line a run says when it starts its nodes
     line = one_line(stderr)
     log = out / "logs" / "selection_recorder_node.log"
     assert line.startswith("navscore run-pipeline: error: selection_recorder_node exited with status -9 "
@@ -227,14 +228,13 @@ def test_killed_recorder_is_one_error_line_and_a_restart_touches_nothing(tmp_pat
     assert f"partial recording is kept in {staged.parent}" in line and staged.is_file(), line
 
     before = snapshot(out)  # the restart: refused before any node starts, nothing touched
-    t0 = time.monotonic()
     rc, stdout, stderr = _finish(_start(out))
     assert rc == 2, stdout + stderr
     line = one_line(stderr)
     assert "cannot start" in line and "recorder was killed" in line and f"bags recover {staged}" in line, line
     assert snapshot(out) == before
     assert not (out / "bag").exists()
-    assert time.monotonic() - t0 < 60  # (loose: a refusal, not a run; the nodes alone take ~10 s)
+    assert "on ROS domain" not in stdout + stderr, stdout  # no node was started (the line run_pipeline says then)
 
     recovered = tmp_path / "recovered"  # the command the line names works
     rec = subprocess.run([str(NAVSCORE), "bags", "recover", str(staged), str(recovered)], cwd=REPO,
