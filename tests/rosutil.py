@@ -30,6 +30,7 @@ import functools
 import json
 import os
 import pickle
+import re
 import signal
 import subprocess
 from pathlib import Path
@@ -178,3 +179,29 @@ def assert_same(a, b, path: str = "") -> None:
     else:
         assert a == b, f"{where}: {a!r} != {b!r}"
         assert type(a) is type(b), f"{where}: type {type(a).__name__} != {type(b).__name__}"
+
+
+COUNTS_LINE = re.compile(r"(\S+) counts: received (\d+),.* dropped (\d+)")
+
+
+def node_counts(out: str, name: str) -> tuple[int, int]:
+    """(received, dropped) of the last ``<name> counts: ...`` line in ``out`` (asserted present)."""
+    found = [m for m in COUNTS_LINE.finditer(out) if m.group(1) == name]
+    assert found, f"no '{name} counts:' line in:\n{out}"
+    return int(found[-1].group(2)), int(found[-1].group(3))
+
+
+def subscriber_beside_replay(code: str, bag: Path, last_token: str, env: dict[str, str]) -> tuple[str, str]:
+    """Run the subscriber ``code`` (a script taking the last scene's token) beside a 20 Hz replay of ``bag``
+    that waits for it; both must exit 0 by themselves (asserted). Returns (subscriber output, replay output)."""
+    sub = start_python(code, last_token, env=env)
+    replay = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={bag}", "-p", "rate_hz:=20.0",
+                        "-p", "wait_for_subscribers:=1", "-p", "linger_s:=3.0", env=env)
+    try:
+        rc, out = wait_output(sub, timeout=330)
+        rc_replay, out_replay = wait_output(replay, timeout=60)
+    finally:
+        stop(sub)
+        stop(replay)
+    assert rc == 0 and rc_replay == 0, out + out_replay
+    return out, out_replay

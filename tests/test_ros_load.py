@@ -23,7 +23,17 @@ import pytest
 
 from navscore_ros.core.data.bags import read_scenes, read_selections, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
-from tests.rosutil import REPO, executable, ros_env, start_node, start_python, stop, wait_output
+from tests.rosutil import (
+    REPO,
+    executable,
+    node_counts,
+    ros_env,
+    start_node,
+    start_python,
+    stop,
+    subscriber_beside_replay,
+    wait_output,
+)
 
 pytestmark = pytest.mark.ros
 
@@ -165,27 +175,12 @@ BUSY_AT_START = textwrap.dedent("""
     raise SystemExit(common.run_node(BusyAtStart))
 """)
 
-COUNTS_LINE = re.compile(r"(\S+) counts: received (\d+),.* dropped (\d+)")
-
-
 def test_a_queue_overflowed_before_the_first_take_is_not_called_sent_before_matching(tmp_path):
     scenes, pools = sample_scenes(logs=3, per_log=5, seed=11)
     write_scenes(tmp_path / "bag", scenes, pools=pools)
     env = ros_env()
-    sub = start_python(BUSY_AT_START, scenes[-1].token, env=env)
-    replay = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={tmp_path / 'bag'}", "-p", "rate_hz:=20.0",
-                        "-p", "wait_for_subscribers:=1", "-p", "linger_s:=3.0",
-                        env=env)
-    try:
-        rc, out = wait_output(sub, timeout=330)
-        rc_replay, out_replay = wait_output(replay, timeout=30)
-    finally:
-        stop(sub)
-        stop(replay)
-    assert rc == 0 and rc_replay == 0, out + out_replay
-    found = [m for m in COUNTS_LINE.finditer(out) if m.group(1) == "busy_subscriber"]
-    assert found, out
-    received, dropped = int(found[-1].group(2)), int(found[-1].group(3))
+    out, _ = subscriber_beside_replay(BUSY_AT_START, tmp_path / "bag", scenes[-1].token, env)
+    received, dropped = node_counts(out, "busy_subscriber")
     assert dropped > 0 and received + dropped == len(scenes), out  # every published scene accounted for
     assert "sent before this node matched" not in out and "queue overflowed" in out, out
     assert f"busy_subscriber counts: received {received}, skipped 0, dropped {dropped} " \

@@ -26,7 +26,16 @@ from navscore_ros.core import rungs
 from navscore_ros.core.data.bags import read_scenes, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
 from navscore_ros.core.scene import CandidatePool, SceneValidationError, check_pool_matches
-from tests.rosutil import REPO, executable, ros_env, start_node, start_python, stop, wait_output
+from tests.rosutil import (
+    REPO,
+    executable,
+    node_counts,
+    ros_env,
+    start_node,
+    stop,
+    subscriber_beside_replay,
+    wait_output,
+)
 
 ros = pytest.mark.ros
 
@@ -135,31 +144,12 @@ SLOW_SUBSCRIBER = textwrap.dedent("""
     raise SystemExit(common.run_node(SlowSubscriber))
 """)
 
-COUNTS_LINE = re.compile(r"(\S+) counts: received (\d+),.* dropped (\d+)")
-
-
-def _counts(out: str, name: str) -> tuple[int, int]:
-    """(received, dropped) from the node's exit counts line."""
-    found = [m for m in COUNTS_LINE.finditer(out) if m.group(1) == name]
-    assert found, f"no '{name} counts:' line in:\n{out}"
-    return int(found[-1].group(2)), int(found[-1].group(3))
-
-
 @ros
 def test_a_subscriber_queue_overflow_is_counted_and_warned(tmp_path):
     bag, scenes = _bag(tmp_path)
     env = ros_env()
-    sub = start_python(SLOW_SUBSCRIBER, scenes[-1].token, env=env)
-    replay = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={bag}", "-p", "rate_hz:=20.0",
-                        "-p", "wait_for_subscribers:=1", "-p", "linger_s:=3.0", env=env)
-    try:
-        rc, out = wait_output(sub, timeout=330)
-        rc_replay, out_replay = wait_output(replay, timeout=60)
-    finally:
-        stop(sub)
-        stop(replay)
-    assert rc == 0 and rc_replay == 0, out + out_replay
-    received, dropped = _counts(out, "slow_subscriber")
+    out, _ = subscriber_beside_replay(SLOW_SUBSCRIBER, bag, scenes[-1].token, env)
+    received, dropped = node_counts(out, "slow_subscriber")
     assert dropped > 0 and received + dropped == len(scenes), out  # every published scene accounted for
     assert "queue overflowed" in out and "WARN" in out, out
     assert f"slow_subscriber counts: received {received}, skipped 0, dropped {dropped} " \
@@ -186,7 +176,7 @@ def test_scenes_sent_before_the_counter_matched_are_counted_and_warned(tmp_path)
     finally:
         stop(replay)
     assert rc == 0, out
-    received, dropped = _counts(out, "scene_counter_node")
+    received, dropped = node_counts(out, "scene_counter_node")
     assert received >= 3 and dropped >= 5, out
     assert "were published before this node's subscription matched" in out, out
     assert "/navscore/scene: sent before this node matched" in out, out
@@ -222,7 +212,7 @@ def test_readme_scene_counter_example_loses_nothing():
             stop(proc)
     assert rc == 0 and rc_replay == 0, out + out_replay
     assert "received 6 scenes (0 bad)" in out, out
-    assert _counts(out, "scene_counter_node") == (6, 0), out
+    assert node_counts(out, "scene_counter_node") == (6, 0), out
 
 
 @ros
@@ -250,8 +240,8 @@ def test_readme_manual_pipeline_loses_nothing(tmp_path):
     everything = "\n".join(outs.values())
     assert rc == 0, everything
     assert "replay finished: sent 8, skipped 0, lost 0" in outs["scene_replay_node"], everything
-    assert _counts(outs["planner_node"], "planner_node") == (n, 0), everything
-    assert _counts(outs["scorer_node"], "scorer_node") == (n, 0), everything
+    assert node_counts(outs["planner_node"], "planner_node") == (n, 0), everything
+    assert node_counts(outs["scorer_node"], "scorer_node") == (n, 0), everything
     for short in ("scenes", "pools", "selections"):
-        assert _counts(out, short) == (n, 0), out
+        assert node_counts(out, short) == (n, 0), out
     assert "dropped" in everything and "queue overflowed" not in everything, everything
