@@ -53,7 +53,7 @@ def install_env(plain_install) -> dict[str, str]:
 
 def test_plain_install_copies_the_package_and_its_data(plain_install, install_env, tmp_path):
     share = plain_install / "navscore_ros" / "share" / "navscore_ros"
-    for rel in ("checkpoints/planners/dd20.pt", "checkpoints/planners/mf8.pt", "checkpoints/scorers/dd20_plain.pt",
+    for rel in ("checkpoints/planners/dd20.pt", "checkpoints/planners/mf8.pt", "checkpoints/scorers/dd20_plain.pt", "checkpoints/scorers/dd20_default.pt",
                 "checkpoints/scorers/mf8_design.pt", "config/rungs.yaml", "config/scorer_node.yaml"):
         assert (share / rel).is_file() and not (share / rel).is_symlink(), rel
     code = ("import navscore_ros.paths as p; from navscore_ros.core.scorer.runtime import shipped_scorer; "
@@ -65,7 +65,7 @@ def test_plain_install_copies_the_package_and_its_data(plain_install, install_en
     package, planner, scorer = proc.stdout.split()
     assert Path(package).is_relative_to(plain_install) and not Path(package).is_relative_to(REPO)
     assert planner == str(share / "checkpoints/planners/dd20.pt")
-    assert scorer == str(share / "checkpoints/scorers/mf8_plain.pt")
+    assert scorer == str(share / "checkpoints/scorers/mf8_default.pt")
 
 
 def _start(install: Path, name: str, env: dict, cwd: Path, *params: str) -> tuple[subprocess.Popen, Path]:
@@ -95,7 +95,7 @@ def test_every_node_runs_from_the_plain_install(plain_install, install_env, tmp_
         "labeler_node": ((), "serving LabelCandidates"),
         "rung_generator_node": ((), f"config {plain_install}"),
         "planner_node": (("profile:=dd20",), "planner 'dd20'"),
-        "scorer_node": ((), "scorer for dd20: dd20_plain.pt"),
+        "scorer_node": ((), "scorer for dd20: dd20_default.pt"),
         "selection_recorder_node": ((f"bag:={bag}", "stop_after_replay:=true"), "recording"),
         "scene_counter_node": (("expect:=6", "timeout_s:=240.0"), "counting scenes"),
         "pool_inspector_node": (("expect:=6", "timeout_s:=240.0"), "inspecting pools"),

@@ -120,7 +120,7 @@ def test_a_late_selection_is_accepted_and_recorded_not_counted_lost(tmp_path):
                                      "-p", "output_topic:=/navscore/selection_raw", env=env)
         procs["planner"] = start_node("planner_node", "--ros-args", "-p", "profile:=dd20", env=env)
         procs["replay"] = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={SAMPLE_TINY}",
-                                     "-p", "paced:=true", "-p", "wait_for_subscribers:=2",
+                                     "-p", "paced:=true", "-p", "wait_for_subscribers:=3",
                                      "-p", "candidates_subscribers:=2", "-p", "selection_subscribers:=2",
                                      "-p", "pace_timeout_s:=1.0", "-p", "pace_latency_factor:=0.001", env=env)
         rc, out = wait_output(procs.pop("recorder"), timeout=500)

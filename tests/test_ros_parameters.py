@@ -62,6 +62,8 @@ REFUSED = [
                  "parameter 'drain_timeout_s' must be > 0, got 0.0", id="recorder-drain-timeout"),
     pytest.param("scorer_node", ["-p", "composition:=bogus"], "parameter 'composition' must be one of ''",
                  id="scorer-composition"),
+    pytest.param("scorer_node", ["-p", "exact:=DAC,NC"], "parameter 'exact' 'DAC,NC': exact components ['NC']: only "
+                 "DAC, DDC, EP, LK, HC, EC are decidable at t0", id="scorer-exact"),
     pytest.param("pool_inspector_node", ["-p", "designs:=lateral,bogus"],
                  "parameter 'designs' has unknown 'bogus' (known: lateral, longitudinal", id="inspector-designs"),
     pytest.param("rung_generator_node", ["-p", "n_grid:=-3"], "parameter 'n_grid' must be 0 (the config's) or >= 2",

@@ -42,6 +42,7 @@ import pytest
 import yaml
 
 from navscore_ros.core.data.bags import BagWriter, read_pools, read_scenes, read_selections
+from navscore_ros.core.scorer.memory import SelectionMemory
 from navscore_ros.core.scorer.recorded import RecordedRunError, evaluate_recorded
 from navscore_ros.core.scorer.runtime import PoolScorer, own_pick
 from navscore_ros.names import CANDIDATES_TOPIC, FRAME_ID, SCENE_TOPIC, SELECTION_TOPIC
@@ -139,6 +140,13 @@ def test_pipeline_counts_are_exact(runs, name):
         assert (rec[short]["received"], rec[short]["recorded"], rec[short]["skipped"]) == (n, n, 0), rec
     assert rec["replay"] == {"sent": n, "skipped": 0, "lost": 0, "done": True, "ok": True}
     assert (res.scorer["received"], res.scorer["selected"], res.scorer["skipped"]) == (n, n, 0), res.scorer
+    # the default scorer computes exact components: it received every scene, and its memory was used for
+    # every scene but each log's first (EC against its own previous pick), reset once per log
+    logs = len({s.log_name for s in run.source})
+    assert res.scorer["scenes"] == n, res.scorer
+    assert res.scorer["memory used"] == n - logs, res.scorer
+    assert res.scorer["memory reset: first"] + res.scorer["memory reset: log change"] == logs, res.scorer
+    assert res.scorer["memory reset: gap"] == res.scorer["memory reset: time jump"] == 0, res.scorer
     replay_log = (res.out / "logs" / "scene_replay_node.log").read_text()
     assert f"replay finished: sent {n}, skipped 0, lost 0" in replay_log
 
@@ -154,16 +162,19 @@ def test_recorded_bag_reads_back_with_rosbags(runs, name):
     assert [p.scene_token for p in pools] == [s.token for s in run.source]  # one pool per scene, in order
     assert {s.scene_token for s in selections} == tokens and len(selections) == len(tokens)
     scorer = PoolScorer.shipped(run.planner)
+    assert scorer.needs_scene  # the default computes exact components against the scene and its memory
     pool_of = {p.scene_token: p for p in pools}
-    for sel in selections:
-        pool = pool_of[sel.scene_token]
+    sel_of = {s.scene_token: s for s in selections}
+    memory = SelectionMemory()
+    for scene in run.source:  # in replay (time) order, as the live scorer saw them
+        sel, pool = sel_of[scene.token], pool_of[scene.token]
         assert pool.planner == sel.planner == run.planner
         assert len(sel) == len(pool) and 0 <= sel.index < len(pool)
         assert np.array_equal(sel.trajectory, pool.trajectories[sel.index]), sel.scene_token
         assert sel.scorer == scorer.checkpoint_id and sel.composition == scorer.composition
         assert sel.planner_index == own_pick(pool.planner_scores)
-        # the live pick is the in-process pick on the recorded pool
-        want = scorer.select(pool)
+        # the live pick is the in-process pick on the recorded pool, with the same memory
+        want = scorer.select(pool, scene, memory)
         assert sel.index == want.index, sel.scene_token
         np.testing.assert_allclose(sel.scores, want.scores, rtol=0, atol=1e-6)
         np.testing.assert_allclose(sel.predictions, want.predictions, rtol=0, atol=1e-6)
@@ -353,7 +364,7 @@ def test_scorer_node_skips_malformed_pools_and_keeps_serving(tmp_path):
     scenes = _first(PROCEDURAL, 12)
     planner = load_planner(None, "dd20", "cpu")
     good_a, good_b = planner.propose(scenes[3]), planner.propose(scenes[11])
-    scorer = PoolScorer.shipped("dd20")
+    scorer = PoolScorer.shipped("dd20", exact=())  # pools only: the node runs with exact:=none
     want = {p.scene_token: scorer.select(p) for p in (good_a, good_b)}
     rows = good_a.context.shape[0]
     assert len(good_a) == 20 and good_a.context.shape[1] == 256
@@ -367,7 +378,8 @@ def test_scorer_node_skips_malformed_pools_and_keeps_serving(tmp_path):
     (tmp_path / "phases.pkl").write_bytes(pickle.dumps(phases))
     stats = tmp_path / "scorer.json"
     env = ros_env()
-    node = start_node("scorer_node", "--ros-args", "-p", "planner:=dd20", "-p", f"stats_json:={stats}", env=env)
+    node = start_node("scorer_node", "--ros-args", "-p", "planner:=dd20", "-p", "exact:=none",
+                      "-p", f"stats_json:={stats}", env=env)
     try:
         client = start_python(POOL_CLIENT, str(tmp_path / "phases.pkl"), str(tmp_path / "got.pkl"), env=env)
         rc, out = wait_output(client, timeout=90)
@@ -411,6 +423,92 @@ def test_scorer_node_skips_malformed_pools_and_keeps_serving(tmp_path):
     assert counts["skipped_by_reason"] == {"invalid pool": 5, "context width": 1}
     assert counts["scorers"] == {"dd20": scorer.checkpoint_id}
     assert set(counts["latency"]) == {"p50_ms", "p99_ms"}
+
+
+# Helper: sends (kind, object) items in order ("scene" on /navscore/scene, "pool" on /navscore/candidates, a
+# float: sleep), then waits for the selections of the tokens it was told to expect and prints them.
+PAIRING_CLIENT = textwrap.dedent("""
+    import json, pickle, sys, time
+    import rclpy
+    from navscore_msgs.msg import CandidatePool, Scene, Selection
+    from navscore_ros import names
+    from navscore_ros.ros import common, convert
+    items, expect = pickle.load(open(sys.argv[1], "rb"))
+    rclpy.init()
+    node = rclpy.create_node("test_pairing_client")
+    pools = node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, common.reliable_qos(10))
+    scenes = node.create_publisher(Scene, names.SCENE_TOPIC, common.reliable_qos(10))
+    got = []
+    sub = node.create_subscription(Selection, names.SELECTION_TOPIC,
+                                   lambda m: got.append((m.scene_token, m.index)), common.reliable_qos(10))
+
+    def spin_until(cond, timeout):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not cond():
+            rclpy.spin_once(node, timeout_sec=0.05)
+        return cond()
+
+    matched = spin_until(lambda: pools.get_subscription_count() >= 1 and scenes.get_subscription_count() >= 1
+                         and sub.get_publisher_count() >= 1, 60)
+    time.sleep(1.0)
+    for kind, obj in items:
+        if kind == "sleep":
+            spin_until(lambda: False, obj)
+        elif kind == "scene":
+            scenes.publish(convert.scene_to_msg(obj))
+        else:
+            pools.publish(convert.pool_to_msg(obj))
+    spin_until(lambda: {t for t, _ in got} >= set(expect), 120)
+    spin_until(lambda: False, 1.0)
+    print("CLIENT " + json.dumps({"matched": matched, "got": got}), flush=True)
+    node.destroy_node()
+    rclpy.shutdown()
+""")
+
+
+def test_scorer_node_pairs_pools_with_their_scenes_and_remembers_its_pick(tmp_path):
+    """The default scorer needs each pool's scene: a pool that comes before its scene waits for it, a pool
+    whose scene never comes is counted 'no scene' (at exit), and the memory is used for a successor, reset
+    on a gap (a skipped frame) and a log change; the picks equal the in-process ones with the same memory."""
+    from navscore_ros.core.planners.learned import load_planner
+
+    scenes = _first(PROCEDURAL, 4)
+    other_log = next(s for s in read_scenes(PROCEDURAL) if s.log_name != scenes[0].log_name)
+    planner = load_planner(None, "dd20", "cpu")
+    pools = {s.token: planner.propose(s) for s in (*scenes, other_log)}
+    a, b, c, d = scenes
+    # a: scene then pool; b: pool first, its scene 1 s later (waits); c skipped (gap at d); then another log
+    items = [("scene", a), ("pool", pools[a.token]), ("sleep", 0.5), ("pool", pools[b.token]), ("sleep", 1.0),
+             ("scene", b), ("sleep", 0.5), ("scene", d), ("pool", pools[d.token]), ("sleep", 0.5),
+             ("scene", other_log), ("pool", pools[other_log.token]), ("sleep", 0.5), ("pool", pools[c.token])]
+    expect = [a.token, b.token, d.token, other_log.token]
+    (tmp_path / "items.pkl").write_bytes(pickle.dumps((items, expect)))
+    scorer = PoolScorer.shipped("dd20")
+    memory = SelectionMemory()
+    want, outcomes = {}, []
+    for scene in (a, b, d, other_log):
+        want[scene.token] = scorer.select(pools[scene.token], scene, memory).index
+        outcomes.append(memory.outcome)
+    assert outcomes == ["first", "used", "gap", "log change"]
+    stats = tmp_path / "scorer.json"
+    env = ros_env()
+    node = start_node("scorer_node", "--ros-args", "-p", "planner:=dd20", "-p", "markers:=false",
+                      "-p", f"stats_json:={stats}", env=env)
+    try:
+        client = start_python(PAIRING_CLIENT, str(tmp_path / "items.pkl"), env=env)
+        rc, out = wait_output(client, timeout=180)
+    finally:
+        node_out = stop(node)
+    assert rc == 0, out + node_out
+    report = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
+    assert report["matched"], out + node_out
+    assert report["got"] == [[t, want[t]] for t in expect], (report, want, node_out)
+    counts = json.loads(stats.read_text())
+    assert (counts["received"], counts["scenes"], counts["selected"]) == (5, 4, 4), counts
+    assert (counts["memory used"], counts["memory reset: first"], counts["memory reset: gap"],
+            counts["memory reset: log change"]) == (1, 1, 1, 1), counts
+    assert counts["skipped_by_reason"] == {"no scene": 1}, counts  # c's pool: its scene never came
+    assert f"pool of scene {c.token!r} never scored: its scene did not arrive" in node_out, node_out
 
 
 # ------------------------------------------------------------------------------------------ part 3

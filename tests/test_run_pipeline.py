@@ -143,11 +143,11 @@ def test_logs_or_stats_of_an_earlier_run_are_not_overwritten(tmp_path, capsys):
     assert snapshot(run) == before
 
 
-def test_help_names_the_plain_scorer_as_the_default(capsys):
+def test_help_names_the_default_scorer(capsys):
     with pytest.raises(SystemExit):
         main(["run-pipeline", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert "shipped plain scorer" in text and "design scorer" not in text, text
+    assert "<planner>_default.pt" in text and "design scorer" not in text, text
 
 
 # ------------------------------------------------------------------------------------ part 2: live runs

@@ -32,7 +32,7 @@ WINDOWS = {"proc-test-s0-00001": slice(16, 22), "proc-test-s0-00005": slice(47, 
 DTYPES = {"token": "U", "log_name": "U", "previous_token": "U", "timestamp_us": np.int64, "previous": np.int32,
           "context": np.float16, "pool_traj": np.float32, "pool_planner_scores": np.float32,
           "pool_labels": np.float32, "pool_epdms": np.float32, "pool_ec_pairs": np.float32,
-          "human_traj": np.float32, "extra_scene": np.int32, "extra_source": np.int8, "extra_index": np.int8,
+          "pool_exact": np.float32, "human_traj": np.float32, "extra_scene": np.int32, "extra_source": np.int8, "extra_index": np.int8,
           "extra_traj": np.float32, "extra_labels": np.float32, "extra_target": np.float32,
           "extra_achieved": np.float32, "extra_delta": np.float32}
 
@@ -108,11 +108,15 @@ def test_build_shards_match_core_functions(built, scenes, planner):
         S, N, T = len(log_scenes), 8, manifest["context_tokens"]
         shapes = {"token": (S,), "previous": (S,), "context": (S, T, 128), "pool_traj": (S, N, 8, 3),
                   "pool_planner_scores": (S, N), "pool_labels": (S, N, 9), "pool_epdms": (S, N),
-                  "pool_ec_pairs": (S, N, N), "human_traj": (S, 8, 3)}
+                  "pool_ec_pairs": (S, N, N), "pool_exact": (S, N, 9), "human_traj": (S, 8, 3)}
         for k, shape in shapes.items():
             assert a[k].shape == shape, k
         for k, dt in DTYPES.items():
             assert a[k].dtype.kind == "U" if dt == "U" else a[k].dtype == dt, k
+        # the exact t0 components (DAC DDC EP LK HC) of every pool candidate, NaN where the runtime predicts
+        t0 = [SUBSCORES.index(c) for c in ("DAC", "DDC", "EP", "LK", "HC")]
+        assert np.isfinite(a["pool_exact"][..., t0]).all()
+        assert np.isnan(np.delete(a["pool_exact"], t0, axis=-1)).all()
         R = len(a["extra_scene"])
         assert all(a[k].shape[0] == R for k in ds.EXTRA_ARRAYS) and a["extra_labels"].shape == (R, 9)
         assert list(a["token"]) == [s.token for s in log_scenes]

@@ -46,7 +46,18 @@ def planner():
 
 @pytest.fixture(scope="module")
 def scorer():
-    return PoolScorer.shipped("dd20")
+    """The paper's plain scorer (all nine heads learned): it scores a pool alone (the default needs the scene:
+    tests/test_scorer_exact.py)."""
+    return PoolScorer.load(shipped_scorer("dd20", "plain"))
+
+
+def test_the_default_scorer_is_the_exported_choice_with_exact_components():
+    for planner in ("dd20", "mf8"):
+        default = PoolScorer.shipped(planner)
+        assert default.path == shipped_scorer(planner) and default.path.name == f"{planner}_default.pt"
+        assert default.needs_scene and set(default.exact) >= {"DAC", "DDC", "LK", "HC", "EC"}
+        assert default.meta["chosen_on_val"]["variant"] == default.meta["variant"]
+        assert PoolScorer.shipped(planner, exact=()).exact == ()
 
 
 @pytest.fixture(scope="module")

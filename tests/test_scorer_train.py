@@ -142,16 +142,36 @@ def test_experiment_smoke(tmp_path, capsys):
     assert main(["experiment", "--config", str(REPO / "config/experiments/smoke.yaml"), "--out", str(out),
                  "--quiet", "--export", str(tmp_path / "exported")]) == 0
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert set(last["epdms"]) == {f"mf8/procedural_test/{v}" for v in ("own_pick", "best_of_n", "plain", "design")}
+    variants = ("plain", "design", "design+exact", "plain-agents")
+    assert set(last["epdms"]) == {f"mf8/{t}/{v}" for t in ("val", "procedural_test")
+                                  for v in ("own_pick", "best_of_n", *variants)}
     res = json.loads((out / "results.json").read_text())
     runs = res["planners"]["mf8"]["runs"]
-    assert set(runs) == {"plain/s0", "design/s0"}
+    assert set(runs) == {f"{v}/s0" for v in variants}
+    # design+exact deploys the design scorer with exact components; plain-agents is its own, learning 4 heads
+    assert runs["design+exact/s0"]["checkpoint"] == runs["design/s0"]["checkpoint"]
+    assert runs["design+exact/s0"]["exact"] == ["DAC", "DDC", "EP", "LK", "HC", "EC"]
+    agents = json.loads(Path(runs["plain-agents/s0"]["checkpoint"]).with_suffix(".json").read_text())
+    assert agents["learn"] == ["NC", "TLC", "EP", "TTC"] and agents["exact"] == ["DAC", "DDC", "LK", "HC", "EC"]
+    assert agents["epochs"][0]["loss_DAC"] == 0.0 and agents["epochs"][0]["loss_NC"] > 0  # unlearned: no loss
+    # the default is chosen on the val logs only, among the variants that beat the own pick there
+    choice = res["planners"]["mf8"]["default"]
+    val = {v: runs[f"{v}/s0"]["eval"]["val"] for v in variants}
+    ok = {v: e["summary"]["scorer"]["EPDMS"] for v, e in val.items()
+          if e["summary"]["scorer"]["EPDMS"] > choice["val_own_pick_epdms"] and e["worse_than_own"] <= 0.25
+          and e["summary"]["scorer"]["EC"] >= choice["val_own_pick_ec"] - 0.01}
+    assert choice["variant"] == (max(ok, key=ok.get) if ok else None), choice
+    assert {v for v, row in choice["val"].items() if not row["not_eligible"]} == set(ok)
     assert res["planners"]["mf8"]["base"]["procedural_test"]["scenes"] == 20
     tables = (out / "tables.md").read_text()
     for heading in ("realised components (Tables 2/3)", "component headroom (Table 4)", "random samples (Table 5)"):
         assert heading in tables
     assert (out / "eval" / "mf8_design_s0_procedural_test.csv").is_file()
-    assert sorted(p.name for p in (tmp_path / "exported").glob("*.pt")) == ["mf8_design.pt", "mf8_plain.pt"]
+    exported = sorted(p.name for p in (tmp_path / "exported").glob("*.pt"))
+    assert exported == sorted(["mf8_design.pt", "mf8_plain.pt"] + (["mf8_default.pt"] if choice["variant"] else []))
+    if choice["variant"]:
+        meta = load_scorer(tmp_path / "exported" / "mf8_default.pt")[2]
+        assert meta["variant"] == choice["variant"] and meta["chosen_on_val"] == choice
     # a rerun reuses datasets and scorers, after rebuilding what was damaged meanwhile (issue 22, item 13:
     # a changed shard, a broken sidecar), saying which
     val_npz = sorted((out / "datasets" / "mf8_val" / "shards").glob("*.npz"))[0]

@@ -4,7 +4,8 @@
 experiment:
   name: small
   planners: [dd20, mf8]
-  variants: [plain, random, design]
+  variants: [plain, random, design, plain+memory, design+memory, plain+exact, random+exact, design+exact,
+             plain-agents, random-agents, design-agents]
   seeds: [0]
   train_logs: 30             # procedural train split (seed procedural_seed), generated into OUT/scenes/train
   val_logs: 8                # procedural val split: checkpoint selection (never the test logs)

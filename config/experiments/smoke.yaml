@@ -1,9 +1,9 @@
 # A tiny run of the experiment runner for CI (tests/test_scorer_train.py::test_experiment_smoke): one planner,
-# two variants, two short logs, 20 test scenes, one epoch. Its numbers mean nothing; it checks that every step runs.
+# four variants (two trained as the paper's, one deployed with exact components, one learning NC/TTC/TLC/EP only), two short logs, 20 test scenes, one epoch. Its numbers mean nothing; it checks that every step runs.
 experiment:
   name: smoke
   planners: [mf8]
-  variants: [plain, design]
+  variants: [plain, design, design+exact, plain-agents]
   seeds: [0]
   train_logs: 1
   val_logs: 1

@@ -31,8 +31,8 @@ def register(subparsers, bench) -> None:
                                                    "ROS domain; records runs/NAME/bag")
     r.add_argument("--scenes", required=True, help="scene bag to replay")
     r.add_argument("--planner", required=True, choices=("dd20", "mf8"))
-    r.add_argument("--scorer", default="", help="scorer checkpoint (default: the shipped plain scorer of the planner, "
-                                                 "checkpoints/scorers/<planner>_plain.pt)")
+    r.add_argument("--scorer", default="", help="scorer checkpoint (default: the shipped default scorer of the "
+                                                 "planner, checkpoints/scorers/<planner>_default.pt)")
     r.add_argument("--out", required=True, help="run directory: bag/, logs/, stats/, pipeline.json")
     pace = r.add_mutually_exclusive_group()
     pace.add_argument("--paced", action="store_true", default=True,

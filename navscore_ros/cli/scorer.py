@@ -48,9 +48,12 @@ def register(subparsers, bench) -> None:
     e = subparsers.add_parser("eval", help="realised EPDMS: own pick vs scorer pick vs best-of-N on a scene bag")
     e.add_argument("--planner", required=True, choices=("dd20", "mf8"))
     e.add_argument("--scorer", default=None,
-                   help="scorer checkpoint (default checkpoints/scorers/<planner>_plain.pt, the best shipped one)")
+                   help="scorer checkpoint (default checkpoints/scorers/<planner>_default.pt, chosen on val logs)")
     e.add_argument("--against", default=None,
                    help="a second scorer (e.g. the design one): adds (scorer - against) / (ceiling - against)")
+    e.add_argument("--exact", default=None, metavar="LIST",
+                   help="components --scorer computes exactly, comma-separated from DAC,DDC,EP,LK,HC,EC "
+                        "('all' = the six, 'none' = every one predicted; default: the checkpoint's own)")
     e.add_argument("--scenes", required=True, nargs="+", help="scene bag(s), consecutive scenes of whole logs")
     e.add_argument("--checkpoint", default=None, help="planner checkpoint (default: the shipped one)")
     e.add_argument("--dataset", default=None,
@@ -59,6 +62,8 @@ def register(subparsers, bench) -> None:
     e.add_argument("--workers", type=int, default=1)
     e.add_argument("--csv", default=None, help="per-scene CSV (picks, realised EPDMS and components)")
     e.add_argument("--device", default="cpu")
+    e.add_argument("--calibration", action="store_true",
+                   help="also say how the predictions drive the picks (EP head per label bin, gates vs progress)")
     add_quiet_argument(e)
     e.set_defaults(func=cmd_eval)
 
@@ -79,6 +84,10 @@ def register(subparsers, bench) -> None:
     b.add_argument("--configs", default="cpu,paper", help="cpu (config/scorer/cpu.yaml) and/or paper")
     b.add_argument("--context-dim", type=int, default=256, help="context width (256 dd20, 128 mf8)")
     b.add_argument("--eager", action="store_true", help="also time nine eager nn.TransformerDecoders (the baseline)")
+    b.add_argument("--select-planner", default="dd20", choices=("dd20", "mf8", "none"),
+                   help="also time the shipped default scorer's whole pick on real pools (network + exact "
+                        "components + memory, one thread); none = skip")
+    b.add_argument("--select-scenes", type=int, default=30, help="scenes per bag for the whole-pick figure")
     b.set_defaults(func=cmd_bench)
 
 
@@ -139,7 +148,13 @@ def cmd_eval(args) -> int:
     import numpy as np
 
     from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
-    from navscore_ros.core.scorer.evaluate import realise, scorer_picks, scorer_predictions
+    from navscore_ros.core.scorer.evaluate import (
+        calibration,
+        calibration_lines,
+        deploy,
+        realise,
+        scorer_predictions,
+    )
     from navscore_ros.core.scorer.runtime import check_fit, load_checked_scorer, shipped_scorer
 
     scorer_path = Path(args.scorer) if args.scorer else shipped_scorer(args.planner)
@@ -147,6 +162,7 @@ def cmd_eval(args) -> int:
     # the scene bags are there, the CSV and the dataset directory can be written
     width = PROFILES[args.planner].d_model
     model, cfg, meta = load_checked_scorer(scorer_path, args.planner, width, args.device)
+    exact = parse_exact(args.exact, meta)
     m2 = cfg2 = meta2 = None
     if args.against:
         m2, cfg2, meta2 = load_checked_scorer(args.against, args.planner, width, args.device)
@@ -163,21 +179,41 @@ def cmd_eval(args) -> int:
                       workers=args.workers, max_scenes=args.max_scenes, progress=show_progress(args.quiet))
         data = load_dataset(out)
         check_fit(scorer_path, cfg, meta, args.planner, int(data.context.shape[-1]))
-        ev = evaluate(data, scorer_predictions(model, data, device=args.device), meta.get("composition", "epdms"))
+        predictions = scorer_predictions(model, data, device=args.device)
+        ev = evaluate(data, predictions, meta.get("composition", "epdms"), exact)
         against = None
         if args.against:
             check_fit(args.against, cfg2, meta2, args.planner, int(data.context.shape[-1]))
-            picks2, _ = scorer_picks(scorer_predictions(m2, data, device=args.device), meta2.get("composition", "epdms"))
+            dep = deploy(scorer_predictions(m2, data, device=args.device), data, meta2.get("composition", "epdms"),
+                         meta2.get("exact") or ())
             against = (Path(args.against).name,
-                       realise("against", picks2, data.pool_labels, data.pool_ec_pairs, data.previous).summary())
+                       realise("against", dep.picks, data.pool_labels, data.pool_ec_pairs, data.previous).summary())
         print(f"{ev.scenes} scenes of {', '.join(args.scenes)} ({len(np.unique(data.log_name))} logs), planner "
-              f"{args.planner}, scorer {scorer_path} (trained on {', '.join(meta.get('sources') or ['pools only'])}); "
-              "EC of each policy against its own previous pick; percent")
+              f"{args.planner}, scorer {scorer_path} (trained on {', '.join(meta.get('sources') or ['pools only'])}"
+              f"{'; exact ' + ' '.join(exact) if exact else ''}); deployed in time order, EC of each policy "
+              "against its own previous pick; percent")
+        if args.calibration:  # before the report: its last line is the JSON one
+            for line in calibration_lines(calibration(data, predictions, ev.scorer.picks)):
+                print(line)
         print_report(ev, scorer_path.name, against, args.csv, time.perf_counter() - t0)
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
     return 0
+
+
+def parse_exact(value: str | None, meta: dict) -> tuple[str, ...]:
+    """``--exact``: None = the checkpoint's own (``meta["exact"]``), 'none', 'all' or a comma list (checked)."""
+    from navscore_ros.core.scorer.exact import EXACT_COMPONENTS, check_exact
+
+    if value is None:
+        return check_exact(meta.get("exact") or ())
+    value = value.strip()
+    if value.lower() == "none":
+        return ()
+    if value.lower() == "all":
+        return EXACT_COMPONENTS
+    return check_exact([c.strip() for c in value.split(",") if c.strip()])
 
 
 def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, csv: str | None = None,
@@ -236,8 +272,14 @@ def cmd_experiment(args) -> int:
 
 
 def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path, command: str = "") -> None:
-    """Copy the plain and the design scorer of each planner (first seed) with their sidecars to ``dest``;
-    the sidecar gains ``reproduce``: the experiment command that made it."""
+    """Copy the plain and the design scorer of each planner (first seed) with their sidecars to ``dest``,
+    and the planner's default (``<planner>_default.pt``): the variant chosen on the val logs
+    (``experiment.choose_default``), saved with its deployment's exact components in its meta. Every
+    sidecar gains ``reproduce``: the experiment command that made it. A planner without a default (no
+    variant beats its own pick on val) gets none, and an earlier one is removed."""
+    from navscore_ros.core.scorer.experiment import VARIANTS, trained_variant
+    from navscore_ros.core.scorer.model import load_scorer, save_scorer
+
     dest.mkdir(parents=True, exist_ok=True)
     seed = cfg.seeds[0]
     for planner in cfg.planners:
@@ -254,6 +296,22 @@ def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path, comm
             meta["reproduce"] = command
             side.write_text(json_text(meta, indent=2) + "\n")
             print(f"exported {src} -> {dest / f'{planner}_{variant}.pt'}")
+        choice = res["planners"][planner].get("default") or {}
+        target = dest / f"{planner}_default.pt"
+        if not choice.get("variant"):
+            for suffix in (".pt", ".json", ".epochs.csv"):
+                target.with_suffix(suffix).unlink(missing_ok=True)
+            print(f"{planner}: no default exported (no variant beats the own pick on the val logs)")
+            continue
+        variant = choice["variant"]
+        src = out / "scorers" / f"{planner}_{trained_variant(variant)}_s{seed}.pt"
+        model, mcfg, meta = load_scorer(src)
+        meta.update(exact=list(VARIANTS[variant].exact), variant=variant, chosen_on_val=choice, reproduce=command)
+        save_scorer(target, model, mcfg, meta)
+        target.with_suffix(".json").write_text(json_text(meta, indent=2) + "\n")
+        if src.with_suffix(".epochs.csv").is_file():
+            shutil.copyfile(src.with_suffix(".epochs.csv"), target.with_suffix(".epochs.csv"))
+        print(f"exported {src} as {target} (variant {variant}, chosen on the val logs)")
 
 
 # ------------------------------------------------------------------------------------------ bench
@@ -286,5 +344,18 @@ def cmd_bench(args) -> int:
     for name, r in list(results.items())[1:]:
         last[f"{name}_p50_ms"] = round(r["p50_ms"], 3)
         last[f"{name}_train_rows_per_s"] = round(r["train_rows_per_s"], 1)
+    if args.select_planner != "none":
+        from navscore_ros.core.scorer.bench import bench_select
+
+        bags = {"procedural_test": str(REPO / "bags" / "procedural_test"), "nuscenes_mini": str(REPO / "bags" / "nuscenes_mini")}
+        sel = bench_select(args.select_planner, bags, args.select_scenes)
+        for name in bags:
+            r = sel[name]
+            print(f"select {args.select_planner} ({sel['scorer']}, exact {' '.join(sel['exact']) or 'none'}), pool of "
+                  f"{sel['pool']}, {name}, 1 thread: network p50 {r['network']['p50_ms']:.2f} ms, exact components "
+                  f"p50 {r['exact']['p50_ms']:.2f} ms, whole select p50 {r['select']['p50_ms']:.2f} ms "
+                  f"(p99 {r['select']['p99_ms']:.2f} ms)")
+            for part in ("network", "exact", "select"):
+                last[f"select_{name}_{part}_p50_ms"] = round(r[part]["p50_ms"], 3)
     print(json_text(last))
     return 0

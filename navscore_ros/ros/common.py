@@ -393,10 +393,10 @@ class SequenceGaps:
 
 
 def subscribe_counted(node: Node, counts: Counts, msg_type, topic: str, callback: Callable, qos: QoSProfile,
-                      raw: bool = False):
-    """``node.create_subscription`` that counts each message ``received`` and each lost one ``dropped``
-    (by reason) with a ``warn`` line when the loss is seen (see the module docstring), then calls
-    ``callback(msg)``."""
+                      raw: bool = False, event: str = "received"):
+    """``node.create_subscription`` that counts each message as ``event`` (default ``received``) and each
+    lost one ``dropped`` (by reason) with a ``warn`` line when the loss is seen (see the module docstring),
+    then calls ``callback(msg)``."""
     gaps = SequenceGaps()
     logger = node.get_logger()
 
@@ -405,7 +405,7 @@ def subscribe_counted(node: Node, counts: Counts, msg_type, topic: str, callback
             gaps.matched(time.time_ns())
 
     def on_message(msg, info) -> None:
-        counts.add("received")
+        counts.add(event)
         before, between = gaps.update(info)
         if before:
             counts.drop(f"{topic}: sent before this node matched", before)

@@ -160,7 +160,7 @@ class PipelineConfig:
     scenes: str
     planner: str
     out: str
-    scorer: str = ""  # '' = the shipped plain scorer of the planner (runtime.shipped_scorer)
+    scorer: str = ""  # '' = the shipped default scorer of the planner (runtime.shipped_scorer)
     paced: bool = True
     rate_hz: float = 10.0
     max_in_flight: int = 4
@@ -268,6 +268,13 @@ def _check_device_and_scorer(cfg: PipelineConfig) -> None:
         raise PipelineStartError(f"--scorer: {exc}") from exc
 
 
+def scorer_needs_scene(cfg: PipelineConfig) -> bool:
+    """Whether the run's scorer computes exact components (then scorer_node subscribes to the scenes too)."""
+    from navscore_ros.core.scorer.runtime import PoolScorer, shipped_scorer
+
+    return PoolScorer.load(cfg.scorer or shipped_scorer(cfg.planner), cfg.planner, device="cpu").needs_scene
+
+
 def check_config(cfg: PipelineConfig) -> None:
     """Everything a run needs, checked before anything starts or is written (see the module docstring):
     PipelineStartError naming the first problem."""
@@ -298,7 +305,9 @@ def _node_args(cfg: PipelineConfig, stats: Path, bag: Path) -> dict[str, list[st
     # the recorder subscribes to all three topics: wait until it is seen on each, or it loses the first pools and
     # selections (seen under load: 4 of 6 pools, 2 of 6 selections sent before its subscriptions matched)
     # the replay waits as long as the run may take: starting before the graph is up would lose scenes
-    replay = p(bag=cfg.scenes, wait_for_subscribers=2, wait_timeout_s=float(cfg.timeout_s), wait_for_scorer=True,
+    # scene subscribers: the planner, the recorder and, for a scorer with exact components, the scorer
+    scene_subscribers = 3 if scorer_needs_scene(cfg) else 2
+    replay = p(bag=cfg.scenes, wait_for_subscribers=scene_subscribers, wait_timeout_s=float(cfg.timeout_s), wait_for_scorer=True,
                linger_s=0.5,
                candidates_subscribers=2, selection_subscribers=2 if cfg.paced else 1,
                max_scenes=cfg.max_scenes, paced=cfg.paced, max_in_flight=cfg.max_in_flight, rate_hz=float(cfg.rate_hz))

@@ -104,6 +104,63 @@ def bench_scorer(cfg: ScorerConfig, pool: int = 20, tokens: int = 42, seconds: f
             "ffn": cfg.ffn, "layers": cfg.layers, "context_dim": cfg.context_dim, "pool": pool, "tokens": tokens}
 
 
+def bench_select(planner: str, bags: dict[str, str], scenes: int = 30, repeats: int = 3) -> dict:
+    """The whole pick of the shipped default scorer of ``planner`` on real pools, on ONE thread, split in
+    its parts: the network (``PoolScorer.predict``), the exact components (``exact.ExactContext.build`` +
+    simulation + ``exact_components``) and the whole ``select`` (network + exact components + memory), in
+    the same process. ``bags``: {name: scene bag}; the first ``scenes`` scenes of each, in time order, each
+    timed ``repeats`` times (the median kept). Returns {name: {part: {p50_ms, p99_ms}}, "pool": N}."""
+    import itertools
+
+    from navscore_ros.core.data.bags import read_scenes
+    from navscore_ros.core.planners import load_planner
+    from navscore_ros.core.scorer.exact import ExactContext, exact_components, simulate
+    from navscore_ros.core.scorer.memory import SelectionMemory
+    from navscore_ros.core.scorer.runtime import PoolScorer, prepare_inputs
+
+    plan, scorer = load_planner(None, planner, "cpu"), PoolScorer.shipped(planner)
+
+    def timed(fn) -> float:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times)) * 1e3
+
+    def run() -> dict:
+        out: dict = {"pool": plan.num_proposals, "exact": list(scorer.exact), "scorer": scorer.checkpoint_id}
+        for name, bag in bags.items():
+            items = [(sc, plan.propose(sc)) for sc in itertools.islice(read_scenes(bag), scenes)]
+            scorer.select(items[0][1], items[0][0])  # warm-up
+            parts: dict[str, list[float]] = {"network": [], "exact": [], "select": []}
+            memory = SelectionMemory()
+            for sc, pool in items:
+                parts["network"].append(timed(lambda: scorer.predict(pool)))  # noqa: B023
+                traj = prepare_inputs(pool.trajectories, pool.context)[0]
+
+                def exact_only() -> None:
+                    ctx = ExactContext.build(sc)  # noqa: B023
+                    exact_components(ctx, simulate(ctx, traj))  # noqa: B023
+
+                parts["exact"].append(timed(exact_only))
+                # the whole pick, the memory as it stands at this scene (one select per scene advances it)
+                times = []
+                for _ in range(repeats):
+                    last = memory.last
+                    t0 = time.perf_counter()
+                    scorer.select(pool, sc, memory)
+                    times.append(time.perf_counter() - t0)
+                    if _ + 1 < repeats:
+                        memory.last = last
+                parts["select"].append(float(np.median(times)) * 1e3)
+            out[name] = {k: {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99))}
+                         for k, v in parts.items()}
+        return out
+
+    return _with_threads(1, run)
+
+
 # ----------------------------------------------------------------------------------------------------------
 # the eager baseline: nine separate networks in a Python loop
 
@@ -158,19 +215,21 @@ def bench_chain_in_process(scene_bag: str, planner: str, max_scenes: int, out_di
 
     from navscore_ros.core.data.bags import BagWriter, read_scenes
     from navscore_ros.core.planners import load_planner
+    from navscore_ros.core.scorer.memory import SelectionMemory
     from navscore_ros.core.scorer.runtime import PoolScorer
 
     def run() -> float:
         scenes = list(itertools.islice(read_scenes(scene_bag), max_scenes or None))
         plan, scorer = load_planner(None, planner, "cpu"), PoolScorer.shipped(planner)
-        scorer.select(plan.propose(scenes[0]))  # warm-up (first forward passes allocate)
+        scorer.select(plan.propose(scenes[0]), scenes[0])  # warm-up (first forward passes allocate)
+        memory = SelectionMemory()
         t0 = time.perf_counter()
         with BagWriter(Path(out_dir) / "in_process_bag") as writer:
             for scene in scenes:
                 pool = plan.propose(scene)
                 writer.write_scene(scene)
                 writer.write_pool(pool)
-                writer.write_selection(scorer.select(pool))
+                writer.write_selection(scorer.select(pool, scene, memory))
         return len(scenes) / (time.perf_counter() - t0)
 
     return {"scenes_per_s": _with_threads(threads, run), "threads": threads}

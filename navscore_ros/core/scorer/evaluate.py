@@ -9,12 +9,15 @@ the metric's /14 form.
 
 Policies evaluated here:
 - ``own pick``: the planner's argmax of its own confidence;
-- ``scorer``: the argmax of the scorer's composed prediction (``compose.select_batch``);
+- ``scorer``: the argmax of the scorer's composed prediction, deployed scene by scene in time order
+  (:func:`deploy`): components the scorer computes exactly (``scorer/exact.py``) are taken from the
+  dataset's ``pool_exact`` (t0) and ``pool_ec_pairs`` (EC against the scorer's own previous pick), as
+  ``scorer_node`` computes them live;
 - ``best-of-N``: the ceiling, greedy over time: in every scene the candidate with the best realised
   EPDMS given the ceiling's own previous pick (a per-scene oracle; EC couples consecutive scenes, so a
   joint optimum over a whole log could be marginally higher: documented in docs/SCORER.md).
 
-Everything is numpy over (scenes, candidates); nothing here depends on torch except :func:`scorer_picks`.
+Everything is numpy over (scenes, candidates); nothing here depends on torch except :func:`scorer_predictions`.
 """
 
 from __future__ import annotations
@@ -118,13 +121,60 @@ def scorer_predictions(model, data, device: str = "cpu") -> np.ndarray:
 
 
 def scorer_picks(predictions: np.ndarray, composition: str = "epdms") -> tuple[np.ndarray, np.ndarray]:
-    """(picks (S,), composed (S, N)) from predictions (S, N, 9) with the metric's formula."""
+    """(picks (S,), composed (S, N)) from predictions (S, N, 9) with the metric's formula (all predicted)."""
     from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select_batch
 
     if composition not in COMPOSITIONS:
         raise ValueError(f"composition {composition!r}: expected one of {', '.join(COMPOSITIONS)}")
     composed = compose_epdms_np(predictions, with_ec=composition == "epdms")
     return select_batch(composed, np.ones(composed.shape, bool)), composed
+
+
+@dataclass(frozen=True)
+class Deployment:
+    """A scorer deployed in time order: picks (S,), composed scores (S, N), and previous (S,) the pick of
+    the previous scene its EC was computed against (-1: none, the scene has no predecessor)."""
+
+    picks: np.ndarray
+    composed: np.ndarray
+    previous: np.ndarray
+
+
+def deploy(predictions: np.ndarray, data, composition: str = "epdms", exact: Sequence[str] = ()) -> Deployment:
+    """Deploy a scorer on ``data``'s scenes in time order, as ``scorer_node`` does.
+
+    predictions (S, N, 9); ``exact``: the components taken from the runtime's exact values instead
+    (``scorer/exact.py``): the t0 ones from ``data.pool_exact``, EC from ``data.pool_ec_pairs`` against the
+    scorer's **own** previous pick (NaN, so the metric's /14 form, without a previous scene)."""
+    from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select
+    from navscore_ros.core.scorer.exact import check_exact, with_exact
+
+    if composition not in COMPOSITIONS:
+        raise ValueError(f"composition {composition!r}: expected one of {', '.join(COMPOSITIONS)}")
+    exact = check_exact(exact)
+    _check_order(data.previous)
+    t0 = tuple(k for k in exact if k != "EC")
+    cols = with_exact(predictions, data.pool_exact, t0) if t0 else np.asarray(predictions, np.float64)
+    with_ec = composition == "epdms"
+    if "EC" not in exact:  # nothing depends on the previous pick: one batched composition
+        picks, composed = scorer_picks(cols, composition)
+        prev = np.where(data.previous >= 0, picks[np.maximum(data.previous, 0)], -1)
+        return Deployment(picks, composed, prev)
+    S = len(cols)
+    picks = np.zeros(S, np.int64)
+    prev = np.full(S, -1, np.int64)
+    composed = np.zeros(cols.shape[:2])
+    for s in range(S):
+        c = cols[s].copy()
+        p = data.previous[s]
+        if p >= 0:
+            prev[s] = picks[p]
+            c[:, _EC] = data.pool_ec_pairs[s, :, prev[s]]
+        else:
+            c[:, _EC] = np.nan
+        composed[s] = compose_epdms_np(c, with_ec=with_ec)
+        picks[s] = select(composed[s])
+    return Deployment(picks, composed, prev)
 
 
 @dataclass(frozen=True)
@@ -137,6 +187,8 @@ class Evaluation:
     tokens: np.ndarray
     logs: np.ndarray
     composed: np.ndarray | None = None
+    scorer_previous: np.ndarray | None = None  # (S,) the previous pick the scorer's EC saw (-1: none)
+    previous_tokens: np.ndarray | None = None  # (S,) token of each scene's previous scene ("" none)
 
     @property
     def scenes(self) -> int:
@@ -170,17 +222,74 @@ def gap_closed(value: float, base: float, ceiling: float) -> float:
     return float((value - base) / head) if abs(head) > 1e-12 else float("nan")
 
 
-def evaluate(data, predictions: np.ndarray | None = None, composition: str = "epdms") -> Evaluation:
-    """Own pick, best-of-N and (given the scorer's predictions (S, N, 9)) the scorer's pick on ``data``."""
+def evaluate(data, predictions: np.ndarray | None = None, composition: str = "epdms",
+             exact: Sequence[str] = ()) -> Evaluation:
+    """Own pick, best-of-N and (given the scorer's predictions (S, N, 9)) the scorer's pick on ``data``,
+    deployed in time order with the ``exact`` components computed (:func:`deploy`)."""
     _check_order(data.previous)
     labels, pairs, prev = data.pool_labels, data.pool_ec_pairs, data.previous
     own = realise("own pick", own_picks(data.pool_planner_scores), labels, pairs, prev)
     best = realise("best-of-N", best_of_n_picks(labels, pairs, prev), labels, pairs, prev)
-    scorer = composed = None
+    scorer = dep = None
     if predictions is not None:
-        picks, composed = scorer_picks(predictions, composition)
-        scorer = realise("scorer", picks, labels, pairs, prev)
-    return Evaluation(own, scorer, best, np.asarray(data.token), np.asarray(data.log_name), composed)
+        dep = deploy(predictions, data, composition, exact)
+        scorer = realise("scorer", dep.picks, labels, pairs, prev)
+    return Evaluation(own, scorer, best, np.asarray(data.token), np.asarray(data.log_name),
+                      None if dep is None else dep.composed, None if dep is None else dep.previous,
+                      np.where(data.previous >= 0, np.asarray(data.token)[np.maximum(data.previous, 0)], ""))
+
+
+def calibration(data, predictions: np.ndarray, picks: np.ndarray) -> dict:
+    """How the predictions drive the picks (docs/SCORER.md, "Why the picks were slower"): the EP head's mean
+    prediction per label bin, its within-pool rank agreement with the label, the within-pool rank
+    correlation of predicted and labelled NC / TTC with the labelled EP (do slow candidates look safer?), and,
+    where ``picks`` differ from the own pick, each component's mean prediction and label at both picks."""
+    from scipy.stats import spearmanr
+
+    labels = data.pool_labels.astype(np.float64)
+    col = {k: j for j, k in enumerate(SUBSCORES)}
+    ep_pred, ep_label = predictions[..., col["EP"]], labels[..., col["EP"]]
+    bins = (0.0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.01)
+    out: dict = {"ep_bins": []}
+    for lo, hi in zip(bins[:-1], bins[1:], strict=True):
+        m = (ep_label >= lo) & (ep_label < hi)
+        out["ep_bins"].append({"label_from": lo, "label_to": min(hi, 1.0), "candidates": int(m.sum()),
+                               "pred_mean": float(ep_pred[m].mean()) if m.any() else float("nan"),
+                               "label_mean": float(ep_label[m].mean()) if m.any() else float("nan")})
+
+    def within_pool(a: np.ndarray, b: np.ndarray) -> float:
+        rs = [spearmanr(a[s], b[s]).statistic for s in range(len(a)) if np.ptp(a[s]) > 0 and np.ptp(b[s]) > 0]
+        return float(np.nanmedian(rs)) if rs else float("nan")
+
+    out["ep_rank_agreement"] = within_pool(ep_pred, ep_label)
+    for k in ("NC", "TTC"):
+        out[f"{k}_vs_EP_pred"] = within_pool(predictions[..., col[k]], ep_label)
+        out[f"{k}_vs_EP_label"] = within_pool(labels[..., col[k]], ep_label)
+    own = own_picks(data.pool_planner_scores)
+    s = np.flatnonzero(np.asarray(picks) != own)
+    out["picks_differ"] = float(len(s) / max(1, len(own)))
+    out["where_picks_differ"] = {k: {"pred_own": float(np.mean(predictions[s, own[s], j])) if len(s) else float("nan"),
+                                     "pred_scorer": float(np.mean(predictions[s, picks[s], j])) if len(s) else float("nan"),
+                                     "label_own": float(np.nanmean(labels[s, own[s], j])) if len(s) else float("nan"),
+                                     "label_scorer": float(np.nanmean(labels[s, picks[s], j])) if len(s) else float("nan")}
+                                 for k, j in col.items()}
+    return out
+
+
+def calibration_lines(c: dict) -> list[str]:
+    """:func:`calibration` in words, one line per finding."""
+    lines = ["EP head: " + "; ".join(f"label [{b['label_from']:.2f}, {b['label_to']:.2f}): {b['candidates']} candidates, "
+                                     f"predicted {b['pred_mean']:.3f}, label {b['label_mean']:.3f}"
+                                     for b in c["ep_bins"] if b["candidates"]),
+             f"EP within-pool rank agreement (median Spearman) {c['ep_rank_agreement']:.3f}",
+             "slow looks safer? within-pool Spearman with the label EP: "
+             + ", ".join(f"{k} predicted {c[f'{k}_vs_EP_pred']:+.3f} / label {c[f'{k}_vs_EP_label']:+.3f}"
+                         for k in ("NC", "TTC")),
+             f"where the scorer's pick differs from the own pick ({100 * c['picks_differ']:.0f} % of windows), "
+             "mean prediction (label) own -> scorer: "
+             + ", ".join(f"{k} {v['pred_own']:.3f} ({v['label_own']:.3f}) -> {v['pred_scorer']:.3f} ({v['label_scorer']:.3f})"
+                         for k, v in c["where_picks_differ"].items())]
+    return lines
 
 
 def component_table(rows: Sequence[tuple[str, dict]], digits: int = 2) -> str:
@@ -204,6 +313,9 @@ def write_scene_csv(path: str | Path, ev: Evaluation) -> Path:
     header = ["token", "log"]
     for tag, _ in policies:
         header += [f"{tag}_pick", f"{tag}_epdms"] + [f"{tag}_{k}" for k in SUBSCORES]
+    if ev.scorer_previous is not None:
+        header += ["scorer_previous_token", "scorer_previous_pick"]  # what the scorer's EC was computed against
+    previous_tokens = ev.previous_tokens if ev.previous_tokens is not None else np.full(ev.scenes, "")
     tmp = path.with_suffix(path.suffix + ".tmp")
     with tmp.open("w", newline="") as f:
         w = csv.writer(f)
@@ -212,6 +324,9 @@ def write_scene_csv(path: str | Path, ev: Evaluation) -> Path:
             row = [str(ev.tokens[s]), str(ev.logs[s])]
             for _, r in policies:
                 row += [int(r.picks[s]), _fmt(r.epdms[s])] + [_fmt(v) for v in r.components[s]]
+            if ev.scorer_previous is not None:
+                p = int(ev.scorer_previous[s])
+                row += [str(previous_tokens[s]), p] if p >= 0 else ["", ""]
             w.writerow(row)
     tmp.replace(path)
     return path

@@ -34,18 +34,49 @@ import yaml
 
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.scorer.evaluate import evaluate, gap_closed, write_scene_csv
+from navscore_ros.core.scorer.exact import EXACT_COMPONENTS
 from navscore_ros.core.scorer.executors import make_executor
 from navscore_ros.core.scorer.files import jsonable, repo_path
 
-VARIANTS: dict[str, tuple[str, ...]] = {
-    "plain": (),
-    "random": ("random_lateral", "random_longitudinal"),
-    "design": ("lateral", "longitudinal"),
-    "lateral": ("lateral",),
-    "longitudinal": ("longitudinal",),
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the tables: which extra rows the scorer trains on (``sources``), which heads it learns,
+    which components its deployment computes exactly (``scorer/exact.py``), and ``same_scorer_as``: a
+    variant that only deploys another variant's scorer differently (exact components), trained once."""
+
+    label: str
+    sources: tuple[str, ...] = ()
+    learn: tuple[str, ...] = SUBSCORES
+    exact: tuple[str, ...] = ()
+    same_scorer_as: str | None = None
+
+
+_RANDOM = ("random_lateral", "random_longitudinal")
+_DESIGN = ("lateral", "longitudinal")
+#: learned only where other agents' futures decide (NC, TTC, TLC) and EP; the rest computed exactly
+AGENT_HEADS = ("NC", "TLC", "EP", "TTC")
+MAP_AND_MEMORY = ("DAC", "DDC", "LK", "HC", "EC")
+VARIANTS: dict[str, Variant] = {
+    # the paper's: all nine heads learned and deployed as predicted
+    "plain": Variant("+ plain scorer"),
+    "random": Variant("+ random samples", _RANDOM),
+    "design": Variant("+ design (both)", _DESIGN),
+    "lateral": Variant("+ lateral only", ("lateral",)),
+    "longitudinal": Variant("+ longitudinal only", ("longitudinal",)),
+    # the same scorers deployed with memory (exact EC against the own previous pick)
+    "plain+memory": Variant("+ plain, exact EC", exact=("EC",), same_scorer_as="plain"),
+    "design+memory": Variant("+ design, exact EC", _DESIGN, exact=("EC",), same_scorer_as="design"),
+    # the same scorers with every component decidable at t0 computed exactly (DAC DDC EP LK HC EC)
+    "plain+exact": Variant("+ plain, exact t0 + EC", exact=EXACT_COMPONENTS, same_scorer_as="plain"),
+    "random+exact": Variant("+ random, exact t0 + EC", _RANDOM, exact=EXACT_COMPONENTS, same_scorer_as="random"),
+    "design+exact": Variant("+ design, exact t0 + EC", _DESIGN, exact=EXACT_COMPONENTS, same_scorer_as="design"),
+    # trained to learn only NC, TTC, TLC and EP, deployed with DAC DDC LK HC EC exact
+    "plain-agents": Variant("+ plain, learns NC/TTC/TLC/EP", learn=AGENT_HEADS, exact=MAP_AND_MEMORY),
+    "random-agents": Variant("+ random, learns NC/TTC/TLC/EP", _RANDOM, AGENT_HEADS, MAP_AND_MEMORY),
+    "design-agents": Variant("+ design, learns NC/TTC/TLC/EP", _DESIGN, AGENT_HEADS, MAP_AND_MEMORY),
 }
-LABELS = {"plain": "+ plain scorer", "random": "+ random samples", "design": "+ design (both)",
-          "lateral": "+ lateral only", "longitudinal": "+ longitudinal only"}
+LABELS = {name: v.label for name, v in VARIANTS.items()}
 
 
 @dataclass(frozen=True)
@@ -123,9 +154,16 @@ def generate_split(split: str, logs: int, seed: int, config: str, out: Path, pro
 def _train_config(cfg: ExperimentConfig, planner: str, variant: str, seed: int, train_dir: Path, val_dir: Path):
     from navscore_ros.core.scorer.train import TrainConfig
 
+    v = VARIANTS[variant]
     d = copy.deepcopy(cfg.train)
-    d.update(planner=planner, train=str(train_dir), val=str(val_dir), sources=VARIANTS[variant], seed=seed)
+    d.update(planner=planner, train=str(train_dir), val=str(val_dir), sources=v.sources, seed=seed,
+             learn=v.learn, exact=v.exact if v.same_scorer_as is None else ())
     return TrainConfig.from_dict(d)
+
+
+def trained_variant(variant: str) -> str:
+    """The variant whose scorer ``variant`` deploys (itself unless it only changes the deployment)."""
+    return VARIANTS[variant].same_scorer_as or variant
 
 
 def _reusable(ckpt: Path, tcfg, train_dir: Path, val_dir: Path) -> bool:
@@ -214,28 +252,33 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
         for variant in cfg.variants:
             for seed in cfg.seeds:
                 t = time.perf_counter()
-                tcfg = _train_config(cfg, planner, variant, seed, ds / f"{planner}_train", ds / f"{planner}_val")
-                ckpt = out / "scorers" / f"{planner}_{variant}_s{seed}.pt"
+                trained = trained_variant(variant)
+                tcfg = _train_config(cfg, planner, trained, seed, ds / f"{planner}_train", ds / f"{planner}_val")
+                ckpt = out / "scorers" / f"{planner}_{trained}_s{seed}.pt"
                 if _reusable(ckpt, tcfg, ds / f"{planner}_train", ds / f"{planner}_val"):
                     log(f"{ckpt.name}: reused (same configuration)")
                 else:
                     if train_all is None:
                         train_all = load_dataset(ds / f"{planner}_train")
-                    train_scorer(train_all.select_sources(VARIANTS[variant]), val, tcfg, ckpt, progress=progress,
-                                 command=f"navscore experiment (variant {variant}, seed {seed})")
+                    train_scorer(train_all.select_sources(VARIANTS[trained].sources), val, tcfg, ckpt,
+                                 progress=progress, command=f"navscore experiment (variant {trained}, seed {seed})")
                 model, _, meta = load_scorer(ckpt)
+                exact = VARIANTS[variant].exact
                 evals = {}
-                for name, data in test_data.items():
-                    ev = evaluate(data, scorer_predictions(model, data), tcfg.composition)
-                    write_scene_csv(out / "eval" / f"{planner}_{variant}_s{seed}_{name}.csv", ev)
-                    evals[name] = {"summary": ev.summary(), "picks": ev.scorer.picks.tolist()}
+                for name, data in {"val": val, **test_data}.items():
+                    ev = evaluate(data, scorer_predictions(model, data), tcfg.composition, exact)
+                    if name != "val":
+                        write_scene_csv(out / "eval" / f"{planner}_{variant}_s{seed}_{name}.csv", ev)
+                    evals[name] = {"summary": ev.summary(), "picks": ev.scorer.picks.tolist(),
+                                   "worse_than_own": float(np.mean(ev.scorer.epdms < ev.own.epdms - 1e-9)),
+                                   "better_than_own": float(np.mean(ev.scorer.epdms > ev.own.epdms + 1e-9))}
                 runs[f"{variant}/s{seed}"] = {"variant": variant, "seed": seed, "checkpoint": str(ckpt),
-                                              "best_epoch": meta.get("best_epoch"),
+                                              "exact": list(exact), "best_epoch": meta.get("best_epoch"),
                                               "best_val_epdms": meta.get("best_val_epdms"),
                                               "train_seconds": meta.get("train_seconds"), "eval": evals}
                 lap(f"{planner} {variant} seed {seed}", t)
-        base = {name: evaluate(data).summary() for name, data in test_data.items()}
-        results["planners"][planner] = {"base": base, "runs": runs,
+        base = {name: evaluate(data).summary() for name, data in {"val": val, **test_data}.items()}
+        results["planners"][planner] = {"base": base, "runs": runs, "default": choose_default(runs, base["val"]),
                                         "tokens": {n: d.token.tolist() for n, d in test_data.items()}}
     results["seconds"] = round(time.perf_counter() - t0, 1)
     results["timings"] = timings
@@ -253,6 +296,44 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
 METRICS = (*SUBSCORES, "EPDMS", "fail_NC", "fail_DAC", "fail_NC_or_DAC")
 
 
+#: What a default scorer must do on the val logs, besides beating the own pick there: the product's rules
+#: (issue 20) for picking better than the planner *reliably*: worse than the own pick in at most this share
+#: of windows, and an EC at most this far below the own pick's (no hopping between modes).
+DEFAULT_MAX_WORSE = 0.25
+DEFAULT_MAX_EC_DROP = 0.01
+
+
+def choose_default(runs: dict, val_base: dict, max_worse: float = DEFAULT_MAX_WORSE,
+                   max_ec_drop: float = DEFAULT_MAX_EC_DROP) -> dict:
+    """The variant to ship as a planner's default, chosen on the **val logs** only: the best mean val
+    EPDMS over seeds among the variants whose every seed beats the own pick on val, with at most
+    ``max_worse`` of the val windows worse than the own pick and an EC at most ``max_ec_drop`` below the
+    own pick's (means over seeds); None when no variant qualifies (then no default is shipped). Returns the
+    choice and, per variant, its val numbers and why it did not qualify."""
+    own, own_ec = val_base["own_pick"]["EPDMS"], val_base["own_pick"]["EC"]
+    by_variant: dict[str, list[dict]] = {}
+    for r in runs.values():
+        by_variant.setdefault(r["variant"], []).append(r["eval"]["val"])
+    table: dict[str, dict] = {}
+    for v, evals in by_variant.items():
+        epdms = [e["summary"]["scorer"]["EPDMS"] for e in evals]
+        row = {"EPDMS": float(np.mean(epdms)), "EC": float(np.mean([e["summary"]["scorer"]["EC"] for e in evals])),
+               "worse_than_own": float(np.mean([e["worse_than_own"] for e in evals]))}
+        why = []
+        if min(epdms) <= own:
+            why.append("does not beat the own pick")
+        if row["worse_than_own"] > max_worse:
+            why.append(f"worse than the own pick in {100 * row['worse_than_own']:.0f} % of windows")
+        if row["EC"] < own_ec - max_ec_drop:
+            why.append(f"EC {100 * row['EC']:.1f} below the own pick's {100 * own_ec:.1f}")
+        row["not_eligible"] = "; ".join(why)
+        table[v] = row
+    eligible = [v for v, row in table.items() if not row["not_eligible"]]
+    best = max(eligible, key=lambda v: (table[v]["EPDMS"], -list(table).index(v))) if eligible else None
+    return {"variant": best, "val": table, "val_own_pick_epdms": own, "val_own_pick_ec": own_ec,
+            "rule": {"max_worse": max_worse, "max_ec_drop": max_ec_drop}}
+
+
 def aggregate(results: dict, cfg: ExperimentConfig) -> dict:
     """Mean and std over seeds of every metric, per planner, test set and variant, plus base and ceiling."""
     agg: dict = {}
@@ -266,6 +347,8 @@ def aggregate(results: dict, cfg: ExperimentConfig) -> dict:
                 if not runs:
                     continue
                 vals = {m: np.array([r["eval"][test]["summary"]["scorer"][m] for r in runs], float) for m in METRICS}
+                for m in ("worse_than_own", "better_than_own"):
+                    vals[m] = np.array([r["eval"][test].get(m, np.nan) for r in runs], float)
                 rows[variant] = {m: {"mean": float(np.nanmean(v)) if np.isfinite(v).any() else float("nan"),
                                      "std": float(np.nanstd(v)) if np.isfinite(v).any() else float("nan")}
                                  for m, v in vals.items()}
@@ -292,8 +375,19 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
              f"Seeds {list(cfg.seeds)}; variants {list(cfg.variants)}; train {cfg.train_logs} procedural logs, "
              f"checkpoint selected on {cfg.val_logs} val logs; {results.get('seconds', 0):.0f} s in all. "
              "Scores in percent. EC of every policy against its own previous pick.", ""]
-    for test in cfg.tests:
-        lines += [f"## Test set `{test}`", ""]
+    for planner in cfg.planners:
+        d = results["planners"][planner].get("default") or {}
+        if d:
+            chosen = d.get("variant")
+            lines.append(f"- {planner} default, chosen on the val logs (own pick {100 * d['val_own_pick_epdms']:.2f}; "
+                         f"best val EPDMS among the variants that beat it, worse than it in <= "
+                         f"{100 * d['rule']['max_worse']:.0f} % of windows, EC within {100 * d['rule']['max_ec_drop']:.0f}"
+                         " point): " + (f"`{chosen}` ({100 * d['val'][chosen]['EPDMS']:.2f})" if chosen else
+                                        "none qualifies"))
+    lines.append("")
+    for test in ("val", *cfg.tests):
+        lines += ["## Validation logs (`val`: checkpoints and the default are chosen here)" if test == "val"
+                  else f"## Test set `{test}`", ""]
         for planner in cfg.planners:
             rows = agg[planner][test]
             n = results["planners"][planner]["base"][test]["scenes"]
@@ -301,11 +395,14 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
             table = [("base planner (own pick)", "own_pick")] + [(LABELS[v], v) for v in cfg.variants if v in rows]
             table.append(("best-of-N (ceiling)", "best_of_n"))
             cols = [*SUBSCORES, "EPDMS"]
-            lines.append("| method | " + " | ".join(cols) + " | NC/DAC-failing deployed |")
-            lines.append("|---|" + "---:|" * (len(cols) + 1))
+            lines.append("| method | " + " | ".join(cols) + " | NC/DAC-failing deployed | worse / better than own |")
+            lines.append("|---|" + "---:|" * (len(cols) + 2))
             for label, key in table:
+                wb = "-" if "worse_than_own" not in rows[key] else (
+                    f"{_cell(rows[key], 'worse_than_own', digits=0, std=False)} / "
+                    f"{_cell(rows[key], 'better_than_own', digits=0, std=False)} %")
                 lines.append(f"| {label} | " + " | ".join(_cell(rows[key], c, std=False) for c in cols)
-                             + f" | {_cell(rows[key], 'fail_NC_or_DAC', std=False)} |")
+                             + f" | {_cell(rows[key], 'fail_NC_or_DAC', std=False)} | {wb} |")
             lines.append("")
             if "plain" in rows and "design" in rows:
                 lines += [f"### {planner}: component headroom (Table 4)", "",
@@ -319,13 +416,15 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
                                  f"{'-' if not np.isfinite(gc) else f'{100 * gc:+.1f} %'} | "
                                  f"{_cell(rows['best_of_n'], c, std=False)} |")
                 lines.append("")
-            trio = [v for v in ("plain", "random", "design") if v in rows]
-            if len(trio) >= 2:
-                lines += [f"### {planner}: designed against random samples (Table 5)", "",
-                          "| | " + " | ".join(trio) + " |", "|---|" + "---:|" * len(trio)]
-                for c in ("EPDMS", "NC", "DAC", "TTC", "fail_NC_or_DAC"):
-                    lines.append(f"| {c} | " + " | ".join(_cell(rows[v], c) for v in trio) + " |")
-                lines.append("")
+            for suffix, what in (("", "all nine heads learned"), ("+exact", "the same scorers, exact t0 + EC"),
+                                 ("-agents", "only NC/TTC/TLC/EP learned")):
+                trio = [v + suffix for v in ("plain", "random", "design") if v + suffix in rows]
+                if len(trio) >= 2:
+                    lines += [f"### {planner}: designed against random samples (Table 5), {what}", "",
+                              "| | " + " | ".join(trio) + " |", "|---|" + "---:|" * len(trio)]
+                    for c in ("EPDMS", "NC", "DAC", "TTC", "EP", "EC", "fail_NC_or_DAC"):
+                        lines.append(f"| {c} | " + " | ".join(_cell(rows[v], c) for v in trio) + " |")
+                    lines.append("")
             gens = [v for v in ("plain", "longitudinal", "lateral", "design") if v in rows]
             if "lateral" in rows or "longitudinal" in rows:
                 lines += [f"### {planner}: each generator alone", "",

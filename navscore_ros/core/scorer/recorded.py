@@ -143,5 +143,6 @@ def evaluate_recorded(path: str | os.PathLike, progress: Callable[[int], None] |
     scorer = realise("scorer", picks, data.pool_labels, data.pool_ec_pairs, data.previous)
     sel_of = {s.scene_token: s for s in run.selections}
     composed = np.stack([sel_of[str(t)].scores for t in data.token])
-    ev = Evaluation(ev.own, scorer, ev.best, ev.tokens, ev.logs, composed)
+    previous = np.where(data.previous >= 0, picks[np.maximum(data.previous, 0)], -1)  # what each EC saw
+    ev = Evaluation(ev.own, scorer, ev.best, ev.tokens, ev.logs, composed, previous, ev.previous_tokens)
     return RecordedEvaluation(run, ev, unselected, skipped)

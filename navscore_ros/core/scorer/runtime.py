@@ -8,10 +8,15 @@ live graph and ``navscore eval`` compute the same bits:
   float16 (datasets store them so; ``dataset/format.py``);
 - one pool per forward pass: CPU kernels choose their blocking by batch size, so a batched pass gives a
   pool scores that depend (~1e-7) on its batch-mates, and a near-tie could flip the pick;
-- the pick: the EPDMS formula over the nine predictions (``compose``), argmax with the lowest index on ties.
+- the pick: the EPDMS formula over the nine predictions (``compose``), argmax with the lowest index on ties;
+- a scorer with ``exact`` components (its checkpoint's meta, or given at load) replaces those predictions
+  by the values the project's simulator and metric compute at t0 (``exact.py``: DAC, DDC, EP, LK, HC from
+  the scene's map, route and ego state; EC against the trajectory deployed in the previous frame, kept by
+  a :class:`~navscore_ros.core.scorer.memory.SelectionMemory`). It needs the pool's scene.
 
-    scorer = PoolScorer.load("checkpoints/scorers/dd20_design.pt")   # or PoolScorer.shipped("dd20") (plain)
-    selection = scorer.select(pool)                                  # Selection (index, scores, ...)
+    scorer = PoolScorer.shipped("dd20")               # the default: checkpoints/scorers/dd20_default.pt
+    memory = SelectionMemory()                        # one per deployment (a scorer_node holds one)
+    selection = scorer.select(pool, scene, memory)    # Selection (index, scores, ...); memory updated
 
 Errors: a checkpoint that does not fit (missing, corrupt, trained on another planner, other context
 width) is a :class:`~navscore_ros.core.scorer.model.ScorerCheckpointError`; a pool the scorer cannot read
@@ -29,8 +34,10 @@ import numpy as np
 import torch
 
 from navscore_ros.core.planners.config import PROFILES
-from navscore_ros.core.scene import CandidatePool, Selection
+from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError, Selection, check_pool_matches
 from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select
+from navscore_ros.core.scorer.exact import EC_INDEX, ExactContext, check_exact, exact_components, simulate, with_exact
+from navscore_ros.core.scorer.memory import SelectionMemory
 from navscore_ros.core.scorer.model import Scorer, ScorerCheckpointError, ScorerConfig, context_mask, load_scorer
 from navscore_ros.paths import data_path
 
@@ -46,14 +53,16 @@ class ScorerInputError(ValueError):
         self.reason = reason
 
 
-#: Which shipped scorer is the default: plain (pools only), the best of the shipped scorers on the held-out
-#: procedural test logs (dd20, 288 scenes: own pick 86.61, plain 90.69, design 89.02; mf8: plain 88.4, design
-#: 87.1; docs/SCORER.md). The design scorers (``<planner>_design.pt``) are one ``checkpoint`` away.
-DEFAULT_VARIANT = "plain"
+#: Which shipped scorer is the default: ``<planner>_default.pt``, the variant of the experiment chosen on its
+#: val logs (never a test set) and exported with its exact components (docs/SCORER.md, "The default scorer").
+#: The paper's plain and design scorers (all nine heads learned, no scene needed) are ``<planner>_plain.pt``
+#: and ``<planner>_design.pt``, one ``checkpoint`` away.
+DEFAULT_VARIANT = "default"
 
 
 def shipped_scorer(planner: str, variant: str = DEFAULT_VARIANT) -> Path:
-    """A shipped scorer of a built-in planner: ``checkpoints/scorers/<planner>_<variant>.pt`` (plain | design)."""
+    """A shipped scorer of a built-in planner: ``checkpoints/scorers/<planner>_<variant>.pt`` (default | plain |
+    design)."""
     return SCORER_DIR / f"{planner}_{variant}.pt"
 
 
@@ -111,13 +120,15 @@ class PoolScorer:
     planner: str | None
     composition: str = "epdms"
     device: str = "cpu"
+    exact: tuple[str, ...] = ()
 
     @classmethod
     def load(cls, path: str | Path, planner: str | None = None, composition: str | None = None,
-             device: str = "cpu") -> PoolScorer:
+             device: str = "cpu", exact: tuple[str, ...] | None = None) -> PoolScorer:
         """Load ``path``; ``planner``: the pools' planner it must have been trained on (None: the one its
         sidecar names); a built-in planner also fixes the context width. ``composition`` None: the
-        checkpoint's own (``meta["composition"]``, default "epdms")."""
+        checkpoint's own (``meta["composition"]``, default "epdms"). ``exact`` None: the checkpoint's own
+        exact components (``meta["exact"]``, default none); () deploys every component as predicted."""
         path = Path(path)
         if not path.is_file():
             raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} does not exist")
@@ -127,12 +138,22 @@ class PoolScorer:
         composition = composition or meta.get("composition") or "epdms"
         if composition not in COMPOSITIONS:
             raise ScorerCheckpointError(f"composition {composition!r}: expected one of {', '.join(COMPOSITIONS)}")
-        return cls(model, cfg, meta, path, checkpoint_id(path), planner, composition, str(device))
+        try:
+            exact = check_exact(meta.get("exact") or () if exact is None else exact)
+        except ValueError as exc:
+            raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r}: {exc}") from None
+        return cls(model, cfg, meta, path, checkpoint_id(path), planner, composition, str(device), exact)
 
     @classmethod
-    def shipped(cls, planner: str, composition: str | None = None, device: str = "cpu") -> PoolScorer:
+    def shipped(cls, planner: str, composition: str | None = None, device: str = "cpu",
+                exact: tuple[str, ...] | None = None) -> PoolScorer:
         """The default shipped scorer of ``planner`` (dd20 or mf8; :data:`DEFAULT_VARIANT`)."""
-        return cls.load(shipped_scorer(planner), planner, composition, device)
+        return cls.load(shipped_scorer(planner), planner, composition, device, exact)
+
+    @property
+    def needs_scene(self) -> bool:
+        """Whether :meth:`select` needs the pool's scene (a scorer with exact components)."""
+        return bool(self.exact)
 
     def check(self, pool: CandidatePool) -> None:
         """Raise ScorerInputError when this scorer cannot score ``pool``."""
@@ -153,11 +174,43 @@ class PoolScorer:
         self.check(pool)
         return predict_pool(self.model, pool.trajectories, pool.context, self.device)
 
-    def select(self, pool: CandidatePool) -> Selection:
-        """Score ``pool`` and pick: the :class:`Selection` ``scorer_node`` publishes."""
+    def select(self, pool: CandidatePool, scene: Scene | None = None,
+               memory: SelectionMemory | None = None) -> Selection:
+        """Score ``pool`` and pick: the :class:`Selection` ``scorer_node`` publishes.
+
+        scene: the pool's scene (checked against the pool's token and checksum); required when the scorer
+        has exact components (``ScorerInputError`` "no scene" otherwise). memory: what this deployment
+        picked before; EC is exact against its pick of the scene's predecessor (NaN, the metric's /14
+        form, when there is none: ``memory.outcome`` says why), and the new pick is remembered.
+        ``Selection.predictions`` are the nine columns composed: the network's, the exact ones replaced (EC
+        stays the network's where no previous frame makes it undefined and the /14 form is composed)."""
+        if scene is not None:
+            try:
+                check_pool_matches(scene, pool)
+            except SceneValidationError as exc:
+                raise ScorerInputError(str(exc), "scene mismatch") from None
+        elif self.needs_scene:
+            raise ScorerInputError(f"pool of scene {pool.scene_token!r}: this scorer ({self.checkpoint_id}) computes "
+                                   f"{', '.join(self.exact)} exactly and needs the pool's scene", "no scene")
         predictions = self.predict(pool)
-        scores = compose_epdms_np(predictions, with_ec=self.composition == "epdms")
+        states = None
+        if self.needs_scene:
+            ctx = ExactContext.build(scene)
+            states = simulate(ctx, prepare_inputs(pool.trajectories, pool.context)[0])
+            previous, _ = memory.previous_for(scene) if memory is not None else (None, "first")
+            exact = exact_components(ctx, states, None if previous is None else previous.states)
+            composed = with_exact(predictions, exact, self.exact)
+            if "EC" in self.exact and previous is None:
+                composed[:, EC_INDEX] = np.nan  # no previous frame: the metric's /14 form
+                predictions = np.where(np.isnan(composed), predictions, composed)  # a message holds no NaN
+            else:
+                predictions = composed
+        else:
+            composed = predictions
+        scores = compose_epdms_np(composed, with_ec=self.composition == "epdms")
         index = select(scores)
+        if memory is not None and states is not None:
+            memory.remember(scene, index, states[index])
         return Selection(scene_token=pool.scene_token, planner=pool.planner, scorer=self.checkpoint_id,
                          composition=self.composition, index=index, trajectory=pool.trajectories[index],
                          predictions=predictions, scores=scores,

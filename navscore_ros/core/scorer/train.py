@@ -9,7 +9,11 @@
   clipping. Deterministic by seed (torch and numpy generators; CPU; scenes shuffled per epoch).
 - Checkpoint selection: after every epoch the scorer re-ranks the *validation pools* (planner candidates
   only, as at deployment) and the epoch with the best **realised** EPDMS of its picks (EC from its own
-  previous picks, ``evaluate.evaluate``) is kept (the earliest on ties).
+  previous picks, ``evaluate.evaluate``) is kept (the earliest on ties). A scorer with ``exact``
+  components (``scorer/exact.py``) is validated deployed with them, as ``scorer_node`` deploys it.
+- ``learn``: the components whose heads are trained (default all nine); the others' labels are masked,
+  for components the deployment computes exactly (e.g. ``learn: [NC, TTC, TLC, EP]`` with ``exact: [DAC,
+  DDC, LK, HC, EC]``: only what depends on other agents' futures is learned).
 - Outputs: ``<out>.pt`` (``model.save_scorer``), ``<out>.json`` (command, config, seed, dataset manifest
   hashes, metric version, per-epoch history, the selected epoch) and ``<out>.epochs.csv``.
 """
@@ -31,6 +35,7 @@ from tqdm import tqdm
 
 from navscore_ros.core.metric import SUBSCORES, EPDMSConfig
 from navscore_ros.core.scorer.evaluate import evaluate, scorer_predictions
+from navscore_ros.core.scorer.exact import check_exact
 from navscore_ros.core.scorer.loss import scorer_loss
 from navscore_ros.core.scorer.model import Scorer, ScorerConfig, context_mask, save_scorer
 
@@ -44,6 +49,8 @@ class TrainConfig:
     val: str
     sources: tuple[str, ...] = ()  # extra rows: () = plain scorer; e.g. (lateral, longitudinal) = design
     extra_heads: tuple[str, ...] = SUBSCORES  # components the extra rows supervise
+    learn: tuple[str, ...] = SUBSCORES  # components whose heads are trained at all (pool and extra rows)
+    exact: tuple[str, ...] = ()  # components computed exactly at deployment (scorer/exact.py)
     model: dict = field(default_factory=dict)  # ScorerConfig fields except context_dim
     epochs: int = 20
     batch_scenes: int = 32
@@ -65,17 +72,24 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"scorer config: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
         d = dict(d)
-        for k in ("sources", "extra_heads"):
+        for k in ("sources", "extra_heads", "learn", "exact"):
             if k in d:
                 d[k] = tuple(d[k] or ())
-        bad = [h for h in d.get("extra_heads", ()) if h not in SUBSCORES]
-        if bad:
-            raise ValueError(f"scorer config: extra_heads {bad} are not EPDMS components ({', '.join(SUBSCORES)})")
+        for k in ("extra_heads", "learn"):
+            bad = [h for h in d.get(k, ()) if h not in SUBSCORES]
+            if bad:
+                raise ValueError(f"scorer config: {k} {bad} are not EPDMS components ({', '.join(SUBSCORES)})")
+        if "exact" in d:
+            d["exact"] = check_exact(d["exact"])
+        unlearned = [k for k in SUBSCORES if k not in d.get("learn", SUBSCORES) and k not in d.get("exact", ())]
+        if unlearned:
+            raise ValueError(f"scorer config: {unlearned} are neither learned nor exact: nothing would score them")
         return TrainConfig(**d)
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["sources"], d["extra_heads"] = list(self.sources), list(self.extra_heads)
+        for k in ("sources", "extra_heads", "learn", "exact"):
+            d[k] = list(getattr(self, k))
         return d
 
 
@@ -92,7 +106,7 @@ class TrainResult:
 class SceneBatches:
     """Training examples: per scene the pool rows plus its extra rows, assembled into padded batches."""
 
-    def __init__(self, data, extra_heads: tuple[str, ...]):
+    def __init__(self, data, extra_heads: tuple[str, ...], learn: tuple[str, ...] = SUBSCORES):
         self.data = data
         self.n = data.pool_traj.shape[1]
         order = np.argsort(data.extra_scene, kind="stable")
@@ -100,9 +114,10 @@ class SceneBatches:
         self.extra_start = np.searchsorted(data.extra_scene[order], np.arange(data.num_scenes), side="left")
         self.extra_end = np.searchsorted(data.extra_scene[order], np.arange(data.num_scenes), side="right")
         labels = data.extra_labels.astype(np.float32).copy()
-        off = [j for j, k in enumerate(SUBSCORES) if k not in extra_heads]
+        off = [j for j, k in enumerate(SUBSCORES) if k not in extra_heads or k not in learn]
         labels[:, off] = np.nan
         self.extra_labels = labels
+        self.unlearned = [j for j, k in enumerate(SUBSCORES) if k not in learn]
 
     def rows(self) -> int:
         return int(self.data.num_scenes * self.n + len(self.extra_order))
@@ -117,6 +132,7 @@ class SceneBatches:
         mask = np.zeros((b, r), bool)
         traj[:, :n] = d.pool_traj[scenes]
         labels[:, :n] = d.pool_labels[scenes]
+        labels[:, :n, self.unlearned] = np.nan
         mask[:, :n] = True
         for i, s in enumerate(scenes):
             idx = self.extra_order[self.extra_start[s]:self.extra_end[s]]
@@ -151,8 +167,8 @@ def lr_at(step: int, total: int, cfg: TrainConfig) -> float:
     return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
-def validate(model: Scorer, val, composition: str, device) -> dict:
-    ev = evaluate(val, scorer_predictions(model, val, device=device), composition)
+def validate(model: Scorer, val, composition: str, device, exact: tuple[str, ...] = ()) -> dict:
+    ev = evaluate(val, scorer_predictions(model, val, device=device), composition, exact)
     return ev.summary()
 
 
@@ -180,7 +196,7 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
     mean, std = normalisation(train)
     model.set_normalisation(mean, std)
     model.to(device)
-    batches = SceneBatches(train, cfg.extra_heads)
+    batches = SceneBatches(train, cfg.extra_heads, cfg.learn)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(train.num_scenes / cfg.batch_scenes)
     total = steps_per_epoch * cfg.epochs
@@ -216,7 +232,7 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
                     sums[k] += float(parts[k])
                 bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
             train_s = time.perf_counter() - t0
-            v = validate(model, val, cfg.composition, device)
+            v = validate(model, val, cfg.composition, device, cfg.exact)
             row = {"epoch": epoch + 1, "lr": lr_at(step - 1, total, cfg), "loss": total_loss / steps_per_epoch,
                    **{f"loss_{k}": sums[k] / steps_per_epoch for k in SUBSCORES},
                    "val_epdms": v["scorer"]["EPDMS"], "val_own_pick_epdms": v["own_pick"]["EPDMS"],
@@ -240,6 +256,8 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
         "num_proposals": int(train.pool_traj.shape[1]),
         "sources": list(cfg.sources),
         "composition": cfg.composition,
+        "learn": list(cfg.learn),
+        "exact": list(cfg.exact),
         "command": command,
         "config": cfg.to_dict(),
         "model": mcfg.to_dict(),

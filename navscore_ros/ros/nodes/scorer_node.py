@@ -1,8 +1,9 @@
-"""scorer_node: the learned scorer on ROS: ``/navscore/candidates`` in, ``/navscore/selection`` out.
+"""scorer_node: the scorer on ROS: ``/navscore/candidates`` (+ ``/navscore/scene``) in, ``/navscore/selection`` out.
 
-For every CandidatePool it predicts the nine EPDMS sub-scores of each candidate, composes them with the
-metric's formula, picks the argmax (``core/scorer/runtime.py::PoolScorer``, the same computation as
-``navscore eval``) and publishes:
+For every CandidatePool it predicts the nine EPDMS sub-scores of each candidate, replaces those the scorer
+computes exactly at t0 (the shipped defaults: DAC, DDC, EP, LK, HC from the pool's scene, EC against the
+trajectory it deployed in the previous frame), composes them with the metric's formula, picks the argmax
+(``core/scorer/runtime.py::PoolScorer``, the same computation as ``navscore eval``) and publishes:
 
     /navscore/selection          navscore_msgs/Selection: chosen index + trajectory, the nine predictions
                                  and the composed score of every candidate, the checkpoint id
@@ -13,11 +14,13 @@ metric's formula, picks the argmax (``core/scorer/runtime.py::PoolScorer``, the 
 Parameters (``--ros-args -p name:=value``):
 
     checkpoint    (str)  scorer checkpoint ('' = the default shipped scorer of each pool's planner:
-                         checkpoints/scorers/<planner>_plain.pt, the best shipped one on held-out logs
+                         checkpoints/scorers/<planner>_default.pt, chosen on the experiment's val logs
                          (docs/SCORER.md), loaded at startup for dd20 and mf8, or for ``planner`` only;
-                         the design scorers are checkpoints/scorers/<planner>_design.pt)
+                         the paper's plain and design scorers are checkpoints/scorers/<planner>_{plain,design}.pt)
     planner       (str)  the pools' planner ('' = the checkpoint's; with the shipped scorers: dd20 and mf8)
     composition   (str)  epdms | epdms_no_ec ('' = the checkpoint's own)
+    exact         (str)  components computed exactly, comma-separated from DAC,DDC,EP,LK,HC,EC ('' = the
+                         checkpoint's own, 'all' = the six, 'none' = every one predicted)
     device        (str)  cpu | cuda | auto (CUDA when present)
     markers       (bool) also publish the Path and MarkerArray (default true)
     markers_max_hz (float) ... at most this often (> 0; default 10.0: the latest pool; building a MarkerArray
@@ -25,11 +28,16 @@ Parameters (``--ros-args -p name:=value``):
     threads       (int)  torch CPU threads (default 1: in a graph of several processes on few cores, one
                          thread each is fastest; 0 = torch's default)
     stats_json    (str)  write the counts to this file at exit ('' = don't)
-    input_topic, output_topic  (str)  /navscore/candidates, /navscore/selection
+    scene_buffer  (int)  scenes kept for their pools, and pools kept waiting for their scene (>= 1; default 32)
+    input_topic, output_topic, scene_topic  (str)  /navscore/candidates, /navscore/selection, /navscore/scene
 
-The shipped scorers predict EC from the candidate and the context alone (no previous-trajectory input),
-so the composition needs no memory of earlier selections; the realised EC of the driven picks is computed
-offline from the recorded previous selections of each log (``navscore eval-bag``).
+Scenes and memory. A scorer with exact components needs each pool's scene: the node keeps the last
+``scene_buffer`` scenes by token, and a pool that arrives before its scene waits (at most ``scene_buffer``
+pools; the oldest beyond that is skipped "no scene", as is any still waiting at exit). The scorer remembers,
+per planner, the trajectory it deployed last (``core/scorer/memory.py``): EC of a pool is exact against it
+when the pool's scene is that scene's successor (same log, its previous token, 0 < dt <= 0.55 s), and the
+memory is dropped on a log change, a gap or a time jump. The counts say which: ``memory used`` and
+``memory reset: first | log change | gap | time jump``.
 
 Startup errors (exit status 2, one ``cannot start: ...`` line): a missing or corrupt checkpoint, one trained
 on another planner or reading another context width than the planner's, an unknown composition or device,
@@ -50,12 +58,18 @@ import time
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Path
-from navscore_msgs.msg import CandidatePool, Selection
+from navscore_msgs.msg import CandidatePool, Scene, Selection
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from navscore_ros.names import CANDIDATES_TOPIC, SELECTION_MARKERS_TOPIC, SELECTION_PATH_TOPIC, SELECTION_TOPIC
+from navscore_ros.names import (
+    CANDIDATES_TOPIC,
+    SCENE_TOPIC,
+    SELECTION_MARKERS_TOPIC,
+    SELECTION_PATH_TOPIC,
+    SELECTION_TOPIC,
+)
 from navscore_ros.ros import common, convert
 
 BUILT_IN = ("dd20", "mf8")
@@ -68,6 +82,26 @@ def _composition_check(node: Node, value: str) -> str | None:
     return common.one_of("", *COMPOSITIONS)(node, value)
 
 
+def parse_exact(value: str) -> tuple[str, ...] | None:
+    """The ``exact`` parameter: None ('' = the checkpoint's own), () ('none'), the six ('all') or a list."""
+    from navscore_ros.core.scorer.exact import EXACT_COMPONENTS, check_exact
+
+    value = value.strip()
+    if not value:
+        return None
+    if value.lower() in ("none", "all"):
+        return () if value.lower() == "none" else EXACT_COMPONENTS
+    return check_exact([c.strip() for c in value.split(",") if c.strip()])
+
+
+def _exact_check(node: Node, value: str) -> str | None:
+    try:
+        parse_exact(value)
+    except ValueError as exc:
+        return f"{value!r}: {exc}"
+    return None
+
+
 class ScorerNode(Node):
     def __init__(self):
         super().__init__("scorer_node")
@@ -75,6 +109,8 @@ class ScorerNode(Node):
         planner = str(common.declare(self, "planner", "", "the pools' planner ('' = the checkpoint's)"))
         composition = str(common.declare(self, "composition", "", "epdms | epdms_no_ec ('' = checkpoint's)",
                                          _composition_check))
+        exact = str(common.declare(self, "exact", "", "exact components ('' = checkpoint's, all, none, list)",
+                                   _exact_check))
         device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
         self.markers = bool(common.declare(self, "markers", True, "publish Path + MarkerArray"))
         self.markers_period_s = 1.0 / float(common.declare(self, "markers_max_hz", 10.0,
@@ -85,10 +121,23 @@ class ScorerNode(Node):
         in_topic = str(common.declare(self, "input_topic", CANDIDATES_TOPIC, "candidate pool topic",
                                       common.topic_name))
         out_topic = str(common.declare(self, "output_topic", SELECTION_TOPIC, "selection topic", common.topic_name))
+        scene_topic = str(common.declare(self, "scene_topic", SCENE_TOPIC, "scene topic (exact components)",
+                                         common.topic_name))
+        self.scene_buffer = int(common.declare(self, "scene_buffer", 32, "scenes / waiting pools kept",
+                                               common.at_least(1)))
         common.refuse_unknown_parameters(self)
         common.set_torch_threads(threads)
-        self.scorers = self._load(checkpoint, planner, composition or None, device)
-        self.counts = common.Counts("scorer_node", ("received", "selected"))
+        self.scorers = self._load(checkpoint, planner, composition or None, device, parse_exact(exact))
+        from navscore_ros.core.scorer.memory import RESETS, SelectionMemory
+
+        self.needs_scene = any(s.needs_scene for s in self.scorers.values())
+        events = ("received", "selected")
+        if self.needs_scene:
+            events += ("scenes", "memory used", *(f"memory reset: {r}" for r in RESETS))
+        self.counts = common.Counts("scorer_node", events)
+        self.memory = {p: SelectionMemory() for p in self.scorers}
+        self.scenes: dict[str, object] = {}  # token -> core Scene, the last scene_buffer ones
+        self.waiting: dict[str, tuple[object, float]] = {}  # token -> (pool message, arrival time)
         self.latency_ms: list[float] = []
         self.publisher = self.create_publisher(Selection, out_topic, common.reliable_qos(10))
         if self.markers:
@@ -96,10 +145,16 @@ class ScorerNode(Node):
             self.marker_pub = self.create_publisher(MarkerArray, SELECTION_MARKERS_TOPIC, common.reliable_qos(10))
         self.subscription = common.subscribe_counted(self, self.counts, CandidatePool, in_topic, self._on_pool,
                                                      common.reliable_qos(10))
-        loaded = ", ".join(f"{p}: {s.checkpoint_id} ({s.composition})" for p, s in self.scorers.items())
-        self.get_logger().info(f"scorer for {loaded}: {in_topic} -> {out_topic}")
+        if self.needs_scene:
+            self.scene_subscription = common.subscribe_counted(self, self.counts, Scene, scene_topic, self._on_scene,
+                                                               common.reliable_qos(10), event="scenes")
+        loaded = ", ".join(f"{p}: {s.checkpoint_id} ({s.composition}"
+                           + (f"; exact {' '.join(s.exact)}" if s.exact else "") + ")" for p, s in self.scorers.items())
+        self.get_logger().info(f"scorer for {loaded}: {in_topic}" + (f" + {scene_topic}" if self.needs_scene else "")
+                               + f" -> {out_topic}")
 
-    def _load(self, checkpoint: str, planner: str, composition: str | None, device: str) -> dict:
+    def _load(self, checkpoint: str, planner: str, composition: str | None, device: str,
+              exact: tuple[str, ...] | None) -> dict:
         """{planner: PoolScorer}: one checkpoint, or the shipped scorer of every built-in planner."""
         from navscore_ros.core.planners.learned import pick_device
         from navscore_ros.core.scorer.runtime import PoolScorer
@@ -107,17 +162,46 @@ class ScorerNode(Node):
         try:
             dev = str(pick_device(device))  # CUDA availability: checked by common.torch_device
             if checkpoint:
-                scorer = PoolScorer.load(checkpoint, planner or None, composition, dev)
+                scorer = PoolScorer.load(checkpoint, planner or None, composition, dev, exact)
                 return {scorer.planner or planner or "": scorer}
             if planner and planner not in BUILT_IN:
                 raise ValueError(f"no shipped scorer for planner {planner!r} (have {', '.join(BUILT_IN)}): "
                                  "set parameter 'checkpoint'")
-            return {p: PoolScorer.shipped(p, composition, dev) for p in ([planner] if planner else BUILT_IN)}
+            return {p: PoolScorer.shipped(p, composition, dev, exact) for p in ([planner] if planner else BUILT_IN)}
         except (ValueError, RuntimeError, OSError) as exc:
             raise common.NodeStartupError(str(exc)) from None
 
+    def _on_scene(self, msg) -> None:
+        token = getattr(msg, "token", "?")
+        try:
+            scene = convert.msg_to_scene(msg)
+        except Exception as exc:  # a scene beyond the physical bounds, wrong lengths: its pool will wait in vain
+            self.counts.skip("invalid scene")
+            common.log_bad_request(self, f"skipping scene {token!r}", exc)
+            return
+        self.scenes.pop(scene.token, None)
+        self.scenes[scene.token] = scene
+        while len(self.scenes) > self.scene_buffer:
+            self.scenes.pop(next(iter(self.scenes)))
+        waiting = self.waiting.pop(scene.token, None)
+        if waiting is not None:
+            self._score(*waiting)
+
     def _on_pool(self, msg) -> None:
         start = time.perf_counter()
+        token = str(getattr(msg, "scene_token", "?"))
+        if self.needs_scene and token not in self.scenes:  # the pool came first: wait for its scene
+            self.waiting[token] = (msg, start)
+            while len(self.waiting) > self.scene_buffer:
+                old = next(iter(self.waiting))
+                self.waiting.pop(old)
+                self.counts.skip("no scene")
+                self.get_logger().warning(f"skipping pool of scene {old!r}: its scene did not arrive while "
+                                          f"{self.scene_buffer} later pools came (scene_buffer)")
+            return
+        self._score(msg, start)
+
+    def _score(self, msg, start: float) -> None:
         token = getattr(msg, "scene_token", "?")
         try:
             pool = convert.msg_to_pool(msg)
@@ -125,18 +209,23 @@ class ScorerNode(Node):
             self.counts.skip("invalid pool")
             common.log_bad_request(self, f"skipping pool of scene {token!r}", exc)
             return
-        scorer = self.scorers.get(pool.planner, self.scorers.get(""))
+        key = pool.planner if pool.planner in self.scorers else ""
+        scorer = self.scorers.get(key)
         if scorer is None:
             self.counts.skip("no scorer for planner")
             self.get_logger().warning(f"skipping pool of scene {token!r}: no scorer for planner {pool.planner!r} "
                                       f"(have {', '.join(self.scorers)})")
             return
+        scene = self.scenes.get(pool.scene_token) if scorer.needs_scene else None
+        memory = self.memory[key] if scorer.needs_scene else None
         try:
-            selection = scorer.select(pool)
-        except ValueError as exc:  # ScorerInputError (context width, planner) or a model-side shape error
+            selection = scorer.select(pool, scene, memory)
+        except ValueError as exc:  # ScorerInputError (context width, planner, scene) or a model-side shape error
             self.counts.skip(getattr(exc, "reason", "cannot score"))
             common.log_bad_request(self, f"skipping pool of scene {token!r}", exc)
             return
+        if memory is not None:
+            self.counts.add("memory used" if memory.outcome == "used" else f"memory reset: {memory.outcome}")
         stamp_us = msg.header.stamp.sec * 1_000_000 + msg.header.stamp.nanosec // 1000
         self.publisher.publish(convert.selection_to_msg(selection, timestamp_us=stamp_us))
         self.latency_ms.append((time.perf_counter() - start) * 1e3)
@@ -147,6 +236,10 @@ class ScorerNode(Node):
             self.marker_pub.publish(markers_msg(pool, selection, msg.header))
 
     def destroy_node(self):
+        for token in self.waiting:  # nothing is lost silently: a pool whose scene never came is counted
+            self.counts.skip("no scene")
+            self.get_logger().warning(f"pool of scene {token!r} never scored: its scene did not arrive")
+        self.waiting.clear()
         if self.stats_json:  # the counts line itself is logged by common.run_node
             lat = np.asarray(self.latency_ms)
             pct = {f"p{q}_ms": round(float(np.percentile(lat, q)), 3) for q in (50, 99)} if lat.size else {}

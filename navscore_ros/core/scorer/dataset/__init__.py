@@ -38,7 +38,8 @@ Shard arrays (S scenes in time order, R extra rows; bad scenes are absent):
 ``token, log_name, previous_token`` (S,) str; ``timestamp_us`` (S,) int64; ``previous`` (S,) int32 (index
 in the shard, -1 none); ``context`` (S, T, D) float16; ``pool_traj`` (S, N, 8, 3), ``pool_planner_scores``
 (S, N), ``pool_labels`` (S, N, 9) (SUBSCORES order), ``pool_epdms`` (S, N), ``pool_ec_pairs`` (S, N, N),
-``human_traj`` (S, 8, 3) (NaN when the scene has none) float32; ``extra_scene`` (R,) int32,
+``pool_exact`` (S, N, 9) (the components decidable at t0, ``scorer/exact.py``: DAC, DDC, EP, LK, HC; NaN
+elsewhere; what ``scorer_node`` computes for the same pool), ``human_traj`` (S, 8, 3) (NaN when the scene has none) float32; ``extra_scene`` (R,) int32,
 ``extra_source`` (R,) int8, ``extra_index`` (R,) int8 (rung k), ``extra_traj`` (R, 8, 3), ``extra_labels``
 (R, 9), ``extra_target, extra_achieved, extra_delta`` (R,) float32 (target NaN for random rows).
 

@@ -43,6 +43,7 @@ class ScorerData:
     pool_labels: np.ndarray
     pool_epdms: np.ndarray
     pool_ec_pairs: np.ndarray
+    pool_exact: np.ndarray
     human_traj: np.ndarray
     extra_scene: np.ndarray
     extra_source: np.ndarray

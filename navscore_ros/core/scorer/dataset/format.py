@@ -22,7 +22,7 @@ from navscore_ros.core.reference import REFERENCE_VERSION, scene_checksum
 from navscore_ros.core.rungs import RungConfig
 from navscore_ros.core.scene import Scene
 
-FORMAT = "navscore-scorer-dataset/1"
+FORMAT = "navscore-scorer-dataset/2"  # /2: pool_exact
 SOURCES = ("lateral", "longitudinal", "random_lateral", "random_longitudinal")
 DESIGN_SOURCES: dict[str, tuple[str, ...]] = {
     "none": (),
@@ -34,7 +34,7 @@ DESIGN_SOURCES: dict[str, tuple[str, ...]] = {
 }
 DESIGNS = tuple(DESIGN_SOURCES)
 SCENE_ARRAYS = ("token", "log_name", "previous_token", "timestamp_us", "previous", "context", "pool_traj",
-                "pool_planner_scores", "pool_labels", "pool_epdms", "pool_ec_pairs", "human_traj")
+                "pool_planner_scores", "pool_labels", "pool_epdms", "pool_ec_pairs", "pool_exact", "human_traj")
 EXTRA_ARRAYS = ("extra_scene", "extra_source", "extra_index", "extra_traj", "extra_labels", "extra_target",
                 "extra_achieved", "extra_delta")
 ARRAYS = SCENE_ARRAYS + EXTRA_ARRAYS
@@ -62,6 +62,7 @@ def empty_arrays(num_proposals: int = 0, context_dim: int = 0, context_tokens: i
         "context": np.zeros((0, t, d), np.float16), "pool_traj": np.zeros((0, n, 8, 3), np.float32),
         "pool_planner_scores": np.zeros((0, n), np.float32), "pool_labels": np.zeros((0, n, 9), np.float32),
         "pool_epdms": np.zeros((0, n), np.float32), "pool_ec_pairs": np.zeros((0, n, n), np.float32),
+        "pool_exact": np.zeros((0, n, 9), np.float32),
         "human_traj": np.zeros((0, 8, 3), np.float32),
         "extra_scene": np.zeros(0, np.int32), "extra_source": np.zeros(0, np.int8), "extra_index": np.zeros(0, np.int8),
         "extra_traj": np.zeros((0, 8, 3), np.float32), "extra_labels": np.zeros((0, 9), np.float32),

@@ -38,6 +38,7 @@ from navscore_ros.core.scorer.dataset.format import (
     empty_arrays,
     file_sha256,
 )
+from navscore_ros.core.scorer.exact import ExactContext, exact_components
 from navscore_ros.core.scorer.executors import current_worker
 
 
@@ -52,6 +53,7 @@ class _SceneRows:
     labels: labeling.Labels
     rungs: list  # emitted Rung records
     rung_labels: labeling.Labels | None
+    exact: np.ndarray  # (N, 9) the components decidable at t0 (exact.exact_components; EC NaN)
 
 
 def _plan(scenes: Sequence[Scene], planner, fail: Callable[[Scene, Exception], None]) -> list:
@@ -81,12 +83,13 @@ def _scene_rows(scene: Scene, pool, designs: tuple[str, ...], rung_cfg: RungConf
         raise ValueError(f"pool has {len(trajs)} candidates, the planner's pool size is {num_proposals}")
     ctx = SceneContext.build(scene, config=config)
     labels = labeling.label(ctx, trajs)
+    exact = exact_components(ExactContext.build(scene), labels.states)  # the states scorer_node simulates
     emitted, rung_labels = [], None
     if designs:
         rungs = generate_rungs(ctx, trajs, rung_cfg, designs=designs, label=True)
         emitted, rung_labels = rungs.emitted, rungs.labels
     return _SceneRows(scene, trajs, np.asarray(pool.planner_scores, np.float64), np.asarray(pool.context),
-                      labels, emitted, rung_labels)
+                      labels, emitted, rung_labels, exact)
 
 
 def _with_ec(labels: labeling.Labels, ec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -181,6 +184,7 @@ def _shard_arrays(kept: list[_SceneRows], config: EPDMSConfig) -> dict[str, np.n
         "pool_labels": pool_labels,
         "pool_epdms": pool_epdms,
         "pool_ec_pairs": pool_pairs,
+        "pool_exact": np.stack([r.exact for r in kept]).astype(np.float32),
         "human_traj": human,
     }
     rungs = [(i, rung) for i, r in enumerate(kept) for rung in r.rungs]
