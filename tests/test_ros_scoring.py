@@ -178,7 +178,9 @@ def test_recorded_bag_reads_back_with_rosbags(runs, name):
         assert sel.index == want.index, sel.scene_token
         np.testing.assert_allclose(sel.scores, want.scores, rtol=0, atol=1e-6)
         np.testing.assert_allclose(sel.predictions, want.predictions, rtol=0, atol=1e-6)
-        assert sel.scores[sel.index] == np.max(sel.scores)
+        # the argmax, or the planner's own pick when the best is not more than the switch margin above it
+        assert sel.scores[sel.index] == np.max(sel.scores) or (
+            sel.index == sel.planner_index and np.max(sel.scores) - sel.scores[sel.index] <= scorer.switch_margin)
 
 
 def _mcap_messages(mcap_file: Path):

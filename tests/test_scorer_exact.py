@@ -1,5 +1,6 @@
 """Exact components and the scorer's memory (issue 20): what the runtime decides at t0 without the future,
-the memory's reset rules, and the live scorer with exact components == ``navscore eval``'s deployment.
+the memory's reset rules, and the live scorer with exact components (and its switch margin) == ``navscore
+eval``'s deployment.
 
 - no future leaks into an exact component: every agent future, future light state and the human
   trajectory replaced by garbage changes nothing (``scorer/exact.py::t0_view``);
@@ -187,7 +188,8 @@ def test_live_scorer_with_memory_picks_what_eval_deploys(nuscenes_data, planner)
     == evaluate.deploy on the dataset (navscore eval's), with EC exact against the scorer's own previous
     pick; the dataset's pool_exact is what the runtime computes for the same pool."""
     data = nuscenes_data
-    scorer = PoolScorer.load(shipped_scorer("dd20", "design"), exact=EXACT_COMPONENTS)
+    scorer = PoolScorer.shipped("dd20")  # the default: exact components and a switch margin
+    assert scorer.exact == EXACT_COMPONENTS and scorer.switch_margin > 0
     scenes = {s.token: s for s in itertools.islice(read_scenes(NUSCENES), 60)}
     memory = SelectionMemory()
     picks, outcomes = [], []
@@ -202,8 +204,16 @@ def test_live_scorer_with_memory_picks_what_eval_deploys(nuscenes_data, planner)
         outcomes.append(memory.outcome)
     assert outcomes.count("used") >= len(outcomes) - 3 and outcomes[0] == "first"
     assert "log change" in outcomes  # 40 scenes span two logs
-    dep = deploy(scorer_predictions(scorer.model, data), data, scorer.composition, EXACT_COMPONENTS)
+    dep = deploy(scorer_predictions(scorer.model, data), data, scorer.composition, EXACT_COMPONENTS,
+                 scorer.switch_margin)
     assert picks == dep.picks.tolist()
+    # the margin kept the own pick somewhere the argmax would have left it, and only where the best composed
+    # score is at most the margin above the own pick's
+    rows = np.arange(len(dep.picks))
+    own = data.pool_planner_scores.argmax(1)
+    kept = dep.picks != dep.composed.argmax(1)
+    assert kept.any() and (dep.picks[kept] == own[kept]).all()
+    assert (dep.composed.max(1)[kept] - dep.composed[rows, own][kept] <= scorer.switch_margin).all()
     # the previous pick each EC saw is the deployment's own pick of the previous scene
     has = data.previous >= 0
     np.testing.assert_array_equal(dep.previous[has], dep.picks[data.previous[has]])
@@ -239,3 +249,13 @@ def test_a_scorer_with_exact_components_needs_the_scene(real_scenes, planner):
     assert err.value.reason == "scene mismatch"
     sel = scorer.select(pool, real_scenes[0], SelectionMemory())
     assert np.isfinite(sel.predictions).all() and sel.index == int(np.argmax(sel.scores))
+
+
+def test_keep_own_leaves_the_planner_only_for_a_clear_gain():
+    from navscore_ros.core.scorer.compose import keep_own
+
+    composed = np.array([[0.50, 0.55, 0.70], [0.50, 0.58, 0.40], [np.nan, 0.90, 0.10]])
+    picks, own = np.array([2, 1, 1]), np.array([0, 0, 2])
+    np.testing.assert_array_equal(keep_own(picks, composed, own, 0.0), picks)  # 0: the argmax
+    np.testing.assert_array_equal(keep_own(picks, composed, own, 0.1), [2, 0, 1])  # gains 0.20, 0.08, 0.80
+    np.testing.assert_array_equal(keep_own(picks, composed, own, 0.2), [0, 0, 1])  # exactly the margin: kept

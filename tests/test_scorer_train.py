@@ -155,13 +155,22 @@ def test_experiment_smoke(tmp_path, capsys):
     assert agents["learn"] == ["NC", "TLC", "EP", "TTC"] and agents["exact"] == ["DAC", "DDC", "LK", "HC", "EC"]
     assert agents["epochs"][0]["loss_DAC"] == 0.0 and agents["epochs"][0]["loss_NC"] > 0  # unlearned: no loss
     # the default is chosen on the val logs only, among the variants that beat the own pick there
+    # (variant, switch margin) pairs, the margin-0 ones being the variants' own val evaluations
     choice = res["planners"]["mf8"]["default"]
-    val = {v: runs[f"{v}/s0"]["eval"]["val"] for v in variants}
-    ok = {v: e["summary"]["scorer"]["EPDMS"] for v, e in val.items()
-          if e["summary"]["scorer"]["EPDMS"] > choice["val_own_pick_epdms"] and e["worse_than_own"] <= 0.25
-          and e["summary"]["scorer"]["EC"] >= choice["val_own_pick_ec"] - 0.01}
-    assert choice["variant"] == (max(ok, key=ok.get) if ok else None), choice
-    assert {v for v, row in choice["val"].items() if not row["not_eligible"]} == set(ok)
+    rows = choice["val"]
+    assert len(rows) == len(variants) * 8
+    for v in variants:
+        assert rows[f"{v}@0"]["EPDMS"] == runs[f"{v}/s0"]["eval"]["val"]["summary"]["scorer"]["EPDMS"]
+    ok = {k: r["EPDMS"] for k, r in rows.items() if r["EPDMS"] > choice["val_own_pick_epdms"]
+          and r["worse_than_own"] <= 0.25 and r["EC"] >= choice["val_own_pick_ec"] - 0.01}
+    assert {k for k, r in rows.items() if not r["not_eligible"]} == set(ok)
+    if ok:
+        chosen = rows[f"{choice['variant']}@{choice['switch_margin']:g}"]
+        assert chosen["EPDMS"] == max(ok.values()), choice
+        assert set(choice["eval"]["s0"]) == {"val", "procedural_test"}  # the default measured on every set
+        assert "default" in res["aggregate"]["mf8"]["procedural_test"]
+    else:
+        assert choice["variant"] is None
     assert res["planners"]["mf8"]["base"]["procedural_test"]["scenes"] == 20
     tables = (out / "tables.md").read_text()
     for heading in ("realised components (Tables 2/3)", "component headroom (Table 4)", "random samples (Table 5)"):
@@ -171,7 +180,8 @@ def test_experiment_smoke(tmp_path, capsys):
     assert exported == sorted(["mf8_design.pt", "mf8_plain.pt"] + (["mf8_default.pt"] if choice["variant"] else []))
     if choice["variant"]:
         meta = load_scorer(tmp_path / "exported" / "mf8_default.pt")[2]
-        assert meta["variant"] == choice["variant"] and meta["chosen_on_val"] == choice
+        assert meta["variant"] == choice["variant"] and meta["switch_margin"] == choice["switch_margin"]
+        assert meta["chosen_on_val"]["val"] == choice["val"] and "eval" not in meta["chosen_on_val"]
     # a rerun reuses datasets and scorers, after rebuilding what was damaged meanwhile (issue 22, item 13:
     # a changed shard, a broken sidecar), saying which
     val_npz = sorted((out / "datasets" / "mf8_val" / "shards").glob("*.npz"))[0]
@@ -199,7 +209,8 @@ def test_shipped_scorers_fit_their_planners(planner, width):
     scenes = [s for _, s in zip(range(3), read_scenes(REPO / "bags" / "nuscenes_mini"), strict=False)]
     arrays, errors = ds.build_log(scenes, pools, "none")
     data = ds.arrays_to_data([arrays], planner)
-    for variant, sources in (("plain", []), ("design", ["lateral", "longitudinal"])):
+    for variant, sources in (("plain", []), ("design", ["lateral", "longitudinal"]),
+                             ("default", ["lateral", "longitudinal"])):
         path = REPO / "checkpoints" / "scorers" / f"{planner}_{variant}.pt"
         assert path.stat().st_size < 10e6
         model, cfg, meta = load_scorer(path)

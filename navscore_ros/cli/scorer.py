@@ -51,6 +51,9 @@ def register(subparsers, bench) -> None:
                    help="scorer checkpoint (default checkpoints/scorers/<planner>_default.pt, chosen on val logs)")
     e.add_argument("--against", default=None,
                    help="a second scorer (e.g. the design one): adds (scorer - against) / (ceiling - against)")
+    e.add_argument("--switch-margin", type=float, default=None, metavar="M",
+                   help="keep the planner's own pick unless the best composed score is more than M above it "
+                        "(default: the checkpoint's own; 0 = the argmax)")
     e.add_argument("--exact", default=None, metavar="LIST",
                    help="components --scorer computes exactly, comma-separated from DAC,DDC,EP,LK,HC,EC "
                         "('all' = the six, 'none' = every one predicted; default: the checkpoint's own)")
@@ -163,6 +166,9 @@ def cmd_eval(args) -> int:
     width = PROFILES[args.planner].d_model
     model, cfg, meta = load_checked_scorer(scorer_path, args.planner, width, args.device)
     exact = parse_exact(args.exact, meta)
+    margin = float(meta.get("switch_margin") or 0.0) if args.switch_margin is None else args.switch_margin
+    if not 0.0 <= margin <= 1.0:
+        raise ValueError(f"--switch-margin {margin}: expected a number in [0, 1]")
     m2 = cfg2 = meta2 = None
     if args.against:
         m2, cfg2, meta2 = load_checked_scorer(args.against, args.planner, width, args.device)
@@ -180,17 +186,18 @@ def cmd_eval(args) -> int:
         data = load_dataset(out)
         check_fit(scorer_path, cfg, meta, args.planner, int(data.context.shape[-1]))
         predictions = scorer_predictions(model, data, device=args.device)
-        ev = evaluate(data, predictions, meta.get("composition", "epdms"), exact)
+        ev = evaluate(data, predictions, meta.get("composition", "epdms"), exact, margin)
         against = None
         if args.against:
             check_fit(args.against, cfg2, meta2, args.planner, int(data.context.shape[-1]))
             dep = deploy(scorer_predictions(m2, data, device=args.device), data, meta2.get("composition", "epdms"),
-                         meta2.get("exact") or ())
+                         meta2.get("exact") or (), float(meta2.get("switch_margin") or 0.0))
             against = (Path(args.against).name,
                        realise("against", dep.picks, data.pool_labels, data.pool_ec_pairs, data.previous).summary())
         print(f"{ev.scenes} scenes of {', '.join(args.scenes)} ({len(np.unique(data.log_name))} logs), planner "
               f"{args.planner}, scorer {scorer_path} (trained on {', '.join(meta.get('sources') or ['pools only'])}"
-              f"{'; exact ' + ' '.join(exact) if exact else ''}); deployed in time order, EC of each policy "
+              f"{'; exact ' + ' '.join(exact) if exact else ''}{f'; switch margin {margin:g}' if margin else ''}); "
+              "deployed in time order, EC of each policy "
               "against its own previous pick; percent")
         if args.calibration:  # before the report: its last line is the JSON one
             for line in calibration_lines(calibration(data, predictions, ev.scorer.picks)):
@@ -221,6 +228,8 @@ def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, 
     """The table of ``navscore eval`` and ``navscore eval-bag`` (per component: own pick, scorer, [against],
     best-of-N, gap closed), the deployed NC/DAC-failing rates, the per-scene CSV, and the last-line JSON
     (returned too)."""
+    import numpy as np
+
     s = ev.summary()
     own, sc, best = s["own_pick"], s["scorer"], s["best_of_n"]
     rows = [("planner own pick", own), (f"scorer {scorer_name}", sc)]
@@ -240,9 +249,14 @@ def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, 
             continue
         print(f"{name:>28}: EPDMS {100 * r['EPDMS']:.2f}  deployed NC-failing {100 * r['fail_NC']:.2f} %  "
               f"DAC-failing {100 * r['fail_DAC']:.2f} %")
+    worse = float(np.mean(ev.scorer.epdms < ev.own.epdms - 1e-9))
+    better = float(np.mean(ev.scorer.epdms > ev.own.epdms + 1e-9))
+    print(f"windows where the scorer's pick is worse / better than the own pick: {100 * worse:.1f} % / "
+          f"{100 * better:.1f} % of {ev.scenes}")
+    extra["worse_than_own"], extra["better_than_own"] = worse, better
     print(f"gap closed (scorer - own pick) / (ceiling - own pick): {100 * s['gap_closed']:+.1f} %"
           + (f"; (scorer - against) / (ceiling - against): {100 * extra['gap_closed_vs_against']:+.1f} %"
-             if extra else "") + (f"; {seconds:.1f} s" if seconds is not None else ""))
+             if against is not None else "") + (f"; {seconds:.1f} s" if seconds is not None else ""))
     if csv:
         write_scene_csv(csv, ev)
         print(f"per-scene CSV: {csv}")
@@ -264,7 +278,7 @@ def cmd_experiment(args) -> int:
     last = {}
     for planner, rows in res["aggregate"].items():
         for test, r in rows.items():
-            for v in ("own_pick", "best_of_n", *cfg.variants):
+            for v in ("own_pick", "best_of_n", *cfg.variants, "default"):
                 if v in r:
                     last[f"{planner}/{test}/{v}"] = round(r[v]["EPDMS"]["mean"], 5)
     print(json_text({"out": args.out, "seconds": res["seconds"], "epdms": last}))
@@ -306,12 +320,15 @@ def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path, comm
         variant = choice["variant"]
         src = out / "scorers" / f"{planner}_{trained_variant(variant)}_s{seed}.pt"
         model, mcfg, meta = load_scorer(src)
-        meta.update(exact=list(VARIANTS[variant].exact), variant=variant, chosen_on_val=choice, reproduce=command)
+        chosen = {k: v for k, v in choice.items() if k != "eval"}  # the choice, not the test numbers
+        meta.update(exact=list(VARIANTS[variant].exact), switch_margin=choice["switch_margin"], variant=variant,
+                    chosen_on_val=chosen, reproduce=command)
         save_scorer(target, model, mcfg, meta)
         target.with_suffix(".json").write_text(json_text(meta, indent=2) + "\n")
         if src.with_suffix(".epochs.csv").is_file():
             shutil.copyfile(src.with_suffix(".epochs.csv"), target.with_suffix(".epochs.csv"))
-        print(f"exported {src} as {target} (variant {variant}, chosen on the val logs)")
+        print(f"exported {src} as {target} (variant {variant}, switch margin {choice['switch_margin']:g}, chosen on "
+              "the val logs)")
 
 
 # ------------------------------------------------------------------------------------------ bench

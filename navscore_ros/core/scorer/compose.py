@@ -10,6 +10,8 @@ stays the single source of truth and the tests check the twin against it. Two co
 
 ``select`` / ``select_batch`` pick the candidate to drive: the highest composed score, ties broken
 deterministically by the lowest index (exact float64 equality after casting), padded candidates never.
+``keep_own`` applies a scorer's switch margin: it keeps the planner's own pick unless the best candidate's
+composed score exceeds the own pick's by more than the margin (0: the plain argmax).
 """
 
 from __future__ import annotations
@@ -77,3 +79,16 @@ def select(composed: np.ndarray, valid: np.ndarray | None = None) -> int:
     if composed.ndim != 1:
         raise ValueError(f"select: composed must be (N,), got {composed.shape}")
     return int(select_batch(composed[None], None if valid is None else np.asarray(valid)[None])[0])
+
+
+def keep_own(picks: np.ndarray, composed: np.ndarray, own: np.ndarray, margin: float) -> np.ndarray:
+    """picks (B,) of composed (B, N) -> the planner's own picks ``own`` (B,) where the pick's composed score
+    is not more than ``margin`` above the own pick's (margin <= 0: ``picks`` unchanged). A deployment that
+    leaves its planner only for a clear predicted gain."""
+    picks = np.asarray(picks, np.int64)
+    if margin <= 0:
+        return picks
+    rows = np.arange(len(picks))
+    scores = np.where(np.isnan(composed), -np.inf, np.asarray(composed, np.float64))
+    gain = scores[rows, picks] - scores[rows, own]
+    return np.where(gain > margin, picks, np.asarray(own, np.int64))

@@ -140,13 +140,16 @@ class Deployment:
     previous: np.ndarray
 
 
-def deploy(predictions: np.ndarray, data, composition: str = "epdms", exact: Sequence[str] = ()) -> Deployment:
+def deploy(predictions: np.ndarray, data, composition: str = "epdms", exact: Sequence[str] = (),
+           margin: float = 0.0) -> Deployment:
     """Deploy a scorer on ``data``'s scenes in time order, as ``scorer_node`` does.
 
     predictions (S, N, 9); ``exact``: the components taken from the runtime's exact values instead
     (``scorer/exact.py``): the t0 ones from ``data.pool_exact``, EC from ``data.pool_ec_pairs`` against the
-    scorer's **own** previous pick (NaN, so the metric's /14 form, without a previous scene)."""
-    from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select
+    scorer's **own** previous pick (NaN, so the metric's /14 form, without a previous scene). ``margin``:
+    the scorer's switch margin (``compose.keep_own``: the planner's own pick unless the best composed score
+    is more than ``margin`` above it)."""
+    from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, keep_own, select
     from navscore_ros.core.scorer.exact import check_exact, with_exact
 
     if composition not in COMPOSITIONS:
@@ -156,8 +159,10 @@ def deploy(predictions: np.ndarray, data, composition: str = "epdms", exact: Seq
     t0 = tuple(k for k in exact if k != "EC")
     cols = with_exact(predictions, data.pool_exact, t0) if t0 else np.asarray(predictions, np.float64)
     with_ec = composition == "epdms"
+    own = own_picks(data.pool_planner_scores)
     if "EC" not in exact:  # nothing depends on the previous pick: one batched composition
         picks, composed = scorer_picks(cols, composition)
+        picks = keep_own(picks, composed, own, margin)
         prev = np.where(data.previous >= 0, picks[np.maximum(data.previous, 0)], -1)
         return Deployment(picks, composed, prev)
     S = len(cols)
@@ -173,7 +178,7 @@ def deploy(predictions: np.ndarray, data, composition: str = "epdms", exact: Seq
         else:
             c[:, _EC] = np.nan
         composed[s] = compose_epdms_np(c, with_ec=with_ec)
-        picks[s] = select(composed[s])
+        picks[s] = keep_own(np.array([select(composed[s])]), composed[s][None], own[s:s + 1], margin)[0]
     return Deployment(picks, composed, prev)
 
 
@@ -223,7 +228,7 @@ def gap_closed(value: float, base: float, ceiling: float) -> float:
 
 
 def evaluate(data, predictions: np.ndarray | None = None, composition: str = "epdms",
-             exact: Sequence[str] = ()) -> Evaluation:
+             exact: Sequence[str] = (), margin: float = 0.0) -> Evaluation:
     """Own pick, best-of-N and (given the scorer's predictions (S, N, 9)) the scorer's pick on ``data``,
     deployed in time order with the ``exact`` components computed (:func:`deploy`)."""
     _check_order(data.previous)
@@ -232,7 +237,7 @@ def evaluate(data, predictions: np.ndarray | None = None, composition: str = "ep
     best = realise("best-of-N", best_of_n_picks(labels, pairs, prev), labels, pairs, prev)
     scorer = dep = None
     if predictions is not None:
-        dep = deploy(predictions, data, composition, exact)
+        dep = deploy(predictions, data, composition, exact, margin)
         scorer = realise("scorer", dep.picks, labels, pairs, prev)
     return Evaluation(own, scorer, best, np.asarray(data.token), np.asarray(data.log_name),
                       None if dep is None else dep.composed, None if dep is None else dep.previous,

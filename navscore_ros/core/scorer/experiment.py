@@ -97,6 +97,8 @@ class ExperimentConfig:
     workers: int = 2
     rungs: dict = field(default_factory=dict)  # overrides of config/rungs.yaml (nested like the file)
     train: dict = field(default_factory=dict)  # TrainConfig fields (epochs, batch_scenes, model, ...)
+    # switch margins the default is chosen among (on val): keep the planner's pick unless the best is this much higher
+    switch_margins: tuple[float, ...] = (0.0, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15)
 
     @staticmethod
     def load(path: str | Path) -> ExperimentConfig:
@@ -109,9 +111,13 @@ class ExperimentConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"{path}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        for k in ("planners", "variants", "seeds"):
+        for k in ("planners", "variants", "seeds", "switch_margins"):
             if k in data:
                 data[k] = tuple(data[k])
+        bad_margins = [m for m in data.get("switch_margins", ()) if not 0 <= float(m) <= 1]
+        if bad_margins or ("switch_margins" in data and not data["switch_margins"]):
+            raise ValueError(f"{path}: switch_margins must be a non-empty list of numbers in [0, 1], got "
+                             f"{list(data['switch_margins'])}")
         bad = [v for v in data.get("variants", ()) if v not in VARIANTS]
         if bad:
             raise ValueError(f"{path}: unknown variant(s) {bad}; known: {', '.join(VARIANTS)}")
@@ -265,20 +271,35 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
                 model, _, meta = load_scorer(ckpt)
                 exact = VARIANTS[variant].exact
                 evals = {}
+                predictions = {name: scorer_predictions(model, data) for name, data in {"val": val, **test_data}.items()}
                 for name, data in {"val": val, **test_data}.items():
-                    ev = evaluate(data, scorer_predictions(model, data), tcfg.composition, exact)
+                    ev = evaluate(data, predictions[name], tcfg.composition, exact)
                     if name != "val":
                         write_scene_csv(out / "eval" / f"{planner}_{variant}_s{seed}_{name}.csv", ev)
-                    evals[name] = {"summary": ev.summary(), "picks": ev.scorer.picks.tolist(),
-                                   "worse_than_own": float(np.mean(ev.scorer.epdms < ev.own.epdms - 1e-9)),
-                                   "better_than_own": float(np.mean(ev.scorer.epdms > ev.own.epdms + 1e-9))}
+                    evals[name] = _eval_entry(ev)
+                margins = {str(m): _eval_entry(evaluate(val, predictions["val"], tcfg.composition, exact, m),
+                                               picks=False) for m in cfg.switch_margins}
                 runs[f"{variant}/s{seed}"] = {"variant": variant, "seed": seed, "checkpoint": str(ckpt),
                                               "exact": list(exact), "best_epoch": meta.get("best_epoch"),
                                               "best_val_epdms": meta.get("best_val_epdms"),
-                                              "train_seconds": meta.get("train_seconds"), "eval": evals}
+                                              "train_seconds": meta.get("train_seconds"), "eval": evals,
+                                              "val_by_margin": margins, "composition": tcfg.composition}
                 lap(f"{planner} {variant} seed {seed}", t)
         base = {name: evaluate(data).summary() for name, data in {"val": val, **test_data}.items()}
-        results["planners"][planner] = {"base": base, "runs": runs, "default": choose_default(runs, base["val"]),
+        default = choose_default(runs, base["val"])
+        if default["variant"] is not None:  # the chosen deployment, measured on every set (reported, never chosen on)
+            default["eval"] = {}
+            for seed in cfg.seeds:
+                r = runs[f"{default['variant']}/s{seed}"]
+                model = load_scorer(r["checkpoint"])[0]
+                default["eval"][f"s{seed}"] = {}
+                for name, data in {"val": val, **test_data}.items():
+                    ev = evaluate(data, scorer_predictions(model, data), r["composition"], r["exact"],
+                                  default["switch_margin"])
+                    if name != "val":
+                        write_scene_csv(out / "eval" / f"{planner}_default_s{seed}_{name}.csv", ev)
+                    default["eval"][f"s{seed}"][name] = _eval_entry(ev)
+        results["planners"][planner] = {"base": base, "runs": runs, "default": default,
                                         "tokens": {n: d.token.tolist() for n, d in test_data.items()}}
     results["seconds"] = round(time.perf_counter() - t0, 1)
     results["timings"] = timings
@@ -296,6 +317,17 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
 METRICS = (*SUBSCORES, "EPDMS", "fail_NC", "fail_DAC", "fail_NC_or_DAC")
 
 
+def _eval_entry(ev, picks: bool = True) -> dict:
+    """What results.json keeps of one evaluation: the summary, the picks, the share of windows worse and
+    better than the own pick."""
+    entry = {"summary": ev.summary(),
+             "worse_than_own": float(np.mean(ev.scorer.epdms < ev.own.epdms - 1e-9)),
+             "better_than_own": float(np.mean(ev.scorer.epdms > ev.own.epdms + 1e-9))}
+    if picks:
+        entry["picks"] = ev.scorer.picks.tolist()
+    return entry
+
+
 #: What a default scorer must do on the val logs, besides beating the own pick there: the product's rules
 #: (issue 20) for picking better than the planner *reliably*: worse than the own pick in at most this share
 #: of windows, and an EC at most this far below the own pick's (no hopping between modes).
@@ -305,19 +337,23 @@ DEFAULT_MAX_EC_DROP = 0.01
 
 def choose_default(runs: dict, val_base: dict, max_worse: float = DEFAULT_MAX_WORSE,
                    max_ec_drop: float = DEFAULT_MAX_EC_DROP) -> dict:
-    """The variant to ship as a planner's default, chosen on the **val logs** only: the best mean val
-    EPDMS over seeds among the variants whose every seed beats the own pick on val, with at most
-    ``max_worse`` of the val windows worse than the own pick and an EC at most ``max_ec_drop`` below the
-    own pick's (means over seeds); None when no variant qualifies (then no default is shipped). Returns the
-    choice and, per variant, its val numbers and why it did not qualify."""
+    """The deployment to ship as a planner's default, chosen on the **val logs** only: among every
+    (variant, switch margin) whose every seed beats the own pick on val, with at most ``max_worse`` of the
+    val windows worse than the own pick and an EC at most ``max_ec_drop`` below the own pick's (means over
+    seeds), the best mean val EPDMS (the smaller margin, then the earlier variant, on ties); variant None
+    when nothing qualifies (then no default is shipped). Returns the choice and, per candidate deployment,
+    its val numbers and why it did not qualify."""
     own, own_ec = val_base["own_pick"]["EPDMS"], val_base["own_pick"]["EC"]
-    by_variant: dict[str, list[dict]] = {}
+    by_key: dict[tuple[str, float], list[dict]] = {}
     for r in runs.values():
-        by_variant.setdefault(r["variant"], []).append(r["eval"]["val"])
+        for m, e in r.get("val_by_margin", {"0.0": r["eval"]["val"]}).items():
+            by_key.setdefault((r["variant"], float(m)), []).append(e)
     table: dict[str, dict] = {}
-    for v, evals in by_variant.items():
+    order = list(dict.fromkeys(v for v, _ in by_key))
+    for (v, m), evals in by_key.items():
         epdms = [e["summary"]["scorer"]["EPDMS"] for e in evals]
-        row = {"EPDMS": float(np.mean(epdms)), "EC": float(np.mean([e["summary"]["scorer"]["EC"] for e in evals])),
+        row = {"variant": v, "switch_margin": m, "EPDMS": float(np.mean(epdms)),
+               "EC": float(np.mean([e["summary"]["scorer"]["EC"] for e in evals])),
                "worse_than_own": float(np.mean([e["worse_than_own"] for e in evals]))}
         why = []
         if min(epdms) <= own:
@@ -327,10 +363,13 @@ def choose_default(runs: dict, val_base: dict, max_worse: float = DEFAULT_MAX_WO
         if row["EC"] < own_ec - max_ec_drop:
             why.append(f"EC {100 * row['EC']:.1f} below the own pick's {100 * own_ec:.1f}")
         row["not_eligible"] = "; ".join(why)
-        table[v] = row
-    eligible = [v for v, row in table.items() if not row["not_eligible"]]
-    best = max(eligible, key=lambda v: (table[v]["EPDMS"], -list(table).index(v))) if eligible else None
-    return {"variant": best, "val": table, "val_own_pick_epdms": own, "val_own_pick_ec": own_ec,
+        table[f"{v}@{m:g}"] = row
+    eligible = [k for k, row in table.items() if not row["not_eligible"]]
+    best = max(eligible, key=lambda k: (table[k]["EPDMS"], -table[k]["switch_margin"],
+                                        -order.index(table[k]["variant"]))) if eligible else None
+    return {"variant": table[best]["variant"] if best else None,
+            "switch_margin": table[best]["switch_margin"] if best else None,
+            "val": table, "val_own_pick_epdms": own, "val_own_pick_ec": own_ec,
             "rule": {"max_worse": max_worse, "max_ec_drop": max_ec_drop}}
 
 
@@ -342,13 +381,17 @@ def aggregate(results: dict, cfg: ExperimentConfig) -> dict:
         for test, base in pr["base"].items():
             rows = {"own_pick": {m: {"mean": base["own_pick"][m], "std": 0.0} for m in METRICS},
                     "best_of_n": {m: {"mean": base["best_of_n"][m], "std": 0.0} for m in METRICS}}
-            for variant in cfg.variants:
-                runs = [r for r in pr["runs"].values() if r["variant"] == variant]
-                if not runs:
+            default = pr.get("default") or {}
+            entries = {variant: [r["eval"][test] for r in pr["runs"].values() if r["variant"] == variant]
+                       for variant in cfg.variants}
+            if default.get("eval"):  # the chosen deployment (variant + switch margin), on every set
+                entries["default"] = [e[test] for e in default["eval"].values()]
+            for variant, evals in entries.items():
+                if not evals:
                     continue
-                vals = {m: np.array([r["eval"][test]["summary"]["scorer"][m] for r in runs], float) for m in METRICS}
+                vals = {m: np.array([e["summary"]["scorer"][m] for e in evals], float) for m in METRICS}
                 for m in ("worse_than_own", "better_than_own"):
-                    vals[m] = np.array([r["eval"][test].get(m, np.nan) for r in runs], float)
+                    vals[m] = np.array([e.get(m, np.nan) for e in evals], float)
                 rows[variant] = {m: {"mean": float(np.nanmean(v)) if np.isfinite(v).any() else float("nan"),
                                      "std": float(np.nanstd(v)) if np.isfinite(v).any() else float("nan")}
                                  for m, v in vals.items()}
@@ -379,11 +422,14 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
         d = results["planners"][planner].get("default") or {}
         if d:
             chosen = d.get("variant")
+            key = f"{chosen}@{d['switch_margin']:g}" if chosen else None
             lines.append(f"- {planner} default, chosen on the val logs (own pick {100 * d['val_own_pick_epdms']:.2f}; "
-                         f"best val EPDMS among the variants that beat it, worse than it in <= "
-                         f"{100 * d['rule']['max_worse']:.0f} % of windows, EC within {100 * d['rule']['max_ec_drop']:.0f}"
-                         " point): " + (f"`{chosen}` ({100 * d['val'][chosen]['EPDMS']:.2f})" if chosen else
-                                        "none qualifies"))
+                         f"the best val EPDMS over variants x switch margins {list(cfg.switch_margins)} among those that "
+                         f"beat it, worse than it in <= {100 * d['rule']['max_worse']:.0f} % of windows, EC within "
+                         f"{100 * d['rule']['max_ec_drop']:.0f} point): "
+                         + (f"`{chosen}` with switch margin {d['switch_margin']:g} ({100 * d['val'][key]['EPDMS']:.2f}, "
+                            f"worse in {100 * d['val'][key]['worse_than_own']:.0f} % of windows)" if chosen
+                            else "none qualifies"))
     lines.append("")
     for test in ("val", *cfg.tests):
         lines += ["## Validation logs (`val`: checkpoints and the default are chosen here)" if test == "val"
@@ -393,6 +439,10 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
             n = results["planners"][planner]["base"][test]["scenes"]
             lines += [f"### {planner}: realised components (Tables 2/3), {n} scenes", ""]
             table = [("base planner (own pick)", "own_pick")] + [(LABELS[v], v) for v in cfg.variants if v in rows]
+            d = results["planners"][planner].get("default") or {}
+            if "default" in rows:
+                table.append((f"**default**: {d['variant']}, switch margin {d['switch_margin']:g} (chosen on val)",
+                              "default"))
             table.append(("best-of-N (ceiling)", "best_of_n"))
             cols = [*SUBSCORES, "EPDMS"]
             lines.append("| method | " + " | ".join(cols) + " | NC/DAC-failing deployed | worse / better than own |")

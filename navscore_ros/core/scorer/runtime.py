@@ -9,6 +9,8 @@ live graph and ``navscore eval`` compute the same bits:
 - one pool per forward pass: CPU kernels choose their blocking by batch size, so a batched pass gives a
   pool scores that depend (~1e-7) on its batch-mates, and a near-tie could flip the pick;
 - the pick: the EPDMS formula over the nine predictions (``compose``), argmax with the lowest index on ties;
+- a scorer with a ``switch_margin`` > 0 keeps the planner's own pick unless the best candidate's composed
+  score is more than the margin above it (``compose.keep_own``);
 - a scorer with ``exact`` components (its checkpoint's meta, or given at load) replaces those predictions
   by the values the project's simulator and metric compute at t0 (``exact.py``: DAC, DDC, EP, LK, HC from
   the scene's map, route and ego state; EC against the trajectory deployed in the previous frame, kept by
@@ -35,7 +37,7 @@ import torch
 
 from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError, Selection, check_pool_matches
-from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select
+from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, keep_own, select
 from navscore_ros.core.scorer.exact import EC_INDEX, ExactContext, check_exact, exact_components, simulate, with_exact
 from navscore_ros.core.scorer.memory import SelectionMemory
 from navscore_ros.core.scorer.model import Scorer, ScorerCheckpointError, ScorerConfig, context_mask, load_scorer
@@ -121,14 +123,17 @@ class PoolScorer:
     composition: str = "epdms"
     device: str = "cpu"
     exact: tuple[str, ...] = ()
+    switch_margin: float = 0.0
 
     @classmethod
     def load(cls, path: str | Path, planner: str | None = None, composition: str | None = None,
-             device: str = "cpu", exact: tuple[str, ...] | None = None) -> PoolScorer:
+             device: str = "cpu", exact: tuple[str, ...] | None = None,
+             switch_margin: float | None = None) -> PoolScorer:
         """Load ``path``; ``planner``: the pools' planner it must have been trained on (None: the one its
         sidecar names); a built-in planner also fixes the context width. ``composition`` None: the
         checkpoint's own (``meta["composition"]``, default "epdms"). ``exact`` None: the checkpoint's own
-        exact components (``meta["exact"]``, default none); () deploys every component as predicted."""
+        exact components (``meta["exact"]``, default none); () deploys every component as predicted.
+        ``switch_margin`` None: the checkpoint's own (``meta["switch_margin"]``, default 0: the argmax)."""
         path = Path(path)
         if not path.is_file():
             raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} does not exist")
@@ -142,13 +147,16 @@ class PoolScorer:
             exact = check_exact(meta.get("exact") or () if exact is None else exact)
         except ValueError as exc:
             raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r}: {exc}") from None
-        return cls(model, cfg, meta, path, checkpoint_id(path), planner, composition, str(device), exact)
+        margin = float(meta.get("switch_margin") or 0.0) if switch_margin is None else float(switch_margin)
+        if not (np.isfinite(margin) and 0.0 <= margin <= 1.0):
+            raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r}: switch margin {margin!r} is not in [0, 1]")
+        return cls(model, cfg, meta, path, checkpoint_id(path), planner, composition, str(device), exact, margin)
 
     @classmethod
     def shipped(cls, planner: str, composition: str | None = None, device: str = "cpu",
-                exact: tuple[str, ...] | None = None) -> PoolScorer:
+                exact: tuple[str, ...] | None = None, switch_margin: float | None = None) -> PoolScorer:
         """The default shipped scorer of ``planner`` (dd20 or mf8; :data:`DEFAULT_VARIANT`)."""
-        return cls.load(shipped_scorer(planner), planner, composition, device, exact)
+        return cls.load(shipped_scorer(planner), planner, composition, device, exact, switch_margin)
 
     @property
     def needs_scene(self) -> bool:
@@ -208,13 +216,15 @@ class PoolScorer:
         else:
             composed = predictions
         scores = compose_epdms_np(composed, with_ec=self.composition == "epdms")
-        index = select(scores)
+        planner_index = own_pick(pool.planner_scores)
+        index = int(keep_own(np.array([select(scores)]), scores[None], np.array([planner_index]),
+                             self.switch_margin)[0])
         if memory is not None and states is not None:
             memory.remember(scene, index, states[index])
         return Selection(scene_token=pool.scene_token, planner=pool.planner, scorer=self.checkpoint_id,
                          composition=self.composition, index=index, trajectory=pool.trajectories[index],
                          predictions=predictions, scores=scores,
-                         planner_index=own_pick(pool.planner_scores), scene_sha256=pool.scene_sha256)
+                         planner_index=planner_index, scene_sha256=pool.scene_sha256)
 
 
 def own_pick(planner_scores: np.ndarray) -> int:

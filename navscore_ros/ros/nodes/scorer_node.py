@@ -21,6 +21,8 @@ Parameters (``--ros-args -p name:=value``):
     composition   (str)  epdms | epdms_no_ec ('' = the checkpoint's own)
     exact         (str)  components computed exactly, comma-separated from DAC,DDC,EP,LK,HC,EC ('' = the
                          checkpoint's own, 'all' = the six, 'none' = every one predicted)
+    switch_margin (float) keep the planner's own pick unless the best composed score is more than this above
+                         it (-1 = the checkpoint's own; 0 = the argmax; at most 1)
     device        (str)  cpu | cuda | auto (CUDA when present)
     markers       (bool) also publish the Path and MarkerArray (default true)
     markers_max_hz (float) ... at most this often (> 0; default 10.0: the latest pool; building a MarkerArray
@@ -102,6 +104,10 @@ def _exact_check(node: Node, value: str) -> str | None:
     return None
 
 
+def _margin_check(node: Node, value: float) -> str | None:
+    return None if value == -1.0 or 0.0 <= value <= 1.0 else f"must be -1 (the checkpoint's) or in [0, 1], got {value}"
+
+
 class ScorerNode(Node):
     def __init__(self):
         super().__init__("scorer_node")
@@ -111,6 +117,8 @@ class ScorerNode(Node):
                                          _composition_check))
         exact = str(common.declare(self, "exact", "", "exact components ('' = checkpoint's, all, none, list)",
                                    _exact_check))
+        margin = float(common.declare(self, "switch_margin", -1.0, "keep the own pick unless the best is this "
+                                      "much higher (-1 = checkpoint's)", _margin_check))
         device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
         self.markers = bool(common.declare(self, "markers", True, "publish Path + MarkerArray"))
         self.markers_period_s = 1.0 / float(common.declare(self, "markers_max_hz", 10.0,
@@ -127,7 +135,8 @@ class ScorerNode(Node):
                                                common.at_least(1)))
         common.refuse_unknown_parameters(self)
         common.set_torch_threads(threads)
-        self.scorers = self._load(checkpoint, planner, composition or None, device, parse_exact(exact))
+        self.scorers = self._load(checkpoint, planner, composition or None, device, parse_exact(exact),
+                                  None if margin < 0 else margin)
         from navscore_ros.core.scorer.memory import RESETS, SelectionMemory
 
         self.needs_scene = any(s.needs_scene for s in self.scorers.values())
@@ -149,12 +158,14 @@ class ScorerNode(Node):
             self.scene_subscription = common.subscribe_counted(self, self.counts, Scene, scene_topic, self._on_scene,
                                                                common.reliable_qos(10), event="scenes")
         loaded = ", ".join(f"{p}: {s.checkpoint_id} ({s.composition}"
-                           + (f"; exact {' '.join(s.exact)}" if s.exact else "") + ")" for p, s in self.scorers.items())
+                           + (f"; exact {' '.join(s.exact)}" if s.exact else "")
+                           + (f"; switch margin {s.switch_margin:g}" if s.switch_margin else "") + ")"
+                           for p, s in self.scorers.items())
         self.get_logger().info(f"scorer for {loaded}: {in_topic}" + (f" + {scene_topic}" if self.needs_scene else "")
                                + f" -> {out_topic}")
 
     def _load(self, checkpoint: str, planner: str, composition: str | None, device: str,
-              exact: tuple[str, ...] | None) -> dict:
+              exact: tuple[str, ...] | None, margin: float | None) -> dict:
         """{planner: PoolScorer}: one checkpoint, or the shipped scorer of every built-in planner."""
         from navscore_ros.core.planners.learned import pick_device
         from navscore_ros.core.scorer.runtime import PoolScorer
@@ -162,12 +173,12 @@ class ScorerNode(Node):
         try:
             dev = str(pick_device(device))  # CUDA availability: checked by common.torch_device
             if checkpoint:
-                scorer = PoolScorer.load(checkpoint, planner or None, composition, dev, exact)
+                scorer = PoolScorer.load(checkpoint, planner or None, composition, dev, exact, margin)
                 return {scorer.planner or planner or "": scorer}
             if planner and planner not in BUILT_IN:
                 raise ValueError(f"no shipped scorer for planner {planner!r} (have {', '.join(BUILT_IN)}): "
                                  "set parameter 'checkpoint'")
-            return {p: PoolScorer.shipped(p, composition, dev, exact) for p in ([planner] if planner else BUILT_IN)}
+            return {p: PoolScorer.shipped(p, composition, dev, exact, margin) for p in ([planner] if planner else BUILT_IN)}
         except (ValueError, RuntimeError, OSError) as exc:
             raise common.NodeStartupError(str(exc)) from None
 
