@@ -143,8 +143,10 @@ def test_experiment_smoke(tmp_path, capsys):
                  "--quiet", "--export", str(tmp_path / "exported")]) == 0
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     variants = ("plain", "design", "design+exact", "plain-agents")
+    res = json.loads((out / "results.json").read_text())
+    chosen = ("default",) if res["planners"]["mf8"]["default"]["variant"] else ()
     assert set(last["epdms"]) == {f"mf8/{t}/{v}" for t in ("val", "procedural_test")
-                                  for v in ("own_pick", "best_of_n", *variants)}
+                                  for v in ("own_pick", "best_of_n", *variants, *chosen)}
     res = json.loads((out / "results.json").read_text())
     runs = res["planners"]["mf8"]["runs"]
     assert set(runs) == {f"{v}/s0" for v in variants}
