@@ -158,17 +158,17 @@ def cmd_eval(args) -> int:
         realise,
         scorer_predictions,
     )
-    from navscore_ros.core.scorer.runtime import check_fit, load_checked_scorer, shipped_scorer
+    from navscore_ros.core.scorer.exact import parse_exact
+    from navscore_ros.core.scorer.runtime import check_fit, deployment, load_checked_scorer, shipped_scorer
 
     scorer_path = Path(args.scorer) if args.scorer else shipped_scorer(args.planner)
     # check first (before the pools are labelled, a minute on nuScenes): both scorers load and fit the planner,
     # the scene bags are there, the CSV and the dataset directory can be written
     width = PROFILES[args.planner].d_model
     model, cfg, meta = load_checked_scorer(scorer_path, args.planner, width, args.device)
-    exact = parse_exact(args.exact, meta)
-    margin = float(meta.get("switch_margin") or 0.0) if args.switch_margin is None else args.switch_margin
-    if not 0.0 <= margin <= 1.0:
-        raise ValueError(f"--switch-margin {margin}: expected a number in [0, 1]")
+    # --exact '' is 'none' here (absent: the checkpoint's own); --exact / --switch-margin checked before the build
+    exact, margin = deployment(meta, None if args.exact is None else parse_exact(args.exact or "none"),
+                               args.switch_margin)
     m2 = cfg2 = meta2 = None
     if args.against:
         m2, cfg2, meta2 = load_checked_scorer(args.against, args.planner, width, args.device)
@@ -191,7 +191,7 @@ def cmd_eval(args) -> int:
         if args.against:
             check_fit(args.against, cfg2, meta2, args.planner, int(data.context.shape[-1]))
             dep = deploy(scorer_predictions(m2, data, device=args.device), data, meta2.get("composition", "epdms"),
-                         meta2.get("exact") or (), float(meta2.get("switch_margin") or 0.0))
+                         *deployment(meta2))
             against = (Path(args.against).name,
                        realise("against", dep.picks, data.pool_labels, data.pool_ec_pairs, data.previous).summary())
         print(f"{ev.scenes} scenes of {', '.join(args.scenes)} ({len(np.unique(data.log_name))} logs), planner "
@@ -209,27 +209,11 @@ def cmd_eval(args) -> int:
     return 0
 
 
-def parse_exact(value: str | None, meta: dict) -> tuple[str, ...]:
-    """``--exact``: None = the checkpoint's own (``meta["exact"]``), 'none', 'all' or a comma list (checked)."""
-    from navscore_ros.core.scorer.exact import EXACT_COMPONENTS, check_exact
-
-    if value is None:
-        return check_exact(meta.get("exact") or ())
-    value = value.strip()
-    if value.lower() == "none":
-        return ()
-    if value.lower() == "all":
-        return EXACT_COMPONENTS
-    return check_exact([c.strip() for c in value.split(",") if c.strip()])
-
-
 def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, csv: str | None = None,
                  seconds: float | None = None) -> dict:
     """The table of ``navscore eval`` and ``navscore eval-bag`` (per component: own pick, scorer, [against],
     best-of-N, gap closed), the deployed NC/DAC-failing rates, the per-scene CSV, and the last-line JSON
     (returned too)."""
-    import numpy as np
-
     s = ev.summary()
     own, sc, best = s["own_pick"], s["scorer"], s["best_of_n"]
     rows = [("planner own pick", own), (f"scorer {scorer_name}", sc)]
@@ -249,8 +233,7 @@ def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, 
             continue
         print(f"{name:>28}: EPDMS {100 * r['EPDMS']:.2f}  deployed NC-failing {100 * r['fail_NC']:.2f} %  "
               f"DAC-failing {100 * r['fail_DAC']:.2f} %")
-    worse = float(np.mean(ev.scorer.epdms < ev.own.epdms - 1e-9))
-    better = float(np.mean(ev.scorer.epdms > ev.own.epdms + 1e-9))
+    worse, better = ev.versus_own()
     print(f"windows where the scorer's pick is worse / better than the own pick: {100 * worse:.1f} % / "
           f"{100 * better:.1f} % of {ev.scenes}")
     extra["worse_than_own"], extra["better_than_own"] = worse, better

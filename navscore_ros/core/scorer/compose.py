@@ -92,3 +92,10 @@ def keep_own(picks: np.ndarray, composed: np.ndarray, own: np.ndarray, margin: f
     scores = np.where(np.isnan(composed), -np.inf, np.asarray(composed, np.float64))
     gain = scores[rows, picks] - scores[rows, own]
     return np.where(gain > margin, picks, np.asarray(own, np.int64))
+
+
+def select_keeping_own(composed: np.ndarray, own: int, margin: float) -> int:
+    """One pool: :func:`select`, then :func:`keep_own` (the own pick ``own`` unless the best is more than
+    ``margin`` above it)."""
+    composed = np.asarray(composed)
+    return int(keep_own(np.array([select(composed)]), composed[None], np.array([own]), margin)[0])

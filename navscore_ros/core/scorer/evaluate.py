@@ -149,7 +149,7 @@ def deploy(predictions: np.ndarray, data, composition: str = "epdms", exact: Seq
     scorer's **own** previous pick (NaN, so the metric's /14 form, without a previous scene). ``margin``:
     the scorer's switch margin (``compose.keep_own``: the planner's own pick unless the best composed score
     is more than ``margin`` above it)."""
-    from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, keep_own, select
+    from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, keep_own, select_keeping_own
     from navscore_ros.core.scorer.exact import check_exact, with_exact
 
     if composition not in COMPOSITIONS:
@@ -178,7 +178,7 @@ def deploy(predictions: np.ndarray, data, composition: str = "epdms", exact: Seq
         else:
             c[:, _EC] = np.nan
         composed[s] = compose_epdms_np(c, with_ec=with_ec)
-        picks[s] = keep_own(np.array([select(composed[s])]), composed[s][None], own[s:s + 1], margin)[0]
+        picks[s] = select_keeping_own(composed[s], int(own[s]), margin)
     return Deployment(picks, composed, prev)
 
 
@@ -198,6 +198,12 @@ class Evaluation:
     @property
     def scenes(self) -> int:
         return len(self.tokens)
+
+    def versus_own(self) -> tuple[float, float]:
+        """(worse, better): the shares of scenes where the scorer's realised EPDMS is below / above the own
+        pick's (by more than 1e-9)."""
+        return (float(np.mean(self.scorer.epdms < self.own.epdms - 1e-9)),
+                float(np.mean(self.scorer.epdms > self.own.epdms + 1e-9)))
 
     def summary(self) -> dict:
         own, best = self.own.summary(), self.best.summary()

@@ -74,6 +74,18 @@ def check_exact(components) -> tuple[str, ...]:
     return tuple(k for k in SUBSCORES if k in comps)
 
 
+def parse_exact(text: str | None) -> tuple[str, ...] | None:
+    """A user's list of exact components (``navscore eval --exact``, ``scorer_node -p exact:=``): None for
+    None or '' (the checkpoint's own), () for 'none', the six for 'all', else a comma-separated list
+    (checked with :func:`check_exact`)."""
+    value = (text or "").strip()
+    if not value:
+        return None
+    if value.lower() in ("none", "all"):
+        return () if value.lower() == "none" else EXACT_COMPONENTS
+    return check_exact([c.strip() for c in value.split(",") if c.strip()])
+
+
 def t0_view(scene: Scene) -> Scene:
     """What the runtime knows of ``scene`` at t0: the agents valid at t0 with their t0 state forecast at
     constant velocity over the 41 steps (box, heading and velocity kept), every traffic light held at its

@@ -320,9 +320,8 @@ METRICS = (*SUBSCORES, "EPDMS", "fail_NC", "fail_DAC", "fail_NC_or_DAC")
 def _eval_entry(ev, picks: bool = True) -> dict:
     """What results.json keeps of one evaluation: the summary, the picks, the share of windows worse and
     better than the own pick."""
-    entry = {"summary": ev.summary(),
-             "worse_than_own": float(np.mean(ev.scorer.epdms < ev.own.epdms - 1e-9)),
-             "better_than_own": float(np.mean(ev.scorer.epdms > ev.own.epdms + 1e-9))}
+    worse, better = ev.versus_own()
+    entry = {"summary": ev.summary(), "worse_than_own": worse, "better_than_own": better}
     if picks:
         entry["picks"] = ev.scorer.picks.tolist()
     return entry

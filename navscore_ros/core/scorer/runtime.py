@@ -37,7 +37,7 @@ import torch
 
 from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError, Selection, check_pool_matches
-from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, keep_own, select
+from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select_keeping_own
 from navscore_ros.core.scorer.exact import EC_INDEX, ExactContext, check_exact, exact_components, simulate, with_exact
 from navscore_ros.core.scorer.memory import SelectionMemory
 from navscore_ros.core.scorer.model import Scorer, ScorerCheckpointError, ScorerConfig, context_mask, load_scorer
@@ -110,6 +110,18 @@ def load_checked_scorer(path: str | Path, planner: str | None, context_dim: int 
     return model, cfg, meta
 
 
+def deployment(meta: dict, exact: tuple[str, ...] | None = None,
+               switch_margin: float | None = None) -> tuple[tuple[str, ...], float]:
+    """(exact components, switch margin) a checkpoint deploys with: its meta's (``exact``, ``switch_margin``;
+    none and 0 when absent) unless given. ValueError for a component that cannot be exact or a margin
+    outside [0, 1]."""
+    components = check_exact(meta.get("exact") or () if exact is None else exact)
+    margin = float(meta.get("switch_margin") or 0.0) if switch_margin is None else float(switch_margin)
+    if not (np.isfinite(margin) and 0.0 <= margin <= 1.0):
+        raise ValueError(f"switch margin {margin!r} is not in [0, 1]")
+    return components, margin
+
+
 @dataclass
 class PoolScorer:
     """A loaded scorer checkpoint that scores pools of one planner (see the module docstring)."""
@@ -144,12 +156,9 @@ class PoolScorer:
         if composition not in COMPOSITIONS:
             raise ScorerCheckpointError(f"composition {composition!r}: expected one of {', '.join(COMPOSITIONS)}")
         try:
-            exact = check_exact(meta.get("exact") or () if exact is None else exact)
+            exact, margin = deployment(meta, exact, switch_margin)
         except ValueError as exc:
             raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r}: {exc}") from None
-        margin = float(meta.get("switch_margin") or 0.0) if switch_margin is None else float(switch_margin)
-        if not (np.isfinite(margin) and 0.0 <= margin <= 1.0):
-            raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r}: switch margin {margin!r} is not in [0, 1]")
         return cls(model, cfg, meta, path, checkpoint_id(path), planner, composition, str(device), exact, margin)
 
     @classmethod
@@ -217,8 +226,7 @@ class PoolScorer:
             composed = predictions
         scores = compose_epdms_np(composed, with_ec=self.composition == "epdms")
         planner_index = own_pick(pool.planner_scores)
-        index = int(keep_own(np.array([select(scores)]), scores[None], np.array([planner_index]),
-                             self.switch_margin)[0])
+        index = select_keeping_own(scores, planner_index, self.switch_margin)
         if memory is not None and states is not None:
             memory.remember(scene, index, states[index])
         return Selection(scene_token=pool.scene_token, planner=pool.planner, scorer=self.checkpoint_id,

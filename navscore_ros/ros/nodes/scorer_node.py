@@ -65,6 +65,7 @@ from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from navscore_ros.core.scorer.memory import RESETS, SelectionMemory
 from navscore_ros.names import (
     CANDIDATES_TOPIC,
     SCENE_TOPIC,
@@ -84,19 +85,9 @@ def _composition_check(node: Node, value: str) -> str | None:
     return common.one_of("", *COMPOSITIONS)(node, value)
 
 
-def parse_exact(value: str) -> tuple[str, ...] | None:
-    """The ``exact`` parameter: None ('' = the checkpoint's own), () ('none'), the six ('all') or a list."""
-    from navscore_ros.core.scorer.exact import EXACT_COMPONENTS, check_exact
-
-    value = value.strip()
-    if not value:
-        return None
-    if value.lower() in ("none", "all"):
-        return () if value.lower() == "none" else EXACT_COMPONENTS
-    return check_exact([c.strip() for c in value.split(",") if c.strip()])
-
-
 def _exact_check(node: Node, value: str) -> str | None:
+    from navscore_ros.core.scorer.exact import parse_exact  # deferred: shapely and scipy, 1.8 s, loaded by _load anyway
+
     try:
         parse_exact(value)
     except ValueError as exc:
@@ -135,10 +126,10 @@ class ScorerNode(Node):
                                                common.at_least(1)))
         common.refuse_unknown_parameters(self)
         common.set_torch_threads(threads)
+        from navscore_ros.core.scorer.exact import parse_exact
+
         self.scorers = self._load(checkpoint, planner, composition or None, device, parse_exact(exact),
                                   None if margin < 0 else margin)
-        from navscore_ros.core.scorer.memory import RESETS, SelectionMemory
-
         self.needs_scene = any(s.needs_scene for s in self.scorers.values())
         events = ("received", "selected")
         if self.needs_scene:
