@@ -249,7 +249,9 @@ def _check_scenes(scenes: str) -> None:
         raise PipelineStartError(f"--scenes {scenes}: {exc}") from exc
 
 
-def _check_device_and_scorer(cfg: PipelineConfig) -> None:
+def _check_device_and_scorer(cfg: PipelineConfig) -> bool:
+    """The device is there and the scorer loads for the planner; returns whether the scorer computes exact
+    components (then scorer_node subscribes to the scenes too)."""
     # deferred: torch is loaded only by a run that is about to start, never by `navscore --help`
     import torch
 
@@ -263,21 +265,15 @@ def _check_device_and_scorer(cfg: PipelineConfig) -> None:
                                  f"{torch.__version__}); use --device cpu or auto")
     path = cfg.scorer or str(shipped_scorer(cfg.planner))
     try:
-        PoolScorer.load(path, cfg.planner, device="cpu")
+        return PoolScorer.load(path, cfg.planner, device="cpu").needs_scene
     except ScorerCheckpointError as exc:
         raise PipelineStartError(f"--scorer: {exc}") from exc
 
 
-def scorer_needs_scene(cfg: PipelineConfig) -> bool:
-    """Whether the run's scorer computes exact components (then scorer_node subscribes to the scenes too)."""
-    from navscore_ros.core.scorer.runtime import PoolScorer, shipped_scorer
-
-    return PoolScorer.load(cfg.scorer or shipped_scorer(cfg.planner), cfg.planner, device="cpu").needs_scene
-
-
-def check_config(cfg: PipelineConfig) -> None:
+def check_config(cfg: PipelineConfig) -> bool:
     """Everything a run needs, checked before anything starts or is written (see the module docstring):
-    PipelineStartError naming the first problem."""
+    PipelineStartError naming the first problem. Returns whether the scorer needs the scenes (it computes
+    exact components)."""
     from navscore_ros.core.planners.config import PROFILES
 
     if cfg.planner not in PROFILES:
@@ -297,16 +293,16 @@ def check_config(cfg: PipelineConfig) -> None:
             executable(name)
     except PipelineError as exc:
         raise PipelineStartError(str(exc)) from exc
-    _check_device_and_scorer(cfg)
+    return _check_device_and_scorer(cfg)
 
 
-def _node_args(cfg: PipelineConfig, stats: Path, bag: Path) -> dict[str, list[str]]:
+def _node_args(cfg: PipelineConfig, stats: Path, bag: Path, scorer_needs_scene: bool) -> dict[str, list[str]]:
     p = lambda **kw: [x for k, v in kw.items() for x in ("-p", f"{k}:={_ros_value(v)}")]  # noqa: E731
     # the recorder subscribes to all three topics: wait until it is seen on each, or it loses the first pools and
     # selections (seen under load: 4 of 6 pools, 2 of 6 selections sent before its subscriptions matched)
     # the replay waits as long as the run may take: starting before the graph is up would lose scenes
     # scene subscribers: the planner, the recorder and, for a scorer with exact components, the scorer
-    scene_subscribers = 3 if scorer_needs_scene(cfg) else 2
+    scene_subscribers = 3 if scorer_needs_scene else 2
     replay = p(bag=cfg.scenes, wait_for_subscribers=scene_subscribers, wait_timeout_s=float(cfg.timeout_s), wait_for_scorer=True,
                linger_s=0.5,
                candidates_subscribers=2, selection_subscribers=2 if cfg.paced else 1,
@@ -331,13 +327,13 @@ def _ros_value(v) -> str:
 def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
     """Run the graph once (see the module docstring): :func:`check_config` first (PipelineStartError, nothing
     started or written); then PipelineError when it cannot run to the end (what was recorded is kept)."""
-    check_config(cfg)
+    scorer_needs_scene = check_config(cfg)
     out = Path(cfg.out)
     bag = out / "bag"
     logs, stats = out / "logs", out / "stats"
     logs.mkdir(parents=True, exist_ok=True)
     stats.mkdir(parents=True, exist_ok=True)
-    args = _node_args(cfg, stats, bag)
+    args = _node_args(cfg, stats, bag, scorer_needs_scene)
     procs: dict[str, subprocess.Popen] = {}
     t0 = time.monotonic()
     try:

@@ -110,6 +110,7 @@ def bench_select(planner: str, bags: dict[str, str], scenes: int = 30, repeats: 
     simulation + ``exact_components``) and the whole ``select`` (network + exact components + memory), in
     the same process. ``bags``: {name: scene bag}; the first ``scenes`` scenes of each, in time order, each
     timed ``repeats`` times (the median kept). Returns {name: {part: {p50_ms, p99_ms}}, "pool": N}."""
+    import copy
     import itertools
 
     from navscore_ros.core.data.bags import read_scenes
@@ -144,16 +145,10 @@ def bench_select(planner: str, bags: dict[str, str], scenes: int = 30, repeats: 
                     exact_components(ctx, simulate(ctx, traj))  # noqa: B023
 
                 parts["exact"].append(timed(exact_only))
-                # the whole pick, the memory as it stands at this scene (one select per scene advances it)
-                times = []
-                for _ in range(repeats):
-                    last = memory.last
-                    t0 = time.perf_counter()
-                    scorer.select(pool, sc, memory)
-                    times.append(time.perf_counter() - t0)
-                    if _ + 1 < repeats:
-                        memory.last = last
-                parts["select"].append(float(np.median(times)) * 1e3)
+                # the whole pick, each repeat on a copy of the memory as it stands at this scene; then the
+                # deployment's own memory advances by this scene's pick
+                parts["select"].append(timed(lambda: scorer.select(pool, sc, copy.copy(memory))))  # noqa: B023
+                scorer.select(pool, sc, memory)
             out[name] = {k: {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99))}
                          for k, v in parts.items()}
         return out

@@ -254,6 +254,8 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
         val = load_dataset(ds / f"{planner}_val")
 
         runs: dict = {}
+        sets = {"val": val, **test_data}
+        predicted: dict[str, dict] = {}  # checkpoint -> {set: predictions}: variants sharing a scorer predict once
         train_all = None  # every source, read and verified once per planner (only if a scorer must be trained)
         for variant in cfg.variants:
             for seed in cfg.seeds:
@@ -271,8 +273,10 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
                 model, _, meta = load_scorer(ckpt)
                 exact = VARIANTS[variant].exact
                 evals = {}
-                predictions = {name: scorer_predictions(model, data) for name, data in {"val": val, **test_data}.items()}
-                for name, data in {"val": val, **test_data}.items():
+                if str(ckpt) not in predicted:
+                    predicted[str(ckpt)] = {name: scorer_predictions(model, data) for name, data in sets.items()}
+                predictions = predicted[str(ckpt)]
+                for name, data in sets.items():
                     ev = evaluate(data, predictions[name], tcfg.composition, exact)
                     if name != "val":
                         write_scene_csv(out / "eval" / f"{planner}_{variant}_s{seed}_{name}.csv", ev)
@@ -285,16 +289,15 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
                                               "train_seconds": meta.get("train_seconds"), "eval": evals,
                                               "val_by_margin": margins, "composition": tcfg.composition}
                 lap(f"{planner} {variant} seed {seed}", t)
-        base = {name: evaluate(data).summary() for name, data in {"val": val, **test_data}.items()}
+        base = {name: evaluate(data).summary() for name, data in sets.items()}
         default = choose_default(runs, base["val"])
         if default["variant"] is not None:  # the chosen deployment, measured on every set (reported, never chosen on)
             default["eval"] = {}
             for seed in cfg.seeds:
                 r = runs[f"{default['variant']}/s{seed}"]
-                model = load_scorer(r["checkpoint"])[0]
                 default["eval"][f"s{seed}"] = {}
-                for name, data in {"val": val, **test_data}.items():
-                    ev = evaluate(data, scorer_predictions(model, data), r["composition"], r["exact"],
+                for name, data in sets.items():
+                    ev = evaluate(data, predicted[r["checkpoint"]][name], r["composition"], r["exact"],
                                   default["switch_margin"])
                     if name != "val":
                         write_scene_csv(out / "eval" / f"{planner}_default_s{seed}_{name}.csv", ev)
