@@ -350,6 +350,25 @@ POOL_CLIENT = textwrap.dedent("""
     rclpy.shutdown()
 """)
 
+def _scorer_node_with_client(params: list[str], client: str, client_args: list[str],
+                             timeout: float) -> tuple[dict, str, int]:
+    """A dd20 scorer_node (``params``: extra ``name:=value``) beside the ``client`` script; the client must
+    exit 0 and report (its ``CLIENT {json}`` line) that it matched the node. Returns (report, node output,
+    node exit status)."""
+    env = ros_env()
+    node = start_node("scorer_node", "--ros-args", "-p", "planner:=dd20",
+                      *(x for p in params for x in ("-p", p)), env=env)
+    try:
+        proc = start_python(client, *client_args, env=env)
+        rc, out = wait_output(proc, timeout=timeout)
+    finally:
+        node_out = stop(node)
+    assert rc == 0, out + node_out
+    report = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
+    assert report["matched"], out + node_out
+    return report, node_out, node.returncode
+
+
 BAD_POOLS = {  # scene token -> (damage, what the scorer's warning must name)
     "bad-nan": ("nan", "field 'pool.trajectories[2]': non-finite pose"),
     "bad-scores": ("scores", "field 'pool.planner_scores': shape (19,), expected (20)"),
@@ -379,17 +398,9 @@ def test_scorer_node_skips_malformed_pools_and_keeps_serving(tmp_path):
     phases = [[bad(t, d) for t, (d, _) in BAD_POOLS.items()] + [(good_a, "")], [(good_b, "")]]
     (tmp_path / "phases.pkl").write_bytes(pickle.dumps(phases))
     stats = tmp_path / "scorer.json"
-    env = ros_env()
-    node = start_node("scorer_node", "--ros-args", "-p", "planner:=dd20", "-p", "exact:=none",
-                      "-p", f"stats_json:={stats}", env=env)
-    try:
-        client = start_python(POOL_CLIENT, str(tmp_path / "phases.pkl"), str(tmp_path / "got.pkl"), env=env)
-        rc, out = wait_output(client, timeout=90)
-    finally:
-        node_out = stop(node)
-    assert rc == 0, out + node_out
-    report = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
-    assert report["matched"], out + node_out
+    report, node_out, node_rc = _scorer_node_with_client(
+        ["exact:=none", f"stats_json:={stats}"], POOL_CLIENT, [str(tmp_path / "phases.pkl"), str(tmp_path / "got.pkl")],
+        timeout=90)
     # one selection after the bad pools + the valid one (for the valid one), then one for the second valid pool
     assert report["after"] == [[good_a.scene_token], [good_a.scene_token, good_b.scene_token]], (report, node_out)
     got = pickle.loads((tmp_path / "got.pkl").read_bytes())
@@ -411,7 +422,7 @@ def test_scorer_node_skips_malformed_pools_and_keeps_serving(tmp_path):
         np.testing.assert_allclose(arr["green"], np.clip(sel.scores, 0, 1), rtol=0, atol=1e-6)
         assert set(arr["points"]) == {1 + sel.trajectory.shape[0]}  # the ego origin + the poses
 
-    assert node.returncode == 0, node_out
+    assert node_rc == 0, node_out
     warnings = [x for x in node_out.splitlines() if "skipping pool of scene" in x]
     assert len(warnings) == len(BAD_POOLS), node_out
     for token, (_, reason) in BAD_POOLS.items():
@@ -493,17 +504,8 @@ def test_scorer_node_pairs_pools_with_their_scenes_and_remembers_its_pick(tmp_pa
         outcomes.append(memory.outcome)
     assert outcomes == ["first", "used", "gap", "log change"]
     stats = tmp_path / "scorer.json"
-    env = ros_env()
-    node = start_node("scorer_node", "--ros-args", "-p", "planner:=dd20", "-p", "markers:=false",
-                      "-p", f"stats_json:={stats}", env=env)
-    try:
-        client = start_python(PAIRING_CLIENT, str(tmp_path / "items.pkl"), env=env)
-        rc, out = wait_output(client, timeout=180)
-    finally:
-        node_out = stop(node)
-    assert rc == 0, out + node_out
-    report = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
-    assert report["matched"], out + node_out
+    report, node_out, _ = _scorer_node_with_client(["markers:=false", f"stats_json:={stats}"], PAIRING_CLIENT,
+                                                   [str(tmp_path / "items.pkl")], timeout=180)
     assert report["got"] == [[t, want[t]] for t in expect], (report, want, node_out)
     counts = json.loads(stats.read_text())
     assert (counts["received"], counts["scenes"], counts["selected"]) == (5, 4, 4), counts
