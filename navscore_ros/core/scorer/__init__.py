@@ -2,6 +2,8 @@
 
 Modules: ``model`` (ScorerConfig, the nine networks as one grouped computation), ``loss`` (focal BCE +
 squared error, masked), ``compose`` (the EPDMS formula over predictions, deterministic argmax),
+``exact`` (the components decidable at t0, computed from a scene's t0 view), ``memory`` (the last deployed
+pick and the predecessor rule), ``runtime`` (PoolScorer: a pool in, a Selection out),
 ``dataset`` (sharded, self-validating training/evaluation sets: pools + rungs, labeled),
 ``executors`` (local process pool and Ray for the dataset builder), ``files`` (repo paths, JSON without
 NaN), ``train`` (training with realised-EPDMS checkpoint selection), ``evaluate`` (realised EPDMS of the
