@@ -82,6 +82,14 @@ def register(subparsers, bench) -> None:
     add_quiet_argument(x)
     x.set_defaults(func=cmd_experiment)
 
+    r = subparsers.add_parser("report", help="one static HTML page of an experiment run (tables, per-window rows "
+                                             "to filter, each window's figure): RUN_DIR/report/index.html")
+    r.add_argument("run", help="an experiment run directory (navscore experiment --out RUN_DIR)")
+    r.add_argument("--out", default=None, help="directory of the page (default RUN_DIR/report)")
+    r.add_argument("--no-figures", action="store_true", help="rows and tables only, no per-window figure")
+    r.add_argument("--workers", type=int, default=1, help="processes drawing the figures")
+    r.set_defaults(func=cmd_report)
+
     b = bench.add_parser("scorer", help="scorer inference latency (pool of 20, one thread) and training rows/s")
     b.add_argument("--seconds", type=float, default=3.0, help="measuring time per figure")
     b.add_argument("--configs", default="cpu,paper", help="cpu (config/scorer/cpu.yaml) and/or paper")
@@ -159,7 +167,13 @@ def cmd_eval(args) -> int:
         scorer_predictions,
     )
     from navscore_ros.core.scorer.exact import parse_exact
-    from navscore_ros.core.scorer.runtime import check_fit, deployment, load_checked_scorer, shipped_scorer
+    from navscore_ros.core.scorer.runtime import (
+        check_fit,
+        deployment,
+        load_checked_scorer,
+        seen_logs_warning,
+        shipped_scorer,
+    )
 
     scorer_path = Path(args.scorer) if args.scorer else shipped_scorer(args.planner)
     # check first (before the pools are labelled, a minute on nuScenes): both scorers load and fit the planner,
@@ -185,6 +199,9 @@ def cmd_eval(args) -> int:
                       workers=args.workers, max_scenes=args.max_scenes, progress=show_progress(args.quiet))
         data = load_dataset(out)
         check_fit(scorer_path, cfg, meta, args.planner, int(data.context.shape[-1]))
+        for name, m in ((scorer_path.name, meta), *([(Path(args.against).name, meta2)] if args.against else [])):
+            if (warning := seen_logs_warning(name, m, data.log_name.tolist())) is not None:
+                print(warning, file=sys.stderr)
         predictions = scorer_predictions(model, data, device=args.device)
         ev = evaluate(data, predictions, meta.get("composition", "epdms"), exact, margin)
         against = None
@@ -268,12 +285,22 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from navscore_ros.core.scorer.report import write_report
+
+    page = write_report(args.run, args.out, figures=not args.no_figures, workers=args.workers)
+    print(json_text({"report": str(page)}))
+    return 0
+
+
 def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path, command: str = "") -> None:
     """Copy the plain and the design scorer of each planner (first seed) with their sidecars to ``dest``,
     and the planner's default (``<planner>_default.pt``): the variant chosen on the val logs
     (``experiment.choose_default``), saved with its deployment's exact components in its meta. Every
     sidecar gains ``reproduce``: the experiment command that made it. A planner without a default (no
-    variant beats its own pick on val) gets none, and an earlier one is removed."""
+    variant beats its own pick on val) gets none, and an earlier one is removed. With folds the default is
+    the scorer trained on every real log too (``shipped``), its meta carrying the folds' numbers of the same
+    deployment (``measured``); there is no single plain or design scorer to copy."""
     from navscore_ros.core.scorer.experiment import VARIANTS, trained_variant
     from navscore_ros.core.scorer.model import load_scorer, save_scorer
 
@@ -301,17 +328,37 @@ def export_scorers(res: dict, cfg: ExperimentConfig, out: Path, dest: Path, comm
             print(f"{planner}: no default exported (no variant beats the own pick on the val logs)")
             continue
         variant = choice["variant"]
-        src = out / "scorers" / f"{planner}_{trained_variant(variant)}_s{seed}.pt"
+        shipped = res["planners"][planner].get("shipped")  # with folds: the default trained on every real log
+        src = Path(shipped["checkpoint"]) if shipped else out / "scorers" / f"{planner}_{trained_variant(variant)}_s{seed}.pt"
         model, mcfg, meta = load_scorer(src)
         chosen = {k: v for k, v in choice.items() if k != "eval"}  # the choice, not the test numbers
         meta.update(exact=list(VARIANTS[variant].exact), switch_margin=choice["switch_margin"], variant=variant,
                     chosen_on_val=chosen, reproduce=command)
+        if shipped:  # its measured quality: the same deployment's out-of-fold numbers (it has no test set of its own)
+            meta["measured"] = measured_quality(res, cfg, planner)
         save_scorer(target, model, mcfg, meta)
         target.with_suffix(".json").write_text(json_text(meta, indent=2) + "\n")
         if src.with_suffix(".epochs.csv").is_file():
             shutil.copyfile(src.with_suffix(".epochs.csv"), target.with_suffix(".epochs.csv"))
         print(f"exported {src} as {target} (variant {variant}, switch margin {choice['switch_margin']:g}, chosen on "
               "the val logs)")
+
+
+def measured_quality(res: dict, cfg: ExperimentConfig, planner: str) -> dict:
+    """Per test set of a run with folds: EPDMS of the own pick, the default deployment (mean and std over
+    seeds, 90 % interval over logs) and best-of-N, as measured by the folds' scorers of the same deployment
+    (on the real logs out of fold: scorers that never saw the window's log)."""
+    out = {"protocol": f"{cfg.folds['k']} folds by log over {cfg.folds['bags']}, seeds {list(cfg.seeds)} "
+                       "(docs/EXPERIMENTS.md)"}
+    for test, rows in res["aggregate"][planner].items():
+        if test == "val" or "default" not in rows:
+            continue
+        iv = rows.get("intervals", {})
+        out[test] = {k: {"EPDMS": rows[k]["EPDMS"]["mean"], "std": rows[k]["EPDMS"]["std"],
+                         **({"lo": iv[k]["lo"], "hi": iv[k]["hi"], "logs": iv[k]["logs"],
+                             "windows": iv[k]["windows"]} if k in iv else {})}
+                     for k in ("own_pick", "default", "best_of_n")}
+    return out
 
 
 # ------------------------------------------------------------------------------------------ bench

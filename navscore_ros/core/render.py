@@ -273,3 +273,32 @@ def draw_scene(ax, scene: Scene, *, pool: CandidatePool | None = None, rungs=Non
     speed = float(np.hypot(*scene.ego.velocity))
     ax.set_title(title if title is not None else
                  f"{scene.log_name}  token {scene.token}  split {scene.split or '-'}  v0 {speed:.1f} m/s", fontsize=9)
+
+
+def render_window(scene: Scene, trajs: np.ndarray, colourings, picks, out_png: str | Path, *, title: str = "",
+                  dpi: int = 65) -> Path:
+    """One window for the report: a panel per colouring, the pool's candidates coloured by that score.
+
+    trajs (N, 8, 3); colourings: [(scores (N,) in [0, 1], name)] (e.g. predicted and true EPDMS); picks:
+    [(candidate index, label, color)] drawn bold on top (e.g. own pick, scorer's pick, best-of-N)."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    colourings = list(colourings)
+    trajs = np.asarray(trajs)
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, len(colourings), figsize=(7 * len(colourings), 5), squeeze=False)
+    cmap, norm = plt.get_cmap("viridis"), Normalize(0.0, 1.0)
+    selections = [(trajs[i], label, color) for i, label, color in picks]
+    for ax, (scores, name) in zip(axes.flat, colourings, strict=True):
+        draw_scene(ax, scene, selections=selections, title=f"{title}\ncandidates coloured by {name}",
+                   extent=_default_extent(scene, [trajs[..., :2]]))
+        for t, v in sorted(zip(trajs, np.asarray(scores, float), strict=True), key=lambda tv: tv[1]):
+            p = _with_origin(t)
+            ax.plot(p[:, 0], p[:, 1], color=cmap(norm(v if np.isfinite(v) else 0.0)), lw=1.0, alpha=0.9, zorder=7)
+        fig.colorbar(ScalarMappable(norm, cmap), ax=ax, shrink=0.7, label=name)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=dpi)
+    plt.close(fig)
+    return out_png

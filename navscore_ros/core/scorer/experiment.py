@@ -33,10 +33,11 @@ import numpy as np
 import yaml
 
 from navscore_ros.core.metric import SUBSCORES
+from navscore_ros.core.scorer.dataset.format import write_json_atomic
 from navscore_ros.core.scorer.evaluate import evaluate, gap_closed, write_scene_csv
 from navscore_ros.core.scorer.exact import EXACT_COMPONENTS
 from navscore_ros.core.scorer.executors import make_executor
-from navscore_ros.core.scorer.files import jsonable, repo_path
+from navscore_ros.core.scorer.files import jsonable, repo_path, repo_relative
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,14 @@ class ExperimentConfig:
     train: dict = field(default_factory=dict)  # TrainConfig fields (epochs, batch_scenes, model, ...)
     # switch margins the default is chosen among (on val): keep the planner's pick unless the best is this much higher
     switch_margins: tuple[float, ...] = (0.0, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15)
+    # real logs as a k-fold source (folds.py): {bags: [scene bags], k: folds, name: the pooled out-of-fold set}
+    folds: dict | None = None
+    train_workers: int = 1  # scorers trained at a time (each on train.threads threads)
+
+    @property
+    def real_set(self) -> str | None:
+        """Name of the pooled out-of-fold test set of the real logs (None without folds)."""
+        return None if not self.folds else str(self.folds.get("name", "real"))
 
     @staticmethod
     def load(path: str | Path) -> ExperimentConfig:
@@ -122,7 +131,37 @@ class ExperimentConfig:
         if bad:
             raise ValueError(f"{path}: unknown variant(s) {bad}; known: {', '.join(VARIANTS)}")
         data.setdefault("name", path.stem)
+        if data.get("folds") is not None:
+            data["folds"] = _check_folds(path, data["folds"], data.get("tests", {}))
+        if int(data.get("train_workers", 1)) < 1:
+            raise ValueError(f"{path}: train_workers must be >= 1, got {data['train_workers']}")
         return ExperimentConfig(**data)
+
+
+def _check_folds(path: Path, folds, tests: dict) -> dict:
+    """The ``folds`` section, validated: bags (a non-empty list of existing scene bags), k >= 2, name (of the
+    pooled out-of-fold set, default ``real``) not a test set's; no fold bag may also be a test set (its logs
+    are trained on)."""
+    if not isinstance(folds, dict) or set(folds) - {"bags", "k", "name"} or "bags" not in folds or "k" not in folds:
+        raise ValueError(f"{path}: folds must be {{bags: [scene bags], k: N[, name: NAME]}}, got {folds!r}")
+    bags = folds["bags"]
+    if isinstance(bags, str):
+        bags = [bags]
+    if not bags:
+        raise ValueError(f"{path}: folds.bags is empty")
+    missing = [b for b in bags if not repo_path(b).exists()]
+    if missing:
+        raise ValueError(f"{path}: folds.bags {missing} not found")
+    if not isinstance(folds["k"], int) or folds["k"] < 2:
+        raise ValueError(f"{path}: folds.k must be an integer >= 2, got {folds['k']!r}")
+    name = str(folds.get("name", "real"))
+    if name in tests or name == "val":
+        raise ValueError(f"{path}: folds.name {name!r} is also a test set's name")
+    both = sorted({str(repo_path(b).resolve()) for b in bags} & {str(repo_path(t).resolve()) for t in tests.values()})
+    if both:
+        raise ValueError(f"{path}: {both} is a fold bag and a test set: its logs are trained on, so it cannot "
+                         "also be a test set (its out-of-fold windows are the test set)")
+    return {"bags": list(bags), "k": int(folds["k"]), "name": name}
 
 
 def rung_config(overrides: dict):
@@ -157,12 +196,12 @@ def generate_split(split: str, logs: int, seed: int, config: str, out: Path, pro
     return out
 
 
-def _train_config(cfg: ExperimentConfig, planner: str, variant: str, seed: int, train_dir: Path, val_dir: Path):
+def _train_config(cfg: ExperimentConfig, planner: str, variant: str, seed: int, train: str, val: str):
     from navscore_ros.core.scorer.train import TrainConfig
 
     v = VARIANTS[variant]
     d = copy.deepcopy(cfg.train)
-    d.update(planner=planner, train=str(train_dir), val=str(val_dir), sources=v.sources, seed=seed,
+    d.update(planner=planner, train=train, val=val, sources=v.sources, seed=seed,
              learn=v.learn, exact=v.exact if v.same_scorer_as is None else ())
     return TrainConfig.from_dict(d)
 
@@ -172,12 +211,39 @@ def trained_variant(variant: str) -> str:
     return VARIANTS[variant].same_scorer_as or variant
 
 
-def _reusable(ckpt: Path, tcfg, train_dir: Path, val_dir: Path) -> bool:
-    """A scorer can be reused when its sidecar records the same training configuration (dataset paths
-    aside) and datasets with the same content fingerprints."""
+#: datasets used together: ((dataset directory, its logs to use or None for all), ...)
+Parts = tuple[tuple[str, tuple[str, ...] | None], ...]
+
+
+def _describe(parts: Parts) -> str:
+    return " + ".join(d if logs is None else f"{d}[{len(logs)} logs]" for d, logs in parts)
+
+
+def parts_fingerprint(parts: Parts) -> str:
+    """``train.dataset_fingerprint`` of the parts used together, from their manifests alone (what
+    :func:`load_parts` gives, without reading a shard)."""
     from navscore_ros.core.scorer.dataset import read_manifest
+    from navscore_ros.core.scorer.dataset.data import concat_manifest, manifest_of_logs
     from navscore_ros.core.scorer.train import dataset_fingerprint
 
+    return dataset_fingerprint(concat_manifest([manifest_of_logs(read_manifest(d)[1], logs) for d, logs in parts]))
+
+
+def load_parts(parts: Parts, sources: tuple[str, ...] | None = None):
+    """The parts as one ScorerData (every shard verified), keeping the extra rows of ``sources``."""
+    from navscore_ros.core.scorer.dataset import load_dataset
+    from navscore_ros.core.scorer.dataset.data import concat_data
+
+    datas = []
+    for d, logs in parts:
+        data = load_dataset(d)
+        datas.append((data if logs is None else data.select_logs(logs)).select_sources(sources))
+    return concat_data(datas)
+
+
+def _reusable(ckpt: Path, tcfg, train_print: str, val_print: str) -> bool:
+    """A scorer can be reused when its sidecar records the same training configuration (dataset paths
+    aside) and datasets with the same content fingerprints."""
     side = ckpt.with_suffix(".json")
     if not (ckpt.is_file() and side.is_file()):
         return False
@@ -189,7 +255,75 @@ def _reusable(ckpt: Path, tcfg, train_dir: Path, val_dir: Path) -> bool:
     for k in ("train", "val"):
         want.pop(k), got.pop(k, None)
     prints = [(meta.get(f"{k}_dataset") or {}).get("fingerprint") for k in ("train", "val")]
-    return got == want and prints == [dataset_fingerprint(read_manifest(d)[1]) for d in (train_dir, val_dir)]
+    return got == want and prints == [train_print, val_print]
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """One scorer to train: where it goes, its configuration, the data it trains and selects its epoch on."""
+
+    ckpt: str
+    config: object  # TrainConfig
+    train: Parts
+    val: Parts
+    command: str
+
+
+def run_train_job(job: TrainJob):
+    """Train one scorer (in a worker process); the parent writes the files: (ckpt, model, config, meta)."""
+    from navscore_ros.core.scorer.train import train_scorer
+
+    train = load_parts(job.train, job.config.sources)
+    val = load_parts(job.val, ())
+    res = train_scorer(train, val, job.config, None, progress=False, command=job.command)
+    return job.ckpt, res.model, res.config, res.meta
+
+
+def train_all(jobs: list[TrainJob], workers: int, log) -> None:
+    """Train every job, ``workers`` at a time (each on ``train.threads`` threads), writing each scorer as it
+    finishes: an interrupted run keeps the finished ones and a rerun trains only the rest."""
+    from navscore_ros.core.scorer.executors import LocalExecutor
+    from navscore_ros.core.scorer.train import write_outputs
+
+    if not jobs:
+        return
+    log(f"training {len(jobs)} scorer(s), {workers} at a time")
+    for i, (ckpt, model, mcfg, meta) in enumerate(LocalExecutor(workers).map_unordered(run_train_job, jobs), 1):
+        write_outputs(ckpt, model, mcfg, meta)
+        log(f"[{i}/{len(jobs)}] {Path(ckpt).name}: best epoch {meta['best_epoch']} (val EPDMS "
+            f"{meta['best_val_epdms']:.4f}), {meta['train_seconds']:.0f} s")
+
+
+@dataclass(frozen=True)
+class Split:
+    """What one scorer of a (variant, seed) trains and selects on, and where it is evaluated: the whole
+    procedural split (``name`` ""), or fold f of the real logs (``name`` "f<f>"), which also tests on the
+    fold's held-out real logs (``test_logs``)."""
+
+    name: str
+    train: Parts
+    val: Parts
+    test_logs: tuple[str, ...] = ()
+
+    def checkpoint(self, scorers: Path, planner: str, variant: str, seed: int) -> Path:
+        return scorers / f"{planner}_{variant}_s{seed}{'_' + self.name if self.name else ''}.pt"
+
+
+def mean_entry(entries: list[dict]) -> dict:
+    """Evaluation entries of one scene set by several scorers (the folds' scorers of one variant and seed)
+    as one: every number averaged, per-window values averaged window by window, picks dropped."""
+    if len(entries) == 1:
+        return entries[0]
+
+    def avg(xs):
+        if isinstance(xs[0], dict):
+            return {k: avg([x[k] for x in xs]) for k in xs[0]}
+        if isinstance(xs[0], list):
+            return np.nanmean(np.array(xs, float), axis=0).tolist()
+        vals = np.array([np.nan if x is None else x for x in xs], float)
+        return float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+
+    return {k: avg([e[k] for e in entries]) for k in entries[0] if k != "picks"} | {"folds": len(entries)}
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True, log=print,
@@ -199,7 +333,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
     executor / address: how the datasets are built (``executors.make_executor``: ``local`` with
     ``cfg.workers`` processes, or ``ray``, on a running cluster when ``address`` is given), one executor
     for every build, made (and a cluster connected) before anything else. Every executor gives the same
-    shards, so they are not part of the configuration (config.json, results.json)."""
+    shards, so they are not part of the configuration (config.json, results.json). The scorers train on
+    this machine, ``cfg.train_workers`` at a time."""
     with contextlib.closing(make_executor(executor, cfg.workers, address)) as ex:
         return _run(cfg, Path(out), progress, log, ex)
 
@@ -208,9 +343,7 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
     import torch  # noqa: F401  (fail early when torch is missing)
 
     from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
-    from navscore_ros.core.scorer.evaluate import scorer_predictions
-    from navscore_ros.core.scorer.model import load_scorer
-    from navscore_ros.core.scorer.train import train_scorer
+    from navscore_ros.core.scorer.folds import make_folds
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -230,103 +363,231 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
     lap("scenes", t)
     rcfg = rung_config(cfg.rungs)
     tests = {name: repo_path(p) for name, p in cfg.tests.items()}
+    ds = out / "datasets"
+    scorers = out / "scorers"
+    real = cfg.real_set
 
-    results: dict = {"experiment": cfg.name, "config": asdict(cfg), "planners": {}}
+    # 1. datasets of every planner (the real logs with rungs and random rows: they are trained on)
     for planner in cfg.planners:
         t = time.perf_counter()
-        ds = out / "datasets"
-        common = dict(workers=cfg.workers, executor=ex, progress=progress)
+        common = dict(workers=cfg.workers, executor=ex, progress=progress, rung_config=rcfg)
 
         def echo(name: str):
             """Each build's report lines, named: a damaged shard (changed npz, broken or missing sidecar)
             is rebuilt here before anything reads the dataset, and the line says which."""
             return lambda line: log(f"datasets/{name}/{line}")
 
-        build_dataset([train_bag], planner, ds / f"{planner}_train", design="all", rung_config=rcfg,
-                      echo=echo(f"{planner}_train"), **common)
-        build_dataset([val_bag], planner, ds / f"{planner}_val", design="none", rung_config=rcfg,
-                      echo=echo(f"{planner}_val"), **common)
+        build_dataset([train_bag], planner, ds / f"{planner}_train", design="all", echo=echo(f"{planner}_train"),
+                      **common)
+        build_dataset([val_bag], planner, ds / f"{planner}_val", design="none", echo=echo(f"{planner}_val"), **common)
         for name, bag in tests.items():
-            build_dataset([bag], planner, ds / f"{planner}_{name}", design="none", rung_config=rcfg,
+            build_dataset([bag], planner, ds / f"{planner}_{name}", design="none",
                           max_scenes=cfg.max_test_scenes or None, echo=echo(f"{planner}_{name}"), **common)
+        if real:
+            build_dataset([repo_path(b) for b in cfg.folds["bags"]], planner, ds / f"{planner}_{real}",
+                          design="all", echo=echo(f"{planner}_{real}"), **common)
         lap(f"{planner} datasets", t)
-        test_data = {name: load_dataset(ds / f"{planner}_{name}") for name in tests}
-        val = load_dataset(ds / f"{planner}_val")
 
-        runs: dict = {}
-        sets = {"val": val, **test_data}
-        predicted: dict[str, dict] = {}  # checkpoint -> {set: predictions}: variants sharing a scorer predict once
-        train_all = None  # every source, read and verified once per planner (only if a scorer must be trained)
-        for variant in cfg.variants:
+    # 2. the splits: the procedural one, or one per fold of the real logs
+    splits: dict[str, list[Split]] = {}
+    folds: dict[str, list] = {}
+    for planner in cfg.planners:
+        proc_train, proc_val = ((str(ds / f"{planner}_{k}"), None) for k in ("train", "val"))
+        if not real:
+            splits[planner] = [Split("", (proc_train,), (proc_val,))]
+            continue
+        real_dir = str(ds / f"{planner}_{real}")
+        folds[planner] = make_folds(load_dataset(real_dir).logs(), int(cfg.folds["k"]))
+        splits[planner] = [Split(f"f{f.index}", (proc_train, (real_dir, f.train)), (proc_val, (real_dir, f.val)),
+                                 f.test) for f in folds[planner]]
+
+    # 3. every scorer (variant x seed x split) that is not reusable, trained train_workers at a time
+    jobs = []
+    for planner in cfg.planners:
+        for trained in dict.fromkeys(trained_variant(v) for v in cfg.variants):
             for seed in cfg.seeds:
-                t = time.perf_counter()
-                trained = trained_variant(variant)
-                tcfg = _train_config(cfg, planner, trained, seed, ds / f"{planner}_train", ds / f"{planner}_val")
-                ckpt = out / "scorers" / f"{planner}_{trained}_s{seed}.pt"
-                if _reusable(ckpt, tcfg, ds / f"{planner}_train", ds / f"{planner}_val"):
-                    log(f"{ckpt.name}: reused (same configuration)")
-                else:
-                    if train_all is None:
-                        train_all = load_dataset(ds / f"{planner}_train")
-                    train_scorer(train_all.select_sources(VARIANTS[trained].sources), val, tcfg, ckpt,
-                                 progress=progress, command=f"navscore experiment (variant {trained}, seed {seed})")
-                model, _, meta = load_scorer(ckpt)
-                exact = VARIANTS[variant].exact
-                evals = {}
-                if str(ckpt) not in predicted:
-                    predicted[str(ckpt)] = {name: scorer_predictions(model, data) for name, data in sets.items()}
-                predictions = predicted[str(ckpt)]
-                for name, data in sets.items():
-                    ev = evaluate(data, predictions[name], tcfg.composition, exact)
-                    if name != "val":
-                        write_scene_csv(out / "eval" / f"{planner}_{variant}_s{seed}_{name}.csv", ev)
-                    evals[name] = _eval_entry(ev)
-                margins = {str(m): _eval_entry(evaluate(val, predictions["val"], tcfg.composition, exact, m),
-                                               picks=False) for m in cfg.switch_margins}
-                runs[f"{variant}/s{seed}"] = {"variant": variant, "seed": seed, "checkpoint": str(ckpt),
-                                              "exact": list(exact), "best_epoch": meta.get("best_epoch"),
-                                              "best_val_epdms": meta.get("best_val_epdms"),
-                                              "train_seconds": meta.get("train_seconds"), "eval": evals,
-                                              "val_by_margin": margins, "composition": tcfg.composition}
-                lap(f"{planner} {variant} seed {seed}", t)
-        base = {name: evaluate(data).summary() for name, data in sets.items()}
-        default = choose_default(runs, base["val"])
-        if default["variant"] is not None:  # the chosen deployment, measured on every set (reported, never chosen on)
-            default["eval"] = {}
-            for seed in cfg.seeds:
-                r = runs[f"{default['variant']}/s{seed}"]
-                default["eval"][f"s{seed}"] = {}
-                for name, data in sets.items():
-                    ev = evaluate(data, predicted[r["checkpoint"]][name], r["composition"], r["exact"],
-                                  default["switch_margin"])
-                    if name != "val":
-                        write_scene_csv(out / "eval" / f"{planner}_default_s{seed}_{name}.csv", ev)
-                    default["eval"][f"s{seed}"][name] = _eval_entry(ev)
-        results["planners"][planner] = {"base": base, "runs": runs, "default": default,
-                                        "tokens": {n: d.token.tolist() for n, d in test_data.items()}}
+                for split in splits[planner]:
+                    jobs += _job(cfg, planner, trained, seed, split.train, split.val,
+                                 split.checkpoint(scorers, planner, trained, seed), log)
+    t = time.perf_counter()
+    train_all(jobs, cfg.train_workers, log)
+    lap("scorers", t)
+
+    # 4. evaluation, per planner
+    results: dict = {"experiment": cfg.name, "config": asdict(cfg), "planners": {}}
+    for planner in cfg.planners:
+        t = time.perf_counter()
+        results["planners"][planner] = _evaluate_planner(cfg, planner, splits[planner], folds.get(planner), ds,
+                                                         scorers, out, tests, log)
+        lap(f"{planner} evaluation", t)
+
+    # 5. with real logs: each planner's default trained once more, on every real log (the scorer shipped)
+    if real:
+        t = time.perf_counter()
+        jobs, shipped = [], {}
+        for planner in cfg.planners:
+            d = results["planners"][planner]["default"]
+            if d["variant"] is None:
+                continue
+            trained, seed = trained_variant(d["variant"]), cfg.seeds[0]
+            real_dir = str(ds / f"{planner}_{real}")
+            ckpt = scorers / f"{planner}_{trained}_s{seed}_all.pt"
+            train_parts = ((str(ds / f"{planner}_train"), None), (real_dir, None))
+            jobs += _job(cfg, planner, trained, seed, train_parts, ((str(ds / f"{planner}_val"), None),), ckpt, log)
+            shipped[planner] = {"checkpoint": str(ckpt), "variant": d["variant"], "switch_margin": d["switch_margin"]}
+        train_all(jobs, cfg.train_workers, log)
+        for planner, entry in shipped.items():
+            results["planners"][planner]["shipped"] = entry
+        lap("scorers on every real log", t)
+
     results["seconds"] = round(time.perf_counter() - t0, 1)
     results["timings"] = timings
     results["aggregate"] = aggregate(results, cfg)
     (out / "results.json").write_text(json.dumps(jsonable(results), indent=1) + "\n")
     (out / "tables.md").write_text(tables_markdown(results, cfg))
+    figure_sets = {real: [repo_path(b) for b in cfg.folds["bags"]]} if real else tests  # the real windows first
     for planner in cfg.planners:
         try:
-            figure_plain_vs_design(results, planner, out, tests)
+            figure_plain_vs_design(results, planner, out, figure_sets)
         except (KeyError, ValueError) as exc:
             log(f"figure for {planner}: skipped ({exc})")
+    from navscore_ros.core.scorer.report import write_report
+
+    write_report(out, workers=cfg.workers, log=log)  # navscore report OUT: the page to browse
     return results
+
+
+def _job(cfg: ExperimentConfig, planner: str, trained: str, seed: int, train: Parts, val: Parts, ckpt: Path,
+         log) -> list[TrainJob]:
+    """[the job that trains ``ckpt``], or [] when the scorer there has the same configuration and data."""
+    tcfg = _train_config(cfg, planner, trained, seed, _describe(train), _describe(val))
+    if _reusable(ckpt, tcfg, parts_fingerprint(train), parts_fingerprint(val)):
+        log(f"{ckpt.name}: reused (same configuration)")
+        return []
+    return [TrainJob(str(ckpt), tcfg, train, val, f"navscore experiment (variant {trained}, seed {seed})")]
+
+
+def _evaluate_planner(cfg: ExperimentConfig, planner: str, splits: list[Split], folds, ds: Path, scorers: Path,
+                      out: Path, tests: dict, log) -> dict:
+    """Every variant and seed of one planner on val, every test set and (with folds) the pooled
+    out-of-fold real windows; the default chosen on val and measured on every set."""
+    from navscore_ros.core.scorer.dataset import load_dataset
+    from navscore_ros.core.scorer.evaluate import scorer_predictions
+    from navscore_ros.core.scorer.model import load_scorer
+
+    real = cfg.real_set
+    test_data = {name: load_dataset(ds / f"{planner}_{name}") for name in tests}
+    vals = [load_parts(s.val, ()) for s in splits]
+    pools = load_dataset(ds / f"{planner}_{real}").select_sources(()) if real else None
+    fold_rows = [np.flatnonzero(np.isin(pools.log_name, s.test_logs)) for s in splits] if real else []
+    predicted: dict[str, dict] = {}  # checkpoint -> {set: predictions}: variants sharing a scorer predict once
+
+    def predictions(ckpt: Path, i: int) -> dict:
+        if str(ckpt) not in predicted:
+            model = load_scorer(ckpt)[0]
+            sets = {"val": vals[i], **test_data, **({real: pools.subset(fold_rows[i])} if real else {})}
+            predicted[str(ckpt)] = {name: scorer_predictions(model, d) for name, d in sets.items()}
+        return predicted[str(ckpt)]
+
+    def measure(variant: str, seed: int, margin: float, csv_name: str) -> dict:
+        """The entries of one deployment (variant, seed, switch margin) on every set."""
+        trained, exact = trained_variant(variant), VARIANTS[variant].exact
+        composition = cfg.train.get("composition", "epdms")
+        per_set: dict[str, list] = {"val": [], **{name: [] for name in tests}}
+        merged = np.zeros((pools.num_scenes, *pools.pool_traj.shape[1:2], len(SUBSCORES))) if real else None
+        for i, split in enumerate(splits):
+            pred = predictions(split.checkpoint(scorers, planner, trained, seed), i)
+            per_set["val"].append(_eval_entry(evaluate(vals[i], pred["val"], composition, exact, margin),
+                                              windows=False))
+            for name, data in test_data.items():
+                ev = evaluate(data, pred[name], composition, exact, margin)
+                write_scene_csv(out / "eval" / f"{planner}_{csv_name}_s{seed}_{name}{_suffix(split)}.csv", ev)
+                per_set[name].append(_eval_entry(ev))
+            if real:
+                merged[fold_rows[i]] = pred[real]
+        entries = {name: mean_entry(e) for name, e in per_set.items()}
+        if real:  # every real window scored once, by the scorer of the fold that held its log out
+            ev = evaluate(pools, merged, composition, exact, margin)
+            write_scene_csv(out / "eval" / f"{planner}_{csv_name}_s{seed}_{real}.csv", ev)
+            entries[real] = _eval_entry(ev)
+        return entries
+
+    runs: dict = {}
+    for variant in cfg.variants:
+        for seed in cfg.seeds:
+            trained = trained_variant(variant)
+            evals = measure(variant, seed, 0.0, variant)
+            margins = {}
+            for m in cfg.switch_margins:
+                margins[str(m)] = mean_entry([
+                    _eval_entry(evaluate(vals[i], predictions(s.checkpoint(scorers, planner, trained, seed), i)["val"],
+                                         cfg.train.get("composition", "epdms"), VARIANTS[variant].exact, m),
+                                picks=False, windows=False) for i, s in enumerate(splits)])
+            metas = [load_scorer(s.checkpoint(scorers, planner, trained, seed))[2] for s in splits]
+            runs[f"{variant}/s{seed}"] = {
+                "variant": variant, "seed": seed, "exact": list(VARIANTS[variant].exact),
+                "checkpoint": str(splits[0].checkpoint(scorers, planner, trained, seed)),
+                "checkpoints": [str(s.checkpoint(scorers, planner, trained, seed)) for s in splits],
+                "best_epoch": [m.get("best_epoch") for m in metas] if real else metas[0].get("best_epoch"),
+                "best_val_epdms": [m.get("best_val_epdms") for m in metas] if real else metas[0].get("best_val_epdms"),
+                "train_seconds": float(sum(m.get("train_seconds") or 0 for m in metas)), "eval": evals,
+                "val_by_margin": margins, "composition": cfg.train.get("composition", "epdms")}
+    base = {"val": mean_entry([{"summary": evaluate(v).summary()} for v in vals])["summary"]}
+    windows = {}
+    for name, data in {**test_data, **({real: pools} if real else {})}.items():
+        ev = evaluate(data)
+        base[name] = ev.summary() | {"logs": len(set(data.log_name.tolist()))}
+        windows[name] = {"logs": data.log_name.tolist(), "own_pick": ev.own.epdms.tolist(),
+                         "best_of_n": ev.best.epdms.tolist()}
+    default = choose_default(runs, base["val"])
+    if default["variant"] is not None:  # the chosen deployment, measured on every set (reported, never chosen on)
+        default["eval"] = {f"s{seed}": measure(default["variant"], seed, default["switch_margin"], "default")
+                           for seed in cfg.seeds}
+    entry = {"base": base, "runs": runs, "default": default, "windows": windows,
+             "tokens": {n: d.token.tolist() for n, d in {**test_data, **({real: pools} if real else {})}.items()}}
+    if real:
+        entry["folds"] = [f.to_dict() for f in folds]
+        _write_fold_manifests(out, planner, splits)
+    return entry
+
+
+def _suffix(split: Split) -> str:
+    return f"_{split.name}" if split.name else ""
+
+
+def _write_fold_manifests(out: Path, planner: str, splits: list[Split]) -> None:
+    """``OUT/folds/<planner>_<fold>.json``: per part (train, val, test) the logs and the shard build keys
+    (dataset, log, key, sha256) it uses: what the fold-disjointness test reads."""
+    from navscore_ros.core.scorer.dataset import read_manifest
+    from navscore_ros.core.scorer.dataset.data import manifest_of_logs
+
+    def shards(parts: Parts) -> list[dict]:
+        rows = []
+        for d, logs in parts:
+            for e in manifest_of_logs(read_manifest(d)[1], logs)["shards"]:
+                rows.append({"dataset": repo_relative(d), "log": e["log"], "key": e["key"], "sha256": e["sha256"]})
+        return rows
+
+    for split in splits:
+        real_dir = split.train[-1][0]
+        doc = {"fold": split.name, "train": shards(split.train), "val": shards(split.val),
+               "test": shards(((real_dir, split.test_logs),))}
+        (out / "folds").mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out / "folds" / f"{planner}_{split.name}.json", doc)
 
 
 METRICS = (*SUBSCORES, "EPDMS", "fail_NC", "fail_DAC", "fail_NC_or_DAC")
 
 
-def _eval_entry(ev, picks: bool = True) -> dict:
-    """What results.json keeps of one evaluation: the summary, the picks, the share of windows worse and
-    better than the own pick."""
+def _eval_entry(ev, picks: bool = True, windows: bool = True) -> dict:
+    """What results.json keeps of one evaluation: the summary, the share of windows worse and better than
+    the own pick, the picks and the realised EPDMS of every window (the bootstrap over logs resamples them)."""
     worse, better = ev.versus_own()
     entry = {"summary": ev.summary(), "worse_than_own": worse, "better_than_own": better}
     if picks:
         entry["picks"] = ev.scorer.picks.tolist()
+    if windows:
+        entry["window_epdms"] = ev.scorer.epdms.tolist()
     return entry
 
 
@@ -400,8 +661,35 @@ def aggregate(results: dict, cfg: ExperimentConfig) -> dict:
                 rows[variant]["gap_closed"] = {"mean": gap_closed(rows[variant]["EPDMS"]["mean"],
                                                                   base["own_pick"]["EPDMS"],
                                                                   base["best_of_n"]["EPDMS"]), "std": 0.0}
+            if test in pr.get("windows", {}):
+                rows["intervals"] = intervals(pr, test, cfg)
             agg[planner][test] = rows
     return agg
+
+
+#: the differences that are the paper's claim, per family of variants (all learned, +exact, -agents)
+CLAIMS = tuple((f"design{x} - plain{x}", f"design{x}", f"plain{x}") for x in ("", "+exact", "-agents")) + tuple(
+    (f"design{x} - random{x}", f"design{x}", f"random{x}") for x in ("", "+exact", "-agents"))
+
+
+def intervals(pr: dict, test: str, cfg: ExperimentConfig) -> dict:
+    """EPDMS of the headline policies on one test set with a 90 % interval from a bootstrap over its logs
+    (``folds.bootstrap_logs``; a scorer's windows averaged over its seeds first), and the paired
+    differences design - plain and design - random."""
+    from navscore_ros.core.scorer.folds import bootstrap_logs
+
+    win = pr["windows"][test]
+    series = {"own_pick": np.array(win["own_pick"]), "best_of_n": np.array(win["best_of_n"])}
+    for variant in cfg.variants:
+        runs = [r["eval"][test]["window_epdms"] for r in pr["runs"].values() if r["variant"] == variant]
+        if runs:
+            series[variant] = np.mean(np.array(runs, float), axis=0)
+    if (pr.get("default") or {}).get("eval"):
+        series["default"] = np.mean(np.array([e[test]["window_epdms"] for e in pr["default"]["eval"].values()]), 0)
+    for name, a, b in CLAIMS:
+        if a in series and b in series:
+            series[name] = series[a] - series[b]
+    return bootstrap_logs(series, win["logs"])
 
 
 def _cell(row: dict, metric: str, scale: float = 100.0, digits: int = 2, std: bool = True) -> str:
@@ -420,6 +708,14 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
              f"Seeds {list(cfg.seeds)}; variants {list(cfg.variants)}; train {cfg.train_logs} procedural logs, "
              f"checkpoint selected on {cfg.val_logs} val logs; {results.get('seconds', 0):.0f} s in all. "
              "Scores in percent. EC of every policy against its own previous pick.", ""]
+    if cfg.real_set:
+        lines += [f"Real logs {cfg.folds['bags']} in {cfg.folds['k']} folds by log (`folds.py`): each fold's scorers "
+                  "train on the procedural train logs plus the real logs outside the fold, less one real log that "
+                  "joins the procedural val logs for epoch selection; the planners stay frozen. "
+                  f"`{cfg.real_set}` is every real window scored once, by the scorers of the fold that held its log "
+                  "out; the procedural test sets and `val` are the mean over the folds' scorers. Intervals: 90 % "
+                  "percentile bootstrap over logs (2000 resamples of the logs, windows of a log kept together), "
+                  "of the seed-averaged scorer; ± is the std over seeds.", ""]
     for planner in cfg.planners:
         d = results["planners"][planner].get("default") or {}
         if d:
@@ -433,13 +729,16 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
                             f"worse in {100 * d['val'][key]['worse_than_own']:.0f} % of windows)" if chosen
                             else "none qualifies"))
     lines.append("")
-    for test in ("val", *cfg.tests):
+    for test in ("val", *cfg.tests, *([cfg.real_set] if cfg.real_set else [])):
         lines += ["## Validation logs (`val`: checkpoints and the default are chosen here)" if test == "val"
-                  else f"## Test set `{test}`", ""]
+                  else f"## Test set `{test}`" + (" (pooled out-of-fold windows)" if test == cfg.real_set else ""), ""]
         for planner in cfg.planners:
             rows = agg[planner][test]
-            n = results["planners"][planner]["base"][test]["scenes"]
-            lines += [f"### {planner}: realised components (Tables 2/3), {n} scenes", ""]
+            base = results["planners"][planner]["base"][test]
+            n = f"{base['scenes']:.0f} windows" + (f" of {base['logs']} logs" if "logs" in base else "")
+            if "intervals" in rows:
+                lines += headline_lines(planner, rows, results["planners"][planner], cfg)
+            lines += [f"### {planner}: realised components (Tables 2/3), {n}", ""]
             table = [("base planner (own pick)", "own_pick")] + [(LABELS[v], v) for v in cfg.variants if v in rows]
             d = results["planners"][planner].get("default") or {}
             if "default" in rows:
@@ -493,8 +792,35 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
+def headline_lines(planner: str, rows: dict, pr: dict, cfg: ExperimentConfig) -> list[str]:
+    """The headline table of one test set: EPDMS with seeds' std and the 90 % interval over logs, and the
+    paper's claims (design - plain, design - random) with their paired intervals."""
+    iv = rows["intervals"]
+    first = next(iter(iv.values()))
+    lines = [f"### {planner}: headline EPDMS, {first['windows']} windows of {first['logs']} logs, "
+             f"{len(cfg.seeds)} seed(s)", "", "| policy | EPDMS (± std over seeds) | 90 % interval over logs |",
+             "|---|---:|---:|"]
+    d = pr.get("default") or {}
+    names = [("own_pick", "base planner (own pick)")] + [(v, LABELS[v]) for v in cfg.variants] + [
+        ("default", f"default: {d.get('variant')}, switch margin {d.get('switch_margin')}"),
+        ("best_of_n", "best-of-N (ceiling)")]
+    for key, label in names:
+        if key in iv:
+            lines.append(f"| {label} | {_cell(rows[key], 'EPDMS')} | "
+                         f"[{100 * iv[key]['lo']:.2f}, {100 * iv[key]['hi']:.2f}] |")
+    claims = [c for c, _, _ in CLAIMS if c in iv]
+    if claims:
+        lines += ["", "| difference (paired, same resampled logs) | EPDMS points | 90 % interval | outside the interval? |",
+                  "|---|---:|---:|---|"]
+        for c in claims:
+            lo, hi = iv[c]["lo"], iv[c]["hi"]
+            verdict = "yes: design higher" if lo > 0 else "yes: design lower" if hi < 0 else "no: 0 inside"
+            lines.append(f"| {c} | {100 * iv[c]['mean']:+.2f} | [{100 * lo:+.2f}, {100 * hi:+.2f}] | {verdict} |")
+    return lines + [""]
+
+
 def figure_plain_vs_design(results: dict, planner: str, out: Path, tests: dict, max_scenes: int = 4) -> Path | None:
-    """Fig. 4-like panels: scenes of the first test set where the plain and the design scorer (seed of the
+    """Fig. 4-like panels: scenes of the first of ``tests`` (name -> scene bag or bags) where the plain and the design scorer (seed of the
     first run) deploy different candidates of the same pool: up to half where the design's pick passes the
     multiplicative gates and the plain one's fails (the paper's "recovered gates"), then the reverse, so the
     figure shows both directions; titles give each pick's gates product and EPDMS."""
@@ -509,7 +835,7 @@ def figure_plain_vs_design(results: dict, planner: str, out: Path, tests: dict, 
     if plain is None or design is None:
         raise KeyError("needs a plain and a design run")
     test = next(iter(tests))
-    data = load_dataset(out / "datasets" / f"{planner}_{test}")
+    data = load_dataset(out / "datasets" / f"{planner}_{test}").select_sources(())
     pp, dp = np.array(plain["eval"][test]["picks"]), np.array(design["eval"][test]["picks"])
     differ = np.flatnonzero(pp != dp)
     if len(differ) == 0:
@@ -523,7 +849,8 @@ def figure_plain_vs_design(results: dict, planner: str, out: Path, tests: dict, 
     chosen = list(recovered[:max(half, max_scenes - len(lost))]) + list(lost[:half])
     chosen += [s for s in differ[order] if s not in chosen][:max_scenes - len(chosen)]
     wanted = {str(data.token[s]) for s in chosen}
-    scenes = {sc.token: sc for sc in read_scenes(tests[test]) if sc.token in wanted}
+    bags = tests[test] if isinstance(tests[test], list | tuple) else [tests[test]]
+    scenes = {sc.token: sc for bag in bags for sc in read_scenes(bag) if sc.token in wanted}
     panels = []
     for s in chosen:
         tok = str(data.token[s])

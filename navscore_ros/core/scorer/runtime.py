@@ -110,6 +110,18 @@ def load_checked_scorer(path: str | Path, planner: str | None, context_dim: int 
     return model, cfg, meta
 
 
+def seen_logs_warning(name: str, meta: dict, logs) -> str | None:
+    """A warning when ``logs`` (of the scenes about to be evaluated) include logs the scorer was trained on
+    or selected its epoch on (its sidecar's ``train_logs`` / ``val_logs``): such windows do not test it."""
+    logs = sorted(set(logs))
+    seen = sorted(set(logs) & (set(meta.get("train_logs") or ()) | set(meta.get("val_logs") or ())))
+    if not seen:
+        return None
+    shown = ", ".join(seen[:6]) + (f" and {len(seen) - 6} more" if len(seen) > 6 else "")
+    return (f"warning: scorer {name} was trained (or its epoch chosen) on {len(seen)} of the {len(logs)} logs "
+            f"evaluated here ({shown}): those windows are not a test of it")
+
+
 def deployment(meta: dict, exact: tuple[str, ...] | None = None,
                switch_margin: float | None = None) -> tuple[tuple[str, ...], float]:
     """(exact components, switch margin) a checkpoint deploys with: its meta's (``exact``, ``switch_margin``;

@@ -266,6 +266,8 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
         "train_dataset": {"path": cfg.train, "fingerprint": dataset_fingerprint(train.manifest),
                           "scenes": train.num_scenes, "rows": batches.rows()},
         "val_dataset": {"path": cfg.val, "fingerprint": dataset_fingerprint(val.manifest), "scenes": val.num_scenes},
+        "train_logs": train.logs(),  # every log it was trained on (navscore eval warns on a bag holding one)
+        "val_logs": val.logs(),
         "best_epoch": best[1],
         "best_val_epdms": best[0],
         "train_seconds": time.perf_counter() - t_start,

@@ -96,18 +96,56 @@ class ScorerData:
         return dataclasses.replace(self, **out)
 
     def select_logs(self, names: Iterable[str]) -> ScorerData:
-        """The scenes of the named logs (dataset order)."""
+        """The scenes of the named logs (dataset order); the manifest lists only their shards, so the
+        fingerprint (``train.dataset_fingerprint``) of the selection says which logs it holds."""
         names = list(names)
         unknown = sorted(set(names) - set(self.logs()))
         if unknown:
             raise DatasetError(f"select_logs: logs {unknown} are not in the dataset ({len(self.logs())} logs)")
-        return self.subset(np.flatnonzero(np.isin(self.log_name, names)))
+        picked = self.subset(np.flatnonzero(np.isin(self.log_name, names)))
+        picked.manifest = manifest_of_logs(self.manifest, names)
+        return picked
 
     def select_sources(self, sources: Sequence[str] | None) -> ScorerData:
         """Only the extra rows of ``sources`` (None: all this data holds)."""
         keep = _kept_sources(sources, self.sources, self.design)
         mask = np.isin(self.extra_source, [SOURCES.index(s) for s in keep])
         return dataclasses.replace(self, **{k: getattr(self, k)[mask] for k in EXTRA_ARRAYS}, sources=keep)
+
+
+def manifest_of_logs(manifest: dict, logs: Iterable[str] | None) -> dict:
+    """``manifest`` listing only the shards of ``logs`` (None: all)."""
+    if logs is None:
+        return dict(manifest)
+    keep = set(logs)
+    return dict(manifest, shards=[e for e in manifest.get("shards", []) if e.get("log") in keep])
+
+
+def concat_manifest(manifests: Sequence[dict]) -> dict:
+    """The manifest of datasets used together (e.g. procedural train logs + the real logs of a fold): the
+    first's format and planner, the designs joined, every part's shards (each entry names its dataset)."""
+    designs = list(dict.fromkeys(m.get("design") for m in manifests))
+    return {"format": manifests[0].get("format"), "planner": manifests[0].get("planner"),
+            "design": "+".join(str(d) for d in designs),
+            "shards": [dict(e, dataset=m.get("path", "")) for m in manifests for e in m.get("shards", [])]}
+
+
+def concat_data(parts: Sequence[ScorerData]) -> ScorerData:
+    """Several datasets of one planner as one (scenes in part order; logs must not repeat; every part must
+    keep the same extra sources)."""
+    if not parts:
+        raise DatasetError("concat_data: no datasets given")
+    planners = {p.planner for p in parts}
+    sources = {p.sources for p in parts}
+    if len(planners) > 1 or len(sources) > 1:
+        raise DatasetError(f"concat_data: parts disagree (planners {sorted(planners)}, sources {sorted(sources)})")
+    logs = [log for p in parts for log in p.logs()]
+    if len(set(logs)) != len(logs):
+        raise DatasetError(f"concat_data: a log is in two parts: {sorted({x for x in logs if logs.count(x) > 1})}")
+    manifest = concat_manifest([p.manifest for p in parts])
+    merged = arrays_to_data([p.arrays() for p in parts], parts[0].planner, parts[0].design, parts[0].sources,
+                            manifest)
+    return dataclasses.replace(merged, design=manifest["design"])
 
 
 def _kept_sources(sources: Sequence[str] | None, available: Sequence[str], design: str) -> tuple[str, ...]:
@@ -176,4 +214,4 @@ def load_dataset(path: str | os.PathLike, sources: Sequence[str] | None = None) 
     if damaged:
         raise DatasetError(f"dataset {out} is damaged, refused (against {out / MANIFEST}): "
                            + damage_report(damaged, manifest.get("command")))
-    return arrays_to_data(arrays_list, manifest["planner"], manifest["design"], keep, manifest)
+    return arrays_to_data(arrays_list, manifest["planner"], manifest["design"], keep, dict(manifest, path=str(out)))
