@@ -205,3 +205,28 @@ def test_report_renders_in_a_real_browser_and_its_filter_works(fold_run):
         finally:
             browser.close()
     assert (out / "report" / "screenshot.png").stat().st_size > 10_000
+
+
+def test_readme_block_names_your_bag_in_the_real_config(tmp_path):
+    """The README's "own logs" block: its sed line turns real.yaml into a config whose folds name the user's
+    bag (and nothing else changes)."""
+    import re
+    import subprocess
+
+    import yaml
+
+    from navscore_ros.core.scorer.experiment import ExperimentConfig
+
+    readme = (REPO / "README.md").read_text()
+    block = readme.split("### The protocol on your own logs", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
+    sed = next(line for line in block.splitlines() if line.startswith("sed "))
+    script = re.match(r"sed '([^']+)' config/experiments/real.yaml > runs/my_real.yaml", sed)[1]
+    text = subprocess.run(["sed", script, str(REPO / "config/experiments/real.yaml")], check=True,
+                          capture_output=True, text=True).stdout
+    mine, real = yaml.safe_load(text)["experiment"], yaml.safe_load((REPO / "config/experiments/real.yaml").read_text())["experiment"]
+    assert mine["folds"] == {"bags": ["bags/my_logs"], "k": 5, "name": "my_logs"}
+    assert {k: v for k, v in mine.items() if k != "folds"} == {k: v for k, v in real.items() if k != "folds"}
+    (tmp_path / "my_real.yaml").write_text(text)
+    with pytest.raises(ValueError, match="folds.bags .*my_logs.* not found"):
+        ExperimentConfig.load(tmp_path / "my_real.yaml")  # checked before anything runs
+    assert ExperimentConfig.load(REPO / "config/experiments/real.yaml").real_set == "nuscenes"

@@ -16,6 +16,7 @@ experiment:
     nuscenes: bags/nuscenes_mini
   max_test_scenes: 0
   workers: 2
+  train_workers: 2           # two scorers at a time, one thread each
   rungs:                     # overrides of config/rungs.yaml (docs/RUNGS.md: the tracker erases the fixed ramp)
     longitudinal:
       ramp_scale: speed
@@ -25,5 +26,5 @@ experiment:
     epochs: 16
     batch_scenes: 32
     lr: 0.001
-    threads: 2
+    threads: 1
     device: cpu

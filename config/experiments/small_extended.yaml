@@ -17,6 +17,7 @@ experiment:
     nuscenes: bags/nuscenes_mini
   max_test_scenes: 0
   workers: 2
+  train_workers: 2           # two scorers at a time, one thread each
   rungs:
     longitudinal:
       ramp_scale: speed
@@ -26,5 +27,5 @@ experiment:
     epochs: 16
     batch_scenes: 32
     lr: 0.001
-    threads: 2
+    threads: 1
     device: cpu

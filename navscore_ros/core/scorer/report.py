@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import html
 import json
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -207,7 +208,7 @@ def write_report(run: str | Path, out: str | Path | None = None, figures: bool =
     page = PAGE.format(
         title=html.escape(f"navscore experiment {results.get('experiment', run.name)}"),
         tables=markdown.markdown(tables, extensions=["tables"]),
-        figures="".join(f'<figure><img src="../{html.escape(f)}" alt="{html.escape(f)}"><figcaption>'
+        figures="".join(f'<figure><img src="{html.escape(os.path.relpath(run / f, out))}" alt="{html.escape(f)}"><figcaption>'
                         f'{html.escape(f)}</figcaption></figure>' for f in figs),
         data=json.dumps({"columns": COLUMNS, "rows": rows, "figures": links, "failing": FAILING,
                          "figure_scorer": {p: "{} seed {}, switch margin {:g}".format(*d) for p, pr in
