@@ -5,7 +5,7 @@
 # logs outside it, selects its epoch on the procedural val logs plus one real log held out of training, and
 # scores the fold's own logs), tested on procedural_test and on the pooled out-of-fold nuScenes windows,
 # with 90 % bootstrap-over-logs intervals. 90 scorers (2 planners x 3 x 3 seeds x 5 folds) + the 2 shipped
-# ones (the default, trained on every real log): sized for <= 2 h on 2 CPU cores (docs/EXPERIMENTS.md says
+# ones (the default, trained on every real log): sized for <= 2 h on 2 CPU cores (docs/SCORER.md, "Real logs", says
 # what it cost). Resumable: a rerun reuses every finished dataset shard and scorer.
 # The same keys as small.yaml; with your own ScenarioNet logs, convert them to a scene bag and name it in folds.bags.
 experiment:

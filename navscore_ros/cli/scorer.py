@@ -349,7 +349,7 @@ def measured_quality(res: dict, cfg: ExperimentConfig, planner: str) -> dict:
     seeds, 90 % interval over logs) and best-of-N, as measured by the folds' scorers of the same deployment
     (on the real logs out of fold: scorers that never saw the window's log)."""
     out = {"protocol": f"{cfg.folds['k']} folds by log over {cfg.folds['bags']}, seeds {list(cfg.seeds)} "
-                       "(docs/EXPERIMENTS.md)"}
+                       "(docs/SCORER.md, \"Real logs\")"}
     for test, rows in res["aggregate"][planner].items():
         if test == "val" or "default" not in rows:
             continue

@@ -814,7 +814,8 @@ def headline_lines(planner: str, rows: dict, pr: dict, cfg: ExperimentConfig) ->
                   "|---|---:|---:|---|"]
         for c in claims:
             lo, hi = iv[c]["lo"], iv[c]["hi"]
-            verdict = "yes: design higher" if lo > 0 else "yes: design lower" if hi < 0 else "no: 0 inside"
+            verdict = ("- (one log: no interval)" if iv[c]["logs"] < 2 else "yes: design higher" if lo > 0
+                       else "yes: design lower" if hi < 0 else "no: 0 inside")
             lines.append(f"| {c} | {100 * iv[c]['mean']:+.2f} | [{100 * lo:+.2f}, {100 * hi:+.2f}] | {verdict} |")
     return lines + [""]
 
