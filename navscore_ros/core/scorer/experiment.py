@@ -1,23 +1,30 @@
 """The experiment runner (paper §5): every row of Tables 2-5 on our scenes, from one YAML file.
 
-``run_experiment(cfg, out)`` does, for each planner of the config:
+``run_experiment(cfg, out)``:
 
 1. **scenes**: the procedural train and val splits are generated into ``OUT/scenes/`` (skipped when the
    bags exist); the test sets are scene bags (``bags/procedural_test``, ``bags/nuscenes_mini``: never
-   trained on);
-2. **datasets** (``dataset.build_dataset``, resumable shards): train with design ``all`` (pool + designed
-   rungs + matched random samples, built once, every variant selects its rows by source), val and every
-   test set with design ``none`` (pools only: deployment reverts to the planner's candidates); a rerun
-   **rebuilds** a damaged shard (its npz changed since written, its sidecar missing or broken) before
-   anything reads it, logging ``datasets/<name>/shards/<log>.npz: damaged, rebuilt``;
-3. **scorers**: one per variant and seed (``VARIANTS``: plain, random, design, lateral, longitudinal),
-   ``train.train_scorer`` with the epoch chosen on the val logs; a scorer whose sidecar records the same
-   configuration is reused (a rerun resumes);
-4. **evaluation** on every test set: the planner's own pick, each scorer's pick, best-of-N
-   (``evaluate.evaluate``), one per-scene CSV per scorer and test set;
-5. **report**: ``results.json`` (every number), ``tables.md`` (mean +- std over seeds, shaped like the
-   paper's Tables 2-5) and ``fig_plain_vs_design_<planner>.png`` (scenes where the plain and the design
-   scorer pick differently, like the paper's Fig. 4).
+   trained on), and ``folds.bags`` real logs to train *and* test on by k folds (``folds.py``);
+2. **datasets** of every planner (``dataset.build_dataset``, resumable shards): train with design ``all``
+   (pool + designed rungs + matched random samples, built once, every variant selects its rows by source),
+   val and every test set with design ``none`` (pools only: deployment reverts to the planner's
+   candidates), the fold bags with design ``all`` (they are trained on); a rerun **rebuilds** a damaged
+   shard (its npz changed since written, its sidecar missing or broken) before anything reads it, logging
+   ``datasets/<name>/shards/<log>.npz: damaged, rebuilt``;
+3. **splits**: one (:class:`Split`: train on the procedural train logs, select on the val logs), or with
+   folds one per fold (train also on the real logs outside the fold but one, select also on that one,
+   test on the fold's logs);
+4. **scorers**: one per planner, trained variant (``VARIANTS``), seed and split, ``train.train_scorer``
+   with the epoch chosen on the split's val logs, ``train_workers`` at a time (:func:`train_all`); a scorer
+   whose sidecar records the same configuration and data is reused (a rerun resumes);
+5. **evaluation** (:func:`_evaluate_planner`) on val and every test set: the planner's own pick, each
+   variant's pick, best-of-N (``evaluate.evaluate``), one per-window CSV per deployment and set; with folds
+   the real windows pooled out of fold; the default deployment chosen on val (:func:`choose_default`) and
+   measured on every set; with folds it is trained once more on every real log (the scorer to ship);
+6. **report**: ``results.json`` (every number, per-window EPDMS included), ``tables.md`` (mean ± std over
+   seeds, shaped like the paper's Tables 2-5, with 90 % intervals over logs on the test sets:
+   :func:`intervals`), ``fig_plain_vs_design_<planner>.png`` (scenes where the plain and the design scorer
+   pick differently, like the paper's Fig. 4) and ``report/index.html`` (``report.write_report``).
 """
 
 from __future__ import annotations
@@ -750,10 +757,10 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
             lines.append("|---|" + "---:|" * (len(cols) + 2))
             for label, key in table:
                 wb = "-" if "worse_than_own" not in rows[key] else (
-                    f"{_cell(rows[key], 'worse_than_own', digits=0, std=False)} / "
-                    f"{_cell(rows[key], 'better_than_own', digits=0, std=False)} %")
-                lines.append(f"| {label} | " + " | ".join(_cell(rows[key], c, std=False) for c in cols)
-                             + f" | {_cell(rows[key], 'fail_NC_or_DAC', std=False)} | {wb} |")
+                    f"{_cell(rows[key], 'worse_than_own', digits=0)} / "
+                    f"{_cell(rows[key], 'better_than_own', digits=0)} %")
+                lines.append(f"| {label} | " + " | ".join(_cell(rows[key], c) for c in cols)
+                             + f" | {_cell(rows[key], 'fail_NC_or_DAC')} | {wb} |")
             lines.append("")
             if "plain" in rows and "design" in rows:
                 lines += [f"### {planner}: component headroom (Table 4)", "",
