@@ -230,3 +230,19 @@ def test_readme_block_names_your_bag_in_the_real_config(tmp_path):
     with pytest.raises(ValueError, match="folds.bags .*my_logs.* not found"):
         ExperimentConfig.load(tmp_path / "my_real.yaml")  # checked before anything runs
     assert ExperimentConfig.load(REPO / "config/experiments/real.yaml").real_set == "nuscenes"
+
+
+@pytest.mark.parametrize("folds,message", [
+    ("{bags: [bags/nuscenes_mini]}", "folds must be"),
+    ("{bags: [], k: 5}", "folds.bags is empty"),
+    ("{bags: [bags/nuscenes_mini], k: 1}", "folds.k must be an integer >= 2"),
+    ("{bags: [bags/nuscenes_mini], k: 5, name: procedural_test}", "also a test set's name"),
+    ("{bags: [bags/procedural_test], k: 3}", "is a fold bag and a test set"),
+])
+def test_a_bad_folds_section_is_refused_before_anything_runs(tmp_path, folds, message):
+    from navscore_ros.core.scorer.experiment import ExperimentConfig
+
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(f"experiment:\n  tests: {{procedural_test: bags/procedural_test}}\n  folds: {folds}\n")
+    with pytest.raises(ValueError, match=message):
+        ExperimentConfig.load(cfg)
