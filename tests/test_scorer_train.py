@@ -211,11 +211,13 @@ def test_shipped_scorers_fit_their_planners(planner, width):
     scenes = [s for _, s in zip(range(3), read_scenes(REPO / "bags" / "nuscenes_mini"), strict=False)]
     arrays, errors = ds.build_log(scenes, pools, "none")
     data = ds.arrays_to_data([arrays], planner)
-    for variant, sources in (("plain", []), ("design", ["lateral", "longitudinal"]),
-                             ("default", ["lateral", "longitudinal"])):
+    from navscore_ros.core.scorer.experiment import VARIANTS
+
+    for variant in ("plain", "design", "default"):
         path = REPO / "checkpoints" / "scorers" / f"{planner}_{variant}.pt"
         assert path.stat().st_size < 10e6
         model, cfg, meta = load_scorer(path)
+        sources = list(VARIANTS[meta.get("variant", variant)].sources)  # the default: its chosen variant's rows
         assert cfg.context_dim == width and meta["planner"] == planner and meta["sources"] == sources
         assert meta["metric_version"] == EPDMSConfig().metric_version  # retrain when the metric changes
         assert "navscore experiment" in meta["command"]

@@ -682,7 +682,7 @@ CLAIMS = tuple((f"design{x} - plain{x}", f"design{x}", f"plain{x}") for x in (""
 def intervals(pr: dict, test: str, cfg: ExperimentConfig) -> dict:
     """EPDMS of the headline policies on one test set with a 90 % interval from a bootstrap over its logs
     (``folds.bootstrap_logs``; a scorer's windows averaged over its seeds first), and the paired
-    differences design - plain and design - random."""
+    differences design - plain, design - random and every scorer - own pick."""
     from navscore_ros.core.scorer.folds import bootstrap_logs
 
     win = pr["windows"][test]
@@ -696,6 +696,8 @@ def intervals(pr: dict, test: str, cfg: ExperimentConfig) -> dict:
     for name, a, b in CLAIMS:
         if a in series and b in series:
             series[name] = series[a] - series[b]
+    for name in [k for k in series if k not in ("own_pick", "best_of_n") and " - " not in k]:
+        series[f"{name} - own_pick"] = series[name] - series["own_pick"]  # does it beat its planner?
     return bootstrap_logs(series, win["logs"])
 
 
@@ -805,16 +807,20 @@ def headline_lines(planner: str, rows: dict, pr: dict, cfg: ExperimentConfig) ->
     iv = rows["intervals"]
     first = next(iter(iv.values()))
     lines = [f"### {planner}: headline EPDMS, {first['windows']} windows of {first['logs']} logs, "
-             f"{len(cfg.seeds)} seed(s)", "", "| policy | EPDMS (± std over seeds) | 90 % interval over logs |",
-             "|---|---:|---:|"]
+             f"{len(cfg.seeds)} seed(s)", "",
+             "| policy | EPDMS (± std over seeds) | 90 % interval over logs | - own pick (paired) | its 90 % interval |",
+             "|---|---:|---:|---:|---:|"]
     d = pr.get("default") or {}
     names = [("own_pick", "base planner (own pick)")] + [(v, LABELS[v]) for v in cfg.variants] + [
         ("default", f"default: {d.get('variant')}, switch margin {d.get('switch_margin')}"),
         ("best_of_n", "best-of-N (ceiling)")]
     for key, label in names:
         if key in iv:
+            d_own = iv.get(f"{key} - own_pick")
+            vs_own = (f"{100 * d_own['mean']:+.2f} | [{100 * d_own['lo']:+.2f}, {100 * d_own['hi']:+.2f}]"
+                      if d_own else "- | -")
             lines.append(f"| {label} | {_cell(rows[key], 'EPDMS')} | "
-                         f"[{100 * iv[key]['lo']:.2f}, {100 * iv[key]['hi']:.2f}] |")
+                         f"[{100 * iv[key]['lo']:.2f}, {100 * iv[key]['hi']:.2f}] | {vs_own} |")
     claims = [c for c, _, _ in CLAIMS if c in iv]
     if claims:
         lines += ["", "| difference (paired, same resampled logs) | EPDMS points | 90 % interval | outside the interval? |",

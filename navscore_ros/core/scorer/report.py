@@ -186,6 +186,19 @@ def window_figures(run: Path, results: dict, out: Path, workers: int = 1, log=pr
 
 # ------------------------------------------------------------------------------------------ the page
 
+def _notices(cfg: dict) -> list[str]:
+    """The NOTICE files of the run's scene bags (e.g. nuScenes terms): the page shows what it derives from."""
+    from navscore_ros.core.scorer.files import repo_path
+
+    bags = [*cfg["tests"].values(), *((cfg.get("folds") or {}).get("bags") or [])]
+    out = []
+    for b in dict.fromkeys(bags):
+        notice = repo_path(b) / "NOTICE"
+        if notice.is_file():
+            out.append(f"{b}/NOTICE:\n{notice.read_text()}")
+    return out
+
+
 def write_report(run: str | Path, out: str | Path | None = None, figures: bool = True, workers: int = 1,
                  log=print) -> Path:
     """Write ``out`` (default ``RUN_DIR/report``)/index.html for the run in ``run``; returns its path."""
@@ -205,11 +218,13 @@ def write_report(run: str | Path, out: str | Path | None = None, figures: bool =
     links = window_figures(run, results, out, workers, log) if figures else {}
     tables = (run / "tables.md").read_text() if (run / "tables.md").is_file() else ""
     figs = sorted(p.name for p in run.glob("fig_*.png"))
+    notices = _notices(cfg)
     page = PAGE.format(
         title=html.escape(f"navscore experiment {results.get('experiment', run.name)}"),
         tables=markdown.markdown(tables, extensions=["tables"]),
         figures="".join(f'<figure><img src="{html.escape(os.path.relpath(run / f, out))}" alt="{html.escape(f)}"><figcaption>'
                         f'{html.escape(f)}</figcaption></figure>' for f in figs),
+        notices="".join(f"<pre>{html.escape(n)}</pre>" for n in notices),
         data=json.dumps({"columns": COLUMNS, "rows": rows, "figures": links, "failing": FAILING,
                          "figure_scorer": {p: "{} seed {}, switch margin {:g}".format(*d) for p, pr in
                                            results["planners"].items() if (d := figure_deployment(pr))}},
@@ -254,6 +269,7 @@ sub-scores below 1 at the scorer's pick). Click a column to sort, a row to see i
 <table id="windows"><thead><tr></tr></thead><tbody></tbody></table>
 <div id="figure"></div>
 </section>
+<section id="notices">{notices}</section>
 <script id="data" type="application/json">{data}</script>
 <script>
 "use strict";
