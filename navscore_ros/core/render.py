@@ -69,6 +69,12 @@ AGENT_COLORS = {
 GHOST_STEPS = (10, 20, 30, 40)  # future boxes every 1 s
 
 
+def _add(ax, patch) -> None:
+    """``ax.add_patch`` without its per-patch data-limit update (thousands of map polygons: most of the
+    drawing time); every drawing sets its axis limits explicitly, so the limits are never read."""
+    ax.add_artist(patch)
+
+
 def _polygon_path(exterior: np.ndarray, holes=()) -> MplPath:
     """A compound matplotlib path (exterior + holes) filled with the even-odd rule."""
     verts, codes = [], []
@@ -174,20 +180,20 @@ def draw_scene(ax, scene: Scene, *, pool: CandidatePool | None = None, rungs=Non
     red_now = {tl.lane_connector_id for tl in scene.map.traffic_lights if bool(tl.red[0])}
     for poly in scene.map.polygons:
         if poly.type.is_drivable:
-            ax.add_patch(PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["drivable"],
+            _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["drivable"],
                                    edgecolor="#c8c8c8", lw=0.6, zorder=1))
     for poly in scene.map.polygons:
         if poly.type not in (MapType.LANE, MapType.LANE_CONNECTOR):
             continue
         on_route = poly.id in scene.map.route_lane_ids
         if on_route:
-            ax.add_patch(PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["route"],
+            _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["route"],
                                    edgecolor="none", alpha=0.45, zorder=2))
         color = COLORS["lane"] if poly.type == MapType.LANE else COLORS["connector"]
-        ax.add_patch(PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor="none", edgecolor=color,
+        _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor="none", edgecolor=color,
                                lw=0.5, ls="-" if poly.type == MapType.LANE else ":", zorder=3))
         if poly.id in red_now:
-            ax.add_patch(PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["red_light"],
+            _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["red_light"],
                                    edgecolor=COLORS["red_light"], alpha=0.35, lw=1.2, zorder=3))
     legend += [Patch(facecolor=COLORS["drivable"], edgecolor="#c8c8c8", label="drivable area"),
                Line2D([], [], color=COLORS["lane"], lw=0.8, label="lanes (connectors dotted)"),
@@ -206,13 +212,13 @@ def draw_scene(ax, scene: Scene, *, pool: CandidatePool | None = None, rungs=Non
             corners = oriented_box_corners(ag.states[sel_a, step, :2], ag.states[sel_a, step, 2],
                                            ag.length[sel_a] / 2, ag.width[sel_a] / 2)
             for c, t in zip(corners, ag.types[sel_a], strict=True):
-                ax.add_patch(MplPolygon(c, closed=True, facecolor="none", edgecolor=AGENT_COLORS[AgentType(int(t))],
+                _add(ax, MplPolygon(c, closed=True, facecolor="none", edgecolor=AGENT_COLORS[AgentType(int(t))],
                                         lw=0.6, alpha=alpha, zorder=5))
         now = ag.valid[:, 0]
         corners = oriented_box_corners(ag.states[now, 0, :2], ag.states[now, 0, 2], ag.length[now] / 2,
                                        ag.width[now] / 2)
         for c, t in zip(corners, ag.types[now], strict=True):
-            ax.add_patch(MplPolygon(c, closed=True, facecolor=AGENT_COLORS[AgentType(int(t))], edgecolor="black",
+            _add(ax, MplPolygon(c, closed=True, facecolor=AGENT_COLORS[AgentType(int(t))], edgecolor="black",
                                     lw=0.5, alpha=0.85, zorder=6))
         present = sorted({int(t) for t in ag.types[ag.valid.any(axis=1)]})
         legend += [Patch(facecolor=AGENT_COLORS[AgentType(t)], label=AgentType(t).name.lower().replace("_", " "))
@@ -222,7 +228,7 @@ def draw_scene(ax, scene: Scene, *, pool: CandidatePool | None = None, rungs=Non
     # ego box (Pacifica about the rear axle) and history
     ego = np.array([[EGO_FRONT, EGO_WIDTH / 2], [EGO_FRONT, -EGO_WIDTH / 2], [-EGO_REAR, -EGO_WIDTH / 2],
                     [-EGO_REAR, EGO_WIDTH / 2]])
-    ax.add_patch(MplPolygon(ego, closed=True, facecolor=COLORS["ego"], edgecolor="black", lw=0.8, zorder=9))
+    _add(ax, MplPolygon(ego, closed=True, facecolor=COLORS["ego"], edgecolor="black", lw=0.8, zorder=9))
     legend.append(Patch(facecolor=COLORS["ego"], label="ego (t0)"))
     hp = scene.ego.history_poses
     if len(hp):
@@ -298,7 +304,7 @@ def render_window(scene: Scene, trajs: np.ndarray, colourings, picks, out_png: s
             p = _with_origin(t)
             ax.plot(p[:, 0], p[:, 1], color=cmap(norm(v if np.isfinite(v) else 0.0)), lw=1.0, alpha=0.9, zorder=7)
         fig.colorbar(ScalarMappable(norm, cmap), ax=ax, shrink=0.7, label=name)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.05, right=0.97, top=0.88, bottom=0.1, wspace=0.15)  # fixed: no layout pass
     fig.savefig(out_png, dpi=dpi)
     plt.close(fig)
     return out_png
