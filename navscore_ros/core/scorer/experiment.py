@@ -312,8 +312,13 @@ class Split:
     val: Parts
     test_logs: tuple[str, ...] = ()
 
+    @property
+    def suffix(self) -> str:
+        """What this split's files (checkpoints, per-window CSVs) add to their names: "" or "_f<f>"."""
+        return f"_{self.name}" if self.name else ""
+
     def checkpoint(self, scorers: Path, planner: str, variant: str, seed: int) -> Path:
-        return scorers / f"{planner}_{variant}_s{seed}{'_' + self.name if self.name else ''}.pt"
+        return scorers / f"{planner}_{variant}_s{seed}{self.suffix}.pt"
 
 
 def mean_entry(entries: list[dict]) -> dict:
@@ -487,19 +492,24 @@ def _evaluate_planner(cfg: ExperimentConfig, planner: str, splits: list[Split], 
     vals = [load_parts(s.val, ()) for s in splits]
     pools = load_dataset(ds / f"{planner}_{real}").select_sources(()) if real else None
     fold_rows = [np.flatnonzero(np.isin(pools.log_name, s.test_logs)) for s in splits] if real else []
-    predicted: dict[str, dict] = {}  # checkpoint -> {set: predictions}: variants sharing a scorer predict once
+    test_sets = {**test_data, **({real: pools} if real else {})}
+    composition = cfg.train.get("composition", "epdms")
+    # checkpoint -> (its meta, {set: predictions}): each scorer loaded and run once, variants sharing it included
+    loaded: dict[str, tuple[dict, dict]] = {}
+
+    def load(ckpt: Path, i: int) -> tuple[dict, dict]:
+        if str(ckpt) not in loaded:
+            model, _, meta = load_scorer(ckpt)
+            sets = {"val": vals[i], **test_data, **({real: pools.subset(fold_rows[i])} if real else {})}
+            loaded[str(ckpt)] = meta, {name: scorer_predictions(model, d) for name, d in sets.items()}
+        return loaded[str(ckpt)]
 
     def predictions(ckpt: Path, i: int) -> dict:
-        if str(ckpt) not in predicted:
-            model = load_scorer(ckpt)[0]
-            sets = {"val": vals[i], **test_data, **({real: pools.subset(fold_rows[i])} if real else {})}
-            predicted[str(ckpt)] = {name: scorer_predictions(model, d) for name, d in sets.items()}
-        return predicted[str(ckpt)]
+        return load(ckpt, i)[1]
 
     def measure(variant: str, seed: int, margin: float, csv_name: str) -> dict:
         """The entries of one deployment (variant, seed, switch margin) on every set."""
         trained, exact = trained_variant(variant), VARIANTS[variant].exact
-        composition = cfg.train.get("composition", "epdms")
         per_set: dict[str, list] = {"val": [], **{name: [] for name in tests}}
         merged = np.zeros((pools.num_scenes, *pools.pool_traj.shape[1:2], len(SUBSCORES))) if real else None
         for i, split in enumerate(splits):
@@ -508,7 +518,7 @@ def _evaluate_planner(cfg: ExperimentConfig, planner: str, splits: list[Split], 
                                               windows=False))
             for name, data in test_data.items():
                 ev = evaluate(data, pred[name], composition, exact, margin)
-                write_scene_csv(out / "eval" / f"{planner}_{csv_name}_s{seed}_{name}{_suffix(split)}.csv", ev)
+                write_scene_csv(out / "eval" / f"{planner}_{csv_name}_s{seed}_{name}{split.suffix}.csv", ev)
                 per_set[name].append(_eval_entry(ev))
             if real:
                 merged[fold_rows[i]] = pred[real]
@@ -528,9 +538,9 @@ def _evaluate_planner(cfg: ExperimentConfig, planner: str, splits: list[Split], 
             for m in cfg.switch_margins:
                 margins[str(m)] = mean_entry([
                     _eval_entry(evaluate(vals[i], predictions(s.checkpoint(scorers, planner, trained, seed), i)["val"],
-                                         cfg.train.get("composition", "epdms"), VARIANTS[variant].exact, m),
+                                         composition, VARIANTS[variant].exact, m),
                                 picks=False, windows=False) for i, s in enumerate(splits)])
-            metas = [load_scorer(s.checkpoint(scorers, planner, trained, seed))[2] for s in splits]
+            metas = [load(s.checkpoint(scorers, planner, trained, seed), i)[0] for i, s in enumerate(splits)]
             runs[f"{variant}/s{seed}"] = {
                 "variant": variant, "seed": seed, "exact": list(VARIANTS[variant].exact),
                 "checkpoint": str(splits[0].checkpoint(scorers, planner, trained, seed)),
@@ -538,10 +548,10 @@ def _evaluate_planner(cfg: ExperimentConfig, planner: str, splits: list[Split], 
                 "best_epoch": [m.get("best_epoch") for m in metas] if real else metas[0].get("best_epoch"),
                 "best_val_epdms": [m.get("best_val_epdms") for m in metas] if real else metas[0].get("best_val_epdms"),
                 "train_seconds": float(sum(m.get("train_seconds") or 0 for m in metas)), "eval": evals,
-                "val_by_margin": margins, "composition": cfg.train.get("composition", "epdms")}
+                "val_by_margin": margins, "composition": composition}
     base = {"val": mean_entry([{"summary": evaluate(v).summary()} for v in vals])["summary"]}
     windows = {}
-    for name, data in {**test_data, **({real: pools} if real else {})}.items():
+    for name, data in test_sets.items():
         ev = evaluate(data)
         base[name] = ev.summary() | {"logs": len(set(data.log_name.tolist()))}
         windows[name] = {"logs": data.log_name.tolist(), "own_pick": ev.own.epdms.tolist(),
@@ -551,15 +561,11 @@ def _evaluate_planner(cfg: ExperimentConfig, planner: str, splits: list[Split], 
         default["eval"] = {f"s{seed}": measure(default["variant"], seed, default["switch_margin"], "default")
                            for seed in cfg.seeds}
     entry = {"base": base, "runs": runs, "default": default, "windows": windows,
-             "tokens": {n: d.token.tolist() for n, d in {**test_data, **({real: pools} if real else {})}.items()}}
+             "tokens": {n: d.token.tolist() for n, d in test_sets.items()}}
     if real:
         entry["folds"] = [f.to_dict() for f in folds]
         _write_fold_manifests(out, planner, splits)
     return entry
-
-
-def _suffix(split: Split) -> str:
-    return f"_{split.name}" if split.name else ""
 
 
 def _write_fold_manifests(out: Path, planner: str, splits: list[Split]) -> None:
