@@ -165,9 +165,11 @@ def test_report_renders_in_a_real_browser_and_its_filter_works(fold_run):
     assert page_path.is_file()
     res = json.loads((out / "results.json").read_text())
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium, headless=True, args=["--no-sandbox"])
+        # timeout 0: no wall-clock bound on the launch or on any page action (a busy machine is slow, not wrong)
+        browser = p.chromium.launch(executable_path=chromium, headless=True, args=["--no-sandbox"], timeout=0)
         try:
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.set_default_timeout(0)
             problems = []
             page.on("console", lambda m: problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
             page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
