@@ -180,9 +180,14 @@ def cmd_bench_pipeline(args) -> int:
           f"flight): {r['scenes_per_s']:.1f} scenes/s end to end (first scene sent -> last selection recorded); {hops}; "
           f"scorer_node pool -> selection (in the node) p50 {r['scorer_p50_ms']:.2f} ms p99 {r['scorer_p99_ms']:.2f} ms; "
           f"sent {r['sent']} recorded {r['recorded']} lost {r['lost']}")
+    cpu = r["cpu_ms_per_scene"]
+    if cpu:
+        print("CPU per scene (ms, each node's process from the first scene to the last selection): "
+              + ", ".join(f"{k.removesuffix('_node')} {v:.1f}" for k, v in cpu.items() if k not in ("all", "cores"))
+              + f"; all {cpu['all']:.1f} ms on {cpu['cores']:.2f} busy cores")
     print(f"baseline, the same chain in one process without ROS (plan, score, write; 1 thread): "
           f"{base['scenes_per_s']:.1f} scenes/s; the live graph runs at {ratio:.2f}x of it")
-    print(json_text({**{k: r[k] for k in ("scenes_per_s", "sent", "recorded", "lost", "scorer_p99_ms")},
-                               "in_process_scenes_per_s": round(base["scenes_per_s"], 2),
-                               "ratio_to_in_process": round(ratio, 3)}))
+    print(json_text({**{k: r[k] for k in ("scenes_per_s", "sent", "recorded", "lost", "scorer_p50_ms", "scorer_p99_ms")},
+                     "in_process_scenes_per_s": round(base["scenes_per_s"], 2),
+                     "ratio_to_in_process": round(ratio, 3), "cpu_ms_per_scene": cpu}))
     return 0 if r["lost"] == 0 else 1

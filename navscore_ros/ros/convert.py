@@ -20,6 +20,8 @@ only for tests.
 
 from __future__ import annotations
 
+import array
+import functools
 from collections.abc import Mapping, Sequence
 from types import ModuleType
 
@@ -40,25 +42,51 @@ SUBSCORE_FIELDS = tuple(name.lower() for name in SUBSCORES)
 _OTHER_MODULES = {"builtin_interfaces": builtin_interfaces.msg, "std_msgs": std_msgs.msg}
 
 
+#: Python ``array`` type codes of the ROS basic types an rclpy message stores unbounded sequences of as
+#: ``array.array`` (rosidl_generator_py). Such a field given an ``array.array`` of its code is stored as it is;
+#: anything else is copied element by element in Python (~0.1 us a value: 1 ms for one pool's context).
+_ARRAY_CODES = {"float": "f", "double": "d", "int8": "b", "uint8": "B", "int16": "h", "uint16": "H",
+                "int32": "i", "uint32": "I", "int64": "q", "uint64": "Q"}
+_NUMPY_OF_CODE = {c: np.dtype(c) for c in _ARRAY_CODES.values()}
+
+
+@functools.cache
+def _message_class(module: ModuleType, name: str) -> tuple[type, dict[str, str]]:
+    """The rclpy class of ``pkg/msg/Name`` and {field: array type code} of its basic-type sequences."""
+    pkg, _, short = name.split("/")
+    cls = getattr(module if pkg == MSG_PACKAGE else _OTHER_MODULES[pkg], short)
+    codes = {}
+    for field, kind in cls.get_fields_and_field_types().items():
+        if kind.startswith("sequence<") and (code := _ARRAY_CODES.get(kind[len("sequence<"):-1])):
+            codes[field] = code
+    return cls, codes
+
+
+def _as_array(value: np.ndarray, code: str) -> array.array:
+    out = array.array(code)
+    out.frombytes(np.ascontiguousarray(value).tobytes())
+    return out
+
+
 def rclpy_factory(msg_module: ModuleType | None = None) -> mapping.MessageFactory:
     """A factory ``make(type_name, **fields)`` building rclpy messages.
 
     ``navscore_msgs/msg/X`` -> ``msg_module.X`` (default ``navscore_msgs.msg``); ``std_msgs/msg/Header``
     and ``builtin_interfaces/msg/Time`` from those packages. rclpy's generated setters want Python bools
-    in ``bool[]`` fields, so numpy bool arrays are passed as lists.
+    in ``bool[]`` fields, so numpy bool arrays are passed as lists; a numpy array of exactly a number
+    sequence field's type is passed as an ``array.array`` (one copy instead of a Python loop over its values;
+    any other dtype goes the element-wise way, with rclpy's own conversion and range checks).
     """
     module = msg_module if msg_module is not None else navscore_msgs.msg
-    cache: dict[str, type] = {}
 
     def make(name: str, **fields):
-        cls = cache.get(name)
-        if cls is None:
-            pkg, _, short = name.split("/")
-            cls = getattr(module if pkg == MSG_PACKAGE else _OTHER_MODULES[pkg], short)
-            cache[name] = cls
+        cls, codes = _message_class(module, name)
         for key, value in fields.items():
-            if isinstance(value, np.ndarray) and value.dtype == bool:
-                fields[key] = value.tolist()
+            if isinstance(value, np.ndarray):
+                if value.dtype == bool:
+                    fields[key] = value.tolist()
+                elif key in codes and value.dtype == _NUMPY_OF_CODE[codes[key]]:
+                    fields[key] = _as_array(value, codes[key])
         return cls(**fields)
 
     return make

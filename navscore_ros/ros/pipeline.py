@@ -186,6 +186,7 @@ class PipelineResult:
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     recorder: dict = field(default_factory=dict)
     scorer: dict = field(default_factory=dict)
+    cpu_samples: list[tuple[float, dict[str, float]]] = field(default_factory=list)  # (monotonic s, {node: CPU s})
 
     @property
     def bag(self) -> Path:
@@ -335,10 +336,11 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
     stats.mkdir(parents=True, exist_ok=True)
     args = _node_args(cfg, stats, bag, scorer_needs_scene)
     procs: dict[str, subprocess.Popen] = {}
+    samples: list[tuple[float, dict[str, float]]] = []
     t0 = time.monotonic()
     try:
         with reserve_domain(cfg.domain) as domain:
-            _run_nodes(cfg, args, procs, logs, t0, domain, say)
+            _run_nodes(cfg, args, procs, logs, t0, domain, say, samples)
     except PipelineError as exc:  # the nodes are stopped: say what the recorder left
         raise PipelineError(f"{exc}; {recorded_state(out)}") from None
     seconds = time.monotonic() - t0
@@ -349,12 +351,23 @@ def run_pipeline(cfg: PipelineConfig, say=print) -> PipelineResult:
     return PipelineResult(out=out, domain=domain, seconds=seconds, sent=sent,
                           pooled=int(rec.get("pools", {}).get("received", 0)),
                           selected=int(sco.get("selected", 0)), recorded=recorded, lost=max(sent - recorded, 0),
-                          exit_codes={n: p.returncode for n, p in procs.items()}, recorder=rec, scorer=sco)
+                          exit_codes={n: p.returncode for n, p in procs.items()}, recorder=rec, scorer=sco,
+                          cpu_samples=samples)
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds a live process has used (Linux ``/proc``; None when it cannot be read)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _run_nodes(cfg: PipelineConfig, args: dict[str, list[str]], procs: dict[str, subprocess.Popen], logs: Path,
-               t0: float, domain: int, say) -> None:
-    """Start the nodes, wait for the recorder to finish, stop them all (also on an error or Ctrl-C)."""
+               t0: float, domain: int, say, samples: list) -> None:
+    """Start the nodes, wait for the recorder to finish, stop them all (also on an error or Ctrl-C). While
+    waiting, every 0.1 s, append (monotonic time, {node: CPU seconds used}) to ``samples``."""
     env = ros_env(domain)
     try:
         for name in NODES:  # the recorder first, the replay last (it waits for the others anyway)
@@ -364,6 +377,8 @@ def _run_nodes(cfg: PipelineConfig, args: dict[str, list[str]], procs: dict[str,
         say(f"pipeline: {', '.join(NODES)} on ROS domain {domain} (logs {logs}/)")
         recorder = procs["selection_recorder_node"]
         while recorder.poll() is None:
+            cpu = {name: cpu_seconds(p.pid) for name, p in procs.items()}
+            samples.append((time.monotonic(), {k: v for k, v in cpu.items() if v is not None}))
             if time.monotonic() - t0 > cfg.timeout_s:
                 raise PipelineError(f"timeout after {cfg.timeout_s:g} s (logs: {logs}/)")
             for name in ("scorer_node", "planner_node", "scene_replay_node"):
@@ -446,4 +461,22 @@ def bench_pipeline(cfg: PipelineConfig, say=print) -> dict:
     lat = res.scorer.get("latency", {})
     return {"scenes_per_s": round(res.sent / max(end - start, 1e-9), 2), "sent": res.sent, "recorded": res.recorded,
             "lost": res.lost, "hops": hops, "scorer_p50_ms": lat.get("p50_ms", float("nan")),
-            "scorer_p99_ms": lat.get("p99_ms", float("nan")), "result": res}
+            "scorer_p99_ms": lat.get("p99_ms", float("nan")),
+            "cpu_ms_per_scene": cpu_per_scene(res.cpu_samples, start, end, res.sent), "result": res}
+
+
+def cpu_per_scene(samples: list[tuple[float, dict[str, float]]], start: float, end: float,
+                  scenes: int) -> dict[str, float]:
+    """{node: CPU ms it used per scene}: its CPU rate between the first and the last sample inside [``start``
+    (first scene), ``end`` (last selection recorded)] times that window's length, over ``scenes``; "all" their
+    sum, "cores" the cores the graph kept busy (CPU / wall): where the graph's time goes. {} when fewer than
+    two samples fall in the window."""
+    inside = [s for s in samples if start <= s[0] <= end]
+    if len(inside) < 2 or scenes < 1:
+        return {}
+    (ta, a), (tb, b) = inside[0], inside[-1]
+    per_scene = (end - start) / (tb - ta) * 1e3 / scenes
+    out = {n: round((b[n] - a[n]) * per_scene, 2) for n in NODES if n in a and n in b}
+    out["all"] = round(sum(out.values()), 2)
+    out["cores"] = round(sum(b[n] - a[n] for n in NODES if n in a and n in b) / (tb - ta), 2)
+    return out

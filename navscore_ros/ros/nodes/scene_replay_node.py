@@ -58,7 +58,9 @@ faster than its slowest subscriber overflows that subscriber's queue. Set ``wait
 number of subscribers of the scene topic (plus ``wait_for_candidates`` when a consumer of the planner's
 pools must be up too), and use ``paced`` in a graph with a scorer (or a rate the slowest node keeps up with).
 
-Behaviour: the bag is streamed (memory independent of its size). A message that fails to decode or
+Behaviour: the bag is streamed (memory independent of its size). Each message is decoded and validated,
+then published as the bytes stored in the bag (the bag's message definitions are checked against ours at
+startup, so they are the CDR a subscriber expects; nothing is re-encoded). A message that fails to decode or
 validate is logged (scene index and reason) and skipped; the node keeps going. A missing, corrupt or
 truncated bag, one written with other message definitions, a parameter out of range, a bad topic name or a
 parameter this node does not declare is a clear startup error (one ``cannot start: ...`` line, exit status 2);
@@ -76,10 +78,10 @@ import time
 from navscore_msgs.msg import ReplayStatus, Scene, Selection
 from rclpy.node import Node
 
-from navscore_ros.core.data.bags import BagError, ReadStats, read_scenes
+from navscore_ros.core.data.bags import BagError, ReadStats, read_scene_messages
 from navscore_ros.core.pacing import Pacer
 from navscore_ros.names import CANDIDATES_TOPIC, REPLAY_STATUS_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
-from navscore_ros.ros import common, convert
+from navscore_ros.ros import common
 
 # After the graph is seen (this node discovered every endpoint), the other nodes may still be matching each
 # other's endpoints (and this node's: a publisher counts a match before its subscriber does); a settle keeps
@@ -173,17 +175,18 @@ class SceneReplayNode(Node):
             self.counts.skip("bad scene message in the bag")
             common.log_bad_request(self, f"skipping scene message {index} of {self.bag}", exc)
 
-        return read_scenes(self.bag, skip_bad=True, on_skip=on_skip, stats=self.stats)
+        return read_scene_messages(self.bag, skip_bad=True, on_skip=on_skip, stats=self.stats)
 
-    def _next_scene(self):
+    def _next_scene(self) -> tuple | None:
+        """(Scene, its stored CDR bytes) of the next valid scene, or None at the end."""
         if self._pending is not None:
-            scene, self._pending = self._pending, None
-            return scene
-        scene = next(self._scenes, None)
-        if scene is None and self.loop and self.published:
+            item, self._pending = self._pending, None
+            return item
+        item = next(self._scenes, None)
+        if item is None and self.loop and self.published:
             self._scenes = self._open()
-            scene = next(self._scenes, None)
-        return scene
+            item = next(self._scenes, None)
+        return item
 
     def _graph_ready(self) -> tuple[bool, str]:
         """Whether the subscribers (and, paced, the scorer's graph) are up; the second value says what is missing."""
@@ -279,23 +282,18 @@ class SceneReplayNode(Node):
                                    f"skipped {self.stats.skipped}")
             return self._end()
         try:
-            scene = self._next_scene()
+            item = self._next_scene()
         except BagError as exc:
             self.get_logger().error(f"replay stopped: {exc}")
             self.exit_code = 1
             return self._end()
-        if scene is None:
+        if item is None:
             self.get_logger().info(f"end of bag: published {self.published} scenes, skipped {self.stats.skipped}")
             return self._end()
-        try:
-            msg = convert.scene_to_msg(scene)
-        except Exception as exc:  # keep going on a scene the message layer rejects
-            self.counts.skip("scene the message layer rejects")
-            common.log_bad_request(self, f"skipping scene {scene.token!r}", exc)
-            return True
+        scene, raw = item
         if self.paced:
             self.pacer.sent(scene.token, time.monotonic())
-        self.publisher.publish(msg)
+        self.publisher.publish(raw)  # the bag's bytes as stored (decoded and validated on reading)
         self.published += 1
         self.counts.add("published")
         self.get_logger().debug(f"published scene {scene.token}")

@@ -8,7 +8,7 @@ written and read with ``rosbags`` only (no ROS runtime). Import from here; each 
   :data:`MessageFactory` (also used by ``navscore_ros.ros.convert`` for rclpy messages)
 - ``writer.py``     :class:`BagWriter` (streaming, staged: renamed into place only when complete and non-empty),
                    :func:`write_scenes`, ``TOPIC_TYPES`` (the bag's topics)
-- ``reader.py``     :func:`read_scenes`, :func:`read_pools` (streaming), :class:`ReadStats`, connection checks
+- ``reader.py``     :func:`read_scenes` (also with their stored bytes: :func:`read_scene_messages`), :func:`read_pools` (streaming), :class:`ReadStats`, connection checks
 - ``recovery.py``   :func:`recover` (the ``.mcap`` of a writer that died -> a new bag)
 - ``info.py``       :class:`BagInfo`, :func:`bag_info` (``navscore bags info``), :func:`message_counts`
 - ``diff.py``       :class:`BagDiff`, :func:`diff_bags`, :func:`diff_messages` (``navscore bags diff``: decoded
@@ -43,7 +43,7 @@ from navscore_ros.core.data.bags.mapping import (
     trajectory_to_msg,
 )
 from navscore_ros.core.data.bags.msgtypes import deserialize, msg_dir, rosbags_factory, typestore
-from navscore_ros.core.data.bags.reader import ReadStats, read_pools, read_scenes, read_selections
+from navscore_ros.core.data.bags.reader import ReadStats, read_pools, read_scene_messages, read_scenes, read_selections
 from navscore_ros.core.data.bags.recovery import recover
 from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, EmptyBagError, qos, write_scenes
 from navscore_ros.names import (
@@ -61,6 +61,6 @@ __all__ = [
     "TOPIC_TYPES", "BagDiff", "BagError", "BagInfo", "BagWriter", "EmptyBagError", "MessageFactory", "ReadStats", "bag_info", "deserialize",
     "EXACT", "FLOAT_CONTRACT", "Difference", "Tolerance", "diff_bags", "diff_messages", "message_counts",
     "msg_dir", "msg_to_pool", "msg_to_scene", "msg_to_selection", "msg_to_trajectory", "msgs_to_trajectories",
-    "pool_to_msg", "qos", "read_pools", "read_scenes", "read_selections", "recover", "rosbags_factory",
+    "pool_to_msg", "qos", "read_pools", "read_scene_messages", "read_scenes", "read_selections", "recover", "rosbags_factory",
     "scene_to_msg", "selection_to_msg", "trajectories_to_msgs", "trajectory_to_msg", "typestore", "write_scenes",
 ]

@@ -93,7 +93,8 @@ def check_connections(path: Path, reader, msgtype: str) -> list:
 
 
 def _iter_decoded(bag: str | os.PathLike, msgtype: str, convert: Callable[[Any], Any], skip_bad: bool,
-                  on_skip: Callable[[int, Exception], None] | None, stats: ReadStats | None) -> Iterator:
+                  on_skip: Callable[[int, Exception], None] | None, stats: ReadStats | None,
+                  with_raw: bool = False) -> Iterator:
     path = Path(bag)
     stats = stats if stats is not None else ReadStats()
     reader = open_reader(path)
@@ -125,7 +126,7 @@ def _iter_decoded(bag: str | os.PathLike, msgtype: str, convert: Callable[[Any],
                     on_skip(index, exc)
                 continue
             stats.read += 1
-            yield value
+            yield (value, bytes(raw)) if with_raw else value
     finally:
         reader.close()
 
@@ -139,6 +140,16 @@ def read_scenes(bag: str | os.PathLike, *, skip_bad: bool = False,
     counting it in ``stats``) instead of raising :class:`BagError`.
     """
     return _iter_decoded(bag, SCENE_TYPE, msg_to_scene, skip_bad, on_skip, stats)
+
+
+def read_scene_messages(bag: str | os.PathLike, *, skip_bad: bool = False,
+                        on_skip: Callable[[int, Exception], None] | None = None,
+                        stats: ReadStats | None = None) -> Iterator[tuple[Scene, bytes]]:
+    """Like :func:`read_scenes`, each scene with its message as stored: CDR bytes of ``navscore_msgs/msg/Scene``
+    (the connections' definitions checked against ours), which a ROS publisher sends as they are
+    (``scene_replay_node``: no re-encoding). Each message is still decoded and validated; a bad one is skipped
+    or raises as in :func:`read_scenes`."""
+    return _iter_decoded(bag, SCENE_TYPE, msg_to_scene, skip_bad, on_skip, stats, with_raw=True)
 
 
 def read_pools(bag: str | os.PathLike, *, skip_bad: bool = False,
