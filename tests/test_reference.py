@@ -6,6 +6,8 @@ from collections.abc import Iterable
 
 import numpy as np
 import pytest
+import shapely
+from scipy.spatial import cKDTree
 
 from navscore_ros.core import labeling, sim
 from navscore_ros.core import reference as ref_planner
@@ -190,3 +192,106 @@ def test_reference_is_safe_on_every_golden_scene(golden_dir):
         for name in ("NC", "DAC", "DDC", "TLC", "TTC"):
             assert getattr(m, name)[0] == 1.0, (case.name, name)
         np.testing.assert_array_equal(ref_planner.reference_trajectory(case.scene), plan.trajectory)
+
+
+# ------------------------------------------------------------------ the corridor test's exact shortcuts
+def _curvy_corridor(seed: int) -> tuple:
+    """A random curvy route (a tight bend for every third seed) with its three proposal paths, and a dense
+    random obstacle field around it: static and moving, 0.5 .. 14 m long, and a red light for odd seeds."""
+    rng = np.random.default_rng(seed)
+    s = np.arange(0.0, 260.0, 2.0)
+    kappa = rng.uniform(-0.03, 0.03) + rng.uniform(-0.05, 0.05) * np.sin(s / rng.uniform(10, 60))
+    kappa = kappa + (np.abs(s - 60) < 15) * (0.2 if seed % 3 == 0 else 0.0)  # a tight bend
+    heading = np.concatenate([[0.0], np.cumsum(kappa[:-1] * 2.0)]) + rng.uniform(-0.3, 0.3)
+    line = np.stack([np.cumsum(2.0 * np.cos(heading)), np.cumsum(2.0 * np.sin(heading))], -1)
+    line -= line[30]  # the ego 60 m along it
+    base = ref_planner._base_path(line, 180.0)
+    paths = [ref_planner._offset_path(base, off) for off in ref_planner.LATERAL_OFFSETS]
+    m = 80
+    center = line[rng.integers(20, 125, m)] + rng.normal(0, 3.0, (m, 2))  # mostly around the 180 m ahead
+    velocity = np.where(rng.random((m, 1)) < 0.5, 0.0, rng.normal(0, 6, (m, 2)))
+    times = ref_planner._update_times()
+    x, y = line[40]
+    light = shapely.Polygon(rect(x - 2.0, x + 2.0, y - 2.0, y + 2.0)) if seed % 2 else None  # on the route
+    obs = ref_planner._Obstacles(center[None] + times[:, None, None] * velocity[None], rng.uniform(-np.pi, np.pi, m),
+                                 rng.uniform(0.25, 7.0, m), rng.uniform(0.25, 1.6, m), velocity,
+                                 [] if light is None else [light])
+    return base, paths, obs
+
+
+def _plain_occupancy(paths, obs, half_width: float) -> tuple[np.ndarray, np.ndarray]:
+    """The corridor test without shortcuts: every centre asked of every path, every sample of its window
+    tested at every lateral point."""
+    reach = np.hypot(obs.half_length, obs.half_width) + half_width
+    w = int(np.ceil(reach.max() / ref_planner.PATH_STEP)) + 1
+    lateral = np.linspace(-half_width, half_width, ref_planner.CORRIDOR_SAMPLES)
+    occupied = np.zeros((len(paths),) + obs.centers.shape[:1] + (len(paths[0].s),), bool)
+    lead = np.full(occupied.shape, np.inf)
+    for j, path in enumerate(paths):
+        c, s = np.cos(path.heading), np.sin(path.heading)
+        pts = path.xy[:, None, :] + lateral[None, :, None] * np.stack([-s, c], -1)[:, None, :]  # (K, L, 2)
+        dist, nearest = cKDTree(path.xy).query(obs.centers)
+        for t, a in zip(*np.nonzero(dist <= (reach + ref_planner.PATH_STEP)[None]), strict=True):
+            ks = np.clip(nearest[t, a] + np.arange(-w, w + 1), 0, len(path.s) - 1)
+            rel = pts[ks] - obs.centers[t, a]
+            ca, sa = np.cos(obs.heading[a]), np.sin(obs.heading[a])
+            inside = ((np.abs(rel[..., 0] * ca + rel[..., 1] * sa) <= obs.half_length[a])
+                      & (np.abs(rel[..., 1] * ca - rel[..., 0] * sa) <= obs.half_width[a])).any(-1)
+            for k in ks[inside]:
+                occupied[j, t, k] = True
+                lead[j, t, k] = min(lead[j, t, k], (obs.velocity[a] * np.array([c[k], s[k]])).sum())
+        for light in obs.red_lights:
+            hit = shapely.contains_xy(light, pts[..., 0], pts[..., 1]).any(-1)
+            occupied[j] |= hit[None]
+            lead[j] = np.where(hit[None], np.minimum(lead[j], 0.0), lead[j])
+    return occupied, lead
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_near_pairs_are_those_of_a_full_kd_query(seed):
+    """The two shortcuts of ``_near_pairs`` (a static centre asked once; a centre far from the base path near
+    no path) change nothing: the pairs and nearest samples of a KD query of every centre against every path."""
+    base, paths, obs = _curvy_corridor(seed)
+    half_width = sim.PACIFICA.half_width
+    limit = np.hypot(obs.half_length, obs.half_width) + half_width + ref_planner.PATH_STEP
+    got = ref_planner._near_pairs(base, paths, obs, half_width)
+    want = []
+    for j, path in enumerate(paths):
+        dist, nearest = cKDTree(path.xy).query(obs.centers)
+        t, a = np.nonzero(dist <= limit[None])
+        want.append((np.full(len(t), j), t, a, nearest[t, a]))
+    for g, w in zip(got, (np.concatenate(c) for c in zip(*want, strict=True)), strict=True):
+        np.testing.assert_array_equal(g, w)
+    assert len(got[0]) > 200
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_corridor_occupancy_is_the_plain_corridor_test(seed):
+    """``_occupancy`` (three paths at once, each obstacle's window reduced to the samples within its reach)
+    gives the plain per-path test's occupancy and lead speeds, bit for bit."""
+    base, paths, obs = _curvy_corridor(seed)
+    occupied, lead = ref_planner._occupancy(base, paths, obs, sim.PACIFICA.half_width)
+    plain_occupied, plain_lead = _plain_occupancy(paths, obs, sim.PACIFICA.half_width)
+    np.testing.assert_array_equal(occupied, plain_occupied)
+    assert lead.tobytes() == plain_lead.tobytes()
+    assert occupied.any()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_numba_backend_gives_the_numpy_bits(seed):
+    """The kernels of the corridor occupancy and the IDM unroll (backend "numba") return the numpy
+    baseline's bits, on the random corridors and on a road with a lead and a red light."""
+    base, paths, obs = _curvy_corridor(seed)
+    half_width = sim.PACIFICA.half_width
+    got = ref_planner._occupancy(base, paths, obs, half_width, "numba")
+    want = ref_planner._occupancy(base, paths, obs, half_width, "numpy")
+    assert all(g.tobytes() == w.tobytes() for g, w in zip(got, want, strict=True))
+    targets = np.array(ref_planner.SPEED_FRACTIONS) * 12.0
+    for v0 in (0.0, 6.0, 14.0):
+        progress = [ref_planner._idm_unroll(paths, *want, v0, targets, backend) for backend in ("numba", "numpy")]
+        assert progress[0].tobytes() == progress[1].tobytes()
+    scene = road_scene(f"backends-{seed}", speed=4.0 * seed + 2.0, agents=[car(15.0 + 10.0 * seed, vx=2.0 * seed)],
+                       light_red=seed == 1)
+    plans = [ref_planner.plan_reference(scene, backend=backend) for backend in ("numba", "numpy")]
+    assert plans[0].proposals.tobytes() == plans[1].proposals.tobytes()
+    assert plans[0].scores.tobytes() == plans[1].scores.tobytes()

@@ -24,7 +24,7 @@ from navscore_ros.core.context import SceneContext
 from navscore_ros.core.data.bags import read_scenes
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.planners import load_planner
-from navscore_ros.core.scene import SIM_STEPS, AgentTracks, TrafficLight
+from navscore_ros.core.scene import SIM_STEPS, AgentTracks, SceneValidationError, TrafficLight, scene_sha256
 from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
 from navscore_ros.core.scorer.evaluate import deploy, evaluate, scorer_predictions
 from navscore_ros.core.scorer.exact import (
@@ -112,6 +112,26 @@ def test_t0_view_keeps_only_what_is_known_at_t0(real_scenes):
     s0 = view.agents.states[:, 0]
     np.testing.assert_allclose(view.agents.states[..., 0], s0[:, None, 0] + s0[:, None, 3] * t)
     np.testing.assert_allclose(view.agents.states[..., 1], s0[:, None, 1] + s0[:, None, 4] * t)
+
+
+def test_t0_view_is_assembled_as_a_validated_scene(real_scenes):
+    """The view is put together from the validated scene's own parts without validating its map again:
+    validating it in full gives the same scene (same checksum), and a forecast that leaves the physical
+    bounds is refused as ``Scene`` validation refuses it."""
+    for scene in real_scenes:
+        view = t0_view(scene)
+        validated = dataclasses.replace(view)  # Scene.__post_init__: every field checked again
+        assert scene_sha256(view) == scene_sha256(validated)
+        assert view.map.polygons is scene.map.polygons and view.ego is scene.ego
+    scene = real_scenes[0]
+    ag = scene.agents
+    states = ag.states.copy()
+    i = int(np.flatnonzero(ag.valid[:, 0])[0])
+    states[i, 0, :2] = (1990.0, 0.0)  # at t0 within the 2 km bound, 4 s later beyond it
+    states[i, 0, 3:] = (10.0, 0.0)
+    far = dataclasses.replace(scene, agents=dataclasses.replace(ag, states=states))
+    with pytest.raises(SceneValidationError, match="agents.states"):
+        t0_view(far)
 
 
 def test_exact_map_components_are_the_unfiltered_labels(real_scenes, planner):

@@ -1,17 +1,30 @@
-"""`navscore bench labeling`: candidates/s of the EPDMS labeler, fast path vs the plain oracle.
+"""`navscore bench labeling`: candidates/s of the EPDMS labeler: fast path vs its numpy baseline vs the oracle.
 
 Scenes are random (``oracle.random_scene``: two-lane route + oncoming lane, junctions with red lights,
-~50 agents of every type), pools of 28 candidates. The fast path is ``labeling.label`` (simulation + the
-9 sub-metrics + human filter + EC + EPDMS/PDMS) on one core, timed over ``--passes`` passes of every
-scene x ``--repeats`` pools, the best pass reported (wall clock; the CPU-time figure beside it is less
-sensitive to other processes on a shared machine); the oracle is ``oracle.label`` (per-candidate,
-per-step Python loops with shapely objects), run on the same scenes in the same process. Each scene's
-``SceneContext`` (map tables, reference trajectory, simulated reference and human) is built once before
-timing, so the timed loop is what labeling one more pool of a scene costs; building the contexts is
-timed on its own line. The simulator alone (:func:`bench_simulate`) is printed on its own line.
-BLAS runs on one thread (``threadpoolctl``). The last printed line is JSON:
-``{"fast_cps": ..., "fast_cpu_cps": ..., "oracle_cps": ..., "ratio": ..., "sim_per_s": ...}`` (``oracle_cps`` and
-``ratio`` are null with ``--oracle-scenes 0``).
+~50 agents of every type) with ``oracle.random_pool`` pools, or, with ``--scenes-bag BAG``, scenes of a
+bag (spread over it) with ``oracle.dense_pool`` pools (a lattice of manoeuvres + perturbations). Three
+labelers run on the same scenes and pools in the same process:
+
+- fast path: ``labeling.label(..., backend="numba")`` (the default everywhere: simulation + the 9
+  sub-metrics + human filter + EC + EPDMS/PDMS with the kernels of ``core.kernels``);
+- baseline: ``labeling.label(..., backend="numpy")``, the batched numpy path it replaces (the same bits:
+  the run checks that both label every pool identically, ``labels_identical``);
+- oracle: ``oracle.label`` (per-candidate, per-step Python loops with shapely objects), on
+  ``--oracle-scenes`` scenes.
+
+Fast path and baseline are timed over ``--passes`` passes of every scene x ``--repeats`` pools, the two
+alternating pass by pass (a machine whose speed drifts slows both alike); the best pass of each is
+reported (wall clock; the CPU-time figure beside it is less sensitive to other processes on a shared
+machine) and ``speedup`` is their ratio. Each scene's ``SceneContext`` (map tables, reference trajectory,
+simulated reference and human) is built once before timing, so the timed loop is what labeling one more
+pool of a scene costs; building the contexts is timed on its own line, and so is the fast path's first
+use in the process (``first_call_s``: ``labeling.warm_up``, i.e. numba's import plus loading, or on a
+first run compiling, the cached kernels; measured before anything else runs them). The
+simulator alone (:func:`bench_simulate`, both backends) is printed for the pool size and for pools of 20
+(the live scorer's). BLAS runs on one thread (``threadpoolctl``). The last printed line is JSON:
+``{"fast_cps", "fast_cpu_cps", "baseline_cps", "baseline_cpu_cps", "speedup", "cpu_speedup", "oracle_cps",
+"ratio", "sim_per_s", ...}`` (``oracle_cps`` and ``ratio``, the fast path over the oracle, are null with
+``--oracle-scenes 0``).
 """
 
 from __future__ import annotations
@@ -25,25 +38,33 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from navscore_ros.core import labeling, oracle, sim
+from navscore_ros.core import labeling, metric, oracle, sim
+from navscore_ros.core.backend import DEFAULT_BACKEND, Backend
 from navscore_ros.core.context import SceneContext
 from navscore_ros.core.scorer.files import json_text
 
+FAST, BASELINE = "numba", "numpy"
+
 
 def register(subparsers, bench) -> None:
-    p = bench.add_parser("labeling", help="EPDMS labeling candidates/s: fast path vs plain oracle (one core)")
-    p.add_argument("--scenes", type=int, default=8, help="random scenes (default 8)")
-    p.add_argument("--agents", type=int, default=50, help="agents per scene (default 50)")
+    p = bench.add_parser("labeling", help="EPDMS labeling candidates/s: fast path vs numpy baseline vs plain oracle "
+                                          "(one core)")
+    p.add_argument("--scenes", type=int, default=8, help="scenes (default 8)")
+    p.add_argument("--agents", type=int, default=50, help="agents per random scene (default 50)")
     p.add_argument("--pool", type=int, default=28, help="candidates per pool (default 28)")
-    p.add_argument("--repeats", type=int, default=20, help="timed label() calls per scene, fast path (default 20)")
-    p.add_argument("--passes", type=int, default=3, help="timed passes of the fast path; the best is reported (default 3)")
+    p.add_argument("--repeats", type=int, default=20, help="timed label() calls per scene and pass (default 20)")
+    p.add_argument("--passes", type=int, default=3,
+                   help="timed passes of each backend, alternating; the best is reported (default 3)")
     p.add_argument("--oracle-scenes", type=int, default=2, help="scenes the slow oracle labels (default 2)")
+    p.add_argument("--scenes-bag", metavar="BAG", default=None,
+                   help="label scenes of this bag (spread over it) with dense pools instead of random scenes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", action="store_true", help="print a cProfile summary of the fast path")
     p.set_defaults(func=bench_labeling)
 
 
-def bench_simulate(n_candidates: int = 28, repeats: int = 200, seed: int = 0) -> dict:
+def bench_simulate(n_candidates: int = 28, repeats: int = 200, seed: int = 0,
+                   backend: Backend = DEFAULT_BACKEND) -> dict:
     """Time ``sim.simulate`` on one pool of ``n_candidates`` (``sim.random_trajectories``), single thread.
 
     Returns the median and best wall-clock ms per pool, the best CPU ms per pool (``time.thread_time``,
@@ -52,17 +73,18 @@ def bench_simulate(n_candidates: int = 28, repeats: int = 200, seed: int = 0) ->
     """
     trajs = sim.random_trajectories(n_candidates, seed)
     vel, acc = np.array([10.0, 0.0]), np.array([0.5, 0.0])
-    sim.simulate(trajs, vel, acc)  # warm the constant matrices
+    sim.simulate(trajs, vel, acc, backend=backend)  # warm the constant matrices (and the kernels)
     wall, cpu = [], []
     for _ in range(max(1, repeats)):
         start_wall, start_cpu = time.perf_counter(), time.thread_time()
-        sim.simulate(trajs, vel, acc)
+        sim.simulate(trajs, vel, acc, backend=backend)
         cpu.append(time.thread_time() - start_cpu)
         wall.append(time.perf_counter() - start_wall)
     median = float(np.median(wall))
     return {
         "n_candidates": n_candidates,
         "repeats": len(wall),
+        "backend": backend,
         "ms_per_pool_median": median * 1e3,
         "ms_per_pool_min": float(np.min(wall)) * 1e3,
         "cpu_ms_per_pool_min": float(np.min(cpu)) * 1e3,
@@ -77,69 +99,118 @@ def bench_labeling(args: argparse.Namespace) -> int:
         return _bench(args)
 
 
+def _scenes(args: argparse.Namespace, rng: np.random.Generator) -> list:
+    """(scene, pool, previous) per scene: random scenes, or a bag's scenes with dense pools."""
+    out = []
+    if args.scenes_bag is None:
+        for s in range(args.scenes):
+            scene, _ = oracle.random_scene(rng, f"bench{s}", n_agents=args.agents)
+            pool = oracle.random_pool(rng, args.pool, float(scene.ego.velocity[0]))
+            out.append((scene, pool, oracle.random_previous(rng, scene, pool[:1])[0]))
+        return out
+    from navscore_ros.core.data.bags import read_scenes
+
+    scenes = list(read_scenes(args.scenes_bag))
+    if not scenes:
+        raise ValueError(f"{args.scenes_bag}: no scenes")
+    for i in np.unique(np.linspace(0, len(scenes) - 1, args.scenes).round().astype(int)):
+        scene = scenes[int(i)]
+        pool = oracle.dense_pool(scene, args.pool, seed=int(i))
+        out.append((scene, pool, oracle.random_previous(rng, scene, pool[:1])[0]))
+    return out
+
+
+def _same(a: metric.Labels, b: metric.Labels) -> bool:
+    """Every field of two label sets equal (NaN where NaN)."""
+    arrays = (*metric.SUBSCORES, "epdms", "pdms", "pdm_score", "states", "filtered_by_human")
+    return (all(np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True) for k in arrays)
+            and a.unfiltered.keys() == b.unfiltered.keys()
+            and all(np.array_equal(a.unfiltered[k], b.unfiltered[k], equal_nan=True) for k in a.unfiltered)
+            and a.human == b.human and a.metric_version == b.metric_version)
+
+
 def _bench(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
+    scenes = _scenes(args, rng)
+    first_call_s = labeling.warm_up()  # numba's import and the kernels, before anything else runs them
     work = []
     context_seconds = 0.0
-    for s in range(args.scenes):
-        scene, _ = oracle.random_scene(rng, f"bench{s}", n_agents=args.agents)
-        pool = oracle.random_pool(rng, args.pool, float(scene.ego.velocity[0]))
-        previous = oracle.random_previous(rng, scene, pool[:1])[0]
+    for scene, pool, previous in scenes:
         start = time.perf_counter()
         ctx = SceneContext.build(scene)
         context_seconds += time.perf_counter() - start
         work.append((ctx, pool, previous))
-    print(f"scenes: {args.scenes} x {args.agents} agents, pools of {args.pool}, threads: 1; SceneContext.build "
-          f"(maps, PDM-Closed reference, reference + human): {context_seconds / args.scenes * 1e3:.1f} ms/scene, once")
+    source = f"bag {args.scenes_bag} (dense pools)" if args.scenes_bag else f"random, {args.agents} agents"
+    print(f"scenes: {len(work)} ({source}), pools of {args.pool}, threads: 1; SceneContext.build "
+          f"(maps, PDM-Closed reference, reference + human): {context_seconds / len(work) * 1e3:.1f} ms/scene, once")
 
-    def run_fast():
-        for ctx, pool, previous in work:
-            for _ in range(args.repeats):
-                labeling.label(ctx, pool, previous=previous)
+    def run(backend: str) -> list[metric.Labels]:
+        return [labeling.label(ctx, pool, previous=previous, backend=backend)
+                for ctx, pool, previous in work for _ in range(args.repeats)]
 
-    for ctx, pool, previous in work:  # warm-up (constant matrices of the simulator and the comfort filters)
-        labeling.label(ctx, pool, previous=previous)
-    n_pools = args.scenes * args.repeats
-    walls, cpus = [], []
-    for _ in range(args.passes):  # best of several passes: other processes on a shared core only slow one down
-        start, start_cpu = time.perf_counter(), time.thread_time()
-        run_fast()
-        cpus.append(time.thread_time() - start_cpu)
-        walls.append(time.perf_counter() - start)
-    fast_s, cpu_s = min(walls), min(cpus)
-    fast_cps = n_pools * args.pool / fast_s
-    cpu_cps = n_pools * args.pool / cpu_s
-    print(f"fast path : {fast_cps:10.0f} candidates/s  ({fast_s / n_pools * 1e3:.2f} ms per pool of {args.pool}, "
-          f"best of {args.passes} passes; median pass {n_pools * args.pool / float(np.median(walls)):.0f}/s)")
-    print(f"fast (cpu): {cpu_cps:10.0f} candidates/s  ({cpu_s / n_pools * 1e3:.2f} CPU ms per pool, time.thread_time)")
-    sim_bench = bench_simulate(n_candidates=args.pool)
-    print(f"simulator : {sim_bench['sims_per_s']:10.0f} simulations/s ({sim_bench['ms_per_pool_median']:.2f} ms median, "
-          f"{sim_bench['cpu_ms_per_pool_min']:.2f} CPU ms best per pool of {args.pool})")
+    warm = [(labeling.label(ctx, pool, previous=previous, backend=FAST),  # warm-up (constant matrices, kernels)
+             labeling.label(ctx, pool, previous=previous, backend=BASELINE)) for ctx, pool, previous in work]
+    identical = all(_same(fast, base) for fast, base in warm)
+    n = len(work) * args.repeats * args.pool
+    walls: dict[str, list[float]] = {FAST: [], BASELINE: []}
+    cpus: dict[str, list[float]] = {FAST: [], BASELINE: []}
+    for _ in range(args.passes):  # alternating: a drifting machine slows both alike; best of the passes
+        for backend in (BASELINE, FAST):
+            start, start_cpu = time.perf_counter(), time.thread_time()
+            run(backend)
+            cpus[backend].append(time.thread_time() - start_cpu)
+            walls[backend].append(time.perf_counter() - start)
+    cps = {k: n / min(v) for k, v in walls.items()}
+    cpu_cps = {k: n / min(v) for k, v in cpus.items()}
+    n_pools = len(work) * args.repeats
+    for name, backend in (("fast path", FAST), ("baseline ", BASELINE)):
+        print(f"{name} : {cps[backend]:10.0f} candidates/s  ({min(walls[backend]) / n_pools * 1e3:.2f} ms per pool of "
+              f"{args.pool}, best of {args.passes} passes; median pass {n / float(np.median(walls[backend])):.0f}/s; "
+              f"CPU time {cpu_cps[backend]:.0f}/s)  backend={backend}")
+    speedup, cpu_speedup = cps[FAST] / cps[BASELINE], cpu_cps[FAST] / cpu_cps[BASELINE]
+    print(f"speedup   : {speedup:10.2f}x  (CPU time {cpu_speedup:.2f}x); labels identical: {identical}; "
+          f"fast path's first use in this process (numba import + kernels): {first_call_s:.2f} s")
+    repeats = max(3, min(200, 20000 // args.pool))
+    sims = {backend: bench_simulate(n_candidates=args.pool, repeats=repeats, backend=backend)
+            for backend in (BASELINE, FAST)}
+    sims20 = {backend: bench_simulate(n_candidates=20, repeats=200, backend=backend) for backend in (BASELINE, FAST)}
+    for pool_size, table in ((args.pool, sims), (20, sims20)):
+        print(f"simulator : {table[FAST]['sims_per_s']:10.0f} simulations/s ({table[FAST]['ms_per_pool_median']:.2f} ms "
+              f"median, {table[FAST]['cpu_ms_per_pool_min']:.2f} CPU ms best per pool of {pool_size}); baseline "
+              f"{table[BASELINE]['sims_per_s']:.0f}/s ({table[BASELINE]['ms_per_pool_median']:.2f} ms median)")
 
     oracle_cps = float("nan")
     if args.oracle_scenes:
         start = time.perf_counter()
-        n = 0
+        n_oracle = 0
         for ctx, pool, previous in work[: args.oracle_scenes]:
             oracle.label(ctx.scene, pool, ctx.reference, previous)
-            n += len(pool)
+            n_oracle += len(pool)
         oracle_s = time.perf_counter() - start
-        oracle_cps = n / oracle_s
-        print(f"oracle    : {oracle_cps:10.1f} candidates/s  ({oracle_s / n * 1e3:.1f} ms per candidate, {n} candidates)")
-    ratio = fast_cps / oracle_cps if oracle_cps == oracle_cps else float("nan")
-    print(f"ratio     : {ratio:10.1f}x")
+        oracle_cps = n_oracle / oracle_s
+        print(f"oracle    : {oracle_cps:10.1f} candidates/s  ({oracle_s / n_oracle * 1e3:.1f} ms per candidate, "
+              f"{n_oracle} candidates)")
+    ratio = cps[FAST] / oracle_cps if oracle_cps == oracle_cps else float("nan")
+    print(f"ratio     : {ratio:10.1f}x  (fast path / oracle)")
 
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()
-        run_fast()
+        run(FAST)
         prof.disable()
         out = io.StringIO()
         pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(18)
         print(out.getvalue())
-    print(json_text({"fast_cps": round(fast_cps, 1), "fast_cpu_cps": round(cpu_cps, 1),
+    print(json_text({"fast_cps": round(cps[FAST], 1), "fast_cpu_cps": round(cpu_cps[FAST], 1),
+                     "baseline_cps": round(cps[BASELINE], 1), "baseline_cpu_cps": round(cpu_cps[BASELINE], 1),
+                     "speedup": round(speedup, 2), "cpu_speedup": round(cpu_speedup, 2),
+                     "labels_identical": identical, "first_call_s": round(first_call_s, 3),
                      "oracle_cps": round(oracle_cps, 2), "ratio": round(ratio, 1),
-                     "sim_per_s": round(sim_bench["sims_per_s"], 1), "passes": args.passes,
-                     "pool": args.pool, "agents": args.agents, "scenes": args.scenes, "threads": 1,
-                     "context_ms_per_scene": round(context_seconds / args.scenes * 1e3, 2)}))
+                     "sim_per_s": round(sims[FAST]["sims_per_s"], 1),
+                     "sim_baseline_per_s": round(sims[BASELINE]["sims_per_s"], 1),
+                     "sim20_ms": round(sims20[FAST]["ms_per_pool_median"], 3),
+                     "sim20_baseline_ms": round(sims20[BASELINE]["ms_per_pool_median"], 3),
+                     "passes": args.passes, "pool": args.pool, "agents": args.agents, "scenes": len(work),
+                     "scenes_bag": args.scenes_bag, "threads": 1,
+                     "context_ms_per_scene": round(context_seconds / len(work) * 1e3, 2)}))
     return 0

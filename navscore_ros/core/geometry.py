@@ -16,6 +16,10 @@ y left, heading counter-clockwise from +x. What lives here:
 - Polylines: :class:`Polyline` (projection of points: arc length, distance, segment, foot; shapely's
   ``line_locate_point`` up to rounding) and :class:`SegmentGrid` ("within r of the polyline", shapely
   ``dwithin`` semantics).
+
+The hot tests (``PolygonSet.contains`` / ``contains_any``, ``SegmentGrid.squared_distance`` / ``within``,
+``Polyline.locate``) take ``backend=``: ``"numba"`` (default) runs a loop kernel of ``core.kernels``,
+``"numpy"`` the batched baseline; both return the same bits (``core.backend``).
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+
+from navscore_ros.core.backend import DEFAULT_BACKEND, Backend, check_backend, kernels
 
 # ---------------------------------------------------------------------------------------------------- SE(2)
 
@@ -75,8 +81,13 @@ def rotate_vectors(vectors: np.ndarray, angle: float) -> np.ndarray:
 def relative_angle(origin_xy: np.ndarray, heading: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
     """nuPlan's angle [0, pi] between the heading and the vector origin -> target (NaN where they coincide)."""
     v = target_xy - origin_xy
+    return relative_angle_of(v[..., 0], v[..., 1], heading)
+
+
+def relative_angle_of(vx: np.ndarray, vy: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """:func:`relative_angle` of the vectors (vx, vy) = target - origin."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        dot = (np.cos(heading) * v[..., 0] + np.sin(heading) * v[..., 1]) / np.hypot(v[..., 0], v[..., 1])
+        dot = (np.cos(heading) * vx + np.sin(heading) * vy) / np.hypot(vx, vy)
         return np.arccos(dot)
 
 
@@ -251,15 +262,31 @@ class PolygonSet:
     def build(polygons) -> PolygonSet:
         """From objects with ``id``, ``exterior`` (N, 2) and ``holes`` (``scene.MapPolygon``)."""
         geoms = np.array([shapely.Polygon(p.exterior, list(p.holes)) for p in polygons], dtype=object)
+        return PolygonSet.from_geoms(tuple(p.id for p in polygons), geoms)
+
+    @staticmethod
+    def from_geoms(ids: tuple[str, ...], geoms: np.ndarray) -> PolygonSet:
+        """From shapely polygons (P,) (object array) and their ids; the polygons are prepared."""
         if not len(geoms):
             empty = np.zeros((0, 1))
             return PolygonSet((), geoms, np.zeros((0, 4)), np.zeros((0, 2)), empty, empty, empty, empty)
         shapely.prepare(geoms)
         frames, hu, hv, sure_below, unsure_below = _rectangle_certificates(geoms)
         axes = np.concatenate([frames[:, :2], np.stack([-frames[:, 1], frames[:, 0]], 1)])
-        return PolygonSet(tuple(p.id for p in polygons), geoms, np.asarray(shapely.bounds(geoms), dtype=np.float64),
+        return PolygonSet(tuple(ids), geoms, np.asarray(shapely.bounds(geoms), dtype=np.float64),
                           axes, np.concatenate([frames[:, 2], frames[:, 3]])[:, None],
                           np.concatenate([hu, hv])[:, None], sure_below[:, None], unsure_below[:, None])
+
+    def box_touch_codes(self, corners: np.ndarray, bi: np.ndarray, ti: np.ndarray, index: int = 0) -> np.ndarray:
+        """(K,) uint8 for the closed boxes ``corners[bi, ti]`` (corners (B, T, 4, 2)) against polygon
+        ``index``: 1 = certainly intersecting (a corner certainly strictly inside), 0 = certainly not
+        (every corner beyond one side of the rectangle that covers the polygon), 2 = undecided (shapely
+        ``intersects`` decides). Exact where decided (``kernels.box_touch_codes``); all undecided
+        beyond 1e5 m."""
+        codes = np.empty(len(bi), np.uint8)
+        kernels().box_touch_codes(self.axes, self.shift, self.half, self.sure_below, self.unsure_below, index,
+                                  np.ascontiguousarray(corners), bi, ti, CERTIFICATE_MAX_COORD, codes)
+        return codes
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -275,13 +302,28 @@ class PolygonSet:
         p = len(self)
         return np.maximum(uv[:p], uv[p:])
 
-    def contains(self, xy: np.ndarray) -> np.ndarray:
+    def _codes(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's certificate classes (P, M) uint8 (1 inside, 0 outside, 2 undecided) of points
+        (x, y) and the number of undecided points per polygon (``kernels.rectangle_codes``)."""
+        codes = np.empty((len(self), len(x)), np.uint8)
+        undecided = kernels().rectangle_codes(self.axes, self.shift, self.half, self.sure_below, self.unsure_below,
+                                              self.bounds, np.ascontiguousarray(x), np.ascontiguousarray(y), codes)
+        return codes, undecided
+
+    def contains(self, xy: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
         """(P, M) strict containment of points xy (M, 2) in each polygon (boundary points are outside)."""
         x, y = xy[:, 0], xy[:, 1]
         if len(x) == 0 or len(self) == 0:
             return np.zeros((len(self), len(x)), bool)
         if np.abs(xy).max() >= CERTIFICATE_MAX_COORD:  # beyond the certificates' rounding analysis
             return np.stack([shapely.contains_xy(g, x, y) for g in self.geoms])
+        if check_backend(backend) == "numba":
+            codes, undecided = self._codes(x, y)
+            inside = codes == 1
+            for i in np.flatnonzero(undecided):
+                idx = np.flatnonzero(codes[i] == 2)
+                inside[i, idx] = shapely.contains_xy(self.geoms[i], x[idx], y[idx])
+            return inside
         s = self._rectangle_distance(xy)
         sure = s < self.sure_below
         unsure = (s < self.unsure_below) & ~sure
@@ -290,14 +332,57 @@ class PolygonSet:
             sure[i, idx] = shapely.contains_xy(self.geoms[i], x[idx], y[idx])
         return sure
 
-    def contains_any(self, xy: np.ndarray) -> np.ndarray:
+    def corner_codes(self, corners: np.ndarray, centers: np.ndarray, cos: np.ndarray, sin: np.ndarray,
+                     half_length: float, half_width: float, *, any_polygon: bool = False) -> np.ndarray:
+        """(K, P) uint8: bit j of entry [k, p] = corner j of box k is strictly inside polygon p (the
+        answers of :meth:`contains` on the 4K corners, one byte per box; kernel ``box_corner_codes``).
+
+        corners (K, 4, 2) of the oriented boxes with centres (K, 2), headings cos / sin (K,) and half
+        sizes. any_polygon: only the union over the polygons of each box's bits is needed (a corner
+        already known inside one polygon is not asked about the others, as in :meth:`contains_any`);
+        the per-polygon bits are then those of a subset of the polygons holding each corner, their
+        union exact."""
+        k, p = len(corners), len(self)
+        if k == 0 or p == 0:
+            return np.zeros((k, p), np.uint8)
+        flat = corners.reshape(-1, 2)
+        if max(flat.max(), -flat.min()) >= CERTIFICATE_MAX_COORD:
+            inside = self.contains(flat, "numpy").reshape(p, k, 4)
+            return (inside * (1 << np.arange(4, dtype=np.uint8))).sum(-1, dtype=np.uint8).T.copy()
+        codes = np.empty((k, p), np.uint8)
+        undecided = kernels().box_corner_codes(self.axes, self.shift, self.half, self.sure_below, self.unsure_below,
+                                               self.bounds, np.ascontiguousarray(corners), np.ascontiguousarray(centers),
+                                               np.ascontiguousarray(cos), np.ascontiguousarray(sin), float(half_length),
+                                               float(half_width), 1e-9, codes)
+        if undecided.any():
+            kern = kernels()
+            known = np.bitwise_or.reduce(codes & 15, axis=1) if any_polygon else np.zeros(k, np.uint8)
+            for i in np.flatnonzero(undecided):
+                box, corner = np.empty(undecided[i], np.int64), np.empty(undecided[i], np.int64)
+                n = kern.undecided_corners(codes, i, known, any_polygon, box, corner)
+                if n:
+                    box, corner = box[:n], corner[:n]
+                    inside = shapely.contains_xy(self.geoms[i], corners[box, corner, 0], corners[box, corner, 1])
+                    kern.set_corner_bits(codes, i, box, corner, inside, known)
+            codes &= 15
+        return codes
+
+    def contains_any(self, xy: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
         """(M,) whether each point is strictly inside at least one polygon (= ``contains(xy).any(0)``; a
         point found inside one polygon is not asked about the others)."""
         x, y = xy[:, 0], xy[:, 1]
         if len(x) == 0 or len(self) == 0:
             return np.zeros(len(x), bool)
         if np.abs(xy).max() >= CERTIFICATE_MAX_COORD:
-            return self.contains(xy).any(0)
+            return self.contains(xy, backend).any(0)
+        if check_backend(backend) == "numba":
+            codes, undecided = self._codes(x, y)
+            inside = (codes == 1).any(0)
+            for i in np.flatnonzero(undecided):
+                idx = np.flatnonzero((codes[i] == 2) & ~inside)
+                if len(idx):
+                    inside[idx] = shapely.contains_xy(self.geoms[i], x[idx], y[idx])
+            return inside
         s = self._rectangle_distance(xy)
         sure = s < self.sure_below
         inside = sure.any(0)
@@ -374,9 +459,17 @@ class Polyline:
         return Projection(self.start_measure[j] + tj * self.length[j], np.sqrt(d2[rows, j]), j, tj,
                           np.stack([fx[rows, j], fy[rows, j]], -1))
 
-    def locate(self, xy: np.ndarray) -> np.ndarray:
-        """(M,) arc length of the nearest point of the line to each point (shapely ``line_locate_point``)."""
-        return self.project(xy).arc_length
+    def locate(self, xy: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
+        """(M,) arc length of the nearest point of the line to each point (shapely ``line_locate_point``):
+        :meth:`project`'s, also with ``backend="numba"`` (``kernels.polyline_locate``, one pass over the
+        segments per point instead of (M, S) arrays)."""
+        if check_backend(backend) == "numpy" or not len(self.length):
+            return self.project(xy).arc_length
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        out = np.empty(len(xy))
+        kernels().polyline_locate(np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]), self.start,
+                                  self.direction, self.length2, self.length, self.start_measure, out)
+        return out
 
 
 NEAR_MARGIN = 1e-7  # [m] SegmentGrid distances this close to the radius are left to shapely (>> rounding)
@@ -436,8 +529,14 @@ class SegmentGrid:
         return SegmentGrid(radius, line, tree, origin, shape, first, count, seg[order],
                            np.stack([a[:, 0], a[:, 1], e[:, 0], e[:, 1], inv_ee]))
 
-    def squared_distance(self, xy: np.ndarray) -> np.ndarray:
+    def squared_distance(self, xy: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
         """(M,) squared distance of each point to its cell's segments (inf where the cell lists none)."""
+        if check_backend(backend) == "numba":
+            out = np.empty(len(xy))
+            kernels().grid_squared_distance(np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]),
+                                            float(self.origin[0]), float(self.origin[1]), _GRID_CELL, self.shape[0],
+                                            self.shape[1], self.first, self.count, self.segments, self.table, out)
+            return out
         ij = np.floor((xy - self.origin) / _GRID_CELL).astype(np.int64)
         inside = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < self.shape[0]) & (ij[:, 1] < self.shape[1])
         cell = np.where(inside, ij[:, 0] * self.shape[1] + ij[:, 1], 0)
@@ -454,13 +553,13 @@ class SegmentGrid:
         rx, ry = dx - t * ex, dy - t * ey
         return np.where(listed, rx * rx + ry * ry, np.inf).min(1)
 
-    def within(self, xy: np.ndarray) -> np.ndarray:
+    def within(self, xy: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
         """(M,) whether each point (M, 2) is within ``radius`` of the polyline (shapely ``dwithin``)."""
         if self.shape == (0, 0) or not len(xy) or np.abs(xy).max() >= CERTIFICATE_MAX_COORD:
             unsure = np.arange(len(xy))
             near = np.zeros(len(xy), bool)
         else:
-            d2 = self.squared_distance(xy)
+            d2 = self.squared_distance(xy, backend)
             near = d2 <= (self.radius - NEAR_MARGIN) ** 2
             unsure = np.flatnonzero(~near & (d2 <= (self.radius + NEAR_MARGIN) ** 2))
         if len(unsure):

@@ -53,6 +53,7 @@ import shapely
 from scipy.spatial import cKDTree
 
 from navscore_ros.core import sim
+from navscore_ros.core.backend import DEFAULT_BACKEND, check_backend, kernels
 from navscore_ros.core.geometry import Polyline
 from navscore_ros.core.metric import SceneMaps, build_scene_maps, pdm_closed_scores
 from navscore_ros.core.scene import SIM_DT, SIM_STEPS, Scene, is_agent
@@ -169,40 +170,103 @@ def _obstacles(scene: Scene, maps: SceneMaps) -> _Obstacles:
                       velocity, lights)
 
 
-def _corridor_occupancy(path: _Path, obs: _Obstacles, half_width: float) -> tuple[np.ndarray, np.ndarray]:
-    """occupied (T, K) and the lowest along-path speed of what occupies each sample (T, K; +inf if free)."""
-    t_count, k_count = len(obs.centers), len(path.s)
-    occupied = np.zeros((t_count, k_count), bool)
-    lead_speed = np.full((t_count, k_count), np.inf)
-    normal = np.stack([-np.sin(path.heading), np.cos(path.heading)], axis=-1)  # (K, 2)
+def _reach(obs: _Obstacles, half_width: float) -> np.ndarray:
+    """(A,) how far from an obstacle's centre a path sample can be whose corridor it covers: its (grown)
+    half diagonal plus the corridor half width."""
+    return np.hypot(obs.half_length, obs.half_width) + half_width
+
+
+def _near_pairs(base: _Path, paths: list[_Path], obs: _Obstacles, half_width: float) -> tuple[np.ndarray, ...]:
+    """The (path, update time, obstacle) triples whose centre lies within reach + PATH_STEP of one of the
+    path's samples, path by path in row-major (time, obstacle) order, and that nearest sample:
+    (p_idx, t_idx, a_idx, nearest).
+
+    What one KD query of every centre against every path gives, from fewer queries (exact shortcuts): a
+    centre that is the same at every update time (a static object) is asked once, and a centre farther than
+    reach + PATH_STEP + max |offset| from the base path is near no path (each offset path's sample lies
+    within |offset| of the base path's; 1e-6 m covers the rounding)."""
+    centers = obs.centers
+    limit = _reach(obs, half_width) + PATH_STEP  # (A,)
+    static = (centers == centers[:1]).all(axis=(0, 2))  # (A,)
+    asked = np.ones(centers.shape[:2], bool)
+    asked[1:, static] = False
+    t_ask, a_ask = np.nonzero(asked)
+    slack = max(abs(o) for o in LATERAL_OFFSETS) + 1e-6
+    base_tree = cKDTree(base.xy)
+    dist, _ = base_tree.query(centers[t_ask, a_ask], distance_upper_bound=float(limit.max() + slack))
+    close = np.zeros(centers.shape[:2], bool)
+    close[t_ask, a_ask] = dist <= limit[a_ask] + slack
+    close[1:, static] = close[0, static]
+    t_close, a_close = np.nonzero(close)
+    parts = []
+    for j, path in enumerate(paths):
+        tree = base_tree if path is base else cKDTree(path.xy)
+        # a bounded query returns the exact nearest sample of every centre within the bound
+        dist, nearest = tree.query(centers[t_close, a_close], distance_upper_bound=float(limit.max()))
+        near = dist <= limit[a_close]
+        parts.append((np.full(int(near.sum()), j), t_close[near], a_close[near], nearest[near]))
+    return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
+
+
+def _occupancy(base: _Path, paths: list[_Path], obs: _Obstacles, half_width: float,
+               backend: str = DEFAULT_BACKEND) -> tuple[np.ndarray, np.ndarray]:
+    """occupied (P, T, K) and the lowest along-path speed of what occupies each sample (P, T, K; +inf
+    where free) of each path's corridor: the path +- ``half_width``, CORRIDOR_SAMPLES points across.
+
+    Only the obstacles of :func:`_near_pairs` are tested, each against the path samples around its nearest
+    one (a window covering the largest reach), and of those only against the samples within its own reach
+    (+ 1e-6 m: a covered corridor point lies within the half diagonal of the centre, its sample within the
+    half width of the point). backend "numba": the window and corridor tests as ``kernels.corridor_window_hits``
+    and ``kernels.corridor_cover`` (cos / sin stay numpy, on the same arrays: the same bits)."""
+    t_count, k_count = len(obs.centers), len(base.s)
+    occupied = np.zeros((len(paths), t_count, k_count), bool)
+    lead_speed = np.full((len(paths), t_count, k_count), np.inf)
+    xy = np.stack([p.xy for p in paths])  # (P, K, 2)
+    heading = np.stack([p.heading for p in paths])  # (P, K)
+    cos, sin = np.cos(heading), np.sin(heading)
     lateral = np.linspace(-half_width, half_width, CORRIDOR_SAMPLES)
-    pts = path.xy[:, None, :] + lateral[None, :, None] * normal[:, None, :]  # (K, L, 2)
+
+    def corridor(p: np.ndarray, k: np.ndarray) -> np.ndarray:  # (..., L, 2) corridor points of samples (p, k)
+        normal = np.stack([-sin[p, k], cos[p, k]], axis=-1)
+        return xy[p, k][..., None, :] + lateral[:, None] * normal[..., None, :]
+
     if obs.centers.shape[1]:
-        # each obstacle at each update time is only tested against the path samples around the sample
-        # nearest to its centre (a window covering its half diagonal plus the corridor half width)
-        reach = np.hypot(obs.half_length, obs.half_width) + half_width  # (A,)
-        dist, nearest = cKDTree(path.xy).query(obs.centers)  # (T, A) each
-        near = dist <= (reach + PATH_STEP)[None]
-        t_idx, a_idx = np.nonzero(near)
-        if len(t_idx):
-            w = int(np.ceil(reach.max() / PATH_STEP)) + 1
-            k_idx = np.clip(nearest[t_idx, a_idx][:, None] + np.arange(-w, w + 1)[None], 0, k_count - 1)  # (H, W)
-            c, s = np.cos(obs.heading[a_idx]), np.sin(obs.heading[a_idx])
-            rel = pts[k_idx] - obs.centers[t_idx, a_idx][:, None, None, :]  # (H, W, L, 2)
-            lon = rel[..., 0] * c[:, None, None] + rel[..., 1] * s[:, None, None]
-            lat = rel[..., 1] * c[:, None, None] - rel[..., 0] * s[:, None, None]
-            inside = ((np.abs(lon) <= obs.half_length[a_idx][:, None, None])
-                      & (np.abs(lat) <= obs.half_width[a_idx][:, None, None])).any(axis=-1)  # (H, W)
-            tangent = np.stack([np.cos(path.heading), np.sin(path.heading)], axis=-1)  # (K, 2)
-            along = (obs.velocity[a_idx][:, None, :] * tangent[k_idx]).sum(-1)  # (H, W)
-            hit_h, hit_w = np.nonzero(inside)
-            rows, cols = t_idx[hit_h], k_idx[hit_h, hit_w]
-            occupied[rows, cols] = True
-            np.minimum.at(lead_speed, (rows, cols), along[hit_h, hit_w])
-    for light in obs.red_lights:
-        hit = shapely.contains_xy(light, pts[..., 0], pts[..., 1]).any(axis=-1)  # (K,)
-        occupied |= hit[None]
-        lead_speed = np.where(hit[None], np.minimum(lead_speed, 0.0), lead_speed)
+        p_idx, t_idx, a_idx, nearest = _near_pairs(base, paths, obs, half_width)
+        reach = _reach(obs, half_width)  # (A,)
+        w = int(np.ceil(reach.max() / PATH_STEP)) + 1
+        center = obs.centers[t_idx, a_idx]  # (H, 2)
+        bound = (reach[a_idx] + 1e-6) ** 2
+        if check_backend(backend) == "numba":
+            kern = kernels()
+            hit_h = np.empty(len(p_idx) * (2 * w + 1), np.int64)
+            hit_k = np.empty_like(hit_h)
+            count = kern.corridor_window_hits(xy, p_idx, nearest, center, bound, w, hit_h, hit_k)
+            hit_h, hit_k = hit_h[:count], hit_k[:count]
+            heading_hit = obs.heading[a_idx[hit_h]]
+            kern.corridor_cover(hit_h, hit_k, p_idx, t_idx, a_idx, xy, cos, sin, lateral, center, np.cos(heading_hit),
+                                np.sin(heading_hit), obs.half_length, obs.half_width, obs.velocity, occupied,
+                                lead_speed)
+        else:
+            k_idx = np.clip(nearest[:, None] + np.arange(-w, w + 1)[None], 0, k_count - 1)  # (H, W)
+            gap = xy[p_idx[:, None], k_idx] - center[:, None, :]  # (H, W, 2)
+            hit_h, hit_w = np.nonzero(gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1] <= bound[:, None])
+            p_hit, a_hit, k_hit = p_idx[hit_h], a_idx[hit_h], k_idx[hit_h, hit_w]
+            c, s = np.cos(obs.heading[a_hit]), np.sin(obs.heading[a_hit])
+            rel = corridor(p_hit, k_hit) - center[hit_h][:, None, :]  # (N, L, 2)
+            lon = rel[..., 0] * c[:, None] + rel[..., 1] * s[:, None]
+            lat = rel[..., 1] * c[:, None] - rel[..., 0] * s[:, None]
+            inside = ((np.abs(lon) <= obs.half_length[a_hit][:, None])
+                      & (np.abs(lat) <= obs.half_width[a_hit][:, None])).any(axis=-1)  # (N,)
+            cells = p_hit[inside], t_idx[hit_h[inside]], k_hit[inside]
+            tangent = np.stack([cos[cells[0], cells[2]], sin[cells[0], cells[2]]], axis=-1)  # (hits, 2)
+            occupied[cells] = True
+            np.minimum.at(lead_speed, cells, (obs.velocity[a_hit[inside]] * tangent).sum(-1))
+    if obs.red_lights:
+        pts = corridor(*np.indices(heading.shape))  # (P, K, L, 2)
+        for light in obs.red_lights:
+            hit = shapely.contains_xy(light, pts[..., 0], pts[..., 1]).any(axis=-1)[:, None]  # (P, 1, K)
+            occupied |= hit
+            lead_speed = np.where(hit, np.minimum(lead_speed, 0.0), lead_speed)
     return occupied, lead_speed
 
 
@@ -219,59 +283,80 @@ def _speed_limit(scene: Scene, maps: SceneMaps) -> float:
 
 
 def _next_occupied(occupied: np.ndarray) -> np.ndarray:
-    """(T, K + 1): index of the first occupied sample at or after each sample (K when none)."""
-    t_count, k_count = occupied.shape
-    idx = np.where(occupied, np.arange(k_count)[None], k_count)
-    nxt = np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]
-    return np.concatenate([nxt, np.full((t_count, 1), k_count)], axis=1)
+    """(..., K + 1): index of the first occupied sample at or after each sample (K when none) of
+    occupied (..., K)."""
+    k_count = occupied.shape[-1]
+    idx = np.where(occupied, np.arange(k_count), k_count)
+    nxt = np.minimum.accumulate(idx[..., ::-1], axis=-1)[..., ::-1]
+    return np.concatenate([nxt, np.full(occupied.shape[:-1] + (1,), k_count)], axis=-1)
 
 
-def _idm_unroll(paths: list[_Path], occupancy: list[tuple[np.ndarray, np.ndarray]], v0: float,
-                targets: np.ndarray) -> np.ndarray:
-    """Progress (P, 41) of each proposal along its path; proposals are path-major over ``targets``."""
+def _idm_unroll(paths: list[_Path], occupied: np.ndarray, lead_speed: np.ndarray, v0: float,
+                targets: np.ndarray, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+    """Progress (P, 41) of each proposal along its path; proposals are path-major over ``targets``
+    (occupied, lead_speed: the paths' corridors, :func:`_occupancy`). backend "numba": the loop body as
+    ``kernels.idm_step`` (the power term stays numpy, on the same values: the same bits)."""
     n_paths, n_speeds = len(paths), len(targets)
     p_count = n_paths * n_speeds
     path_of = np.repeat(np.arange(n_paths), n_speeds)
+    rows = [slice(j * n_speeds, (j + 1) * n_speeds) for j in range(n_paths)]
     target = np.tile(targets, n_paths)
     front = sim.PACIFICA.front_length
     k_count = len(paths[0].s)
     path_s = np.stack([np.append(p.s, np.inf) for p in paths])  # (paths, K + 1)
-    next_hit = np.stack([_next_occupied(occ) for occ, _ in occupancy])  # (paths, T, K + 1)
-    speed = np.stack([np.concatenate([spd, np.zeros((len(spd), 1))], axis=1) for _, spd in occupancy])
+    next_hit = _next_occupied(occupied)  # (paths, T, K + 1)
+    speed = np.concatenate([lead_speed, np.zeros(lead_speed.shape[:-1] + (1,))], axis=-1)
     progress = np.zeros((p_count, SIM_STEPS))
     v = np.full(p_count, max(v0, 0.0))
     s = np.zeros(p_count)
-    lead_s = np.full(p_count, np.inf)
-    lead_v = np.zeros(p_count)
+    k0 = np.empty(p_count, np.int64)
     two_sqrt_ab = 2.0 * np.sqrt(IDM_ACCEL_MAX * IDM_DECEL_MAX)
+    any_obstacle, any_lead = bool(occupied.any()), False  # nothing occupied: no lead is ever found
+    if check_backend(backend) == "numba":
+        kern = kernels()
+        state = np.zeros((5, p_count))
+        state[kern.I_V], state[kern.I_TARGET] = v, target
+        found = np.zeros(p_count, bool)
+        c = np.zeros(kern.N_IDM_CONSTANTS)
+        c[[kern.IC_FRONT, kern.IC_TWO_SQRT_AB, kern.IC_RADIUS, kern.IC_MIN_GAP, kern.IC_HEADWAY, kern.IC_ACCEL_MAX,
+           kern.IC_DECEL_MAX, kern.IC_DT, kern.IC_MIN_DISTANCE]] = (
+            front, two_sqrt_ab, OBSTACLE_RADIUS, IDM_MIN_GAP, IDM_HEADWAY, IDM_ACCEL_MAX, IDM_DECEL_MAX, SIM_DT, 1e-3)
+        ratio = v / target
+        power = np.empty(p_count)
+        for n in range(SIM_STEPS - 1):
+            update = any_obstacle and n % LEAD_UPDATE_STEPS == 0
+            np.power(ratio, IDM_EXPONENT, out=power)
+            kern.idm_step(n, n // LEAD_UPDATE_STEPS if update else -1, power, ratio, state, found, path_of, path_s,
+                          next_hit, speed, c, progress)
+        return progress
     for n in range(SIM_STEPS - 1):
-        if n % LEAD_UPDATE_STEPS == 0:
+        if any_obstacle and n % LEAD_UPDATE_STEPS == 0:
             t_idx = n // LEAD_UPDATE_STEPS
             bumper = s + front
-            k0 = np.empty(p_count, np.int64)
-            for j in range(n_paths):  # one searchsorted per path, over its 5 policies
-                rows = path_of == j
-                k0[rows] = np.minimum(np.searchsorted(path_s[j, :k_count], bumper[rows]), k_count)
+            for j, path in enumerate(paths):  # one searchsorted per path, over its 5 policies
+                k0[rows[j]] = np.searchsorted(path.s, bumper[rows[j]])
             k = next_hit[path_of, t_idx, k0]
-            ahead = path_s[path_of, k] - bumper
-            found = (k < k_count) & (ahead <= OBSTACLE_RADIUS)
-            lead_s = np.where(found, path_s[path_of, k], np.inf)
-            lead_v = np.where(found, speed[path_of, t_idx, k], 0.0)
-        found = np.isfinite(lead_s)
-        gap = np.maximum(np.where(found, lead_s - (s + front), 1.0), 1e-3)
-        s_star = np.maximum(IDM_MIN_GAP + v * IDM_HEADWAY + v * (v - lead_v) / two_sqrt_ab, 0.0)
-        interaction = np.where(found, (s_star / gap) ** 2, 0.0)
-        accel = IDM_ACCEL_MAX * (1.0 - (v / target) ** IDM_EXPONENT - interaction)
-        accel = np.clip(accel, -IDM_DECEL_MAX, IDM_ACCEL_MAX)
+            found = (k < k_count) & (path_s[path_of, k] - bumper <= OBSTACLE_RADIUS)
+            any_lead = bool(found.any())
+            if any_lead:
+                lead_s = path_s[path_of, k]
+                lead_v = np.where(found, speed[path_of, t_idx, k], 0.0)
+        free = 1.0 - (v / target) ** IDM_EXPONENT
+        if any_lead:  # without a lead the interaction term is 0.0 for all: free - 0.0 is free
+            gap = np.maximum(np.where(found, lead_s - (s + front), 1.0), 1e-3)
+            s_star = np.maximum(IDM_MIN_GAP + v * IDM_HEADWAY + v * (v - lead_v) / two_sqrt_ab, 0.0)
+            free = free - np.where(found, (s_star / gap) ** 2, 0.0)
+        accel = np.minimum(np.maximum(IDM_ACCEL_MAX * free, -IDM_DECEL_MAX), IDM_ACCEL_MAX)
         s = s + v * SIM_DT
         v = np.maximum(v + accel * SIM_DT, 0.0)
         progress[:, n + 1] = s
     return progress
 
 
-def plan_reference(scene: Scene, maps: SceneMaps | None = None) -> ReferencePlan:
+def plan_reference(scene: Scene, maps: SceneMaps | None = None, backend: str = DEFAULT_BACKEND) -> ReferencePlan:
     """Generate, simulate and score the 15 proposals of ``scene`` (``maps``: its metric tables, built
-    with the default config when not given; the proposals are scored with ``maps.config``)."""
+    with the default config when not given; the proposals are scored with ``maps.config``). backend:
+    of the corridor occupancy and the IDM unroll (``core.backend``; both give the same bits)."""
     maps = build_scene_maps(scene) if maps is None else maps
     limit = _speed_limit(scene, maps)
     targets = np.array(SPEED_FRACTIONS) * limit
@@ -280,10 +365,10 @@ def plan_reference(scene: Scene, maps: SceneMaps | None = None) -> ReferencePlan
     base = _base_path(scene.map.centerline, length_ahead)
     paths = [_offset_path(base, off) for off in LATERAL_OFFSETS]
     obstacles = _obstacles(scene, maps)
-    occupancy = [_corridor_occupancy(p, obstacles, sim.PACIFICA.half_width) for p in paths]
-    progress = _idm_unroll(paths, occupancy, v0, targets)
-    path_of = np.repeat(np.arange(len(paths)), len(targets))
-    proposals = np.stack([paths[path_of[i]].pose_at(progress[i]) for i in range(len(progress))])
+    occupied, lead_speed = _occupancy(base, paths, obstacles, sim.PACIFICA.half_width, backend)
+    progress = _idm_unroll(paths, occupied, lead_speed, v0, targets, backend)
+    proposals = np.concatenate([path.pose_at(rows) for path, rows in zip(paths, np.split(progress, len(paths)),
+                                                                         strict=True)])
     states = sim.simulate_poses(proposals, scene.ego.velocity, scene.ego.acceleration, token=scene.token)
     scores = np.asarray(pdm_closed_scores(maps, states), float)
     best = int(np.argmax(scores))

@@ -48,7 +48,12 @@ for all 40 steps before the loop (``_lateral_polynomials``) and evaluated at the
 ``tests/test_sim.py`` checks the whole simulator against a plain step-by-step implementation with
 explicit matrices (1e-9).
 
-Speed: ``navscore bench labeling`` (its simulator line: 28 candidates per pool).
+Two backends (``backend=``, ``core.backend``): ``"numba"`` (default) runs the element-wise steps of the
+resampling and the fits and the whole step loop as ``core.kernels`` kernels (one call per step, cos /
+sin / tan of the state from numpy between two steps), ``"numpy"`` is the batched numpy baseline; the
+matmuls and the LU solve are the same numpy / scipy calls in both, and the states are the same bits.
+
+Speed: ``navscore bench labeling`` (its simulator lines: the pool size and pools of 20, both backends).
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg
 
+from navscore_ros.core.backend import DEFAULT_BACKEND, Backend, check_backend, kernels
 from navscore_ros.core.geometry import box_corners
 from navscore_ros.core.scene import SIM_DT, SIM_STEPS, SceneValidationError, validate_trajectories
 
@@ -209,19 +215,26 @@ def _resample_weights(n_poses: int, interval: float) -> tuple[np.ndarray, np.nda
     return left, frac
 
 
-def reference_poses(trajectories: np.ndarray, interval: float = 0.5, *, token: str = "<sim>") -> np.ndarray:
+def reference_poses(trajectories: np.ndarray, interval: float = 0.5, *, token: str = "<sim>",
+                    backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
     """NAVSIM's reference: prepend the current pose (0, 0, 0), resample linearly at 0.1 s -> (B, 41, 3).
 
     trajectories: (B, N, 3) ego-frame rear-axle poses at t = interval * (1..N) s ((N, 3) is one candidate).
     Past the last pose the last pose is held; past 4 s poses are ignored. Headings are unwrapped in time,
-    interpolated and wrapped to [-pi, pi).
+    interpolated and wrapped to [-pi, pi). backend: "numba" (``kernels.unwrap_resample``) or "numpy".
     """
     if not (np.isfinite(interval) and interval > 0):
         raise SimulationInputError("interval", f"must be a positive number of seconds, got {interval!r}", token)
-    return _reference_poses_unchecked(_check_pose_batch(trajectories, "trajectories", None, token), float(interval))
+    return _reference_poses_unchecked(_check_pose_batch(trajectories, "trajectories", None, token), float(interval),
+                                      backend)
 
 
-def _reference_poses_unchecked(traj: np.ndarray, interval: float) -> np.ndarray:
+def _reference_poses_unchecked(traj: np.ndarray, interval: float, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+    if check_backend(backend) == "numba":
+        left, frac = _resample_weights(traj.shape[1], interval)
+        out = np.empty((traj.shape[0], len(left), 3))
+        kernels().unwrap_resample(np.ascontiguousarray(traj), left, frac, 2.0 * np.pi, np.pi, out)
+        return out
     b, n, _ = traj.shape
     knots = np.empty((b, n + 1, 3))
     knots[:, 0] = 0.0
@@ -327,8 +340,8 @@ def _profile_from_rates(initial: np.ndarray, rates: np.ndarray, dt: float) -> np
     return out
 
 
-def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT,
-                 velocity_penalty: str = VELOCITY_PENALTY) -> tuple[np.ndarray, np.ndarray]:
+def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT, velocity_penalty: str = VELOCITY_PENALTY,
+                 backend: Backend = DEFAULT_BACKEND) -> tuple[np.ndarray, np.ndarray]:
     """Velocity and curvature profiles (B, M) of reference poses (B, M+1, 3) (nuPlan's tracker_utils fits).
 
     Velocity: unknowns v0, a_0..a_{M-2}; displacement_k ~ dt v_k (cos θ_k, sin θ_k), v_k = v0 + dt Σ_{j<k} a_j,
@@ -336,10 +349,13 @@ def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT,
     computes) or 1e-4 ||Δa||² (``"jerk"``, the spec's wording). Curvature: unknowns κ0, κ̇_0..κ̇_{M-2}; wrap(Δθ_k) ~ dt v_k κ_k, penalty
     1e-2 ||κ̇||² + 1e-10 κ0². Both solved exactly on the normal equations (see module doc): the velocity one
     with the constant matrix's LU factors, the curvature one as a tridiagonal system (``_solve_curvature_normal``).
+    backend "numba": the same matmuls and LU solve, the element-wise steps as kernels (the same bits).
     """
     m = ref_poses.shape[1] - 1
     const = _fit_constants(m, dt, velocity_penalty)
     f = const["F"]
+    if check_backend(backend) == "numba":
+        return _fit_profiles_numba(ref_poses, dt, const)
     disp = np.diff(ref_poses[:, :, :2], axis=1)  # (B, M, 2)
     heading = ref_poses[:, :-1, HEADING]
     projected = disp[..., 0] * np.cos(heading) + disp[..., 1] * np.sin(heading)  # (B, M)
@@ -354,6 +370,30 @@ def fit_profiles(ref_poses: np.ndarray, dt: float = SIM_DT,
     rhs = (velocity * dtheta) @ f  # Aᵀy with A = diag(v) F
     curv_solution = _solve_curvature_normal(tail_v2, rhs, const["weight"], const["curvature_prior_diagonal"])
     curvature = _profile_from_rates(curv_solution[:, 0], curv_solution[:, 1:], dt)
+    return velocity, curvature
+
+
+def _fit_profiles_numba(ref_poses: np.ndarray, dt: float, const: dict) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fit_profiles` with kernels for the element-wise steps (``kernels.fit_inputs``,
+    ``profile_from_rates``, ``curvature_system``, ``solve_curvature_normal``); cos / sin of the headings,
+    both matmuls and the LU solve are the baseline's numpy / scipy calls on the same operands."""
+    k = kernels()
+    b, m = ref_poses.shape[0], ref_poses.shape[1] - 1
+    f = const["F"]
+    heading = ref_poses[:, :-1, HEADING]
+    projected, dtheta = np.empty((b, m)), np.empty((b, m))
+    k.fit_inputs(ref_poses, np.cos(heading), np.sin(heading), 2.0 * np.pi, np.pi, projected, dtheta)
+    vel_solution = scipy.linalg.lu_solve(const["velocity_lu"], (projected @ f).T).T  # (B, M)
+    velocity = np.empty((b, m))
+    k.profile_from_rates(np.ascontiguousarray(vel_solution), dt, velocity)
+    tail_v2, weighted = np.empty((b, m)), np.empty((b, m))
+    k.curvature_system(velocity, dtheta, tail_v2, weighted)
+    rhs = weighted @ f
+    weight, prior = const["weight"], const["curvature_prior_diagonal"]
+    curv_solution = np.empty((b, m))
+    k.solve_curvature_normal(tail_v2, rhs, weight, prior / (weight * weight), curv_solution)
+    curvature = np.empty((b, m))
+    k.profile_from_rates(curv_solution, dt, curvature)
     return velocity, curvature
 
 
@@ -451,22 +491,59 @@ def _lateral_polynomials(v_ref: np.ndarray, kappa: np.ndarray, dt: float, horizo
 
 
 # ------------------------------------------------------------------------------------------ simulation
+def _longitudinal_gain(dt: float) -> float:
+    """The one-step longitudinal LQR gain g of a = g (v_ref - v)."""
+    lon_b = TRACKING_HORIZON * dt
+    return Q_LONGITUDINAL * lon_b / (Q_LONGITUDINAL * lon_b * lon_b + R_LONGITUDINAL)
+
+
+@dataclass(frozen=True)
+class _TrackingTargets:
+    """What the tracker reads at each step, from the profile fits (both backends): v_ref (40, B) the
+    1 s look-ahead reference speed, kappa (40, B, 5) the curvature-window sums, the reference poses
+    ref_x, ref_y (41, B), ref_h_shifted (heading - pi), ref_sin, ref_cos (41, B)."""
+
+    v_ref: np.ndarray
+    kappa: np.ndarray
+    ref_x: np.ndarray
+    ref_y: np.ndarray
+    ref_h_shifted: np.ndarray
+    ref_sin: np.ndarray
+    ref_cos: np.ndarray
+
+
+def _tracking_targets(ref: np.ndarray, dt: float, velocity_penalty: str, backend: str) -> _TrackingTargets:
+    v_profile, k_profile = fit_profiles(ref, dt, velocity_penalty, backend)  # (B, 40) each
+    m = v_profile.shape[1]
+    v_ref = np.ascontiguousarray(v_profile[:, np.minimum(np.arange(m) + TRACKING_HORIZON, m - 1)].T)  # (40, B)
+    kappa = _curvature_features(k_profile).transpose(1, 0, 2)  # (40, B, 5)
+    ref_t = np.ascontiguousarray(ref.transpose(1, 2, 0))  # (41, 3, B)
+    return _TrackingTargets(v_ref, kappa, ref_t[:, X], ref_t[:, Y], ref_t[:, HEADING] - np.pi,
+                            np.sin(ref_t[:, HEADING]), np.cos(ref_t[:, HEADING]))
+
+
 def _simulate_unchecked(ref: np.ndarray, vel0: np.ndarray, acc0: np.ndarray, vehicle: VehicleParameters,
-                        velocity_penalty: str) -> np.ndarray:
-    """The simulation loop on checked inputs: ref (B, 41, 3), vel0 and acc0 (B, 2)."""
+                        velocity_penalty: str, backend: str = DEFAULT_BACKEND) -> np.ndarray:
+    """The simulation on checked inputs: ref (B, 41, 3), vel0 and acc0 (B, 2)."""
+    if check_backend(backend) == "numba":
+        return _simulate_numba(ref, vel0, acc0, vehicle, velocity_penalty)
+    return _simulate_numpy(ref, vel0, acc0, vehicle, velocity_penalty)
+
+
+def _simulate_numpy(ref: np.ndarray, vel0: np.ndarray, acc0: np.ndarray, vehicle: VehicleParameters,
+                    velocity_penalty: str) -> np.ndarray:
+    """The baseline: the 40-step loop in numpy over the batch (each step ~30 array operations)."""
     b = ref.shape[0]
     dt = SIM_DT
     inv_l = 1.0 / vehicle.wheel_base
-    lon_b = TRACKING_HORIZON * dt
-    lon_gain = Q_LONGITUDINAL * lon_b / (Q_LONGITUDINAL * lon_b * lon_b + R_LONGITUDINAL)
+    lon_gain = _longitudinal_gain(dt)
     accel_blend = dt / (dt + ACCEL_TIME_CONSTANT)
     steer_blend = dt / (dt + STEERING_TIME_CONSTANT)
     two_pi = 2.0 * np.pi
 
-    v_profile, k_profile = fit_profiles(ref, dt, velocity_penalty)  # (B, 40) each
-    m = v_profile.shape[1]
-    v_ref = np.ascontiguousarray(v_profile[:, np.minimum(np.arange(m) + TRACKING_HORIZON, m - 1)].T)  # (40, B)
-    kappa = _curvature_features(k_profile).transpose(1, 0, 2)  # (40, B, 5)
+    targets = _tracking_targets(ref, dt, velocity_penalty, "numpy")
+    v_ref, kappa = targets.v_ref, targets.kappa
+    m = v_ref.shape[0]
     poly2, poly1, poly0 = _lateral_polynomials(v_ref, kappa, dt, TRACKING_HORIZON, vehicle.wheel_base, lon_gain)
     # Fold constants into the per-step coefficient rows so that the loop only multiplies arrays:
     # row 3 carries -pi (the wrap shift of s_h), rows 5-7 are as documented, row 8 is the LQR's R.
@@ -478,10 +555,8 @@ def _simulate_unchecked(ref: np.ndarray, vel0: np.ndarray, acc0: np.ndarray, veh
         poly2[:, 7] *= Q_LATERAL[0] ** 0.5
         poly1[:, 7] *= Q_LATERAL[0] ** 0.5
         poly0[:, 7] *= Q_LATERAL[0] ** 0.5
-    ref_t = np.ascontiguousarray(ref.transpose(1, 2, 0))  # (41, 3, B)
-    ref_x, ref_y = ref_t[:, X], ref_t[:, Y]
-    ref_h_shifted = ref_t[:, HEADING] - np.pi
-    ref_sin, ref_cos = np.sin(ref_t[:, HEADING]), np.cos(ref_t[:, HEADING])
+    ref_x, ref_y, ref_h_shifted = targets.ref_x, targets.ref_y, targets.ref_h_shifted
+    ref_sin, ref_cos = targets.ref_sin, targets.ref_cos
     slow_ref = v_ref <= STOPPING_VELOCITY
     any_slow_ref = slow_ref.any(axis=1).tolist()
     gain_v_ref = lon_gain * v_ref
@@ -531,24 +606,89 @@ def _simulate_unchecked(ref: np.ndarray, vel0: np.ndarray, acc0: np.ndarray, veh
     return states
 
 
+def _numba_tracker_constants(dt: float, vehicle: VehicleParameters) -> np.ndarray:
+    """The scalars of the tracker step (``kernels.tracker_step``, layout ``kernels.C_*``), each formed
+    with the Python-float operations the numpy baseline uses for it (``_simulate_numpy``,
+    ``_lateral_polynomials``, ``_quadratic_in_v``)."""
+    k = kernels()
+    if Q_LATERAL[0] != 1.0:  # the kernel folds the lateral-error weight 1 away; the numpy backend does not
+        raise NotImplementedError("the numba tracker assumes Q_LATERAL[0] == 1; use backend='numpy'")
+    c = _lateral_constants(TRACKING_HORIZON)
+    horizon = TRACKING_HORIZON
+    inv_l = 1.0 / vehicle.wheel_base
+    lon_gain = _longitudinal_gain(dt)
+    a1 = dt
+    b1 = -dt * dt * lon_gain
+    out = np.zeros(k.N_TRACKER_CONSTANTS)
+    values = {
+        k.C_LON_GAIN: lon_gain, k.C_BLEND: dt / (dt + ACCEL_TIME_CONSTANT),
+        k.C_NEG_STEER_BLEND: -(dt / (dt + STEERING_TIME_CONSTANT)), k.C_DT: dt, k.C_DT_OVER_L: dt * inv_l,
+        k.C_INV_L: inv_l, k.C_INV_DT: 1.0 / dt, k.C_MAX_STEER: MAX_STEERING_ANGLE, k.C_MIN_STEER: -MAX_STEERING_ANGLE,
+        k.C_TWO_PI: 2.0 * np.pi, k.C_PI: np.pi, k.C_STOP_V: STOPPING_VELOCITY,
+        k.C_NEG_STOP_GAIN: -STOPPING_PROPORTIONAL_GAIN, k.C_A1: a1, k.C_B1: b1, k.C_CB0: dt * dt * lon_gain,
+        k.C_KW: horizon * a1 + c["S1"] * b1, k.C_KKW: c["S1"] * a1 + c["S2"] * b1, k.C_S1: c["S1"], k.C_S2: c["S2"],
+        k.C_PW2: c["P00"] * (a1 * a1) + c["P01"] * (a1 * b1) + c["P11"] * (b1 * b1), k.C_P01A1: c["P01"] * a1,
+        k.C_P11TB1: c["P11"] * (2.0 * b1), k.C_P11: c["P11"],
+        k.C_PJ2: c["Q0"] * (a1 * a1) + c["Q1"] * (a1 * b1) + c["Q2"] * (b1 * b1), k.C_Q1A1: c["Q1"] * a1,
+        k.C_Q2TB1: c["Q2"] * (2.0 * b1), k.C_Q2: c["Q2"], k.C_A2: a1 * a1, k.C_AB: a1 * b1, k.C_B2: b1 * b1,
+        k.C_TB1: 2.0 * b1, k.C_SCALE5: dt * inv_l, k.C_SCALE6: Q_LATERAL[1] * dt * inv_l, k.C_R: R_LATERAL,
+    }
+    for index, value in values.items():
+        out[index] = value
+    return out
+
+
+def _simulate_numba(ref: np.ndarray, vel0: np.ndarray, acc0: np.ndarray, vehicle: VehicleParameters,
+                    velocity_penalty: str) -> np.ndarray:
+    """The fast path: the same profile fits, then one ``kernels.tracker_step`` call per step, which
+    evaluates the lateral LQR polynomials per element instead of building (40, 9, B) coefficient
+    arrays and writes (B, 41, 11) directly (no time-major buffer to transpose). cos, sin and tan of the
+    state come from numpy on contiguous (B,) rows, as in the baseline's loop; the rest of each step is
+    the baseline's arithmetic, so the states are bit-identical to ``_simulate_numpy``'s."""
+    step = kernels().tracker_step
+    b = ref.shape[0]
+    dt = SIM_DT
+    targets = _tracking_targets(ref, dt, velocity_penalty, "numba")
+    constants = _numba_tracker_constants(dt, vehicle)
+    ref_x, ref_y = np.ascontiguousarray(targets.ref_x), np.ascontiguousarray(targets.ref_y)
+    ref_h_shifted = np.ascontiguousarray(targets.ref_h_shifted)
+    out = np.zeros((b, SIM_STEPS, N_STATE))
+    out[:, 0, VX], out[:, 0, VY] = vel0[:, 0], vel0[:, 1]
+    out[:, 0, AX], out[:, 0, AY] = acc0[:, 0], acc0[:, 1]
+    out[:, 0, HEADING] = (out[:, 0, HEADING] + np.pi) % (2.0 * np.pi) - np.pi
+    state = np.zeros((7, b))  # x, y, unwrapped heading, v, a, steering angle, yaw rate of the current state
+    state[3], state[4] = vel0[:, 0], acc0[:, 0]
+    trig = np.empty((3, b))
+    heading, steering = state[2], state[5]
+    for i in range(SIM_STEPS):
+        np.cos(heading, out=trig[0])
+        np.sin(heading, out=trig[1])
+        np.tan(steering, out=trig[2])
+        step(i, targets.v_ref, targets.kappa, ref_x, ref_y, ref_h_shifted, targets.ref_cos, targets.ref_sin,
+             constants, state, trig, out)
+    return out
+
+
 def simulate_poses(ref_poses: np.ndarray, velocity, acceleration, *, token: str = "<sim>",
-                   vehicle: VehicleParameters = PACIFICA, velocity_penalty: str = VELOCITY_PENALTY) -> np.ndarray:
+                   vehicle: VehicleParameters = PACIFICA, velocity_penalty: str = VELOCITY_PENALTY,
+                   backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
     """Track 41 reference poses (B, 41, 3) at 0.1 s from the logged ego state -> states (B, 41, 11).
 
     velocity, acceleration: the ego's logged (vx, vy), (ax, ay) at t0 in its own frame, (2,) or (B, 2).
     The initial pose is the ego-frame origin (NAVSIM starts every proposal at the logged ego state); the
     reference pose 0 is only the tracking target of the first step. Rows are independent.
+    backend: "numba" (kernels) or "numpy" (the baseline loop); both give the same bits (``core.backend``).
     """
     ref = _check_pose_batch(ref_poses, "ref_poses", SIM_STEPS, token)
     b = ref.shape[0]
     vel0 = _check_vector(velocity, "velocity", b, token)
     acc0 = _check_vector(acceleration, "acceleration", b, token)
-    return _simulate_unchecked(ref, vel0, acc0, vehicle, velocity_penalty)
+    return _simulate_unchecked(ref, vel0, acc0, vehicle, velocity_penalty, backend)
 
 
 def simulate(trajectories: np.ndarray, velocity, acceleration, interval: float = 0.5, *,
              token: str = "<sim>", vehicle: VehicleParameters = PACIFICA,
-             velocity_penalty: str = VELOCITY_PENALTY) -> np.ndarray:
+             velocity_penalty: str = VELOCITY_PENALTY, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
     """NAVSIM's simulation of a pool: trajectories (B, 8, 3) at ``interval`` s -> states (B, 41, 11).
 
     Validated with ``scene.validate_trajectories`` (errors name the scene ``token`` and candidate index).
@@ -561,8 +701,8 @@ def simulate(trajectories: np.ndarray, velocity, acceleration, interval: float =
     b = len(trajs)
     vel0 = _check_vector(velocity, "velocity", b, token)
     acc0 = _check_vector(acceleration, "acceleration", b, token)
-    return _simulate_unchecked(_reference_poses_unchecked(trajs, float(interval)), vel0, acc0, vehicle,
-                               velocity_penalty)
+    return _simulate_unchecked(_reference_poses_unchecked(trajs, float(interval), backend), vel0, acc0, vehicle,
+                               velocity_penalty, backend)
 
 
 # ----------------------------------------------------------------------------------------- test plans

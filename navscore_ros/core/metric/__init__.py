@@ -20,6 +20,9 @@ Rooms, in the order a score is computed:
 
 Geometry (boxes, separating axes, polygon sets, polylines) comes from ``navscore_ros.core.geometry``.
 ``docs/METRIC.md`` (implementation notes) lists each fast-path shortcut and why it is exact.
+``score``, ``proposal_metrics``, ``pdm_closed_scores`` and the room functions take ``backend=``:
+``"numba"`` (default, the kernels of ``core.kernels``) or ``"numpy"`` (the baseline), the same bits
+(``core.backend``; "Two backends, one set of bits" in ``docs/METRIC.md``).
 """
 
 from navscore_ros.core.metric.comfort import (

@@ -3,6 +3,11 @@
 NAVSIM smooths the 0.1 s series with Savitzky-Golay filters and tests every sample against fixed bounds
 (spec §4 HC / EC). A Savitzky-Golay filter on a series of fixed length is linear, so each filter is one
 precomputed matrix and a batch of series is smoothed by one matmul (:func:`_savgol_operator`).
+
+``backend="numba"`` (default) keeps every matmul and hypot as the numpy call the baseline makes, on
+operands of the same shape, layout and values, and runs the element-wise rest as kernels
+(``kernels.comfort_columns``: the columns of [history || states] without concatenating all 11;
+``phase_unwrap``, ``round_decimals``, ``within_bounds``): the same bits as ``backend="numpy"``.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
+from navscore_ros.core.backend import DEFAULT_BACKEND, Backend, check_backend, kernels
 from navscore_ros.core.metric.config import DEFAULT_CONFIG, EPDMSConfig
 from navscore_ros.core.scene import SIM_DT, Scene
 from navscore_ros.core.sim import AX, AY, HEADING, N_STATE, PACIFICA, VX, VY, YAW_ACCELERATION, YAW_RATE, X, Y
@@ -74,7 +80,7 @@ def _yaw_series(states: np.ndarray, poly_acc: int) -> tuple[np.ndarray, np.ndarr
     return _smooth(yaw, 5, 2, 1), _smooth(yaw, 5, poly_acc, 2)
 
 
-def comfortable(states: np.ndarray, center_shift: bool = True) -> np.ndarray:
+def comfortable(states: np.ndarray, center_shift: bool = True, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
     """NAVSIM's comfort test (B,) over a uniform 0.1 s series (B, T, 11) (spec §4 C / HC).
 
     center_shift: v2 shifts the longitudinal acceleration to the vehicle centre with nuPlan's formula
@@ -82,6 +88,8 @@ def comfortable(states: np.ndarray, center_shift: bool = True) -> np.ndarray:
     Series that share a Savitzky-Golay operator are smoothed in one matmul, and "every sample strictly
     within (lo, hi)" is tested as min > lo and max < hi.
     """
+    if check_backend(backend) == "numba":
+        return _comfortable_numba(None, states, center_shift)
     ax, ay = states[..., AX], states[..., AY]
     d = PACIFICA.rear_axle_to_center
     ax_c = ax + d * (states[..., YAW_RATE] ** 2 + states[..., YAW_ACCELERATION]) if center_shift else ax
@@ -94,12 +102,59 @@ def comfortable(states: np.ndarray, center_shift: bool = True) -> np.ndarray:
     return ((stacked.min(-1) > _COMFORT_LO) & (stacked.max(-1) < _COMFORT_HI)).all(0)
 
 
-def history_comfort(history: np.ndarray | None, states: np.ndarray) -> np.ndarray:
+def history_comfort(history: np.ndarray | None, states: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
     """HC (B,): comfort over [history (14) || simulated (41)], treated as uniform 0.1 s; 1 without history."""
     if history is None:
         return np.ones(states.shape[0])
+    if check_backend(backend) == "numba":
+        return _comfortable_numba(history, states, True).astype(float)
     hist = np.broadcast_to(history, (states.shape[0],) + history.shape)
     return comfortable(np.concatenate([hist, states], axis=1)).astype(float)
+
+
+def _smooth_numba(x: np.ndarray, window: int, poly: int, deriv: int = 0, dt: float = SIM_DT) -> np.ndarray:
+    """:func:`_smooth` with the rounding as a kernel (the matmul is the same numpy call)."""
+    out = x @ _savgol_operator(x.shape[-1], window, poly, deriv, dt).T
+    kernels().round_decimals(out, 1e8)
+    return out
+
+
+def _columns_numba(history: np.ndarray | None, states: np.ndarray,
+                   center_shift: bool) -> tuple[np.ndarray, np.ndarray]:
+    """([ax_c, ay, hypot(ax, ay)] (3, B, N), unwrapped yaw (B, N)) of [history || states], each a fresh
+    C-contiguous array as the baseline's np.stack / _phase_unwrap return it."""
+    k = kernels()
+    hist = np.zeros((0, N_STATE)) if history is None else np.ascontiguousarray(history, dtype=np.float64)
+    b, n = states.shape[0], len(hist) + states.shape[1]
+    ax, heading = np.empty((b, n)), np.empty((b, n))
+    acc = np.empty((3, b, n))
+    k.comfort_columns(hist, states, PACIFICA.rear_axle_to_center, center_shift, ax, acc, heading)
+    np.hypot(ax, acc[1], out=acc[2])
+    yaw = np.empty((b, n))
+    k.phase_unwrap(heading, 2 * np.pi, yaw)
+    return acc, yaw
+
+
+def _comfortable_numba(history: np.ndarray | None, states: np.ndarray, center_shift: bool) -> np.ndarray:
+    """:func:`comfortable` of [history || states] (history None: states only) with the kernels."""
+    k = kernels()
+    acc, yaw = _columns_numba(history, states, center_shift)
+    lon_acc, lat_acc, mag = _smooth_numba(acc, 8, 2)
+    jerk, lon_jerk = _smooth_numba(np.stack([mag, lon_acc]), 15, 2, 1)
+    yaw_rate, yaw_acc = _smooth_numba(yaw, 5, 2, 1), _smooth_numba(yaw, 5, 3, 2)
+    series = {"lon_acc": lon_acc, "lat_acc": lat_acc, "jerk": jerk, "lon_jerk": lon_jerk,
+              "yaw_acc": yaw_acc, "yaw_rate": yaw_rate}
+    ok = np.ones(states.shape[0], bool)
+    for name, (lo, hi) in _COMFORT_BOUNDS.items():
+        k.within_bounds(series[name], lo, hi, ok)
+    return ok
+
+
+def _ec_features_numba(s: np.ndarray) -> np.ndarray:
+    """:func:`_ec_features` with the kernels."""
+    acc, yaw = _columns_numba(None, s, False)
+    a = _smooth_numba(acc[2], 8, 2)
+    return np.stack([a, _smooth_numba(a, 15, 2, 1), _smooth_numba(yaw, 5, 2, 1), _smooth_numba(yaw, 5, 2, 2)])
 
 
 def _ec_features(s: np.ndarray) -> np.ndarray:
@@ -110,15 +165,17 @@ def _ec_features(s: np.ndarray) -> np.ndarray:
     return np.stack([acc, jerk, yaw_rate, yaw_acc])
 
 
-def extended_comfort(states: np.ndarray, previous: np.ndarray, config: EPDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+def extended_comfort(states: np.ndarray, previous: np.ndarray, config: EPDMSConfig = DEFAULT_CONFIG,
+                     backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
     """EC (N,): RMS differences of acceleration, jerk, yaw rate and yaw acceleration between this
     frame's states 0..35 and the previous frame's states 5..40 (same absolute times) within bounds.
     The features are computed on the 36-sample overlaps, as NAVSIM's scene aggregator does.
     previous: (N, 41, 11) paired by index, or (1, 41, 11) for every candidate (its features are then
     computed once)."""
     o = int(round(config.ec_frame_interval / SIM_DT))
-    cur = _ec_features(states[:, : states.shape[1] - o])
-    prev = _ec_features(previous[:, o:])
+    features = _ec_features_numba if check_backend(backend) == "numba" else _ec_features
+    cur = features(states[:, : states.shape[1] - o])
+    prev = features(previous[:, o:])
     rms = np.sqrt(np.mean((cur - prev) ** 2, axis=-1))  # (4, N)
     return (rms <= _EC_BOUNDS).all(0).astype(float)
 

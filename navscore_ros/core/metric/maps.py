@@ -17,7 +17,7 @@ Roadblock connectors are dropped, as NAVSIM does.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, reduce
 
 import numpy as np
 import shapely
@@ -166,6 +166,31 @@ def overlaps_ego_at_t0(corners: np.ndarray, valid: np.ndarray, vehicle: VehicleP
     return out
 
 
+def _sliding(op, values: np.ndarray, length: int) -> np.ndarray:
+    """(A, L - length + 1, 2) ``op`` (np.minimum / np.maximum) of ``values`` (A, L, 2) over each run of
+    ``length`` consecutive steps."""
+    n = values.shape[1] - length + 1
+    return reduce(op, (values[:, j:j + n] for j in range(length)))
+
+
+def _window_bounds(lo: np.ndarray, hi: np.ndarray, offsets, t_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(A, W, K, 2) the least ``lo`` and the largest ``hi`` (A, >= t_steps + max offset + WINDOW, 2) over
+    the steps [s_w + o_k, min(s_w + WINDOW, t_steps) + o_k) of each window start s_w and offset o_k (what
+    ``np.minimum.reduceat(lo[:, o:o + t_steps], window_starts(t_steps), axis=1)`` gives per offset), from
+    one sliding minimum / maximum per window length (min and max are exact in any order)."""
+    first = window_starts(t_steps)[:, None] + np.asarray(offsets)[None]  # (W, K) first step of each window
+    full, last = divmod(t_steps, WINDOW)  # windows of WINDOW steps, then one of ``last`` steps if last > 0
+    runs = [(WINDOW, first[:full])] + ([(last, first[full:])] if last else [])
+    return tuple(np.concatenate([np.take(_sliding(op, values, length), steps, axis=1) for length, steps in runs], axis=1)
+                 for op, values in ((np.minimum, lo), (np.maximum, hi)))
+
+
+def _over_offsets(op, bounds: np.ndarray) -> np.ndarray:
+    """(A, W, 2) ``op`` (np.minimum / np.maximum) of window bounds (A, W, K, 2) over the K offsets
+    (= ``bounds.min(2)`` / ``.max(2)``, one array operation per offset instead of a strided reduction)."""
+    return np.ascontiguousarray(reduce(op, np.moveaxis(bounds, 2, 0)))
+
+
 def _track_table(scene: Scene, config: EPDMSConfig) -> TrackTable:
     ag = scene.agents
     st = ag.states
@@ -192,26 +217,21 @@ def _track_table(scene: Scene, config: EPDMSConfig) -> TrackTable:
     tail = np.full((a, max(offsets) + WINDOW, 2), -np.inf)  # no observation past the last step
     extent = np.concatenate([extent, tail], 1)
     padded = np.concatenate([centers, np.zeros_like(tail)], 1)
-    lo, hi = padded - extent, padded + extent
-    starts = window_starts(t_steps)
-    window_lo = np.stack([np.minimum.reduceat(lo[:, o:o + t_steps], starts, axis=1) for o in offsets], 2)
-    window_hi = np.stack([np.maximum.reduceat(hi[:, o:o + t_steps], starts, axis=1) for o in offsets], 2)
+    window_lo, window_hi = _window_bounds(padded - extent, padded + extent, offsets, t_steps)
     return TrackTable(corners, centers, headings, half_length, half_width, valid, t0_overlap,
                       ~agent | (first_speed <= 5e-2), np.where(agent, 0.0, 0.5), rows,
                       window_lo.reshape(-1, len(offsets), 2), window_hi.reshape(-1, len(offsets), 2),
-                      window_lo.min(2), window_hi.max(2))
+                      _over_offsets(np.minimum, window_lo), _over_offsets(np.maximum, window_hi))
 
 
-def _red_lights(scene: Scene, kept) -> tuple[RedLight, ...]:
+def _red_lights(scene: Scene, connectors: dict) -> tuple[RedLight, ...]:
+    """connectors: {id: prepared shapely polygon} of the scene's lane connectors."""
     m = scene.map
-    connectors = {p.id: p for p in kept if p.type == MapType.LANE_CONNECTOR}
     out = []
     for light in m.traffic_lights:
-        poly = connectors.get(light.lane_connector_id)
-        if poly is None or light.lane_connector_id not in m.route_lane_ids or not light.red.any():
+        geom = connectors.get(light.lane_connector_id)
+        if geom is None or light.lane_connector_id not in m.route_lane_ids or not light.red.any():
             continue
-        geom = shapely.Polygon(poly.exterior, list(poly.holes))
-        shapely.prepare(geom)
         out.append(RedLight(geom, np.asarray(shapely.bounds(geom), float), np.asarray(light.red, bool)))
     return tuple(out)
 
@@ -245,22 +265,55 @@ class SceneMaps:
             shapely.prepare(light.geom)
 
 
+def _shapely_polygons(polygons) -> np.ndarray:
+    """(P,) object array of the shapely polygons of ``polygons`` (objects with ``exterior`` and ``holes``,
+    ``scene.MapPolygon``): ``shapely.Polygon(exterior, holes)`` of each, built in one vectorised call."""
+    if not len(polygons):
+        return np.array([], dtype=object)
+    rings = [ring for p in polygons for ring in (p.exterior, *p.holes)]
+    ring_of = np.repeat(np.arange(len(rings)), [len(ring) for ring in rings])
+    polygon_of = np.repeat(np.arange(len(polygons)), [1 + len(p.holes) for p in polygons])
+    return shapely.polygons(shapely.linearrings(np.concatenate(rings), indices=ring_of), indices=polygon_of)
+
+
+def _subset(polygons: PolygonSet, keep: list[int]) -> PolygonSet:
+    """The polygons ``keep`` (indices, in order) of ``polygons``: what ``PolygonSet.build`` of those
+    alone gives (each polygon's geometry, bounds and certificates are computed from it alone), without
+    computing their certificates a second time."""
+    idx = np.asarray(keep, np.int64)
+    rows = np.concatenate([idx, idx + len(polygons)])  # axes, shift and half hold the u rows, then the v rows
+    return PolygonSet(tuple(polygons.ids[i] for i in idx), polygons.geoms[idx], polygons.bounds[idx],
+                      polygons.axes[rows], polygons.shift[rows], polygons.half[rows], polygons.sure_below[idx],
+                      polygons.unsure_below[idx])
+
+
+def _polygon_set(polygons: list, geoms: np.ndarray, keep: list[int]) -> PolygonSet:
+    """``PolygonSet.build`` of the polygons ``keep`` of ``polygons`` (their shapely polygons ``geoms``)."""
+    return PolygonSet.from_geoms(tuple(polygons[i].id for i in keep), geoms[np.asarray(keep, np.int64)])
+
+
 def build_scene_maps(scene: Scene, config: EPDMSConfig = DEFAULT_CONFIG) -> SceneMaps:
-    """Build the per-scene tables of ``scene`` for ``config``."""
+    """Build the per-scene tables of ``scene`` for ``config``. Each map polygon's shapely geometry and
+    certificates are computed once: route lanes and intersections are subsets of the lanes and of the
+    drivable polygons, a red light's polygon is its lane connector's."""
     m = scene.map
     kept = [p for p in m.polygons if p.type != MapType.ROADBLOCK_CONNECTOR]  # dropped, as NAVSIM does
-    lanes = [p for p in kept if p.type in (MapType.LANE, MapType.LANE_CONNECTOR)]
+    geoms = _shapely_polygons(kept)
+    lanes = [i for i, p in enumerate(kept) if p.type in (MapType.LANE, MapType.LANE_CONNECTOR)]
+    drivable = [i for i, p in enumerate(kept) if p.type.is_drivable]  # what drivable_area(scene) holds
+    lane_set = _polygon_set(kept, geoms, lanes)
+    drivable_set = _polygon_set(kept, geoms, drivable)
+    connectors = {kept[i].id: geoms[i] for i in lanes if kept[i].type == MapType.LANE_CONNECTOR}
     centerline = np.asarray(m.centerline, dtype=np.float64).reshape(-1, 2)
     centerline_geom = shapely.LineString(centerline)
     shapely.prepare(centerline_geom)
     return SceneMaps(
         token=scene.token, config=config,
-        lanes=PolygonSet.build(lanes),
-        route_lanes=PolygonSet.build([p for p in lanes if p.id in m.route_lane_ids]),
-        drivable=drivable_area(scene),
-        intersections=PolygonSet.build([p for p in kept if p.type == MapType.INTERSECTION]),
+        lanes=lane_set,
+        route_lanes=_subset(lane_set, [j for j, i in enumerate(lanes) if kept[i].id in m.route_lane_ids]),
+        drivable=DrivableArea(drivable_set),
+        intersections=_subset(drivable_set, [j for j, i in enumerate(drivable) if kept[i].type == MapType.INTERSECTION]),
         centerline=centerline, centerline_geom=centerline_geom, polyline=Polyline.build(centerline),
         lk_grid=SegmentGrid.build(centerline, config.lk_max_deviation),
-        red_lights=_red_lights(scene, kept), tracks=_track_table(scene, config), history=history_states(scene),
+        red_lights=_red_lights(scene, connectors), tracks=_track_table(scene, config), history=history_states(scene),
     )
-

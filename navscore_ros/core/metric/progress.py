@@ -11,24 +11,26 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
+from navscore_ros.core.backend import DEFAULT_BACKEND, Backend
 from navscore_ros.core.geometry import CERTIFICATE_MAX_COORD
 from navscore_ros.core.metric.areas import EgoAreas
 from navscore_ros.core.metric.config import DEFAULT_CONFIG, EPDMSConfig
 from navscore_ros.core.metric.maps import SceneMaps
 
 
-def raw_progress(maps: SceneMaps, ego: EgoAreas) -> np.ndarray:
+def raw_progress(maps: SceneMaps, ego: EgoAreas, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
     """max(0, projection of the last centre - projection of the first) along the centerline [m].
 
     Projections in numpy (``Polyline.locate``; equal to shapely's ``line_locate_point`` up to rounding, and
     EP is a continuous score) for centerlines within 1e5 m, else with shapely. Simulated proposals all
-    start at the same state, so a first centre shared by every proposal is projected once."""
+    start at the same state, so a first centre shared by every proposal is projected once. ``backend``:
+    the projection's kernel or its numpy baseline (the same bits)."""
     first, last = ego.centers[:, 0], ego.centers[:, -1]
     if (first == first[0]).all():
         first = first[:1]
     xy = np.concatenate([first, last])
     if max(np.abs(maps.centerline).max(), np.abs(xy).max()) < CERTIFICATE_MAX_COORD:
-        proj = maps.polyline.locate(xy)
+        proj = maps.polyline.locate(xy, backend)
     else:
         proj = shapely.line_locate_point(maps.centerline_geom, shapely.points(xy))
     start, end = proj[: len(first)], proj[len(first):]

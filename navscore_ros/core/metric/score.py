@@ -16,10 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navscore_ros.core.backend import DEFAULT_BACKEND, Backend, check_backend
 from navscore_ros.core.metric.areas import ego_areas
 from navscore_ros.core.metric.comfort import comfortable, extended_comfort, history_comfort
 from navscore_ros.core.metric.config import HUMAN_FILTERED, SUBSCORES, EPDMSConfig
-from navscore_ros.core.metric.contacts import box_contacts, no_collision, time_to_collision
+from navscore_ros.core.metric.contacts import box_contacts, first_contacts, no_collision, time_to_collision
 from navscore_ros.core.metric.map_rules import drivable_area_compliance, driving_direction, lane_keeping, traffic_lights
 from navscore_ros.core.metric.maps import SceneMaps
 from navscore_ros.core.metric.progress import batch_ego_progress, ego_progress, raw_progress
@@ -53,18 +54,21 @@ class ProposalMetrics:
         return self.NC * self.DAC * self.DDC * self.TLC
 
 
-def proposal_metrics(maps: SceneMaps, states: np.ndarray) -> ProposalMetrics:
-    """NC, DAC, DDC, TLC, TTC, LK and raw progress of every proposal in ``states`` (B, 41, 11)."""
-    ego = ego_areas(maps, states)
-    contacts = box_contacts(maps, ego)
+def proposal_metrics(maps: SceneMaps, states: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> ProposalMetrics:
+    """NC, DAC, DDC, TLC, TTC, LK and raw progress of every proposal in ``states`` (B, 41, 11).
+
+    backend: "numba" (the kernels: ego areas, first contacts, LK grid, EP projection) or "numpy" (the
+    baseline: every contact listed, batched numpy); the same bits (``core.backend``)."""
+    ego = ego_areas(maps, states, backend)
+    contacts = first_contacts(maps, ego) if check_backend(backend) == "numba" else box_contacts(maps, ego)
     return ProposalMetrics(
         NC=no_collision(maps, ego, contacts),
         DAC=drivable_area_compliance(ego),
         DDC=driving_direction(maps, ego),
-        TLC=traffic_lights(maps, ego),
+        TLC=traffic_lights(maps, ego, backend),
         TTC=time_to_collision(maps, ego, contacts),
-        LK=lane_keeping(maps, ego),
-        progress=raw_progress(maps, ego),
+        LK=lane_keeping(maps, ego, backend),
+        progress=raw_progress(maps, ego, backend),
     )
 
 
@@ -83,11 +87,11 @@ def pdm_score(cols: dict[str, np.ndarray]) -> np.ndarray:
     return mult * (5 * cols["EP"] + 5 * cols["TTC"] + 2 * cols["LK"] + 2 * cols["HC"]) / 14.0
 
 
-def pdm_closed_scores(maps: SceneMaps, states: np.ndarray) -> np.ndarray:
+def pdm_closed_scores(maps: SceneMaps, states: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:
     """NAVSIM's internal ``pdm_score`` of a batch (B, 41, 11) scored *together*: batch-wide EP, no
     history (HC = 1), no human filter. This is what PDM-Closed maximises to pick its proposal."""
     states = check_states(maps.token, states, "states")
-    m = proposal_metrics(maps, states)
+    m = proposal_metrics(maps, states, backend)
     cols = {"NC": m.NC, "DAC": m.DAC, "DDC": m.DDC, "TLC": m.TLC, "TTC": m.TTC, "LK": m.LK,
             "HC": np.ones(len(states)), "EP": batch_ego_progress(m.progress, m.multiplier, maps.config)}
     return pdm_score(cols)
@@ -164,13 +168,15 @@ def _human_scores(h: ProposalMetrics, config: EPDMSConfig) -> dict[str, float]:
 
 
 def score(maps: SceneMaps, states: np.ndarray, *, reference: ProposalMetrics | None,
-          human: ProposalMetrics | None = None, previous_states: np.ndarray | None = None) -> Labels:
+          human: ProposalMetrics | None = None, previous_states: np.ndarray | None = None,
+          backend: Backend = DEFAULT_BACKEND) -> Labels:
     """Labels of candidates' simulated states (N, 41, 11) with NAVSIM v2.2 semantics (``maps.config``).
 
     reference: the reference's metrics (EP normaliser), or None to normalise each candidate against
         itself alone. human: the human trajectory's metrics for the human filter (None: no filter; also
         when the config switches the filter off). previous_states: the previous frame's simulated states,
         (N, 41, 11) paired by index or (41, 11) for all; None -> EC NaN and the /14 form.
+    backend: "numba" (kernels) or "numpy" (the baseline) for the metrics and comfort; the same bits.
     """
     config = maps.config
     token = maps.token
@@ -178,7 +184,7 @@ def score(maps: SceneMaps, states: np.ndarray, *, reference: ProposalMetrics | N
     n = len(states)
     if n == 0:
         raise SceneValidationError(token, "states", "empty pool")
-    m = proposal_metrics(maps, states)
+    m = proposal_metrics(maps, states, backend)
     ref_masked_v2 = ref_masked_v1 = None
     if reference is not None:
         ref_masked_v2 = float((reference.progress * reference.multiplier)[0])
@@ -188,11 +194,11 @@ def score(maps: SceneMaps, states: np.ndarray, *, reference: ProposalMetrics | N
     ep = ego_progress(m.progress, mask, ref_masked, config)
 
     if previous_states is not None:
-        ec = extended_comfort(states, check_states(token, previous_states, "previous", n), config)
+        ec = extended_comfort(states, check_states(token, previous_states, "previous", n), config, backend)
     else:
         ec = np.full(n, np.nan)
     raw = {"NC": m.NC, "DAC": m.DAC, "DDC": m.DDC, "TLC": m.TLC, "EP": ep, "TTC": m.TTC, "LK": m.LK,
-           "HC": history_comfort(maps.history, states), "EC": ec}
+           "HC": history_comfort(maps.history, states, backend), "EC": ec}
 
     human_scores = None
     filtered = {k: v.copy() for k, v in raw.items()}
@@ -210,7 +216,7 @@ def score(maps: SceneMaps, states: np.ndarray, *, reference: ProposalMetrics | N
     # v1 PDMS on the same simulation: NC*DAC*(5TTC + 5EP_v1 + 2C)/12 (no human filter in v1)
     v1 = EPDMSConfig(ep_variant="v1", progress_threshold=config.progress_threshold)
     ep_v1 = ego_progress(m.progress, m.NC * m.DAC, ref_masked_v1, v1)
-    c_v1 = comfortable(states, center_shift=False).astype(float)
+    c_v1 = comfortable(states, center_shift=False, backend=backend).astype(float)
     pdms = m.NC * m.DAC * (5 * m.TTC + 5 * ep_v1 + 2 * c_v1) / 12.0
 
     unfiltered = dict(raw)

@@ -17,7 +17,7 @@ Modules:
 - :mod:`.sim`: the simulator (``resample`` 8 waypoints -> 41 reference poses, ``fit_profiles``,
   ``simulate_one`` -> (41, 11) states) and the vehicle constants;
 - :mod:`.metric`: the sub-metrics and ``label(scene, trajectories, reference, previous)``;
-- :mod:`.scenes`: ``random_scene``, ``random_pool``, ``random_previous``.
+- :mod:`.scenes`: ``random_scene``, ``random_pool``, ``random_previous``, ``dense_pool`` (any scene, e.g. from a bag).
 
 """
 
@@ -33,7 +33,7 @@ from navscore_ros.core.oracle.metric import (
     label,
     score_proposal,
 )
-from navscore_ros.core.oracle.scenes import random_pool, random_previous, random_scene
+from navscore_ros.core.oracle.scenes import dense_pool, random_pool, random_previous, random_scene
 from navscore_ros.core.oracle.sim import (
     CENTER_OFFSET,
     DT,
@@ -49,6 +49,6 @@ from navscore_ros.core.oracle.sim import (
 
 __all__ = [
     "FILTERABLE", "KEYS", "OracleScene", "agent_polygon", "comfort", "ego_polygon", "epdms", "extended_comfort",
-    "label", "score_proposal", "random_pool", "random_previous", "random_scene", "CENTER_OFFSET", "DT",
+    "label", "score_proposal", "dense_pool", "random_pool", "random_previous", "random_scene", "CENTER_OFFSET", "DT",
     "FRONT_BUMPER", "HALF_LENGTH", "HALF_WIDTH", "WHEEL_BASE", "fit_profiles", "resample", "simulate_one", "wrap",
 ]

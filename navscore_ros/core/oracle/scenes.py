@@ -4,7 +4,9 @@
 junction with red lights, car park, agents of every type) and a reference trajectory;
 :func:`random_pool` draws candidate pools; :func:`random_previous` previous-frame simulated states for
 EC. Everything is drawn from the caller's ``numpy.random.Generator``, in a fixed order, so a seed gives
-the same scenes every time.
+the same scenes every time. :func:`dense_pool` is a dense vocabulary (thousands of candidates) around
+any scene's ego, e.g. a scene read from a bag: a lattice of manoeuvres plus perturbations (the
+differential tests of the labeler's kernels against its numpy baseline, ``navscore bench labeling``).
 """
 
 from __future__ import annotations
@@ -193,3 +195,60 @@ def random_previous(rng: np.random.Generator, scene: Scene, pool: np.ndarray) ->
     acc = scene.ego.acceleration + np.array([rng.normal(0, 0.5), 0.0])
     noise = rng.normal(0, rng.choice([0.05, 0.6]), pool.shape) * np.array([1.0, 1.0, 0.05])
     return np.stack([simulate_one(resample(p), vel, acc) for p in pool + noise])
+
+
+# ------------------------------------------------------------------------------------------ dense pools
+_DENSE_T = 0.5 * np.arange(1, 9)
+
+
+def _headings(xy: np.ndarray, forward: np.ndarray) -> np.ndarray:
+    """Headings (..., 8) along poses xy (..., 8, 2) from the origin: the direction of each 0.5 s step, the
+    car facing forward (a reversing step points backwards); a step under 5 cm keeps the previous heading."""
+    steps = np.diff(np.concatenate([np.zeros(xy.shape[:-2] + (1, 2)), xy], axis=-2), axis=-2)
+    sign = np.where(forward, 1.0, -1.0)[..., None]
+    heading = np.arctan2(sign[..., 0] * steps[..., 1], sign[..., 0] * steps[..., 0])
+    moving = np.hypot(steps[..., 0], steps[..., 1]) > 0.05
+    out = np.zeros(heading.shape)
+    for k in range(heading.shape[-1]):  # hold the last heading over standstill steps (8 steps, vectorised over plans)
+        out[..., k] = np.where(moving[..., k], heading[..., k], out[..., k - 1] if k else 0.0)
+    return out
+
+
+def _lattice(v0: float) -> np.ndarray:
+    """(1024, 8, 3) plans: 16 end speeds (reversing to twice the speed) x 16 lateral offsets (-8..8 m)
+    x 4 shapes (lane change within 2 s, within 4 s, constant-curvature arc, late swerve)."""
+    t = _DENSE_T
+    end_speeds = np.linspace(-1.0, max(2.0 * v0, v0 + 8.0, 10.0), 16)
+    lateral = np.linspace(-8.0, 8.0, 16)
+    accel = (end_speeds - v0) / 4.0
+    s = v0 * t + 0.5 * accel[:, None] * t * t  # (16, 8)
+    s = np.where(end_speeds[:, None] < 0, s, np.maximum.accumulate(np.maximum(s, 0.0), axis=1))  # only -1 m/s reverses
+    ramp = np.stack([np.clip(t / 2.0, 0, 1), t / 4.0, (t / 4.0) ** 2, np.clip((t - 2.0) / 2.0, 0, 1) ** 2])  # (4, 8)
+    smooth = ramp * ramp * (3.0 - 2.0 * ramp)
+    shape = np.stack([smooth[0], smooth[1], ramp[2], smooth[3]])  # (4, 8), 0 -> 1
+    x = np.broadcast_to(s[:, None, None, :], (16, 16, 4, 8))
+    y = lateral[None, :, None, None] * shape[None, None, :, :]
+    y = np.broadcast_to(y, x.shape)
+    xy = np.stack([x, y], -1).reshape(-1, 8, 2)
+    forward = np.diff(s, axis=1, prepend=0.0) >= 0  # (16, 8): the reversing plan faces forward going back
+    forward = np.broadcast_to(forward[:, None, None, :], (16, 16, 4, 8)).reshape(-1, 8)
+    return np.concatenate([xy, _headings(xy, forward)[..., None]], -1)
+
+
+def dense_pool(scene: Scene, n: int = 4096, seed: int = 0) -> np.ndarray:
+    """(n, 8, 3) ego-frame candidates around the ego of any ``scene`` (deterministic in ``seed``): the
+    1024 lattice plans (speeds x lateral offsets x shapes, see ``_lattice``), then the scene's human
+    trajectory (else the straight lattice plan at the current speed) with growing noise, then
+    :func:`random_pool` plans, in equal parts, the whole truncated to n. Covers stops, a reversal,
+    braking, lane changes, swerves off the road and near-copies of the logged future."""
+    rng = np.random.default_rng(seed)
+    v0 = float(scene.ego.velocity[0])
+    lattice = _lattice(v0)
+    rest = max(0, n - len(lattice))
+    n_noisy = rest // 2
+    base = scene.human_trajectory if scene.human_trajectory is not None else lattice[(16 * 7 + 8) * 4 + 1]
+    scale = (_DENSE_T / 4.0)[None, :, None] * np.array([1.5, 1.0, 0.08])
+    noisy = base[None] + rng.normal(0.0, 1.0, (n_noisy, 8, 3)) * scale * rng.choice([0.1, 1.0, 3.0], (n_noisy, 1, 1))
+    noisy[..., 2] = (noisy[..., 2] + math.pi) % (2.0 * math.pi) - math.pi
+    drawn = random_pool(rng, rest - n_noisy, v0)
+    return np.concatenate([lattice, noisy, drawn])[:n]

@@ -101,8 +101,19 @@ def t0_view(scene: Scene) -> Scene:
                          ag.height[keep], states, np.ones((len(keep), SIM_STEPS), bool))
     lights = tuple(TrafficLight(light.lane_connector_id, np.full(SIM_STEPS, bool(light.red[0])))
                    for light in scene.map.traffic_lights)
-    return dataclasses.replace(scene, agents=agents, map=dataclasses.replace(scene.map, traffic_lights=lights),
-                               human_trajectory=None)
+    # Only the forecast tracks are new (their checks can fail: a forecast may leave the 2 km bound); the
+    # rest is the validated scene's own, so the view is assembled without validating its map again.
+    return _assembled(scene, agents=agents.validated(scene.token),
+                      map=dataclasses.replace(scene.map, traffic_lights=lights), human_trajectory=None)
+
+
+def _assembled(scene: Scene, **parts) -> Scene:
+    """``dataclasses.replace(scene, **parts)`` for validated parts: the scene's own fields and ``parts``
+    as they are, without ``Scene.__post_init__`` (which re-validates every map polygon)."""
+    view = object.__new__(Scene)
+    for f in dataclasses.fields(Scene):
+        object.__setattr__(view, f.name, parts[f.name] if f.name in parts else getattr(scene, f.name))
+    return view
 
 
 @dataclass(frozen=True)
