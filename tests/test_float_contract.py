@@ -5,8 +5,9 @@ Bags made from the same inputs on another CPU are the same bag under the float c
 integer exact, floats within ``1e-5 + 1e-5 * max(|a|, |b|)``; bytes (and the ``.mcap``'s length) are not part
 of it. CI runs on one machine, so these tests make "another machine" here: a subprocess
 (tests/kernel_outputs.py) regenerates sample_tiny, imports two shared ScenarioNet files and runs the dd20
-planner under other float kernels (:data:`LEVERS`: torch ATen without SIMD, OpenBLAS's oldest x86 kernels),
-and a second one does the same under this machine's default kernels. Both must meet the contract against
+planner under other float kernels (:data:`LEVERS`: torch ATen without SIMD on the planner's torch engine,
+OpenBLAS's oldest x86 kernels), and a second one does the same under this machine's default kernels (the
+planner on its runtime engine, ONNX Runtime). Both must meet the contract against
 the shipped bags and against each other, and the kernels must really differ: the planner's pools (and,
 where OpenBLAS switched kernels, the imported scenes) are not bit-identical across the two.
 """
@@ -40,10 +41,13 @@ FILES = [SCENARIONET / f"sd_nuscenes_v1.0-mini_{log}.pkl" for log in LOGS]
 # Other float kernels than this CPU's defaults (also `make test-kernels`): torch without its AVX2/AVX512
 # kernels, and OpenBLAS (numpy's and scipy's) with the oldest kernels of the architecture.
 OPENBLAS_OLDEST = {"x86_64": "Prescott", "aarch64": "ARMV8"}
-LEVERS = {"ATEN_CPU_CAPABILITY": "default",
+# NAVSCORE_ENGINE=torch: the planner's runtime engine is ONNX Runtime, which has no switch for its kernels;
+# its torch path (what training and CUDA run) is the one these levers reach. ONNX Runtime against torch is
+# tests/test_inference_engine.py's contract.
+LEVERS = {"ATEN_CPU_CAPABILITY": "default", "NAVSCORE_ENGINE": "torch",
           **({"OPENBLAS_CORETYPE": OPENBLAS_OLDEST[platform.machine()]} if platform.machine() in OPENBLAS_OLDEST
              else {})}
-LEVER_VARIABLES = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")
+LEVER_VARIABLES = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "NAVSCORE_ENGINE")
 
 
 def _start_outputs(out: Path, levers: dict[str, str]) -> subprocess.Popen:

@@ -397,8 +397,15 @@ def test_cli_bench_planner_prints_json_last(tmp_path, scene_bag, scenes, capsys)
         assert torch.get_num_threads() == 1  # measured on one core
     finally:
         torch.set_num_threads(threads)
-    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert set(last) == {"dd20_pools_per_s", "mf8_pools_per_s"} and min(last.values()) > 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    last = json.loads(lines[-1])
+    rates = {f"{p}_{k}": last[f"{p}_{k}"] for p in ("dd20", "mf8")
+             for k in ("pools_per_s", "torch_pools_per_s", "batched_pools_per_s", "batched_torch_pools_per_s")}
+    assert last["engine"] == "onnx" and last["threads"] == 1 and min(rates.values()) > 0
+    for p in ("dd20", "mf8"):  # the runtime's figure and its torch baseline from the same run, and their ratio
+        assert last[f"{p}_onnx_speedup"] == pytest.approx(last[f"{p}_pools_per_s"] / last[f"{p}_torch_pools_per_s"],
+                                                          abs=0.01)
+        assert any(line.startswith(f"{p}, one scene per call") and "onnx" in line and "torch" in line for line in lines)
 
 
 # --- pool statistics (with the project's real labeler) ---------------------------------------------

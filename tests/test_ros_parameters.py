@@ -32,7 +32,7 @@ REFUSED = [
                  "parameter 'device' is 'cuda' but CUDA is not available", marks=NO_CUDA, id="planner-cuda"),
     pytest.param("scorer_node", ["-p", "device:=cuda"],
                  "parameter 'device' is 'cuda' but CUDA is not available", marks=NO_CUDA, id="scorer-cuda"),
-    pytest.param("planner_node", ["-p", "threads:=-1"], "parameter 'threads' must be >= 0 (0 = torch's default), got -1",
+    pytest.param("planner_node", ["-p", "threads:=-1"], "parameter 'threads' must be >= 0 (0 = the libraries' defaults), got -1",
                  id="planner-threads"),
     pytest.param("planner_node", ["-p", "device:=gpu"], "parameter 'device' must be cpu, cuda, cuda:N or auto",
                  id="planner-device-gpu"),

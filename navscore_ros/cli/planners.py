@@ -9,12 +9,15 @@
 - ``planners propose --planner P --scenes DIR --out BAG``: write the scenes with their pools to a bag.
 - ``planners import-pools --npz DUMP --scenes DIR --out BAG``: attach a real planner's NumPy dump (see
   docs/PLANNERS.md) to its scenes, giving a bag that LoggedPoolPlanner and the rest of the pipeline read.
-- ``bench planner``: pools/s per profile on one CPU core (batched); last line JSON.
+- ``bench planner``: pools/s per profile on one CPU core, one scene at a time (as planner_node runs) and
+  batched (as dataset builds run), on the runtime's inference engine (ONNX Runtime) beside torch eager, in
+  turns in the same process; last line JSON.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import shlex
 import sys
@@ -84,7 +87,8 @@ def register(subparsers, bench) -> None:
     im.add_argument("--name", default=None, help="planner name stored in the pools (default: the dump's)")
     im.set_defaults(func=cmd_import)
 
-    b = bench.add_parser("planner", help="pools/s per built-in profile on one CPU core (batched inference)")
+    b = bench.add_parser("planner", help="pools/s per built-in profile on one CPU core (single scene and batched), "
+                                         "ONNX Runtime beside torch eager")
     b.add_argument("--scenes", default=None,
                    help="scene bag (default: bags/procedural_test if present, else generated procedural val logs)")
     b.add_argument("--procedural-logs", type=int, default=6, help="logs to generate when no bag is used")
@@ -92,6 +96,11 @@ def register(subparsers, bench) -> None:
     b.add_argument("--seconds", type=float, default=3.0, help="minimum measuring time per profile")
     b.add_argument("--profiles", default="dd20,mf8")
     b.add_argument("--checkpoint-dir", default=None, help="where <profile>.pt live (default: checkpoints/planners)")
+    b.add_argument("--engines", default="onnx,torch",
+                   help="inference engines, timed in turns: onnx (the runtime's), torch (eager, always timed: the "
+                        "baseline), jit (trace + freeze), compile (torch.compile); 'all' = every one")
+    b.add_argument("--fresh-export", action="store_true",
+                   help="export the ONNX graphs into an empty cache (measures the first-use export time)")
     b.set_defaults(func=cmd_bench)
 
 
@@ -272,23 +281,38 @@ def _bench_scenes(path: str | None, procedural_logs: int) -> tuple[list, str]:
 def cmd_bench(args) -> int:
     import torch  # deferred: torch only when a model runs
 
+    from navscore_ros.core.inference import empty_cache
+    from navscore_ros.core.planners.bench import BENCH_ENGINES, bench_planner_engines
+
+    engines = BENCH_ENGINES if args.engines == "all" else tuple(e.strip() for e in args.engines.split(",") if e.strip())
+    unknown = sorted(set(engines) - set(BENCH_ENGINES))
+    if unknown or not engines:
+        raise ValueError(f"--engines: unknown {', '.join(unknown) or 'none given'} "
+                         f"(expected {', '.join(BENCH_ENGINES)} or all)")
     torch.set_num_threads(1)
     scenes, source = _bench_scenes(args.scenes, args.procedural_logs)
     results = {}
     for profile in [p.strip() for p in args.profiles.split(",") if p.strip()]:
         ckpt = Path(args.checkpoint_dir) / f"{profile}.pt" if args.checkpoint_dir else None
-        planner = load_planner(ckpt, profile, "cpu")
-        planner.propose_batch(scenes[: args.batch_size], batch_size=args.batch_size)  # warm-up
-        done, t0 = 0, time.perf_counter()
-        while True:
-            planner.propose_batch(scenes, batch_size=args.batch_size)
-            done += len(scenes)
-            elapsed = time.perf_counter() - t0
-            if elapsed >= args.seconds:
-                break
-        rate = done / elapsed
-        print(f"{profile}: {done} pools in {elapsed:.2f}s = {rate:.1f} pools/s "
-              f"(1 thread, batch {args.batch_size}, featurise + infer + CandidatePool; {len(scenes)} scenes of {source})")
-        results[f"{profile}_pools_per_s"] = round(rate, 1)
-    print(json_text(results))
+        with empty_cache() if args.fresh_export else contextlib.nullcontext():
+            r = bench_planner_engines(profile, scenes, engines, args.seconds, ckpt, args.batch_size)
+        batched = r.pop("batched")
+        parts = [f"{e} {f['pools_per_s']:.1f} pools/s (p50 {f['p50_ms']:.2f} ms, p99 {f['p99_ms']:.2f} ms, built in "
+                 f"{f['build_s']:.2f} s, max |diff| to torch {f['max_abs_diff']:.1e})" for e, f in r.items()]
+        speedup = r["onnx"]["pools_per_s"] / r["torch"]["pools_per_s"] if "onnx" in r else None
+        print(f"{profile}, one scene per call, 1 thread (featurise + network + CandidatePool; {len(scenes)} scenes of "
+              f"{source}): " + "; ".join(parts) + (f"; onnx is {speedup:.2f}x torch eager" if speedup else ""))
+        print(f"{profile}, batched ({args.batch_size} scenes per call), 1 thread: "
+              + "; ".join(f"{e} {v:.1f} pools/s" for e, v in batched.items()))
+        runtime = "onnx" if "onnx" in r else "torch"
+        results[f"{profile}_pools_per_s"] = round(r[runtime]["pools_per_s"], 1)
+        for e, f in r.items():
+            if e != runtime:
+                results[f"{profile}_{e}_pools_per_s"] = round(f["pools_per_s"], 1)
+        if speedup:
+            results[f"{profile}_onnx_speedup"] = round(speedup, 2)
+        results[f"{profile}_batched_pools_per_s"] = round(batched[runtime], 1)
+        if "torch" in batched and runtime != "torch":
+            results[f"{profile}_batched_torch_pools_per_s"] = round(batched["torch"], 1)
+    print(json_text({"engine": "onnx" if "onnx" in engines else "torch", "threads": 1, **results}))
     return 0

@@ -6,7 +6,8 @@
   scorer's pick (and a second scorer's) and best-of-N on consecutive scenes; last line JSON.
 - ``experiment --config config/experiments/<name>.yaml --out runs/NAME``: the paper's Tables 2-5;
   ``--executor ray --address HOST:PORT`` builds its datasets on a running Ray cluster.
-- ``bench scorer``: single-pool latency (one thread) and training rows/s; last line JSON.
+- ``bench scorer``: single-pool latency (one thread) and training rows/s; the shipped scorers on the runtime's
+  inference engine (ONNX Runtime) beside torch eager, in turns in the same process; last line JSON.
 
 torch is imported inside the command functions (``navscore --help`` does not load it).
 """
@@ -99,6 +100,16 @@ def register(subparsers, bench) -> None:
                    help="also time the shipped default scorer's whole pick on real pools (network + exact "
                         "components + memory, one thread); none = skip")
     b.add_argument("--select-scenes", type=int, default=30, help="scenes per bag for the whole-pick figure")
+    b.add_argument("--engines", default="onnx,torch",
+                   help="inference engines to time on the shipped scorers, in turns in one process: onnx (the "
+                        "runtime's), torch (eager), jit (trace + freeze), compile (torch.compile), onnx-all "
+                        "(ONNX Runtime's 'all' optimisations); 'all' = every one; 'none' = skip")
+    b.add_argument("--engine-planners", default="dd20,mf8", help="whose shipped scorers the engines run (pools of "
+                                                                "20 / 8)")
+    b.add_argument("--engine-variants", default="default,plain,design", help="which shipped scorers of each planner")
+    b.add_argument("--engine-scenes", type=int, default=30, help="real pools (bags/procedural_test) the engines cycle")
+    b.add_argument("--fresh-export", action="store_true",
+                   help="export the ONNX graphs into an empty cache (measures the first-use export time)")
     b.set_defaults(func=cmd_bench)
 
 
@@ -367,7 +378,7 @@ def cmd_bench(args) -> int:
     from navscore_ros.core.scorer.model import ScorerConfig
 
     results = {}
-    for name in [c.strip() for c in args.configs.split(",") if c.strip()]:
+    for name in [c.strip() for c in args.configs.split(",") if c.strip() and c.strip() != "none"]:
         path = {"cpu": CPU_CONFIG, "paper": PAPER_CONFIG}.get(name)
         if path is None:
             raise ValueError(f"--configs: unknown config {name!r} (cpu, paper)")
@@ -377,7 +388,8 @@ def cmd_bench(args) -> int:
         cfg = ScorerConfig(context_dim=args.context_dim, **model)
         r = bench_scorer(cfg, seconds=args.seconds)
         line = (f"{name}: width {cfg.width}, ffn {cfg.ffn}, {cfg.layers} layers, {r['parameters'] / 1e6:.2f} M "
-                f"parameters: pool of {r['pool']} with {r['tokens']} context tokens on 1 thread: p50 {r['p50_ms']:.2f} ms, "
+                f"parameters, random weights, torch eager: pool of {r['pool']} with {r['tokens']} context tokens on 1 "
+                f"thread: p50 {r['p50_ms']:.2f} ms, "
                 f"p99 {r['p99_ms']:.2f} ms; training {r['train_rows_per_s']:.0f} rows/s on 2 threads")
         if args.eager:
             eager = bench_eager_reference(cfg, r["pool"], r["tokens"], args.seconds)
@@ -385,9 +397,11 @@ def cmd_bench(args) -> int:
             r["eager_p50_ms"] = eager
         print(line)
         results[name] = r
-    first = results[next(iter(results))]
-    last = {"p50_ms": round(first["p50_ms"], 3), "p99_ms": round(first["p99_ms"], 3),
-            "train_rows_per_s": round(first["train_rows_per_s"], 1)}
+    last = {}
+    if results:
+        first = results[next(iter(results))]
+        last = {"p50_ms": round(first["p50_ms"], 3), "p99_ms": round(first["p99_ms"], 3),
+                "train_rows_per_s": round(first["train_rows_per_s"], 1)}
     for name, r in list(results.items())[1:]:
         last[f"{name}_p50_ms"] = round(r["p50_ms"], 3)
         last[f"{name}_train_rows_per_s"] = round(r["train_rows_per_s"], 1)
@@ -401,8 +415,54 @@ def cmd_bench(args) -> int:
             print(f"select {args.select_planner} ({sel['scorer']}, exact {' '.join(sel['exact']) or 'none'}), pool of "
                   f"{sel['pool']}, {name}, 1 thread: network p50 {r['network']['p50_ms']:.2f} ms, exact components "
                   f"p50 {r['exact']['p50_ms']:.2f} ms, whole select p50 {r['select']['p50_ms']:.2f} ms "
-                  f"(p99 {r['select']['p99_ms']:.2f} ms)")
-            for part in ("network", "exact", "select"):
-                last[f"select_{name}_{part}_p50_ms"] = round(r[part]["p50_ms"], 3)
+                  f"(p99 {r['select']['p99_ms']:.2f} ms); as scorer_node splits it: the scene prepared when it "
+                  f"arrives p50 {r['prepare']['p50_ms']:.2f} ms, then the pool's select p50 "
+                  f"{r['prepared select']['p50_ms']:.2f} ms (p99 {r['prepared select']['p99_ms']:.2f} ms)")
+            for part in ("network", "exact", "prepare", "select", "prepared select"):
+                key = part.replace(" ", "_")
+                last[f"select_{name}_{key}_p50_ms"] = round(r[part]["p50_ms"], 3)
+                if part in ("select", "prepared select"):
+                    last[f"select_{name}_{key}_p99_ms"] = round(r[part]["p99_ms"], 3)
+    last.update(_bench_engines(args))
     print(json_text(last))
     return 0
+
+
+def _bench_engines(args) -> dict:
+    """The shipped scorers on each of ``--engines`` (printed; returns the JSON fields)."""
+    import contextlib
+
+    from navscore_ros.core.inference import empty_cache
+    from navscore_ros.core.scorer.bench import BENCH_ENGINES, bench_engines
+
+    engines = BENCH_ENGINES if args.engines == "all" else tuple(e.strip() for e in args.engines.split(",") if e.strip())
+    if engines in ((), ("none",)):
+        return {}
+    unknown = sorted(set(engines) - set(BENCH_ENGINES))
+    if unknown:
+        raise ValueError(f"--engines: unknown {', '.join(unknown)} (expected {', '.join(BENCH_ENGINES)}, all, none)")
+    if "torch" not in engines:
+        engines = (*engines, "torch")  # the baseline, always beside the figure
+    variants = tuple(v.strip() for v in args.engine_variants.split(",") if v.strip())
+    out: dict = {"engine_threads": 1}
+    with empty_cache() if args.fresh_export else contextlib.nullcontext():
+        for planner in [p.strip() for p in args.engine_planners.split(",") if p.strip() and p.strip() != "none"]:
+            r = bench_engines(planner, variants, engines, scenes=args.engine_scenes, seconds=args.seconds)
+            for variant in variants:
+                figures = r[variant]
+                torch_p50 = figures["torch"]["p50_ms"]
+                parts = [f"{e} p50 {f['p50_ms']:.3f} ms, p99 {f['p99_ms']:.3f} ms (built in {f['build_s']:.2f} s, "
+                         f"max |diff| to torch {f['max_abs_diff']:.1e})" for e, f in figures.items()]
+                runtime = figures.get("onnx")
+                ratio = f"; onnx is {torch_p50 / runtime['p50_ms']:.2f}x torch eager (p50)" if runtime else ""
+                print(f"engines {planner}_{variant}, pool of {r['pool']}, {r['scenes']} real pools, 1 thread: "
+                      + "; ".join(parts) + ratio)
+                for e, f in figures.items():
+                    key = f"engine_{planner}_{variant}_{e.replace('-', '_')}"
+                    out[f"{key}_p50_ms"] = round(f["p50_ms"], 3)
+                    out[f"{key}_p99_ms"] = round(f["p99_ms"], 3)
+                    if e != "torch":
+                        out[f"{key}_build_s"] = round(f["build_s"], 2)
+                if runtime:
+                    out[f"engine_{planner}_{variant}_onnx_speedup"] = round(torch_p50 / runtime["p50_ms"], 2)
+    return out

@@ -479,13 +479,14 @@ def _checked_sha256(token: str, name: str, value) -> str:
     return text
 
 
-def check_pool_matches(scene: Scene, pool: CandidatePool | Selection, *, require_sha256: bool = False) -> None:
+def check_pool_matches(scene: Scene, pool: CandidatePool | Selection, *, require_sha256: bool = False,
+                       sha256: str | None = None) -> None:
     """Raise SceneValidationError unless ``pool`` (a CandidatePool or a Selection) was made for ``scene``:
     its ``scene_token`` is the scene's token and its ``scene_sha256``, when known, is :func:`scene_sha256`
     of the scene (``require_sha256``: an unknown checksum is an error too). Every place that pairs a scene
     with a pool or selection calls it, so a pool of another scene, or of the same token with other content
     (a spliced recording), is rejected by name instead of being labeled, ranked or drawn against the wrong
-    map and agents."""
+    map and agents. ``sha256``: the scene's checksum when the caller has computed it already."""
     what = "selection" if isinstance(pool, Selection) else "pool"
     if str(pool.scene_token) != str(scene.token):
         raise SceneValidationError(scene.token, f"{what}.scene_token",
@@ -496,7 +497,7 @@ def check_pool_matches(scene: Scene, pool: CandidatePool | Selection, *, require
                                        f"the {what} carries no checksum of its scene (recorded by an older writer? "
                                        "`navscore bags upgrade` fills it in from the recorded scene)")
         return
-    actual = scene_sha256(scene)
+    actual = sha256 if sha256 is not None else scene_sha256(scene)
     if pool.scene_sha256 != actual:
         raise SceneValidationError(scene.token, f"{what}.scene_sha256",
                                    f"the {what} was made for other content of scene {scene.token!r} (scene sha256 "

@@ -244,7 +244,7 @@ def torch_device(_node: Node, value: str) -> str | None:
     return None
 
 
-torch_threads = at_least(0, "0 = torch's default")  # planner_node's and scorer_node's ``threads``
+torch_threads = at_least(0, "0 = the libraries' defaults")  # planner_node's and scorer_node's ``threads``
 
 
 def refuse_unknown_parameters(node: Node) -> None:
@@ -450,13 +450,17 @@ def qos_to_rosbags(profile: QoSProfile):
                avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
 
 
-def set_torch_threads(threads: int) -> None:
-    """torch CPU threads for this process (0 = leave torch's default; ``threads`` checked by
-    :data:`torch_threads` when it was declared); imports torch."""
+def set_cpu_threads(threads: int) -> None:
+    """CPU threads of this process's torch and of the BLAS / OpenMP pools numpy and scipy use (threadpoolctl),
+    for the rest of its life (0 = leave their defaults; ``threads`` checked by :data:`torch_threads` when it
+    was declared); imports torch. Both matter: a node that pinned torch alone still ran the exact components'
+    small matrix products on every core, against the other nodes (~3x slower per pool on 2 cores)."""
     if threads:
         import torch
+        from threadpoolctl import threadpool_limits
 
         torch.set_num_threads(threads)
+        threadpool_limits(threads)
 
 
 def spin(node: Node, executor=None, until: Callable[[], bool] | None = None) -> None:

@@ -12,11 +12,11 @@ from navscore_ros.core.planners.base import FrozenPlanner, PlannerCheckpointErro
 from navscore_ros.core.planners.logged import LoggedPoolPlanner
 
 
-def load_planner(path=None, profile=None, device="cpu", name=None):
+def load_planner(path=None, profile=None, device="cpu", name=None, engine=None):
     """Load a built-in planner checkpoint (see :func:`navscore_ros.core.planners.learned.load_planner`)."""
     from navscore_ros.core.planners.learned import load_planner as _load  # deferred: learned imports torch
 
-    return _load(path, profile, device, name)
+    return _load(path, profile, device, name, engine)
 
 
 __all__ = ["FrozenPlanner", "PlannerCheckpointError", "PlannerInputError", "LoggedPoolPlanner", "load_planner"]

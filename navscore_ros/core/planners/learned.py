@@ -26,10 +26,11 @@ import numpy as np
 import torch
 
 from navscore_ros.core.checkpoints import read_payload, storage_state_dict
+from navscore_ros.core.inference import choose_engine, file_sha256, weights_version
 from navscore_ros.core.planners.base import PlannerCheckpointError, PlannerInputError
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.dd20 import DD20
-from navscore_ros.core.planners.encoder import features_to_tensors
+from navscore_ros.core.planners.engine import SceneNetwork, onnx_scene_network, torch_scene_network
 from navscore_ros.core.planners.features import SceneFeatures, featurize
 from navscore_ros.core.planners.mf8 import MF8
 from navscore_ros.core.scene import CandidatePool, Scene, scene_sha256
@@ -71,10 +72,16 @@ def scene_noise(tokens: Sequence[str], shape: tuple[int, ...], salt: str) -> np.
 
 
 class LearnedPlanner:
-    """A frozen built-in planner (dd20 or mf8) behind the FrozenPlanner protocol."""
+    """A frozen built-in planner (dd20 or mf8) behind the FrozenPlanner protocol.
+
+    ``checkpoint_sha256``: the sha256 of the checkpoint file the model's weights are (``load_planner`` sets
+    it): the key of its exported ONNX graph. ``engine`` (auto | torch | onnx; None = ``$NAVSCORE_ENGINE``,
+    else auto): auto runs a checkpoint's network on ONNX Runtime on the CPU, torch on CUDA and for a model
+    without a checkpoint (one being trained); see ``planners/engine.py``."""
 
     def __init__(self, model: torch.nn.Module, cfg: PlannerConfig, device: torch.device | str = "cpu",
-                 name: str | None = None, meta: dict | None = None):
+                 name: str | None = None, meta: dict | None = None, checkpoint_sha256: str | None = None,
+                 engine: str | None = None):
         self.cfg = cfg
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -84,6 +91,35 @@ class LearnedPlanner:
         self.num_proposals = cfg.num_proposals
         self.context_dim = cfg.d_model
         self.meta = meta or {}
+        self.engine = engine
+        self._checkpoint = None if checkpoint_sha256 is None else (checkpoint_sha256, weights_version(self.model))
+        self._networks: dict = {}
+        self.network()  # build (or read from the cache) the engine now, not on the first scene
+
+    def __getstate__(self):  # sessions do not pickle (rebuilt from the cache on use); the provenance does
+        return {**self.__dict__, "_networks": {}, "_checkpoint": self.checkpoint_sha256}
+
+    def __setstate__(self, state):
+        sha = state.pop("_checkpoint")
+        self.__dict__.update(state, _checkpoint=None if sha is None else (sha, weights_version(state["model"])))
+
+    @property
+    def checkpoint_sha256(self) -> str | None:
+        """The checkpoint file's sha256, None for a model without one or whose weights changed since."""
+        if self._checkpoint is None or self._checkpoint[1] != weights_version(self.model):
+            return None
+        return self._checkpoint[0]
+
+    def network(self) -> SceneNetwork:
+        """The function one scene runs through (``engine.scene_network``'s contract), built once per engine."""
+        sha = self.checkpoint_sha256
+        name = choose_engine(self.engine, self.device, from_checkpoint=sha is not None)
+        weights = (sha, None if sha else weights_version(self.model))
+        if self._networks.get(name, (None,))[0] != weights:  # none yet, or built for weights since changed
+            network = (torch_scene_network(self.model, self.device) if name == "torch"
+                       else onnx_scene_network(self.model, sha)[0])
+            self._networks[name] = (weights, network)
+        return self._networks[name][1]
 
     @property
     def noise_salt(self) -> str:
@@ -110,7 +146,6 @@ class LearnedPlanner:
                                            scene_sha256(scene)))
         return pools
 
-    @torch.no_grad()
     def infer(self, feats: SceneFeatures, tokens: Sequence[str]):
         """Featurised batch -> trajectories (B, N, 8, 3) float64, scores (B, N), context (B, T, D) float32.
 
@@ -120,15 +155,14 @@ class LearnedPlanner:
         a scene's pool is the same bits whether it is planned alone (``planner_node``), in a log
         (``navscore eval``, dataset builds) or anywhere else; the live graph and offline evaluation agree
         exactly. Featurisation stays batched (it is padded to fixed sizes, so it is batch-independent).
+        The network is this planner's engine (:meth:`network`), for the batch as for one scene.
         """
-        noise = torch.from_numpy(scene_noise(tokens, self.model.noise_shape(1)[1:], self.noise_salt)).to(self.device)
-        tensors = features_to_tensors(feats, self.device)
-        outs = []
-        for b in range(len(tokens)):
-            traj, logits, context = self.model({k: v[b:b + 1] for k, v in tensors.items()}, noise[b:b + 1])
-            outs.append((traj, torch.softmax(logits, dim=-1), context))
-        traj, scores, context = (torch.cat(parts) for parts in zip(*outs, strict=True))
-        return (traj.double().cpu().numpy(), scores.double().cpu().numpy(), context.float().cpu().numpy())
+        noise = scene_noise(tokens, self.model.noise_shape(1)[1:], self.noise_salt)
+        arrays = feats.arrays()
+        run = self.network()
+        outs = [run({k: v[b:b + 1] for k, v in arrays.items()}, noise[b:b + 1]) for b in range(len(tokens))]
+        traj, scores, context = (np.concatenate(parts) for parts in zip(*outs, strict=True))
+        return traj.astype(np.float64), scores.astype(np.float64), context.astype(np.float32)
 
 
 def save_checkpoint(path: Path, model: torch.nn.Module, cfg: PlannerConfig, meta: dict) -> None:
@@ -148,10 +182,11 @@ def save_checkpoint(path: Path, model: torch.nn.Module, cfg: PlannerConfig, meta
 
 
 def load_planner(path: str | Path | None = None, profile: str | None = None, device: str | None = "cpu",
-                 name: str | None = None) -> LearnedPlanner:
+                 name: str | None = None, engine: str | None = None) -> LearnedPlanner:
     """Load a built-in planner checkpoint; ``profile`` (when given) must match the checkpoint's.
 
-    ``path`` None = the shipped ``checkpoints/planners/<profile>.pt``. Raises PlannerCheckpointError.
+    ``path`` None = the shipped ``checkpoints/planners/<profile>.pt``. ``engine``: see :class:`LearnedPlanner`.
+    Raises PlannerCheckpointError.
     """
     if path in (None, ""):
         if not profile:
@@ -171,4 +206,5 @@ def load_planner(path: str | Path | None = None, profile: str | None = None, dev
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise PlannerCheckpointError(f"planner checkpoint {str(path)!r} does not fit its profile "
                                      f"{payload.get('profile')!r}: {type(exc).__name__}: {exc}") from None
-    return LearnedPlanner(model, cfg, pick_device(device), name=name, meta=payload.get("meta", {}))
+    return LearnedPlanner(model, cfg, pick_device(device), name=name, meta=payload.get("meta", {}),
+                          checkpoint_sha256=file_sha256(path), engine=engine)

@@ -46,10 +46,15 @@ def _pool_inputs(cfg: ScorerConfig, scenes: int, pool: int, tokens: int, gen: to
 
 
 def _with_threads(threads: int, fn: Callable[[], object]):
+    """``fn()`` with torch and the BLAS / OpenMP pools of numpy and scipy on ``threads`` threads (as the nodes
+    run: ``ros/common.py::set_cpu_threads``)."""
+    from threadpoolctl import threadpool_limits
+
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        return fn()
+        with threadpool_limits(threads):
+            return fn()
     finally:
         torch.set_num_threads(previous)
 
@@ -107,8 +112,10 @@ def bench_scorer(cfg: ScorerConfig, pool: int = 20, tokens: int = 42, seconds: f
 def bench_select(planner: str, bags: dict[str, str], scenes: int = 30, repeats: int = 3) -> dict:
     """The whole pick of the shipped default scorer of ``planner`` on real pools, on ONE thread, split in
     its parts: the network (``PoolScorer.predict``), the exact components (``exact.ExactContext.build`` +
-    simulation + ``exact_components``) and the whole ``select`` (network + exact components + memory), in
-    the same process. ``bags``: {name: scene bag}; the first ``scenes`` scenes of each, in time order, each
+    simulation + ``exact_components``), the scene's preparation alone (``runtime.prepare_scene``: checksum +
+    ExactContext, what ``scorer_node`` does when the scene arrives), the whole ``select`` (network + exact
+    components + memory) and ``select`` of the prepared scene (what ``scorer_node`` does when the pool
+    arrives: its in-node latency), in the same process. ``bags``: {name: scene bag}; the first ``scenes`` scenes of each, in time order, each
     timed ``repeats`` times (the median kept). Returns {name: {part: {p50_ms, p99_ms}}, "pool": N}."""
     import copy
     import itertools
@@ -117,7 +124,7 @@ def bench_select(planner: str, bags: dict[str, str], scenes: int = 30, repeats: 
     from navscore_ros.core.planners import load_planner
     from navscore_ros.core.scorer.exact import ExactContext, exact_components, simulate
     from navscore_ros.core.scorer.memory import SelectionMemory
-    from navscore_ros.core.scorer.runtime import PoolScorer, prepare_inputs
+    from navscore_ros.core.scorer.runtime import PoolScorer, prepare_inputs, prepare_scene
 
     plan, scorer = load_planner(None, planner, "cpu"), PoolScorer.shipped(planner)
 
@@ -134,7 +141,8 @@ def bench_select(planner: str, bags: dict[str, str], scenes: int = 30, repeats: 
         for name, bag in bags.items():
             items = [(sc, plan.propose(sc)) for sc in itertools.islice(read_scenes(bag), scenes)]
             scorer.select(items[0][1], items[0][0])  # warm-up
-            parts: dict[str, list[float]] = {"network": [], "exact": [], "select": []}
+            parts: dict[str, list[float]] = {"network": [], "exact": [], "prepare": [], "select": [],
+                                             "prepared select": []}
             memory = SelectionMemory()
             for sc, pool in items:
                 parts["network"].append(timed(lambda: scorer.predict(pool)))  # noqa: B023
@@ -148,9 +156,97 @@ def bench_select(planner: str, bags: dict[str, str], scenes: int = 30, repeats: 
                 # the whole pick, each repeat on a copy of the memory as it stands at this scene; then the
                 # deployment's own memory advances by this scene's pick
                 parts["select"].append(timed(lambda: scorer.select(pool, sc, copy.copy(memory))))  # noqa: B023
-                scorer.select(pool, sc, memory)
+                parts["prepare"].append(timed(lambda: prepare_scene(sc)))  # noqa: B023
+                ready = prepare_scene(sc)
+                parts["prepared select"].append(timed(lambda: scorer.select(pool, ready, copy.copy(memory))))  # noqa: B023
+                scorer.select(pool, ready, memory)
             out[name] = {k: {"p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99))}
                          for k, v in parts.items()}
+        return out
+
+    return _with_threads(1, run)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# inference engines of the shipped checkpoints: the runtime's (ONNX Runtime) beside torch's
+
+
+#: Engines ``bench_engines`` can time: the runtime's choices (core/inference.py) and, for comparison,
+#: torch's own compilers on the same export-friendly forward (``engine.PoolGraph``) and ONNX Runtime with
+#: its "all" optimisation level.
+BENCH_ENGINES = ("onnx", "torch", "jit", "compile", "onnx-all")
+
+
+def bench_network(model: Scorer, engine: str):
+    """(network, seconds to build it) of ``engine`` in :data:`BENCH_ENGINES` for one shipped ``model``:
+    onnx / torch through ``engine.pool_network`` (onnx: export or cache read, with its checks), jit =
+    ``torch.jit.trace`` + ``freeze`` + ``optimize_for_inference`` of PoolGraph, compile = ``torch.compile``
+    of PoolGraph (inductor, dynamic shapes; the seconds include compiling on the first call)."""
+    from navscore_ros.core.scorer.engine import PoolGraph, _probe, onnx_pool_network, pool_network, real_tokens
+
+    t0 = time.perf_counter()
+    if engine in ("onnx", "torch"):
+        network = pool_network(model, "cpu", engine)
+    elif engine == "onnx-all":
+        graph = onnx_pool_network(model, model.checkpoint_sha256)[1].with_optimization("all")
+
+        def network(traj, context):
+            return graph.run({"trajectories": traj, "context": real_tokens(context)})[0].astype(np.float64)
+    else:
+        traj, context = (torch.from_numpy(a) for a in _probe(model.cfg))
+        context = torch.from_numpy(real_tokens(context.numpy()))
+        graph = PoolGraph(model).eval()
+        with torch.no_grad():
+            if engine == "jit":
+                fn = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(graph, (traj, context))))
+            elif engine == "compile":
+                fn = torch.compile(graph, dynamic=True)
+            else:
+                raise ValueError(f"engine {engine!r}: expected one of {', '.join(BENCH_ENGINES)}")
+            fn(traj, context)  # compiles
+
+        def network(traj, context):
+            with torch.no_grad():
+                out = fn(torch.from_numpy(traj), torch.from_numpy(real_tokens(context)))
+            return out.double().numpy()
+    return network, time.perf_counter() - t0
+
+
+def bench_engines(planner: str, variants: tuple[str, ...] = ("default", "plain", "design"),
+                  engines: tuple[str, ...] = ("onnx", "torch"), bag: str | None = None, scenes: int = 30,
+                  seconds: float = 2.0) -> dict:
+    """Single-pool latency of each shipped scorer ``<planner>_<variant>.pt`` on each engine, on ONE thread:
+    ``predict_pool``'s work (inputs at training precision, the network) on real pools of the shipped
+    planner (the first ``scenes`` scenes of ``bag``, default bags/procedural_test), the engines timed in
+    turns (``inference.interleaved_ms``) in the same process. Returns {"pool": N, "scenes": n, variant:
+    {engine: {p50_ms, p99_ms, build_s, max_abs_diff (against torch over the pools)}}}."""
+    import itertools
+
+    from navscore_ros.core.data.bags import read_scenes
+    from navscore_ros.core.inference import interleaved_ms
+    from navscore_ros.core.planners import load_planner
+    from navscore_ros.core.scorer.model import load_scorer
+    from navscore_ros.core.scorer.runtime import prepare_inputs, shipped_scorer
+    from navscore_ros.paths import data_path
+
+    def run() -> dict:
+        plan = load_planner(None, planner, "cpu")
+        source = bag or str(data_path("bags/procedural_test"))
+        pools = [plan.propose(s) for s in itertools.islice(read_scenes(source), scenes)]
+        raw = [(p.trajectories, p.context) for p in pools]
+        out: dict = {"pool": plan.num_proposals, "scenes": len(pools)}
+        for variant in variants:
+            model = load_scorer(shipped_scorer(planner, variant))[0]
+            built = {e: bench_network(model, e) for e in engines}
+            torch_net = built["torch"][0] if "torch" in built else bench_network(model, "torch")[0]
+            reference = [torch_net(*prepare_inputs(*r)) for r in raw]
+            times = interleaved_ms({e: (lambda i, net=net: net(*prepare_inputs(*raw[i])))
+                                    for e, (net, _) in built.items()}, len(raw), seconds)
+            out[variant] = {e: {"p50_ms": float(np.percentile(times[e], 50)),
+                                "p99_ms": float(np.percentile(times[e], 99)), "build_s": built[e][1],
+                                "max_abs_diff": max(float(np.max(np.abs(net(*prepare_inputs(*r)) - ref)))
+                                                    for r, ref in zip(raw, reference, strict=True))}
+                            for e, (net, _) in built.items()}
         return out
 
     return _with_threads(1, run)

@@ -48,6 +48,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from navscore_ros.core.checkpoints import read_payload, storage_state_dict
+from navscore_ros.core.inference import file_sha256, weights_version
 from navscore_ros.core.metric.config import SUBSCORES
 from navscore_ros.core.planners.learned import pick_device
 
@@ -235,6 +236,34 @@ class Scorer(nn.Module):
         self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.layers))
         self.norm = GroupedLayerNorm(cfg.width)
         self.head = GroupedMLP(cfg.width, cfg.width, 1)
+        self._checkpoint: tuple[str, int] | None = None  # (sha256 of the file, weights_version) from load_scorer
+        self.runtime_cache: dict = {}  # the inference engines built for this model (engine.pool_network)
+
+    # provenance: which checkpoint file these weights are (the exported ONNX graph's cache key)
+    def weights_version(self) -> int:
+        """Moves whenever a parameter or buffer is changed in place (``inference.weights_version``)."""
+        return weights_version(self)
+
+    def mark_checkpoint(self, sha256: str) -> None:
+        """Record that the current weights are those of the checkpoint file with this sha256."""
+        self._checkpoint = (sha256, self.weights_version())
+
+    @property
+    def checkpoint_sha256(self) -> str | None:
+        """The sha256 of the checkpoint file the weights were loaded from; None for a model built in
+        memory or changed since it was loaded."""
+        if self._checkpoint is None or self._checkpoint[1] != self.weights_version():
+            return None
+        return self._checkpoint[0]
+
+    def __getstate__(self):  # sessions do not pickle (rebuilt from the cache on use); the provenance does
+        return {**super().__getstate__(), "runtime_cache": {}, "_checkpoint": self.checkpoint_sha256}
+
+    def __setstate__(self, state):
+        sha = state.pop("_checkpoint", None)
+        super().__setstate__({**state, "_checkpoint": None})
+        if isinstance(sha, str):
+            self.mark_checkpoint(sha)
 
     def set_normalisation(self, mean, std) -> None:
         """Set the trajectory normalisation (24 values each, or (8, 3)); std is clamped to >= 1e-3."""
@@ -301,4 +330,6 @@ def load_scorer(path: str | Path, device: str | None = "cpu") -> tuple[Scorer, S
         raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} does not fit its config: "
                                     f"{type(exc).__name__}: {exc}") from None
     meta = payload.get("meta", {})
-    return model.to(pick_device(device)).eval(), cfg, meta if isinstance(meta, dict) else {}
+    model = model.to(pick_device(device)).eval()
+    model.mark_checkpoint(file_sha256(path))
+    return model, cfg, meta if isinstance(meta, dict) else {}

@@ -8,6 +8,9 @@ live graph and ``navscore eval`` compute the same bits:
   float16 (datasets store them so; ``dataset/format.py``);
 - one pool per forward pass: CPU kernels choose their blocking by batch size, so a batched pass gives a
   pool scores that depend (~1e-7) on its batch-mates, and a near-tie could flip the pick;
+- one inference engine (``engine.pool_network``): on the CPU the checkpoint's network exported to ONNX and
+  run by ONNX Runtime on one thread (cached under the checkpoint's sha256; core/inference.py), on CUDA
+  torch; ``engine="torch"`` keeps torch anywhere;
 - the pick: the EPDMS formula over the nine predictions (``compose``), argmax with the lowest index on ties;
 - a scorer with a ``switch_margin`` > 0 keeps the planner's own pick unless the best candidate's composed
   score is more than the margin above it (``compose.keep_own``);
@@ -33,14 +36,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from navscore_ros.core.planners.config import PROFILES
-from navscore_ros.core.scene import CandidatePool, Scene, SceneValidationError, Selection, check_pool_matches
+from navscore_ros.core.scene import (
+    CandidatePool,
+    Scene,
+    SceneValidationError,
+    Selection,
+    check_pool_matches,
+    scene_sha256,
+)
 from navscore_ros.core.scorer.compose import COMPOSITIONS, compose_epdms_np, select_keeping_own
+from navscore_ros.core.scorer.engine import pool_network
 from navscore_ros.core.scorer.exact import EC_INDEX, ExactContext, check_exact, exact_components, simulate, with_exact
 from navscore_ros.core.scorer.memory import SelectionMemory
-from navscore_ros.core.scorer.model import Scorer, ScorerCheckpointError, ScorerConfig, context_mask, load_scorer
+from navscore_ros.core.scorer.model import Scorer, ScorerCheckpointError, ScorerConfig, load_scorer
 from navscore_ros.paths import data_path
 
 SCORER_DIR = data_path("checkpoints/scorers")  # the checkout's, else the installed share/navscore_ros
@@ -82,14 +92,15 @@ def prepare_inputs(trajectories: np.ndarray, context: np.ndarray) -> tuple[np.nd
     return traj, ctx
 
 
-def predict_pool(model: Scorer, trajectories: np.ndarray, context: np.ndarray, device: str = "cpu") -> np.ndarray:
-    """Predicted sub-scores (N, 9) float64 of one pool's candidates (one forward pass, batch of one)."""
+def predict_pool(model: Scorer, trajectories: np.ndarray, context: np.ndarray, device: str = "cpu",
+                 engine: str | None = None) -> np.ndarray:
+    """Predicted sub-scores (N, 9) float64 of one pool's candidates (one forward pass, batch of one).
+
+    ``engine`` (auto | torch | onnx; None = ``$NAVSCORE_ENGINE``, else auto): auto runs a checkpoint's
+    network on ONNX Runtime on the CPU and torch on CUDA or for a model being trained
+    (``engine.pool_network``); the predictions agree within 1e-5 either way."""
     traj, ctx = prepare_inputs(trajectories, context)
-    with torch.inference_mode():
-        t = torch.from_numpy(traj)[None].to(device)
-        c = torch.from_numpy(ctx)[None].to(device)
-        mask = torch.ones(t.shape[:2], dtype=torch.bool, device=device)
-        return model.probabilities(t, mask, c, context_mask(c))[0].double().cpu().numpy()
+    return pool_network(model, device, engine)(traj, ctx)
 
 
 def check_fit(path: str | Path, cfg: ScorerConfig, meta: dict, planner: str | None, context_dim: int | None) -> None:
@@ -148,16 +159,18 @@ class PoolScorer:
     device: str = "cpu"
     exact: tuple[str, ...] = ()
     switch_margin: float = 0.0
+    engine: str | None = None  # predict_pool's: None = $NAVSCORE_ENGINE, else auto (ONNX Runtime on the CPU)
 
     @classmethod
     def load(cls, path: str | Path, planner: str | None = None, composition: str | None = None,
              device: str = "cpu", exact: tuple[str, ...] | None = None,
-             switch_margin: float | None = None) -> PoolScorer:
+             switch_margin: float | None = None, engine: str | None = None) -> PoolScorer:
         """Load ``path``; ``planner``: the pools' planner it must have been trained on (None: the one its
         sidecar names); a built-in planner also fixes the context width. ``composition`` None: the
         checkpoint's own (``meta["composition"]``, default "epdms"). ``exact`` None: the checkpoint's own
         exact components (``meta["exact"]``, default none); () deploys every component as predicted.
-        ``switch_margin`` None: the checkpoint's own (``meta["switch_margin"]``, default 0: the argmax)."""
+        ``switch_margin`` None: the checkpoint's own (``meta["switch_margin"]``, default 0: the argmax).
+        ``engine``: which inference engine runs the network (``predict_pool``)."""
         path = Path(path)
         if not path.is_file():
             raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r} does not exist")
@@ -171,13 +184,16 @@ class PoolScorer:
             exact, margin = deployment(meta, exact, switch_margin)
         except ValueError as exc:
             raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r}: {exc}") from None
-        return cls(model, cfg, meta, path, checkpoint_id(path), planner, composition, str(device), exact, margin)
+        pool_network(model, device, engine)  # build (or read from the cache) the engine now, not on the first pool
+        return cls(model, cfg, meta, path, checkpoint_id(path), planner, composition, str(device), exact, margin,
+                   engine)
 
     @classmethod
     def shipped(cls, planner: str, composition: str | None = None, device: str = "cpu",
-                exact: tuple[str, ...] | None = None, switch_margin: float | None = None) -> PoolScorer:
+                exact: tuple[str, ...] | None = None, switch_margin: float | None = None,
+                engine: str | None = None) -> PoolScorer:
         """The default shipped scorer of ``planner`` (dd20 or mf8; :data:`DEFAULT_VARIANT`)."""
-        return cls.load(shipped_scorer(planner), planner, composition, device, exact, switch_margin)
+        return cls.load(shipped_scorer(planner), planner, composition, device, exact, switch_margin, engine)
 
     @property
     def needs_scene(self) -> bool:
@@ -201,35 +217,60 @@ class PoolScorer:
     def predict(self, pool: CandidatePool) -> np.ndarray:
         """Predicted sub-scores (N, 9) of the pool's candidates (checked first)."""
         self.check(pool)
-        return predict_pool(self.model, pool.trajectories, pool.context, self.device)
+        return predict_pool(self.model, pool.trajectories, pool.context, self.device, self.engine)
 
-    def select(self, pool: CandidatePool, scene: Scene | None = None,
+    def select(self, pool: CandidatePool, scene: Scene | PreparedScene | None = None,
                memory: SelectionMemory | None = None) -> Selection:
         """Score ``pool`` and pick: the :class:`Selection` ``scorer_node`` publishes.
 
-        scene: the pool's scene (checked against the pool's token and checksum); required when the scorer
-        has exact components (``ScorerInputError`` "no scene" otherwise). memory: what this deployment
+        scene: the pool's scene (checked against the pool's token and checksum), or that scene
+        :func:`prepare_scene` made ready before the pool came (the same result, less work now); required
+        when the scorer has exact components (``ScorerInputError`` "no scene" otherwise). memory: what this deployment
         picked before; EC is exact against its pick of the scene's predecessor (NaN, the metric's /14
         form, when there is none: ``memory.outcome`` says why), and the new pick is remembered.
         ``Selection.predictions`` are the nine columns composed: the network's, the exact ones replaced (EC
         stays the network's where no previous frame makes it undefined and the /14 form is composed)."""
+        context = None
+        if isinstance(scene, PreparedScene):
+            scene, sha256, context = scene.scene, scene.sha256, scene.context
+        else:
+            sha256 = None
         if scene is not None:
             try:
-                check_pool_matches(scene, pool)
+                check_pool_matches(scene, pool, sha256=sha256)
             except SceneValidationError as exc:
                 raise ScorerInputError(str(exc), "scene mismatch") from None
         elif self.needs_scene:
             raise ScorerInputError(f"pool of scene {pool.scene_token!r}: this scorer ({self.checkpoint_id}) computes "
                                    f"{', '.join(self.exact)} exactly and needs the pool's scene", "no scene")
         predictions = self.predict(pool)
-        states = None
-        if self.needs_scene:
-            ctx = ExactContext.build(scene)
-            states = simulate(ctx, prepare_inputs(pool.trajectories, pool.context)[0])
-            previous, _ = memory.previous_for(scene) if memory is not None else (None, "first")
-            exact = exact_components(ctx, states, None if previous is None else previous.states)
-            composed = with_exact(predictions, exact, self.exact)
-            if "EC" in self.exact and previous is None:
+        part = self.exact_part(pool, scene, memory, context) if self.needs_scene else None
+        index, scores, shown = self.choose(pool, predictions, part)
+        if memory is not None and part is not None:
+            memory.remember(scene, index, part.states[index])
+        return Selection(scene_token=pool.scene_token, planner=pool.planner, scorer=self.checkpoint_id,
+                         composition=self.composition, index=index, trajectory=pool.trajectories[index],
+                         predictions=shown, scores=scores,
+                         planner_index=own_pick(pool.planner_scores), scene_sha256=pool.scene_sha256)
+
+    def exact_part(self, pool: CandidatePool, scene: Scene, memory: SelectionMemory | None = None,
+                   context: ExactContext | None = None) -> ExactPart:
+        """What :meth:`select` computes from the scene for a scorer with exact components: the candidates'
+        simulated states and their exact components, EC against ``memory``'s pick of the scene's predecessor
+        (``context``: the scene's ExactContext when already built; it depends on the scene only)."""
+        ctx = context if context is not None else ExactContext.build(scene)
+        states = simulate(ctx, prepare_inputs(pool.trajectories, pool.context)[0])
+        previous, _ = memory.previous_for(scene) if memory is not None else (None, "first")
+        exact = exact_components(ctx, states, None if previous is None else previous.states)
+        return ExactPart(states, exact, previous is not None)
+
+    def choose(self, pool: CandidatePool, predictions: np.ndarray,
+               part: ExactPart | None = None) -> tuple[int, np.ndarray, np.ndarray]:
+        """(pick, composed scores (N,), the predictions a Selection shows) from the network's predictions
+        and, for a scorer with exact components, the :meth:`exact_part` of the pool."""
+        if part is not None:
+            composed = with_exact(predictions, part.exact, self.exact)
+            if "EC" in self.exact and not part.has_previous:
                 composed[:, EC_INDEX] = np.nan  # no previous frame: the metric's /14 form
                 predictions = np.where(np.isnan(composed), predictions, composed)  # a message holds no NaN
             else:
@@ -237,14 +278,35 @@ class PoolScorer:
         else:
             composed = predictions
         scores = compose_epdms_np(composed, with_ec=self.composition == "epdms")
-        planner_index = own_pick(pool.planner_scores)
-        index = select_keeping_own(scores, planner_index, self.switch_margin)
-        if memory is not None and states is not None:
-            memory.remember(scene, index, states[index])
-        return Selection(scene_token=pool.scene_token, planner=pool.planner, scorer=self.checkpoint_id,
-                         composition=self.composition, index=index, trajectory=pool.trajectories[index],
-                         predictions=predictions, scores=scores,
-                         planner_index=planner_index, scene_sha256=pool.scene_sha256)
+        index = select_keeping_own(scores, own_pick(pool.planner_scores), self.switch_margin)
+        return index, scores, predictions
+
+
+@dataclass(frozen=True)
+class PreparedScene:
+    """A scene with what :meth:`PoolScorer.select` needs of it alone, computed before its pool arrives
+    (``scorer_node`` does it when the scene comes, while the planner plans on it): its checksum, which the
+    pool is checked against, and its :class:`ExactContext` (None when not asked for)."""
+
+    scene: Scene
+    sha256: str
+    context: ExactContext | None
+
+
+def prepare_scene(scene: Scene, exact: bool = True) -> PreparedScene:
+    """``scene`` made ready for :meth:`PoolScorer.select` (``exact``: also its ExactContext, which depends on
+    the scene only). Raises what ``ExactContext.build`` raises for a scene it cannot use."""
+    return PreparedScene(scene, scene_sha256(scene), ExactContext.build(scene) if exact else None)
+
+
+@dataclass(frozen=True)
+class ExactPart:
+    """A pool's exact components for :meth:`PoolScorer.choose`: its candidates' simulated states (N, 41, 11),
+    the exact values (N, 9; NaN where predicted) and whether EC had a previous pick to compare with."""
+
+    states: np.ndarray
+    exact: np.ndarray
+    has_previous: bool
 
 
 def own_pick(planner_scores: np.ndarray) -> int:

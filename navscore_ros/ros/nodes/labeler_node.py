@@ -42,6 +42,7 @@ class LabelerNode(Node):
         self._label = labeling.label
         self.service_name = str(common.declare(self, "service", LABEL_SERVICE, "service name", common.service_name))
         common.refuse_unknown_parameters(self)
+        labeling.warm_up()  # the compiled kernels load now, not during the first request
         self.counts = common.Counts("labeler_node", ("received", "answered"))
         self.create_service(LabelCandidates, self.service_name, self._serve)
         self.get_logger().info(f"serving LabelCandidates on {self.service_name}")

@@ -5,8 +5,10 @@ Parameters (``--ros-args -p name:=value`` or ``--params-file config/planners.yam
     profile       (str)  dd20 | mf8 (built-in learned planners) | logged (replay recorded pools)
     checkpoint    (str)  built-in planners: checkpoint path ('' = the shipped checkpoints/planners/<profile>.pt)
     device        (str)  cpu | cuda | cuda:N | auto (CUDA when present); cuda without CUDA: a startup error
-    threads       (int)  torch CPU threads (default 1: fastest in a graph of several processes on few cores;
-                         0 = torch's default)
+    engine        (str)  built-in planners' network: auto (ONNX Runtime on the CPU, torch on CUDA) | onnx | torch
+                         ('' = auto, or ``$NAVSCORE_ENGINE``; core/inference.py)
+    threads       (int)  CPU threads of torch and of numpy's BLAS (default 1: fastest in a graph of several
+                         processes on few cores; 0 = their defaults)
     pools         (str)  logged: bag (with /navscore/candidates) or .npz dump with the recorded pools
     pool_planner  (str)  logged: which planner's pools, when the source holds several ('' = the only one)
     input_topic   (str)  default /navscore/scene; output_topic (str) default /navscore/candidates
@@ -39,14 +41,16 @@ class PlannerNode(Node):
                                           common.one_of("dd20", "mf8", "logged")))
         self.checkpoint = str(common.declare(self, "checkpoint", "", "checkpoint path ('' = shipped)"))
         self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
-        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)", common.torch_threads))
+        self.engine = str(common.declare(self, "engine", "", "auto | onnx | torch ('' = auto or $NAVSCORE_ENGINE)",
+                                         common.one_of("", "auto", "onnx", "torch")))
+        threads = int(common.declare(self, "threads", 1, "torch + BLAS CPU threads (0 = default)", common.torch_threads))
         self.pools = str(common.declare(self, "pools", "", "logged: bag or .npz with recorded pools"))
         self.pool_planner = str(common.declare(self, "pool_planner", "", "logged: planner name to replay"))
         in_topic = str(common.declare(self, "input_topic", SCENE_TOPIC, "scene topic", common.topic_name))
         out_topic = str(common.declare(self, "output_topic", CANDIDATES_TOPIC, "candidate pool topic",
                                        common.topic_name))
         common.refuse_unknown_parameters(self)
-        common.set_torch_threads(threads)
+        common.set_cpu_threads(threads)
         self.planner = self._load_planner()
         self.counts = common.Counts("planner_node", ("received", "published"))
         self.publisher = self.create_publisher(CandidatePool, out_topic, common.reliable_qos(10))
@@ -65,7 +69,7 @@ class PlannerNode(Node):
                     return LoggedPoolPlanner.from_npz(self.pools, planner_name)
                 return LoggedPoolPlanner.from_bag(self.pools, planner_name)
             # core.planners.load_planner imports torch (core.planners.learned) only now
-            return load_planner(self.checkpoint or None, self.profile, self.device)
+            return load_planner(self.checkpoint or None, self.profile, self.device, engine=self.engine or None)
         except (PlannerCheckpointError, PlannerInputError, ValueError, RuntimeError) as exc:
             if isinstance(exc, common.NodeStartupError):
                 raise

@@ -60,6 +60,9 @@ class RungGeneratorNode(Node):
         self.label = bool(common.declare(self, "label", True, "label emitted rungs (EPDMS sub-scores)"))
         service = str(common.declare(self, "service", RUNGS_SERVICE, "service name", common.service_name))
         common.refuse_unknown_parameters(self)
+        from navscore_ros.core.labeling import warm_up
+
+        warm_up()  # the labeler's compiled kernels load now, not during the first request
         path = Path(config) if config else rungs.DEFAULT_CONFIG_PATH  # checkout's, else the installed one
         try:
             cfg = rungs.load_config(path)

@@ -24,17 +24,21 @@ Parameters (``--ros-args -p name:=value``):
     switch_margin (float) keep the planner's own pick unless the best composed score is more than this above
                          it (-1 = the checkpoint's own; 0 = the argmax; at most 1)
     device        (str)  cpu | cuda | auto (CUDA when present)
+    engine        (str)  the network's inference engine: auto (ONNX Runtime on the CPU, torch on CUDA) | onnx |
+                         torch ('' = auto, or ``$NAVSCORE_ENGINE``; core/inference.py)
     markers       (bool) also publish the Path and MarkerArray (default true)
     markers_max_hz (float) ... at most this often (> 0; default 10.0: the latest pool; building a MarkerArray
                          in Python costs ~2 ms, more than scoring, and a display needs no more)
-    threads       (int)  torch CPU threads (default 1: in a graph of several processes on few cores, one
-                         thread each is fastest; 0 = torch's default)
+    threads       (int)  CPU threads of torch and of numpy's BLAS (default 1: in a graph of several processes
+                         on few cores, one thread each is fastest; 0 = their defaults)
     stats_json    (str)  write the counts to this file at exit ('' = don't)
     scene_buffer  (int)  scenes kept for their pools, and pools kept waiting for their scene (>= 1; default 32)
     input_topic, output_topic, scene_topic  (str)  /navscore/candidates, /navscore/selection, /navscore/scene
 
 Scenes and memory. A scorer with exact components needs each pool's scene: the node keeps the last
-``scene_buffer`` scenes by token, and a pool that arrives before its scene waits (at most ``scene_buffer``
+``scene_buffer`` scenes by token, each made ready when it arrives (``runtime.prepare_scene``: its checksum and
+the exact components' scene tables, built while the planner plans on the scene, so a pool pays only for its
+own candidates), and a pool that arrives before its scene waits (at most ``scene_buffer``
 pools; the oldest beyond that is skipped "no scene", as is any still waiting at exit). The scorer remembers,
 per planner, the trajectory it deployed last (``core/scorer/memory.py``): EC of a pool is exact against it
 when the pool's scene is that scene's successor (same log, its previous token, 0 < dt <= 0.55 s), and the
@@ -111,10 +115,12 @@ class ScorerNode(Node):
         margin = float(common.declare(self, "switch_margin", -1.0, "keep the own pick unless the best is this "
                                       "much higher (-1 = checkpoint's)", _margin_check))
         device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
+        engine = str(common.declare(self, "engine", "", "auto | onnx | torch ('' = auto or $NAVSCORE_ENGINE)",
+                                    common.one_of("", "auto", "onnx", "torch")))
         self.markers = bool(common.declare(self, "markers", True, "publish Path + MarkerArray"))
         self.markers_period_s = 1.0 / float(common.declare(self, "markers_max_hz", 10.0,
                                                            "max rate of Path + MarkerArray", common.above(0)))
-        threads = int(common.declare(self, "threads", 1, "torch CPU threads (0 = default)", common.torch_threads))
+        threads = int(common.declare(self, "threads", 1, "torch + BLAS CPU threads (0 = default)", common.torch_threads))
         self._markers_at = 0.0
         self.stats_json = str(common.declare(self, "stats_json", "", "write counts here at exit"))
         in_topic = str(common.declare(self, "input_topic", CANDIDATES_TOPIC, "candidate pool topic",
@@ -125,18 +131,22 @@ class ScorerNode(Node):
         self.scene_buffer = int(common.declare(self, "scene_buffer", 32, "scenes / waiting pools kept",
                                                common.at_least(1)))
         common.refuse_unknown_parameters(self)
-        common.set_torch_threads(threads)
+        common.set_cpu_threads(threads)
         from navscore_ros.core.scorer.exact import parse_exact
 
         self.scorers = self._load(checkpoint, planner, composition or None, device, parse_exact(exact),
-                                  None if margin < 0 else margin)
+                                  None if margin < 0 else margin, engine or None)
         self.needs_scene = any(s.needs_scene for s in self.scorers.values())
+        if self.needs_scene:  # the labeler's compiled kernels (simulator, map rules) load now, not on the first pool
+            from navscore_ros.core.labeling import warm_up
+
+            warm_up()
         events = ("received", "selected")
         if self.needs_scene:
             events += ("scenes", "memory used", *(f"memory reset: {r}" for r in RESETS))
         self.counts = common.Counts("scorer_node", events)
         self.memory = {p: SelectionMemory() for p in self.scorers}
-        self.scenes: dict[str, object] = {}  # token -> core Scene, the last scene_buffer ones
+        self.scenes: dict[str, object] = {}  # token -> PreparedScene (or the Scene it failed for), the last ones
         self.waiting: dict[str, tuple[object, float]] = {}  # token -> (pool message, arrival time)
         self.latency_ms: list[float] = []
         self.publisher = self.create_publisher(Selection, out_topic, common.reliable_qos(10))
@@ -156,7 +166,7 @@ class ScorerNode(Node):
                                + f" -> {out_topic}")
 
     def _load(self, checkpoint: str, planner: str, composition: str | None, device: str,
-              exact: tuple[str, ...] | None, margin: float | None) -> dict:
+              exact: tuple[str, ...] | None, margin: float | None, engine: str | None) -> dict:
         """{planner: PoolScorer}: one checkpoint, or the shipped scorer of every built-in planner."""
         from navscore_ros.core.planners.learned import pick_device
         from navscore_ros.core.scorer.runtime import PoolScorer
@@ -164,12 +174,13 @@ class ScorerNode(Node):
         try:
             dev = str(pick_device(device))  # CUDA availability: checked by common.torch_device
             if checkpoint:
-                scorer = PoolScorer.load(checkpoint, planner or None, composition, dev, exact, margin)
+                scorer = PoolScorer.load(checkpoint, planner or None, composition, dev, exact, margin, engine)
                 return {scorer.planner or planner or "": scorer}
             if planner and planner not in BUILT_IN:
                 raise ValueError(f"no shipped scorer for planner {planner!r} (have {', '.join(BUILT_IN)}): "
                                  "set parameter 'checkpoint'")
-            return {p: PoolScorer.shipped(p, composition, dev, exact, margin) for p in ([planner] if planner else BUILT_IN)}
+            return {p: PoolScorer.shipped(p, composition, dev, exact, margin, engine)
+                    for p in ([planner] if planner else BUILT_IN)}
         except (ValueError, RuntimeError, OSError) as exc:
             raise common.NodeStartupError(str(exc)) from None
 
@@ -181,8 +192,14 @@ class ScorerNode(Node):
             self.counts.skip("invalid scene")
             common.log_bad_request(self, f"skipping scene {token!r}", exc)
             return
+        from navscore_ros.core.scorer.runtime import prepare_scene
+
+        try:
+            ready = prepare_scene(scene)
+        except Exception:  # a scene the exact components cannot use: select() meets the same error with its pool
+            ready = scene
         self.scenes.pop(scene.token, None)
-        self.scenes[scene.token] = scene
+        self.scenes[scene.token] = ready
         while len(self.scenes) > self.scene_buffer:
             self.scenes.pop(next(iter(self.scenes)))
         waiting = self.waiting.pop(scene.token, None)
