@@ -290,7 +290,7 @@ def test_the_torch_engine_is_the_models_own_forward_and_auto_is_onnx_for_a_check
         own = eager.model.probabilities(t, torch.ones(t.shape[:2], dtype=torch.bool), c, (c != 0).any(-1))
     np.testing.assert_array_equal(eager.predict(pool), own[0].double().numpy())
     assert np.abs(scorer.predict(pool) - eager.predict(pool)).max() <= TOLERANCE
-    assert [k[0] for k in scorer.model.runtime_cache] == ["onnx"] and list(planner._networks) == ["onnx"]
+    assert [k[0] for k in scorer.model.runtime_cache] == ["onnx"] and [k[0] for k in planner._networks] == ["onnx"]
 
 
 def test_a_network_not_from_a_checkpoint_runs_torch_and_can_still_be_exported(tmp_path, cache, monkeypatch):

@@ -100,6 +100,28 @@ def weights_version(module: torch.nn.Module) -> int:
     return sum(t._version for t in itertools.chain(module.parameters(), module.buffers()))
 
 
+def checkpoint_of(mark: tuple[str, int] | None, module: torch.nn.Module) -> str | None:
+    """The checkpoint sha256 of ``mark`` = (sha256 of the file, :func:`weights_version` when the weights were
+    loaded from it) while ``module``'s weights have not moved since; None without a mark or after a change."""
+    return mark[0] if mark is not None and mark[1] == weights_version(module) else None
+
+
+def cached_network(cache: dict, engine: str | None, device: str | torch.device, module: torch.nn.Module,
+                   checkpoint_sha256: str | None, build: Callable[[str], object]):
+    """The network of ``engine`` (:func:`choose_engine`) for ``module`` on ``device``, from ``cache`` (a dict
+    the owner keeps; sessions do not pickle, so it drops it when pickled), else ``build(engine name)`` and
+    kept there. Entries built for weights the module no longer holds (another checkpoint, a training step)
+    are dropped first."""
+    name = choose_engine(engine, device, from_checkpoint=checkpoint_sha256 is not None)
+    weights = (checkpoint_sha256, None if checkpoint_sha256 else weights_version(module))
+    for stale in [k for k in cache if k[2:] != weights]:
+        del cache[stale]
+    key = (name, str(device), *weights)
+    if key not in cache:
+        cache[key] = build(name)
+    return cache[key]
+
+
 #: ONNX Runtime's graph optimisations: "extended" (constant folding, redundant-node removal, MatMul/Add
 #: and LayerNorm fusions, ...). "all" adds layout transforms for convolutions: nothing here uses them, and
 #: it measured no faster (`navscore bench scorer --engines all`).

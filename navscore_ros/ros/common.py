@@ -18,7 +18,7 @@ API
     ``(node, value) -> problem | None`` (the problem, e.g. "must be > 0, got -1.0", follows "parameter 'name' ");
     the checks of every node are built here: ``above(x)``, ``at_least(x, zero=...)``, ``one_of(...)``,
     ``each_of(...)`` (a comma-separated list), ``topic_name``, ``service_name``, ``torch_device``,
-    ``torch_threads``.
+    ``torch_threads``, ``inference_engine``.
 
 ``refuse_unknown_parameters(node)``
     After a node declared its parameters: a NodeStartupError for an override (``-p name:=value`` or a
@@ -245,6 +245,9 @@ def torch_device(_node: Node, value: str) -> str | None:
 
 
 torch_threads = at_least(0, "0 = the libraries' defaults")  # planner_node's and scorer_node's ``threads``
+#: planner_node's and scorer_node's ``engine``: core/inference.py's ENGINES or '' (the process's default); named
+#: here because importing core/inference imports torch, which parameter checks do not need
+inference_engine = one_of("", "auto", "onnx", "torch")
 
 
 def refuse_unknown_parameters(node: Node) -> None:

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from navscore_ros.core.checkpoints import read_payload, storage_state_dict
-from navscore_ros.core.inference import choose_engine, file_sha256, weights_version
+from navscore_ros.core.inference import cached_network, checkpoint_of, file_sha256, weights_version
 from navscore_ros.core.planners.base import PlannerCheckpointError, PlannerInputError
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.dd20 import DD20
@@ -106,20 +106,14 @@ class LearnedPlanner:
     @property
     def checkpoint_sha256(self) -> str | None:
         """The checkpoint file's sha256, None for a model without one or whose weights changed since."""
-        if self._checkpoint is None or self._checkpoint[1] != weights_version(self.model):
-            return None
-        return self._checkpoint[0]
+        return checkpoint_of(self._checkpoint, self.model)
 
     def network(self) -> SceneNetwork:
         """The function one scene runs through (``engine.scene_network``'s contract), built once per engine."""
         sha = self.checkpoint_sha256
-        name = choose_engine(self.engine, self.device, from_checkpoint=sha is not None)
-        weights = (sha, None if sha else weights_version(self.model))
-        if self._networks.get(name, (None,))[0] != weights:  # none yet, or built for weights since changed
-            network = (torch_scene_network(self.model, self.device) if name == "torch"
-                       else onnx_scene_network(self.model, sha)[0])
-            self._networks[name] = (weights, network)
-        return self._networks[name][1]
+        return cached_network(self._networks, self.engine, self.device, self.model, sha,
+                              lambda name: torch_scene_network(self.model, self.device) if name == "torch"
+                              else onnx_scene_network(self.model, sha)[0])
 
     @property
     def noise_salt(self) -> str:

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from navscore_ros.core.inference import build_graph, check_agreement, choose_engine, export_onnx, graph_metadata
+from navscore_ros.core.inference import build_graph, cached_network, check_agreement, export_onnx, graph_metadata
 from navscore_ros.core.scorer.model import POSES, TRAJ_DIM, C, Scorer, context_mask
 
 PoolNetwork = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -146,8 +146,7 @@ def _probe(cfg, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 def onnx_pool_network(model: Scorer, checkpoint_sha256: str | None) -> tuple[PoolNetwork, object]:
     """The exported PoolGraph of ``model`` on ONNX Runtime (one thread) and its :class:`~navscore_ros.core.
     inference.Graph`; cached under ``checkpoint_sha256`` (None: exported in memory, not cached)."""
-    cpu = model if next(model.parameters()).device.type == "cpu" else None
-    if cpu is None:
+    if next(model.parameters()).device.type != "cpu":
         raise ValueError("the onnx engine exports a CPU model")
     reference = torch_pool_network(model)
 
@@ -182,12 +181,6 @@ def pool_network(model: Scorer, device: str | torch.device = "cpu", engine: str 
     load_scorer` records its sha256), torch otherwise (on CUDA, and for a model being trained). Built once
     per model and engine (the model keeps it; a model whose weights changed since gets a new one)."""
     sha = model.checkpoint_sha256
-    name = choose_engine(engine, device, from_checkpoint=sha is not None)
-    weights = (sha, None if sha else model.weights_version())
-    cache = model.runtime_cache
-    for stale in [k for k in cache if k[2:] != weights]:  # built for weights the model no longer holds
-        del cache[stale]
-    key = (name, str(device), *weights)
-    if key not in cache:
-        cache[key] = torch_pool_network(model, device) if name == "torch" else onnx_pool_network(model, sha)[0]
-    return cache[key]
+    return cached_network(model.runtime_cache, engine, device, model, sha,
+                          lambda name: torch_pool_network(model, device) if name == "torch"
+                          else onnx_pool_network(model, sha)[0])

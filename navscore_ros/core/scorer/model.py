@@ -48,7 +48,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from navscore_ros.core.checkpoints import read_payload, storage_state_dict
-from navscore_ros.core.inference import file_sha256, weights_version
+from navscore_ros.core.inference import checkpoint_of, file_sha256, weights_version
 from navscore_ros.core.metric.config import SUBSCORES
 from navscore_ros.core.planners.learned import pick_device
 
@@ -252,9 +252,7 @@ class Scorer(nn.Module):
     def checkpoint_sha256(self) -> str | None:
         """The sha256 of the checkpoint file the weights were loaded from; None for a model built in
         memory or changed since it was loaded."""
-        if self._checkpoint is None or self._checkpoint[1] != self.weights_version():
-            return None
-        return self._checkpoint[0]
+        return checkpoint_of(self._checkpoint, self)
 
     def __getstate__(self):  # sessions do not pickle (rebuilt from the cache on use); the provenance does
         return {**super().__getstate__(), "runtime_cache": {}, "_checkpoint": self.checkpoint_sha256}

@@ -31,12 +31,12 @@ ValueErrors naming the file or the scene token.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from navscore_ros.core.inference import file_sha256
 from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scene import (
     CandidatePool,
@@ -78,10 +78,11 @@ def shipped_scorer(planner: str, variant: str = DEFAULT_VARIANT) -> Path:
     return SCORER_DIR / f"{planner}_{variant}.pt"
 
 
-def checkpoint_id(path: str | Path) -> str:
-    """``"<file name>@<first 12 hex of its sha256>"``: which checkpoint picked (recorded in every Selection)."""
+def checkpoint_id(path: str | Path, sha256: str | None = None) -> str:
+    """``"<file name>@<first 12 hex of its sha256>"``: which checkpoint picked (recorded in every Selection).
+    ``sha256``: the file's, when already known (``Scorer.checkpoint_sha256`` of the model just loaded)."""
     path = Path(path)
-    return f"{path.name}@{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
+    return f"{path.name}@{(sha256 or file_sha256(path))[:12]}"
 
 
 def prepare_inputs(trajectories: np.ndarray, context: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -185,7 +186,7 @@ class PoolScorer:
         except ValueError as exc:
             raise ScorerCheckpointError(f"scorer checkpoint {str(path)!r}: {exc}") from None
         pool_network(model, device, engine)  # build (or read from the cache) the engine now, not on the first pool
-        return cls(model, cfg, meta, path, checkpoint_id(path), planner, composition, str(device), exact, margin,
+        return cls(model, cfg, meta, path, checkpoint_id(path, model.checkpoint_sha256), planner, composition, str(device), exact, margin,
                    engine)
 
     @classmethod

@@ -42,7 +42,7 @@ class PlannerNode(Node):
         self.checkpoint = str(common.declare(self, "checkpoint", "", "checkpoint path ('' = shipped)"))
         self.device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
         self.engine = str(common.declare(self, "engine", "", "auto | onnx | torch ('' = auto or $NAVSCORE_ENGINE)",
-                                         common.one_of("", "auto", "onnx", "torch")))
+                                         common.inference_engine))
         threads = int(common.declare(self, "threads", 1, "torch + BLAS CPU threads (0 = default)", common.torch_threads))
         self.pools = str(common.declare(self, "pools", "", "logged: bag or .npz with recorded pools"))
         self.pool_planner = str(common.declare(self, "pool_planner", "", "logged: planner name to replay"))

@@ -116,7 +116,7 @@ class ScorerNode(Node):
                                       "much higher (-1 = checkpoint's)", _margin_check))
         device = str(common.declare(self, "device", "cpu", "cpu | cuda | auto", common.torch_device))
         engine = str(common.declare(self, "engine", "", "auto | onnx | torch ('' = auto or $NAVSCORE_ENGINE)",
-                                    common.one_of("", "auto", "onnx", "torch")))
+                                    common.inference_engine))
         self.markers = bool(common.declare(self, "markers", True, "publish Path + MarkerArray"))
         self.markers_period_s = 1.0 / float(common.declare(self, "markers_max_hz", 10.0,
                                                            "max rate of Path + MarkerArray", common.above(0)))
