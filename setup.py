@@ -5,7 +5,7 @@ script ``<name>_node`` in ``lib/navscore_ros/`` (so ``ros2 run navscore_ros <nam
 ROS install, and ``make run NODE=<name>_node`` on the PyPI setup). Adding a node = adding such a file and
 re-running ``make setup`` (or ``colcon build``); nothing in this file changes. ``navscore`` (the CLI) is
 installed there too. Data files (config/, checkpoints/, launch/) go to ``share/navscore_ros/``, where
-``navscore_ros/paths.py`` finds them when the package is not a symlink into this checkout.
+``navscore_ros/foundation/paths.py`` finds them when the package is not a symlink into this checkout.
 """
 
 from glob import glob
@@ -37,7 +37,7 @@ setup(
         (f"share/{package_name}/config/scorer", sorted(glob("config/scorer/*.yaml"))),
         (f"share/{package_name}/config/experiments", sorted(glob("config/experiments/*.yaml"))),
         (f"share/{package_name}/launch", sorted(glob("launch/*.launch.py"))),
-        # what the nodes load by default (navscore_ros/paths.py finds them here in a plain, non-symlink install)
+        # what the nodes load by default (navscore_ros/foundation/paths.py finds them here in a plain, non-symlink install)
         (f"share/{package_name}/checkpoints/planners", sorted(glob("checkpoints/planners/*"))),
         (f"share/{package_name}/checkpoints/scorers", sorted(glob("checkpoints/scorers/*"))),
     ],

@@ -249,7 +249,7 @@ def test_a_failed_export_leaves_no_file(tmp_path, cache, monkeypatch):
     model = load_scorer(tiny_checkpoint(tmp_path / "s.pt"))[0]
     with pytest.raises(RuntimeError, match="exporter failed"):
         onnx_pool_network(model, model.checkpoint_sha256)
-    assert list(cache.iterdir()) == []
+    assert not cache.exists() or list(cache.iterdir()) == []  # nothing written: the export goes to a scratch dir
 
 
 def test_the_cache_lives_outside_the_checkout(monkeypatch, tmp_path):

@@ -5,7 +5,7 @@ The workspace ``make setup`` builds links back to this checkout, so a node finds
 temporary directory; every node is started from that install with its working directory outside the
 checkout, and the graph runs: replay -> planner -> scorer -> recorder, with the scene counter and the pool
 inspector (calling the labeler and rung generator services) listening. The nodes must find their default
-checkpoints and configs under ``share/navscore_ros`` (``navscore_ros/paths.py``).
+checkpoints and configs under ``share/navscore_ros`` (``navscore_ros/foundation/paths.py``).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def test_plain_install_copies_the_package_and_its_data(plain_install, install_en
     for rel in ("checkpoints/planners/dd20.pt", "checkpoints/planners/mf8.pt", "checkpoints/scorers/dd20_plain.pt", "checkpoints/scorers/dd20_default.pt",
                 "checkpoints/scorers/mf8_design.pt", "config/rungs.yaml", "config/scorer_node.yaml"):
         assert (share / rel).is_file() and not (share / rel).is_symlink(), rel
-    code = ("import navscore_ros.paths as p; from navscore_ros.core.scorer.runtime import shipped_scorer; "
+    code = ("import navscore_ros.foundation.paths as p; from navscore_ros.core.scorer.runtime import shipped_scorer; "
             "from navscore_ros.core.planners.learned import default_checkpoint; "
             "print(p.PACKAGE_DIR); print(default_checkpoint('dd20')); print(shipped_scorer('mf8'))")
     proc = subprocess.run([str(VENV / "bin" / "python"), "-c", code], cwd=tmp_path, env=install_env,

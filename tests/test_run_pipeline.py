@@ -71,8 +71,8 @@ PROBES = {
     "missing scenes": (["--scenes", "BAD/no_such_bag"], ["--scenes", "does not exist"]),
     "truncated scorer": (["--scorer", "BAD/truncated.pt"], ["--scorer", "truncated.pt", "corrupt"]),
     "other planner's scorer": (["--scorer", str(SCORERS / "mf8_plain.pt")], ["--scorer", "'mf8' pools, not 'dd20'"]),
-    "device cuda": (["--device", "cuda"], ["--device cuda", "CUDA is not available"]),
-    "unknown device": (["--device", "tpu"], ["--device 'tpu'", "cpu, cuda, auto"]),
+    "device cuda": (["--device", "cuda"], ["--device is 'cuda'", "CUDA is not available"]),
+    "unknown device": (["--device", "tpu"], ["--device must be cpu, cuda, cuda:N or auto", "got 'tpu'"]),
     "timeout 5": (["--timeout", "5"], ["--timeout 5", "at least 30"]),
     "rate -3": (["--rate", "-3"], ["--rate -3", "positive"]),
     "rate 0": (["--rate", "0"], ["--rate 0", "positive"]),  # was taken as 10 Hz

@@ -22,7 +22,7 @@ from navscore_ros.core.metric import SUBSCORES, epdms_score, extended_comfort, e
 from navscore_ros.core.planners import PlannerInputError, load_planner
 from navscore_ros.core.rungs import generate_rungs, load_config
 from navscore_ros.core.scorer import dataset as ds
-from navscore_ros.core.scorer.executors import single_threaded
+from navscore_ros.foundation.compute import cpu_threads
 from tests.raycluster import require_ray
 
 REPO = Path(__file__).resolve().parents[1]
@@ -123,7 +123,7 @@ def test_build_shards_match_core_functions(built, scenes, planner):
         assert list(a["previous"]) == [-1] + list(range(S - 1))  # window: first scene's previous not in the bag
         sidecar = json.loads((out / "shards" / f"{log}.json").read_text())
         assert sidecar["sha256"] == ds.file_sha256(out / "shards" / f"{log}.npz") and sidecar["scenes"] == S
-        with single_threaded():  # as every executor runs the planner: bit-identical pools
+        with cpu_threads(1):  # as every executor runs the planner: bit-identical pools
             pools = planner.propose_batch(log_scenes)
         states, own = [], []
         for i, (scene, pool) in enumerate(zip(log_scenes, pools, strict=True)):

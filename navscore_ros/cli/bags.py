@@ -35,7 +35,7 @@ from navscore_ros.core.data.bags import (
 )
 from navscore_ros.core.data.bags.upgrade import upgrade
 from navscore_ros.core.data.make_sample_tiny import synthetic_pool, synthetic_scene
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation.files import json_text
 from navscore_ros.names import POOL_TYPE, SCENE_TYPE
 
 

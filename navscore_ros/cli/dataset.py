@@ -27,7 +27,7 @@ from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scorer.dataset import DESIGNS, build_dataset, inspect_dataset
 from navscore_ros.core.scorer.executors import EXECUTORS
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation.files import json_text
 
 
 def register(subparsers, bench) -> None:

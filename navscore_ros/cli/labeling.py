@@ -36,12 +36,12 @@ import pstats
 import time
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from navscore_ros.core import labeling, metric, oracle, sim
 from navscore_ros.core.backend import DEFAULT_BACKEND, Backend
 from navscore_ros.core.context import SceneContext
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation.compute import cpu_threads
+from navscore_ros.foundation.files import json_text
 
 FAST, BASELINE = "numba", "numpy"
 
@@ -95,7 +95,7 @@ def bench_simulate(n_candidates: int = 28, repeats: int = 200, seed: int = 0,
 def bench_labeling(args: argparse.Namespace) -> int:
     if args.scenes < 1 or args.pool < 1 or args.repeats < 1 or args.passes < 1 or args.oracle_scenes < 0:
         raise ValueError("--scenes, --pool, --repeats and --passes must be >= 1, --oracle-scenes >= 0")
-    with threadpool_limits(1):
+    with cpu_threads(1):
         return _bench(args)
 
 

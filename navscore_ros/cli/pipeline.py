@@ -23,7 +23,7 @@ import numpy as np
 
 from navscore_ros.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation.files import json_text
 
 
 def register(subparsers, bench) -> None:

@@ -35,11 +35,11 @@ from navscore_ros.core.metric import EPDMSConfig
 from navscore_ros.core.planners import LoggedPoolPlanner, load_planner
 from navscore_ros.core.planners.config import PROFILES, profile_config
 from navscore_ros.core.planners.stats import pool_statistics
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation.files import json_text
+from navscore_ros.foundation.paths import CHECKOUT
 from navscore_ros.names import SCENE_TYPE
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_CONFIG = REPO / "config" / "planners.yaml"
+DEFAULT_CONFIG = CHECKOUT / "config" / "planners.yaml"
 PROFILE_CHOICES = tuple(PROFILES)  # the built-in learned planners: dd20, mf8
 
 
@@ -50,7 +50,7 @@ def register(subparsers, bench) -> None:
     src.add_argument("--scenes", help="scene bag of the train split (navscore scenes generate --split train ...)")
     src.add_argument("--procedural-logs", type=int, help="generate the procedural train split in memory: N logs")
     p.add_argument("--procedural-seed", type=int, default=0, help="seed of the generated train split")
-    p.add_argument("--procedural-config", default=str(REPO / "config" / "scenes.yaml"),
+    p.add_argument("--procedural-config", default=str(CHECKOUT / "config" / "scenes.yaml"),
                    help="generator config for --procedural-logs ('' = the generator's defaults)")
     p.add_argument("--out", default=None, help="checkpoint path (default checkpoints/planners/<profile>.pt)")
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="YAML with profiles.<profile> overrides ('' = none)")
@@ -148,14 +148,13 @@ def _load_overrides(config: str, profile: str) -> dict:
 
 def cmd_train(args) -> int:
     # torch (and the modules that import it) only for the commands that run a model
-    import torch
 
-    from navscore_ros.core.planners.learned import default_checkpoint, pick_device, save_checkpoint
+    from navscore_ros.core.planners.learned import default_checkpoint, save_checkpoint
     from navscore_ros.core.planners.train import train_planner
+    from navscore_ros.foundation.compute import pick_device, set_cpu_threads
 
     check_output_file(args.out or default_checkpoint(args.profile), "--out")  # written after the training
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    set_cpu_threads(args.threads)
     overrides = _load_overrides(args.config, args.profile)
     if args.epochs is not None:
         overrides["epochs"] = args.epochs
@@ -199,7 +198,7 @@ def _repo_relative(path: str | Path) -> str:
     absolute paths); other paths are returned as given."""
     p = Path(path)
     try:
-        return str(p.resolve().relative_to(REPO))
+        return str(p.resolve().relative_to(CHECKOUT))
     except ValueError:
         return str(path)
 
@@ -269,27 +268,26 @@ def cmd_import(args) -> int:
 
 
 def _bench_scenes(path: str | None, procedural_logs: int) -> tuple[list, str]:
-    default = REPO / "bags" / "procedural_test"
+    default = CHECKOUT / "bags" / "procedural_test"
     if path is None and default.is_dir():
         path = str(default)
     if path is not None:
         return list(read_scenes(path)), path
-    scenes = list(generate_scenes("val", procedural_logs, 0, load_config(REPO / "config" / "scenes.yaml")))
+    scenes = list(generate_scenes("val", procedural_logs, 0, load_config(CHECKOUT / "config" / "scenes.yaml")))
     return scenes, f"procedural val split, {procedural_logs} logs, seed 0"
 
 
 def cmd_bench(args) -> int:
-    import torch  # deferred: torch only when a model runs
-
     from navscore_ros.core.inference import empty_cache
     from navscore_ros.core.planners.bench import BENCH_ENGINES, bench_planner_engines
+    from navscore_ros.foundation.compute import set_cpu_threads
 
     engines = BENCH_ENGINES if args.engines == "all" else tuple(e.strip() for e in args.engines.split(",") if e.strip())
     unknown = sorted(set(engines) - set(BENCH_ENGINES))
     if unknown or not engines:
         raise ValueError(f"--engines: unknown {', '.join(unknown) or 'none given'} "
                          f"(expected {', '.join(BENCH_ENGINES)} or all)")
-    torch.set_num_threads(1)
+    set_cpu_threads(1)
     scenes, source = _bench_scenes(args.scenes, args.procedural_logs)
     results = {}
     for profile in [p.strip() for p in args.profiles.split(",") if p.strip()]:

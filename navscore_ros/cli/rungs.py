@@ -35,7 +35,6 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from navscore_ros.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress
@@ -53,17 +52,17 @@ from navscore_ros.core.scene import (
     MapType,
     Scene,
 )
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation import config
+from navscore_ros.foundation.compute import THREAD_VARS, single_thread_env
+from navscore_ros.foundation.files import json_text
+from navscore_ros.foundation.paths import CHECKOUT
 from navscore_ros.names import SCENE_TYPE
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_BENCH_SCENES = REPO / "bags" / "nuscenes_mini"
+DEFAULT_BENCH_SCENES = CHECKOUT / "bags" / "nuscenes_mini"
 PLANNER_BATCH = 32  # scenes per planner forward pass (dd20 / mf8)
 PLANNER_CHOICES = ("dd20", "mf8", "logged", "fallback")
 SET_HELP = ("override one config value (repeatable), dotted key, YAML value: e.g. --set longitudinal.ramp_s0=20 "
             "--set longitudinal.ramp_scale=speed")
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-               "VECLIB_MAXIMUM_THREADS")
 
 
 def register(subparsers, bench) -> None:
@@ -82,7 +81,7 @@ def register(subparsers, bench) -> None:
 
     f = sub.add_parser("figure", help="Fig. 3-like PNGs: one lateral and one longitudinal scene with all rungs")
     _common_args(f)
-    f.add_argument("--out", default=str(REPO / "docs" / "figures"), help="output directory")
+    f.add_argument("--out", default=str(CHECKOUT / "docs" / "figures"), help="output directory")
     f.add_argument("--lateral-token", default=None)
     f.add_argument("--longitudinal-token", default=None)
     f.add_argument("--designs", default="lateral,longitudinal", help="comma-separated designs to draw")
@@ -122,21 +121,7 @@ def apply_overrides(cfg, items):
     ``longitudinal.name``, VALUE is read as YAML (numbers, strings, [lists]); the result is validated."""
     if not items:
         return cfg
-    data = asdict(cfg)
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise rungs.RungError(f"--set {item!r}: expected KEY=VALUE")
-        *parents, leaf = key.split(".")
-        node = data
-        for part in parents:
-            if not isinstance(node.get(part), dict):
-                raise rungs.RungError(f"--set {item!r}: {part!r} is not a config section (lateral, longitudinal)")
-            node = node[part]
-        if leaf not in node:
-            raise rungs.RungError(f"--set {item!r}: unknown key {key!r}")
-        node[leaf] = yaml.safe_load(raw)
-    return rungs.config_from_dict(data, "--set")
+    return rungs.config_from_dict(config.apply_overrides(asdict(cfg), items, rungs.RungError), "--set")
 
 
 def _config(args):
@@ -461,7 +446,7 @@ def _one_core() -> None:
     """Re-exec with the BLAS/OpenMP thread variables at 1 (they must be set before numpy loads), then
     pin the process to one CPU."""
     if any(os.environ.get(v) != "1" for v in THREAD_VARS):
-        env = dict(os.environ, **{v: "1" for v in THREAD_VARS})
+        env = single_thread_env()
         os.execve(sys.executable, [sys.executable, "-m", "navscore_ros", *sys.argv[1:]], env)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})

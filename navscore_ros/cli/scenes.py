@@ -26,7 +26,7 @@ from navscore_ros.core.data.scenarionet import import_scenarionet
 from navscore_ros.core.data.scenarionet.importer import add_import_arguments
 from navscore_ros.core.planners import load_planner
 from navscore_ros.core.planners.config import PROFILES
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation.files import json_text
 
 
 def register(subparsers, bench) -> None:

@@ -31,10 +31,12 @@ from navscore_ros.core.planners.config import PROFILES
 from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
 from navscore_ros.core.scorer.executors import EXECUTORS
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
-from navscore_ros.core.scorer.files import REPO, json_text, jsonable, repo_path
+from navscore_ros.foundation import config
+from navscore_ros.foundation.files import json_text, jsonable
+from navscore_ros.foundation.paths import CHECKOUT, repo_path
 
-CPU_CONFIG = REPO / "config" / "scorer" / "cpu.yaml"
-PAPER_CONFIG = REPO / "config" / "scorer" / "paper.yaml"
+CPU_CONFIG = CHECKOUT / "config" / "scorer" / "cpu.yaml"
+PAPER_CONFIG = CHECKOUT / "config" / "scorer" / "paper.yaml"
 
 
 def register(subparsers, bench) -> None:
@@ -117,22 +119,7 @@ def register(subparsers, bench) -> None:
 def load_train_config(path: str | Path, overrides: list[str]):
     from navscore_ros.core.scorer.train import TrainConfig
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"scorer config {str(path)!r} not found")
-    data = yaml.safe_load(path.read_text()) or {}
-    data = dict(data.get("scorer", data))
-    for item in overrides:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
-        *parents, leaf = key.split(".")
-        node = data
-        for part in parents:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"--set {item!r}: {part!r} is not a mapping")
-        node[leaf] = yaml.safe_load(raw)
+    data = config.apply_overrides(config.read_yaml(path, "scorer", what="scorer config"), overrides)
     for k in ("train", "val"):  # dataset paths may name the planner: runs/datasets/{planner}_train
         if isinstance(data.get(k), str):
             data[k] = data[k].format(planner=data.get("planner", ""))
@@ -408,7 +395,7 @@ def cmd_bench(args) -> int:
     if args.select_planner != "none":
         from navscore_ros.core.scorer.bench import bench_select
 
-        bags = {"procedural_test": str(REPO / "bags" / "procedural_test"), "nuscenes_mini": str(REPO / "bags" / "nuscenes_mini")}
+        bags = {"procedural_test": str(CHECKOUT / "bags" / "procedural_test"), "nuscenes_mini": str(CHECKOUT / "bags" / "nuscenes_mini")}
         sel = bench_select(args.select_planner, bags, args.select_scenes)
         for name in bags:
             r = sel[name]

@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from navscore_ros.foundation.files import write_atomic
+
 ENGINES = ("auto", "torch", "onnx")
 ENGINE_ENV = "NAVSCORE_ENGINE"
 #: Part of every cache key: bump it when an exported graph's code changes, so older entries are not used.
@@ -232,23 +234,14 @@ def build_graph(kind: str, checkpoint_sha256: str | None, export: Callable[[Path
             pass
     with tempfile.TemporaryDirectory(prefix="navscore-export-") as scratch:
         tmp = Path(scratch) / f"{key}.onnx"
+        export(tmp)
+        graph = Graph(_session(tmp.read_bytes()), path if checkpoint_sha256 else None, True, 0.0)
+        check(graph)
         if checkpoint_sha256 is not None:
-            try:  # the temporary file beside the entry, so that the rename is atomic
-                path.parent.mkdir(parents=True, exist_ok=True)
-                fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
-                os.close(fd)
-                tmp = Path(name)
-            except OSError:  # a cache this process cannot write: export, use, do not cache
-                checkpoint_sha256 = None
-        try:
-            export(tmp)
-            graph = Graph(_session(tmp.read_bytes()), path if checkpoint_sha256 else None, True, 0.0)
-            check(graph)
-            if checkpoint_sha256 is not None:
-                os.chmod(tmp, 0o644)  # mkstemp's 0600: the entry is a cache other processes read
-                os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
-        finally:
-            tmp.unlink(missing_ok=True)
+            try:  # atomic: a reader sees the old file or the whole new one; 0644: other processes read the cache
+                write_atomic(path, lambda f: f.write(tmp.read_bytes()), permissions=0o644)
+            except OSError:  # a cache this process cannot write: use the graph, do not cache it
+                graph.path = None
     graph.seconds = time.perf_counter() - t0
     return graph
 

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,6 +56,7 @@ from navscore_ros.core.backend import DEFAULT_BACKEND, check_backend, kernels
 from navscore_ros.core.geometry import Polyline
 from navscore_ros.core.metric import SceneMaps, build_scene_maps, pdm_closed_scores
 from navscore_ros.core.scene import SIM_DT, SIM_STEPS, Scene, is_agent
+from navscore_ros.foundation.files import write_atomic
 
 REFERENCE_VERSION = "pdm-closed-ref-v1"
 
@@ -423,15 +423,8 @@ def _read_disk(path: Path, version: str, checksum: str) -> np.ndarray | None:
 
 
 def _write_disk(path: Path, version: str, checksum: str, traj: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, version=np.array(version), checksum=np.array(checksum), trajectory=traj)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, lambda f: np.savez(f, version=np.array(version), checksum=np.array(checksum), trajectory=traj),
+                 fsync=False)
 
 
 def reference_trajectory(scene: Scene, maps: SceneMaps | None = None, *,

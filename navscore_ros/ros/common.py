@@ -90,7 +90,6 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -102,7 +101,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation.compute import device_problem
+from navscore_ros.foundation.files import write_json
 
 SPIN_TIMEOUT_S = 0.25
 
@@ -228,20 +228,8 @@ def service_name(node: Node, value: str) -> str | None:
 
 
 def torch_device(_node: Node, value: str) -> str | None:
-    """cpu | cuda | cuda:N | auto (CUDA when present), and CUDA available when asked for: the check of
-    planner_node's and scorer_node's ``device``. Imports torch (both nodes load a torch model next)."""
-    if value in ("cpu", "auto"):
-        return None
-    head, _, index = value.partition(":")
-    if head != "cuda" or (index and not index.isdigit()):
-        return f"must be cpu, cuda, cuda:N or auto, got {value!r}"
-    import torch  # deferred: a node that never asks about CUDA does not import torch for it
-
-    if not torch.cuda.is_available():
-        return f"is {value!r} but CUDA is not available (torch {torch.__version__}): use cpu or auto"
-    if index and int(index) >= torch.cuda.device_count():
-        return f"is {value!r} but this machine has {torch.cuda.device_count()} CUDA device(s)"
-    return None
+    """The check of planner_node's and scorer_node's ``device`` (``foundation.compute.device_problem``)."""
+    return device_problem(value)
 
 
 torch_threads = at_least(0, "0 = the libraries' defaults")  # planner_node's and scorer_node's ``threads``
@@ -426,15 +414,6 @@ def subscribe_counted(node: Node, counts: Counts, msg_type, topic: str, callback
                                     event_callbacks=SubscriptionEventCallbacks(matched=on_matched))
 
 
-def write_json(path: str | os.PathLike, data: dict) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (a temporary sibling renamed into place)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json_text(data, indent=1) + "\n")  # NaN -> null: strict JSON
-    tmp.replace(path)
-
-
 def qos_to_rosbags(profile: QoSProfile):
     """An rclpy QoSProfile -> ``rosbags.interfaces.Qos`` (what rosbag2 writes as an offered QoS profile)."""
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -451,19 +430,6 @@ def qos_to_rosbags(profile: QoSProfile):
                liveliness=QosLiveliness(int(profile.liveliness)),
                liveliness_lease_duration=duration(profile.liveliness_lease_duration),
                avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
-
-
-def set_cpu_threads(threads: int) -> None:
-    """CPU threads of this process's torch and of the BLAS / OpenMP pools numpy and scipy use (threadpoolctl),
-    for the rest of its life (0 = leave their defaults; ``threads`` checked by :data:`torch_threads` when it
-    was declared); imports torch. Both matter: a node that pinned torch alone still ran the exact components'
-    small matrix products on every core, against the other nodes (~3x slower per pool on 2 cores)."""
-    if threads:
-        import torch
-        from threadpoolctl import threadpool_limits
-
-        torch.set_num_threads(threads)
-        threadpool_limits(threads)
 
 
 def spin(node: Node, executor=None, until: Callable[[], bool] | None = None) -> None:

@@ -47,9 +47,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from navscore_ros.checks import OutputPathError, check_output_dir
-from navscore_ros.core.scorer.files import REPO
+from navscore_ros.foundation.compute import device_problem
+from navscore_ros.foundation.paths import CHECKOUT
 
-INSTALL = REPO / "install"
+INSTALL = CHECKOUT / "install"
 DOMAINS = range(1, 102)  # the Linux-safe ROS_DOMAIN_ID range
 NODES = ("selection_recorder_node", "scorer_node", "planner_node", "scene_replay_node")
 REPLAY_EXIT_S = 30.0  # a finished replay lingers (linger_s) and exits; seconds on a loaded machine
@@ -67,7 +68,6 @@ class PipelineStartError(PipelineError):
 RUN_FILES = ("bag", ".bag.partial", "logs", "stats", "pipeline.json")
 #: The shortest ``--timeout``: the four nodes alone take about 10 s to start (more on a loaded machine).
 MIN_TIMEOUT_S = 30.0
-DEVICES = ("cpu", "cuda", "auto")
 
 
 @functools.cache
@@ -77,10 +77,10 @@ def workspace_env() -> tuple[tuple[str, str], ...]:
     setup = INSTALL / "setup.bash"
     if not setup.is_file():
         raise PipelineError(f"{setup} not found: build the workspace first (`make setup`)")
-    activate = REPO / ".venv" / "bin" / "activate"
+    activate = CHECKOUT / ".venv" / "bin" / "activate"
     script = (f"set +u; {f'source {activate} && ' if activate.is_file() else ''}"
               f"source {setup} && env -0")
-    proc = subprocess.run(["bash", "-c", script], cwd=REPO, capture_output=True, timeout=60, env=dict(os.environ))
+    proc = subprocess.run(["bash", "-c", script], cwd=CHECKOUT, capture_output=True, timeout=60, env=dict(os.environ))
     if proc.returncode != 0:
         raise PipelineError(f"sourcing {setup} failed: {proc.stderr.decode(errors='replace').strip()}")
     pairs = [item.split("=", 1) for item in proc.stdout.decode().split("\0") if "=" in item]
@@ -254,16 +254,12 @@ def _check_device_and_scorer(cfg: PipelineConfig) -> bool:
     """The device is there and the scorer loads for the planner; returns whether the scorer computes exact
     components (then scorer_node subscribes to the scenes too)."""
     # deferred: torch is loaded only by a run that is about to start, never by `navscore --help`
-    import torch
 
     from navscore_ros.core.scorer.model import ScorerCheckpointError
     from navscore_ros.core.scorer.runtime import PoolScorer, shipped_scorer
 
-    if cfg.device not in DEVICES:
-        raise PipelineStartError(f"--device {cfg.device!r}: expected one of {', '.join(DEVICES)}")
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise PipelineStartError("--device cuda: CUDA is not available on this machine (torch "
-                                 f"{torch.__version__}); use --device cpu or auto")
+    if problem := device_problem(cfg.device):
+        raise PipelineStartError(f"--device {problem}")
     path = cfg.scorer or str(shipped_scorer(cfg.planner))
     try:
         return PoolScorer.load(path, cfg.planner, device="cpu").needs_scene
@@ -372,7 +368,7 @@ def _run_nodes(cfg: PipelineConfig, args: dict[str, list[str]], procs: dict[str,
     try:
         for name in NODES:  # the recorder first, the replay last (it waits for the others anyway)
             with (logs / f"{name}.log").open("w") as log:
-                procs[name] = subprocess.Popen([str(executable(name)), "--ros-args", *args[name]], cwd=REPO,
+                procs[name] = subprocess.Popen([str(executable(name)), "--ros-args", *args[name]], cwd=CHECKOUT,
                                                env=env, stdout=log, stderr=subprocess.STDOUT)
         say(f"pipeline: {', '.join(NODES)} on ROS domain {domain} (logs {logs}/)")
         recorder = procs["selection_recorder_node"]

@@ -37,8 +37,9 @@ from navscore_ros.core.scene import (
     TrafficLight,
     scene_sha256,
 )
+from navscore_ros.foundation.paths import CHECKOUT
 
-DEFAULT_OUT = Path(__file__).resolve().parents[3] / "bags" / "sample_tiny"
+DEFAULT_OUT = CHECKOUT / "bags" / "sample_tiny"
 
 
 def _box(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:

@@ -15,6 +15,13 @@ from navscore_ros.core.scene import SIM_STEPS
 
 SUBSCORES = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC")  # NAVSIM's order
 HUMAN_FILTERED = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC")  # EC is never filtered
+#: EPDMS = prod(MULTIPLIERS) * sum(w_k * k over WEIGHTED) / sum(w_k); where EC is undefined (NaN: no previous
+#: frame) its term and weight drop out (/14 instead of /16). The one copy of the formula's constants
+#: (metric.score.epdms_score, its torch twin scorer.compose.compose_epdms); the oracle keeps its own, on purpose.
+MULTIPLIERS = ("NC", "DAC", "DDC", "TLC")
+WEIGHTED = {"EP": 5.0, "TTC": 5.0, "LK": 2.0, "HC": 2.0, "EC": 2.0}
+WEIGHTS_WITHOUT_EC = sum(w for k, w in WEIGHTED.items() if k != "EC")  # 14
+WEIGHTS_WITH_EC = sum(WEIGHTED.values())  # 16
 
 AHEAD = np.deg2rad(30.0)  # nuPlan: a track within 30 deg of the heading is ahead
 BEHIND = np.deg2rad(150.0)  # ... beyond 150 deg it is behind

@@ -19,7 +19,15 @@ import numpy as np
 from navscore_ros.core.backend import DEFAULT_BACKEND, Backend, check_backend
 from navscore_ros.core.metric.areas import ego_areas
 from navscore_ros.core.metric.comfort import comfortable, extended_comfort, history_comfort
-from navscore_ros.core.metric.config import HUMAN_FILTERED, SUBSCORES, EPDMSConfig
+from navscore_ros.core.metric.config import (
+    HUMAN_FILTERED,
+    MULTIPLIERS,
+    SUBSCORES,
+    WEIGHTED,
+    WEIGHTS_WITH_EC,
+    WEIGHTS_WITHOUT_EC,
+    EPDMSConfig,
+)
 from navscore_ros.core.metric.contacts import box_contacts, first_contacts, no_collision, time_to_collision
 from navscore_ros.core.metric.map_rules import drivable_area_compliance, driving_direction, lane_keeping, traffic_lights
 from navscore_ros.core.metric.maps import SceneMaps
@@ -72,19 +80,32 @@ def proposal_metrics(maps: SceneMaps, states: np.ndarray, backend: Backend = DEF
     )
 
 
+def epdms_parts(cols):
+    """(product of the multipliers, weighted sum of the terms without EC) of EPDMS, in the metric's order of
+    operations (numpy arrays or torch tensors alike)."""
+    mult = cols[MULTIPLIERS[0]]
+    for k in MULTIPLIERS[1:]:
+        mult = mult * cols[k]
+    base = None
+    for k, w in WEIGHTED.items():
+        if k != "EC":
+            base = w * cols[k] if base is None else base + w * cols[k]
+    return mult, base
+
+
 def epdms_score(cols: dict[str, np.ndarray]) -> np.ndarray:
-    """NC*DAC*DDC*TLC*(5EP+5TTC+2LK+2HC+2EC)/16, or /14 where EC is NaN."""
-    mult = cols["NC"] * cols["DAC"] * cols["DDC"] * cols["TLC"]
-    base = 5 * cols["EP"] + 5 * cols["TTC"] + 2 * cols["LK"] + 2 * cols["HC"]
+    """NC*DAC*DDC*TLC*(5EP+5TTC+2LK+2HC+2EC)/16, or /14 where EC is NaN (``config.WEIGHTED``)."""
+    mult, base = epdms_parts(cols)
     ec = cols["EC"]
     with np.errstate(invalid="ignore"):  # the /16 branch is NaN where EC is NaN, and not selected there
-        return mult * np.where(np.isnan(ec), base / 14.0, (base + 2 * ec) / 16.0)
+        return mult * np.where(np.isnan(ec), base / WEIGHTS_WITHOUT_EC,
+                               (base + WEIGHTED["EC"] * ec) / WEIGHTS_WITH_EC)
 
 
 def pdm_score(cols: dict[str, np.ndarray]) -> np.ndarray:
     """The scorer's internal column NC*DAC*DDC*TLC*(5EP+5TTC+2LK+2HC)/14 (EC excluded)."""
-    mult = cols["NC"] * cols["DAC"] * cols["DDC"] * cols["TLC"]
-    return mult * (5 * cols["EP"] + 5 * cols["TTC"] + 2 * cols["LK"] + 2 * cols["HC"]) / 14.0
+    mult, base = epdms_parts(cols)
+    return mult * base / WEIGHTS_WITHOUT_EC
 
 
 def pdm_closed_scores(maps: SceneMaps, states: np.ndarray, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:

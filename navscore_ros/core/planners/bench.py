@@ -17,6 +17,7 @@ import torch
 from navscore_ros.core.inference import interleaved_ms
 from navscore_ros.core.planners.engine import FEATURES, SceneGraph, probe_inputs
 from navscore_ros.core.planners.learned import LearnedPlanner, load_planner
+from navscore_ros.foundation.compute import cpu_threads
 
 #: onnx (the runtime's), torch (eager), and for comparison torch's own compilers on the same forward.
 BENCH_ENGINES = ("onnx", "torch", "jit", "compile")
@@ -57,9 +58,7 @@ def bench_planner_engines(profile: str, scenes: list, engines: tuple[str, ...] =
     """{engine: {pools_per_s, p50_ms, p99_ms, build_s, max_abs_diff (pools against torch's)}} for single-scene
     ``propose`` on one thread, and {engine: pools/s} of ``propose_batch`` for onnx and torch under
     "batched"."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with cpu_threads(1):
         built = {e: bench_planner(checkpoint, profile, e) for e in dict.fromkeys((*engines, "torch"))}
         reference = [built["torch"][0].propose(s) for s in scenes]
 
@@ -80,5 +79,4 @@ def bench_planner_engines(profile: str, scenes: list, engines: tuple[str, ...] =
                                 1, seconds, block=1, warmup=1, min_turns=3)
         out["batched"] = {e: len(batch) * 1e3 / float(np.mean(t)) for e, t in rounds.items()}
         return out
-    finally:
-        torch.set_num_threads(previous)
+

@@ -7,9 +7,10 @@ loaded planner never depends on the current defaults.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 
 from navscore_ros.core.planners.features import FeatureSpec
+from navscore_ros.foundation.config import check_keys
 
 
 @dataclass(frozen=True)
@@ -77,15 +78,10 @@ class PlannerConfig:
     def from_dict(data: dict) -> PlannerConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error (a checkpoint from another version)."""
         data = dict(data)
-        known = {f.name for f in fields(PlannerConfig)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown planner config keys {sorted(unknown)}")
+        check_keys(data, PlannerConfig, "planner config")
         feats = data.pop("features", {})
         if isinstance(feats, dict):
-            fknown = {f.name for f in fields(FeatureSpec)}
-            if set(feats) - fknown:
-                raise ValueError(f"unknown feature config keys {sorted(set(feats) - fknown)}")
+            check_keys(feats, FeatureSpec, "planner config", prefix="features.")
             feats = FeatureSpec(**feats)
         return PlannerConfig(features=feats, **data)
 

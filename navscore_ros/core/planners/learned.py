@@ -34,7 +34,8 @@ from navscore_ros.core.planners.engine import SceneNetwork, onnx_scene_network, 
 from navscore_ros.core.planners.features import SceneFeatures, featurize
 from navscore_ros.core.planners.mf8 import MF8
 from navscore_ros.core.scene import CandidatePool, Scene, scene_sha256
-from navscore_ros.paths import data_path
+from navscore_ros.foundation.compute import pick_device
+from navscore_ros.foundation.paths import data_path
 
 CHECKPOINT_FORMAT = "navscore-planner-v1"
 DEFAULT_CHECKPOINT_DIR = data_path("checkpoints/planners")  # the checkout's, else the installed share/navscore_ros
@@ -42,13 +43,6 @@ DEFAULT_CHECKPOINT_DIR = data_path("checkpoints/planners")  # the checkout's, el
 
 def default_checkpoint(profile: str) -> Path:
     return DEFAULT_CHECKPOINT_DIR / f"{profile}.pt"
-
-
-def pick_device(device: str | None = None) -> torch.device:
-    """"cpu", "cuda", "cuda:1", or None/"auto" = CUDA when present, else CPU."""
-    if device in (None, "", "auto"):
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 def build_model(cfg: PlannerConfig, anchors: np.ndarray, anchor_std: np.ndarray | None = None) -> torch.nn.Module:

@@ -3,14 +3,14 @@ and mask-reason names, and :class:`RungError`. ``docs/RUNGS.md`` explains every 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from navscore_ros.core.scene import SIM_STEPS, TRAJ_DT, TRAJ_STEPS, AgentType
-from navscore_ros.paths import data_path
+from navscore_ros.foundation.config import from_dict, read_yaml
+from navscore_ros.foundation.paths import data_path
 
 DESIGNS = ("lateral", "longitudinal")
 RANDOM_DESIGNS = ("random_lateral", "random_longitudinal")
@@ -122,40 +122,14 @@ class RungConfig:
 DEFAULT_RUNG_CONFIG = RungConfig()  # the built-in defaults (config/rungs.yaml is what the tools load)
 
 
-def _from_dict(cls, data: dict, where: str):
-    known = {f.name for f in fields(cls)}
-    unknown = set(data) - known
-    if cls is RungConfig and "s0" in unknown:
-        raise RungError(f"{where}: 's0' is now per design: set lateral.ramp_s0 and longitudinal.ramp_s0")
-    if unknown:
-        raise RungError(f"{where}: unknown keys {sorted(unknown)} (known: {sorted(known)})")
-    out = {}
-    for f in fields(cls):
-        if f.name not in data:
-            continue
-        value = data[f.name]
-        if f.name == "lateral":
-            value = _from_dict(LateralConfig, value or {}, f"{where}.lateral")
-        elif f.name == "longitudinal":
-            value = _from_dict(LongitudinalConfig, value or {}, f"{where}.longitudinal")
-        elif isinstance(value, list):
-            value = tuple(value)
-        out[f.name] = value
-    return cls(**out)
-
-
 def config_from_dict(data: dict, where: str = "rung config") -> RungConfig:
-    """Build a RungConfig from a (YAML) mapping; unknown keys are an error naming the key."""
-    return _from_dict(RungConfig, dict(data or {}), where)
+    """Build a RungConfig from a (YAML) mapping; an unknown key is an error naming it (``lateral.alpha``)."""
+    if "s0" in (data or {}):
+        raise RungError(f"{where}: 's0' is now per design: set lateral.ramp_s0 and longitudinal.ramp_s0")
+    return from_dict(RungConfig, data, where, RungError)
 
 
 def load_config(path: str | Path | None = None) -> RungConfig:
     """Read ``config/rungs.yaml`` (its ``rungs:`` mapping, or the whole file); None = the repo's file."""
     path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise RungError(f"{path}: not valid YAML: {exc}") from None
-    if "rungs" in data:
-        data = data["rungs"]
-    return config_from_dict(data, str(path))
+    return config_from_dict(read_yaml(path, "rungs", RungError, "rung config"), str(path))

@@ -20,6 +20,7 @@ from torch import nn
 from navscore_ros.core.metric.config import SUBSCORES
 from navscore_ros.core.scorer.loss import EP_INDEX, scorer_loss
 from navscore_ros.core.scorer.model import POSES, TRAJ_DIM, Scorer, ScorerConfig
+from navscore_ros.foundation.compute import cpu_threads
 
 WARMUP_CALLS = 10  # inference calls before timing
 WARMUP_STEPS = 2  # training steps before timing (allocator, AdamW state)
@@ -46,17 +47,9 @@ def _pool_inputs(cfg: ScorerConfig, scenes: int, pool: int, tokens: int, gen: to
 
 
 def _with_threads(threads: int, fn: Callable[[], object]):
-    """``fn()`` with torch and the BLAS / OpenMP pools of numpy and scipy on ``threads`` threads (as the nodes
-    run: ``ros/common.py::set_cpu_threads``)."""
-    from threadpoolctl import threadpool_limits
-
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        with threadpool_limits(threads):
-            return fn()
-    finally:
-        torch.set_num_threads(previous)
+    """``fn()`` with torch and the BLAS / OpenMP pools on ``threads`` threads (as the nodes run)."""
+    with cpu_threads(threads):
+        return fn()
 
 
 def _latency_ms(model: nn.Module, inputs: tuple, seconds: float) -> np.ndarray:
@@ -227,7 +220,7 @@ def bench_engines(planner: str, variants: tuple[str, ...] = ("default", "plain",
     from navscore_ros.core.planners import load_planner
     from navscore_ros.core.scorer.model import load_scorer
     from navscore_ros.core.scorer.runtime import prepare_inputs, shipped_scorer
-    from navscore_ros.paths import data_path
+    from navscore_ros.foundation.paths import data_path
 
     def run() -> dict:
         plan = load_planner(None, planner, "cpu")

@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 from torch import Tensor
 
-from navscore_ros.core.metric.config import SUBSCORES
-from navscore_ros.core.metric.score import epdms_score
+from navscore_ros.core.metric.config import SUBSCORES, WEIGHTED, WEIGHTS_WITH_EC, WEIGHTS_WITHOUT_EC
+from navscore_ros.core.metric.score import epdms_parts, epdms_score
 
 COMPOSITIONS = ("epdms", "epdms_no_ec")
 _IDX = {name: j for j, name in enumerate(SUBSCORES)}
@@ -29,9 +29,8 @@ _IDX = {name: j for j, name in enumerate(SUBSCORES)}
 def compose_epdms(pred: Tensor, with_ec: bool = True) -> Tensor:
     """pred (..., 9) predicted sub-scores in SUBSCORES order (probabilities; EP the regressed value) -> (...)."""
     p = {name: pred[..., j] for name, j in _IDX.items()}
-    mult = p["NC"] * p["DAC"] * p["DDC"] * p["TLC"]
-    base = 5 * p["EP"] + 5 * p["TTC"] + 2 * p["LK"] + 2 * p["HC"]
-    return mult * ((base + 2 * p["EC"]) / 16.0 if with_ec else base / 14.0)
+    mult, base = epdms_parts(p)
+    return mult * ((base + WEIGHTED["EC"] * p["EC"]) / WEIGHTS_WITH_EC if with_ec else base / WEIGHTS_WITHOUT_EC)
 
 
 def compose_epdms_np(pred: np.ndarray, with_ec: bool = True) -> np.ndarray:

@@ -31,8 +31,8 @@ import numpy as np
 
 from navscore_ros.core.metric import SUBSCORES
 from navscore_ros.core.metric.score import epdms_score
+from navscore_ros.foundation.files import write_atomic
 
-GATES = ("NC", "DAC", "DDC", "TLC")
 _EC = SUBSCORES.index("EC")
 
 
@@ -327,8 +327,8 @@ def write_scene_csv(path: str | Path, ev: Evaluation) -> Path:
     if ev.scorer_previous is not None:
         header += ["scorer_previous_token", "scorer_previous_pick"]  # what the scorer's EC was computed against
     previous_tokens = ev.previous_tokens if ev.previous_tokens is not None else np.full(ev.scenes, "")
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as f:
+
+    def write(f) -> None:
         w = csv.writer(f)
         w.writerow(header)
         for s in range(ev.scenes):
@@ -339,7 +339,7 @@ def write_scene_csv(path: str | Path, ev: Evaluation) -> Path:
                 p = int(ev.scorer_previous[s])
                 row += [str(previous_tokens[s]), p] if p >= 0 else ["", ""]
             w.writerow(row)
-    tmp.replace(path)
+    write_atomic(path, write, "w", fsync=False, newline="")
     return path
 
 

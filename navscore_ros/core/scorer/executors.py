@@ -26,13 +26,14 @@ import multiprocessing as mp
 import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
+
+from navscore_ros.foundation.compute import THREAD_VARS, cpu_threads
+from navscore_ros.foundation.paths import CHECKOUT
 
 RAY_VERSION = "2.61.0"  # the version the Ray executor is tested with (requirements-ray.txt; see docs)
 RAY_TASK_RETRIES = 3  # re-runs of a task whose worker or node died (system failures only)
-_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-_PACKAGE_ROOT = str(Path(__file__).resolve().parents[3])  # the directory holding navscore_ros/
+_PACKAGE_ROOT = str(CHECKOUT)  # the directory holding navscore_ros/
 
 _worker_ready = False
 _worker_limits = None  # threadpoolctl limiter kept alive for the life of a worker process
@@ -57,7 +58,7 @@ def init_worker() -> None:
     global _worker_ready, _worker_limits
     if _worker_ready:
         return
-    for var in _THREAD_VARS:
+    for var in THREAD_VARS:
         os.environ[var] = "1"
     import torch  # deferred: torch only in processes that run a planner
     from threadpoolctl import threadpool_limits
@@ -67,24 +68,6 @@ def init_worker() -> None:
         torch.set_num_interop_threads(1)
     _worker_limits = threadpool_limits(1)
     _worker_ready = True
-
-
-@contextlib.contextmanager
-def single_threaded():
-    """torch and BLAS on one thread inside the block (restored after): the in-process executor runs
-    tasks exactly as a pool worker does."""
-    from threadpoolctl import threadpool_limits
-
-    torch = sys.modules.get("torch")
-    before = torch.get_num_threads() if torch is not None else None
-    try:
-        with threadpool_limits(1):
-            if torch is not None:
-                torch.set_num_threads(1)
-            yield
-    finally:
-        if torch is not None and before is not None:
-            torch.set_num_threads(before)
 
 
 class LocalExecutor:
@@ -102,7 +85,7 @@ class LocalExecutor:
             return
         if self.workers == 1 or len(tasks) == 1:  # one task: a worker process would only add its start-up
             for task in tasks:
-                with single_threaded():
+                with cpu_threads(1):
                     result = fn(task)
                 yield result
             return

@@ -37,14 +37,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from navscore_ros.core.metric import SUBSCORES
-from navscore_ros.core.scorer.dataset.format import write_json_atomic
 from navscore_ros.core.scorer.evaluate import evaluate, gap_closed, write_scene_csv
 from navscore_ros.core.scorer.exact import EXACT_COMPONENTS
 from navscore_ros.core.scorer.executors import make_executor
-from navscore_ros.core.scorer.files import jsonable, repo_path, repo_relative
+from navscore_ros.foundation.config import check_keys, read_yaml
+from navscore_ros.foundation.files import write_json
+from navscore_ros.foundation.paths import repo_path, repo_relative
 
 
 @dataclass(frozen=True)
@@ -119,14 +119,8 @@ class ExperimentConfig:
     @staticmethod
     def load(path: str | Path) -> ExperimentConfig:
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"experiment config {str(path)!r} not found")
-        data = yaml.safe_load(path.read_text()) or {}
-        data = data.get("experiment", data)
-        known = set(ExperimentConfig.__dataclass_fields__)
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{path}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        data = read_yaml(path, "experiment", what="experiment config")
+        check_keys(data, ExperimentConfig, str(path))
         for k in ("planners", "variants", "seeds", "switch_margins"):
             if k in data:
                 data[k] = tuple(data[k])
@@ -455,7 +449,7 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
     results["seconds"] = round(time.perf_counter() - t0, 1)
     results["timings"] = timings
     results["aggregate"] = aggregate(results, cfg)
-    (out / "results.json").write_text(json.dumps(jsonable(results), indent=1) + "\n")
+    write_json(out / "results.json", results)
     (out / "tables.md").write_text(tables_markdown(results, cfg))
     figure_sets = {real: [repo_path(b) for b in cfg.folds["bags"]]} if real else tests  # the real windows first
     for planner in cfg.planners:
@@ -586,7 +580,7 @@ def _write_fold_manifests(out: Path, planner: str, splits: list[Split]) -> None:
         doc = {"fold": split.name, "train": shards(split.train), "val": shards(split.val),
                "test": shards(((real_dir, split.test_logs),))}
         (out / "folds").mkdir(parents=True, exist_ok=True)
-        write_json_atomic(out / "folds" / f"{planner}_{split.name}.json", doc)
+        write_json(out / "folds" / f"{planner}_{split.name}.json", doc)
 
 
 METRICS = (*SUBSCORES, "EPDMS", "fail_NC", "fail_DAC", "fail_NC_or_DAC")

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +50,8 @@ from torch import Tensor, nn
 from navscore_ros.core.checkpoints import read_payload, storage_state_dict
 from navscore_ros.core.inference import checkpoint_of, file_sha256, weights_version
 from navscore_ros.core.metric.config import SUBSCORES
-from navscore_ros.core.planners.learned import pick_device
+from navscore_ros.foundation.compute import pick_device
+from navscore_ros.foundation.config import check_keys
 
 C = len(SUBSCORES)  # nine networks, in SUBSCORES order (NC, DAC, DDC, TLC, EP, TTC, LK, HC, EC)
 POSES = 8
@@ -96,9 +97,7 @@ class ScorerConfig:
     @staticmethod
     def from_dict(data: dict) -> ScorerConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error (a checkpoint from another version)."""
-        unknown = set(data) - {f.name for f in fields(ScorerConfig)}
-        if unknown:
-            raise ValueError(f"unknown scorer config keys {sorted(unknown)}")
+        check_keys(data, ScorerConfig, "scorer model config")
         return ScorerConfig(**data)
 
 

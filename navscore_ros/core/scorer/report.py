@@ -147,7 +147,7 @@ def window_figures(run: Path, results: dict, out: Path, workers: int = 1, log=pr
     """Draw every window's figure (existing files are kept); returns {"planner|set|token": relative path}."""
     from navscore_ros.core.data.bags import read_scenes
     from navscore_ros.core.scorer.executors import LocalExecutor
-    from navscore_ros.core.scorer.files import repo_path
+    from navscore_ros.foundation.paths import repo_path
 
     cfg = results["config"]
     real = (cfg.get("folds") or {}).get("name")
@@ -188,7 +188,7 @@ def window_figures(run: Path, results: dict, out: Path, workers: int = 1, log=pr
 
 def _notices(cfg: dict) -> list[str]:
     """The NOTICE files of the run's scene bags (e.g. nuScenes terms): the page shows what it derives from."""
-    from navscore_ros.core.scorer.files import repo_path
+    from navscore_ros.foundation.paths import repo_path
 
     bags = [*cfg["tests"].values(), *((cfg.get("folds") or {}).get("bags") or [])]
     out = []

@@ -51,7 +51,7 @@ from navscore_ros.core.scorer.engine import pool_network
 from navscore_ros.core.scorer.exact import EC_INDEX, ExactContext, check_exact, exact_components, simulate, with_exact
 from navscore_ros.core.scorer.memory import SelectionMemory
 from navscore_ros.core.scorer.model import Scorer, ScorerCheckpointError, ScorerConfig, load_scorer
-from navscore_ros.paths import data_path
+from navscore_ros.foundation.paths import data_path
 
 SCORER_DIR = data_path("checkpoints/scorers")  # the checkout's, else the installed share/navscore_ros
 

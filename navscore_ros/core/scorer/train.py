@@ -26,7 +26,7 @@ import hashlib
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +38,7 @@ from navscore_ros.core.scorer.evaluate import evaluate, scorer_predictions
 from navscore_ros.core.scorer.exact import check_exact
 from navscore_ros.core.scorer.loss import scorer_loss
 from navscore_ros.core.scorer.model import Scorer, ScorerConfig, context_mask, save_scorer
+from navscore_ros.foundation.config import check_keys
 
 
 @dataclass(frozen=True)
@@ -67,10 +68,7 @@ class TrainConfig:
 
     @staticmethod
     def from_dict(d: dict) -> TrainConfig:
-        known = {f.name for f in fields(TrainConfig)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"scorer config: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        check_keys(d, TrainConfig, "scorer config")
         d = dict(d)
         for k in ("sources", "extra_heads", "learn", "exact"):
             if k in d:
@@ -175,7 +173,7 @@ def validate(model: Scorer, val, composition: str, device, exact: tuple[str, ...
 def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, progress: bool = True,
                  command: str = "") -> TrainResult:
     """Train one scorer on ``train`` and select its epoch on ``val``; write ``out`` (.pt/.json/.epochs.csv)."""
-    from navscore_ros.core.planners.learned import pick_device
+    from navscore_ros.foundation.compute import pick_device
 
     if train.planner != cfg.planner or val.planner != cfg.planner:
         raise ValueError(f"scorer config is for planner {cfg.planner!r}, but the datasets hold "

@@ -30,6 +30,7 @@ from navscore_msgs.msg import CandidatePool, Scene
 from rclpy.node import Node
 
 from navscore_ros.core.planners import LoggedPoolPlanner, PlannerCheckpointError, PlannerInputError, load_planner
+from navscore_ros.foundation.compute import set_cpu_threads
 from navscore_ros.names import CANDIDATES_TOPIC, SCENE_TOPIC
 from navscore_ros.ros import common, convert
 
@@ -50,7 +51,7 @@ class PlannerNode(Node):
         out_topic = str(common.declare(self, "output_topic", CANDIDATES_TOPIC, "candidate pool topic",
                                        common.topic_name))
         common.refuse_unknown_parameters(self)
-        common.set_cpu_threads(threads)
+        set_cpu_threads(threads)
         self.planner = self._load_planner()
         self.counts = common.Counts("planner_node", ("received", "published"))
         self.publisher = self.create_publisher(CandidatePool, out_topic, common.reliable_qos(10))

@@ -78,7 +78,7 @@ from rclpy.node import Node
 from navscore_ros.core.planners.stats import PoolStats
 from navscore_ros.core.rungs import DESIGNS, RANDOM_DESIGNS
 from navscore_ros.core.scene import SIM_STEPS, CandidatePool, SceneValidationError, check_pool_matches
-from navscore_ros.core.scorer.files import json_text
+from navscore_ros.foundation.files import json_text
 from navscore_ros.names import CANDIDATES_TOPIC, LABEL_SERVICE, RUNGS_SERVICE, SCENE_TOPIC
 from navscore_ros.ros import common, convert
 

@@ -70,6 +70,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from navscore_ros.core.scorer.memory import RESETS, SelectionMemory
+from navscore_ros.foundation.compute import set_cpu_threads
 from navscore_ros.names import (
     CANDIDATES_TOPIC,
     SCENE_TOPIC,
@@ -131,7 +132,7 @@ class ScorerNode(Node):
         self.scene_buffer = int(common.declare(self, "scene_buffer", 32, "scenes / waiting pools kept",
                                                common.at_least(1)))
         common.refuse_unknown_parameters(self)
-        common.set_cpu_threads(threads)
+        set_cpu_threads(threads)
         from navscore_ros.core.scorer.exact import parse_exact
 
         self.scorers = self._load(checkpoint, planner, composition or None, device, parse_exact(exact),
@@ -168,8 +169,8 @@ class ScorerNode(Node):
     def _load(self, checkpoint: str, planner: str, composition: str | None, device: str,
               exact: tuple[str, ...] | None, margin: float | None, engine: str | None) -> dict:
         """{planner: PoolScorer}: one checkpoint, or the shipped scorer of every built-in planner."""
-        from navscore_ros.core.planners.learned import pick_device
         from navscore_ros.core.scorer.runtime import PoolScorer
+        from navscore_ros.foundation.compute import pick_device
 
         try:
             dev = str(pick_device(device))  # CUDA availability: checked by common.torch_device

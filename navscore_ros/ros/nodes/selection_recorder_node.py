@@ -39,6 +39,7 @@ from navscore_msgs.msg import CandidatePool, ReplayStatus, Scene, Selection
 from rclpy.node import Node
 
 from navscore_ros.core.data.bags import BagError, BagWriter, EmptyBagError
+from navscore_ros.foundation.files import write_json
 from navscore_ros.names import CANDIDATES_TOPIC, REPLAY_STATUS_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
 from navscore_ros.ros import common
 
@@ -143,7 +144,7 @@ class SelectionRecorderNode(Node):
             rclpy.logging.get_logger(self.get_name()).error(f"nothing recorded: {exc}")
             self.exit_code = 1
         if self.stats_json:
-            common.write_json(self.stats_json, {"node": "selection_recorder_node", **self.summary(),
+            write_json(self.stats_json, {"node": "selection_recorder_node", **self.summary(),
                                                 "times": self.times})
         return super().destroy_node()
 

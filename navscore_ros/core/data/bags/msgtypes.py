@@ -23,6 +23,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from navscore_ros.core.data.bags.errors import BagError
 from navscore_ros.core.data.bags.mapping import MessageFactory
+from navscore_ros.foundation.paths import CHECKOUT
 from navscore_ros.names import MSG_PACKAGE
 
 #: ``share/<package>/msg`` below a prefix of ``$AMENT_PREFIX_PATH`` (an installed ``navscore_msgs``).
@@ -35,7 +36,7 @@ def msg_dir() -> Path:
     install). Raises :class:`BagError` when none exists."""
     if env := os.environ.get("NAVSCORE_MSG_DIR"):
         return Path(env)
-    source = Path(__file__).resolve().parents[4] / "msg_defs" / "msg"
+    source = CHECKOUT / "msg_defs" / "msg"
     if source.is_dir():
         return source
     prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]

@@ -10,7 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
+from navscore_ros.foundation.config import check_keys, read_yaml
 
 
 class ConfigError(ValueError):
@@ -144,20 +144,17 @@ def _coerce(source: str, key: str, default, value):
 def _merge(cfg: ScenesConfig, data: dict, source: str) -> ScenesConfig:
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: top level must be a mapping of sections")
+    check_keys(data, ScenesConfig, source, ConfigError)
     sections = {}
     for name, values in data.items():
-        if name not in {f.name for f in dataclasses.fields(cfg)}:
-            raise ConfigError(f"{source}: unknown section {name!r}")
         section = getattr(cfg, name)
         if values is None:
             continue
         if not isinstance(values, dict):
             raise ConfigError(f"{source}: section {name!r} must be a mapping")
-        known = {f.name for f in dataclasses.fields(section)}
+        check_keys(values, type(section), source, ConfigError, prefix=f"{name}.")
         changes = {}
         for key, value in values.items():
-            if key not in known:
-                raise ConfigError(f"{source}: unknown key {name}.{key}")
             changes[key] = _coerce(source, f"{name}.{key}", getattr(section, key), value)
         sections[name] = dataclasses.replace(section, **changes)
     return dataclasses.replace(cfg, **sections)
@@ -168,9 +165,4 @@ def load_config(path: str | Path | None = None) -> ScenesConfig:
     cfg = ScenesConfig()
     if path is None:
         return cfg
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
-    return _merge(cfg, data, str(path))
+    return _merge(cfg, read_yaml(path, error=ConfigError, what="scenes config"), str(path))

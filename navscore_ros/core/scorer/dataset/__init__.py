@@ -89,7 +89,6 @@ from navscore_ros.core.scorer.dataset.format import (
     rung_config_dict,
     rung_config_sha256,
     shard_name,
-    write_json_atomic,
     write_shard,
 )
 from navscore_ros.core.scorer.dataset.info import inspect_dataset, label_rates
@@ -108,5 +107,5 @@ __all__ = [
     "arrays_to_data", "bag_sha256", "build_dataset", "build_log", "cached_planner", "design_sources",
     "empty_arrays", "file_sha256", "group_by_log", "inspect_dataset", "label_rates", "load_dataset", "log_key",
     "read_bags", "read_manifest", "read_shard", "rung_config_dict", "rung_config_sha256", "run_log_task",
-    "shard_name", "shard_status", "write_json_atomic", "write_shard",
+    "shard_name", "shard_status", "write_shard",
 ]

@@ -39,13 +39,12 @@ from navscore_ros.core.scorer.dataset.format import (
     rung_config_dict,
     rung_config_sha256,
     shard_name,
-    write_json_atomic,
     write_shard,
 )
 from navscore_ros.core.scorer.dataset.worker import LogResult, LogTask, PlannerSpec, cached_planner, run_log_task
 from navscore_ros.core.scorer.executors import Executor, make_executor
-from navscore_ros.core.scorer.files import repo_relative
-from navscore_ros.paths import data_path
+from navscore_ros.foundation.files import write_json
+from navscore_ros.foundation.paths import data_path, repo_relative
 
 
 @dataclass
@@ -265,7 +264,7 @@ def build_dataset(scene_bags: Sequence[str | os.PathLike], planner_profile: str,
                         scenes=sum(e["scenes"] for e in listed), pool_rows=sum(e["pool_rows"] for e in listed),
                         extra_rows=extra, errors=bag_errors + [x for e in listed for x in e["errors"]],
                         complete=complete)
-        write_json_atomic(mpath, manifest)
+        write_json(mpath, manifest)
 
     # build: every result is written (shard, sidecar, manifest) as soon as it arrives
     write_manifest(complete=not tasks)
@@ -277,7 +276,7 @@ def build_dataset(scene_bags: Sequence[str | os.PathLike], planner_profile: str,
             for res in ex.map_unordered(run_log_task, tasks):
                 path, sha = write_shard(shards_dir, res.log_name, res.arrays)
                 sidecar = _sidecar(res, keys[res.log_name], sha, sources)
-                write_json_atomic(path.with_suffix(".json"), sidecar)
+                write_json(path.with_suffix(".json"), sidecar)
                 entries[res.log_name] = _entry(res.log_name, sidecar, shards_dir)
                 write_manifest(complete=len(entries) == len(logs))
                 st = status_of[res.log_name]

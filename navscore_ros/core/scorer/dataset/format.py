@@ -12,15 +12,15 @@ import hashlib
 import json
 import os
 import re
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from navscore_ros.core.reference import REFERENCE_VERSION, scene_checksum
 from navscore_ros.core.rungs import RungConfig
 from navscore_ros.core.scene import Scene
+from navscore_ros.foundation.files import write_atomic
 
 FORMAT = "navscore-scorer-dataset/2"  # /2: pool_exact
 SOURCES = ("lateral", "longitudinal", "random_lateral", "random_longitudinal")
@@ -140,24 +140,6 @@ def shard_name(log_name: str) -> str:
         return log_name
     safe = re.sub(r"[^A-Za-z0-9._-]", "_", log_name)[:100].lstrip(".") or "log"
     return f"{safe}-{hashlib.blake2b(log_name.encode(), digest_size=4).hexdigest()}"
-
-
-def write_atomic(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    """``write(file)`` to a temp file beside ``path``, fsync, then rename over ``path`` (never half a file)."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, mode) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    write_atomic(path, lambda f: f.write(json.dumps(data, indent=1) + "\n"), "w")
 
 
 def write_shard(shards_dir: Path, log: str, arrays: dict[str, np.ndarray]) -> tuple[Path, str]:

@@ -19,7 +19,7 @@ from navscore_ros.core.scorer.dataset.format import (
     read_manifest,
     rung_config_sha256,
 )
-from navscore_ros.core.scorer.files import repo_path
+from navscore_ros.foundation.paths import repo_path
 
 
 def label_rates(labels: np.ndarray) -> dict[str, dict[str, float]]:

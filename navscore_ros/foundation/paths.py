@@ -1,5 +1,5 @@
-"""Where the package's data files are: ``config/`` and ``checkpoints/`` of a source checkout, or
-``share/navscore_ros/`` of an install.
+"""Where the package's data files are: ``config/``, ``checkpoints/`` and ``msg_defs/`` of a source checkout, or
+``share/navscore_ros/`` of an install; and paths recorded relative to the checkout.
 
 ``make setup`` builds the workspace with ``--symlink-install``: the installed Python package links back to
 this checkout, so the checkout's files are found. A plain ``colcon build`` (as a ROS user builds) copies the
@@ -15,8 +15,9 @@ from pathlib import Path
 
 from navscore_ros.names import PACKAGE
 
-#: The ``navscore_ros`` package directory and, in a source checkout, the directory holding it.
-PACKAGE_DIR = Path(__file__).resolve().parent
+#: The ``navscore_ros`` package directory and, in a source checkout, the directory holding it (with
+#: ``config/``, ``checkpoints/``, ``bags/``, ``msg_defs/``).
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
 CHECKOUT = PACKAGE_DIR.parent
 
 
@@ -38,3 +39,18 @@ def data_path(relative: str) -> Path:
         if (root / relative).exists():
             return root / relative
     return CHECKOUT / relative
+
+
+def repo_relative(path: str | os.PathLike) -> str:
+    """Checkout-relative path when inside the checkout, else the absolute path (how files record paths)."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(CHECKOUT))
+    except ValueError:
+        return str(p)
+
+
+def repo_path(path: str | os.PathLike) -> Path:
+    """A path as recorded by :func:`repo_relative` (or a config's checkout-relative path) back to a path."""
+    p = Path(path)
+    return p if p.is_absolute() else CHECKOUT / p
