@@ -38,10 +38,12 @@ DEMO_DOMAIN ?= $(shell echo $$(( $$PPID % 101 + 1 )))
 KERNEL_LEVERS ?= ATEN_CPU_CAPABILITY=default OPENBLAS_CORETYPE=Prescott NPY_DISABLE_CPU_FEATURES=X86_V3
 
 # Inputs of the colcon build. Python sources are symlinked (--symlink-install), so editing them needs no
-# rebuild; adding/removing a node file, config or launch file, or changing the package files does.
+# rebuild; adding/removing a node file, a Python package (setup.py's find_packages: e.g. navscore_ros/wire/),
+# config or launch file, or changing the package files does.
 WS_INPUTS = requirements.txt package.xml setup.py setup.cfg $(wildcard resource/*) \
             $(shell find msg_defs -type f | sort) $(wildcard config/*.yaml) $(wildcard launch/*.launch.py) \
-            $(wildcard navscore_ros/ros/nodes/*_node.py) $(wildcard checkpoints/*/*)
+            $(wildcard navscore_ros/ros/nodes/*_node.py) $(shell find navscore_ros -name __init__.py | sort) \
+            $(wildcard checkpoints/*/*)
 
 # Environment of a sourced workspace: `source install/setup.bash` (colcon-bash), after the venv.
 ROS_ENV = set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u

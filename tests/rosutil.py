@@ -6,10 +6,16 @@ ROS environment (no ``source`` needed)::
                                          # + a private ROS_DOMAIN_ID + ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
     proc = start_node("scene_replay_node", "--ros-args", "-p", "bag:=...", env=env)
     out = stop(proc)                     # SIGINT, wait <= 5 s, resend SIGINT, then SIGKILL; returns output
+    proc = start_node(name, *args, env=env, log=path)  # its output into a file, read while it runs:
+    wait_for_line(path, "recording", proc, timeout=30)  # ... until a line holds the text (or it exits)
     helper = start_python(code, *args, env=env)  # a helper process (e.g. a subscriber) on a code string
     rc, out = wait_output(helper, timeout=30)
+    report, node_out, node_rc = node_with_client("scorer_node", ["--ros-args", ...], CLIENT, [arg], timeout=90)
+                                         # a node + a client process that prints "CLIENT <json>"
     answers, node_out = call_service_node("labeler_node", CLIENT, requests, tmp_path, timeout=180)
-                                         # a service node + a client process that prints "CLIENT <json>"
+                                         # the same for a service node, the requests pickled for the client
+    replay = replay_node(bag, env, linger_s=0.5)  # a 20 Hz replay that waits for one subscriber
+    rc, out, rc_replay, out_replay = beside_replay(code, args, bag, env, linger_s=3.0, timeouts=(330, 60))
 
 ``ROS_DOMAIN_ID`` is one domain in 1..101 (the Linux-safe range) reserved for the whole session with the
 lock ``navscore run-pipeline`` takes, so a node left over from another run on another domain cannot
@@ -27,16 +33,19 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
 import pickle
 import re
 import signal
 import subprocess
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+
+from tests.cliutil import tagged_json
 
 REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "install"
@@ -104,10 +113,27 @@ def executable(name: str) -> Path:
     return path
 
 
-def start_node(name: str, *args: str, env: dict[str, str]) -> subprocess.Popen:
-    """Start an installed executable as a subprocess (stdout+stderr captured as text)."""
-    return subprocess.Popen([str(executable(name)), *args], env=env, cwd=REPO, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+def start_node(name: str, *args: str, env: dict[str, str], log: Path | None = None) -> subprocess.Popen:
+    """Start an installed executable as a subprocess (stdout+stderr captured as text, or written to the
+    file ``log`` so a test can watch it while it runs)."""
+    if log is None:
+        return subprocess.Popen([str(executable(name)), *args], env=env, cwd=REPO, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    with log.open("w") as f:
+        return subprocess.Popen([str(executable(name)), *args], env=env, cwd=REPO, text=True, stdout=f,
+                                stderr=subprocess.STDOUT)
+
+
+def wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> bool:
+    """Poll ``log`` until a line holds ``text`` (True), the process exits or ``timeout`` passes (False)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if text in log.read_text(errors="replace"):
+            return True
+        if proc.poll() is not None:
+            return text in log.read_text(errors="replace")
+        time.sleep(0.05)
+    return False
 
 
 def start_python(code: str, *args: str, env: dict[str, str]) -> subprocess.Popen:
@@ -140,20 +166,26 @@ def wait_output(proc: subprocess.Popen, timeout: float) -> tuple[int | None, str
         return None, stop(proc)
 
 
-def call_service_node(name: str, client_code: str, requests, tmp_path: Path, timeout: float) -> tuple[list, str]:
-    """Start the node ``name``, run ``client_code`` in a second process with the path of the pickled
-    ``requests`` as its argument, then stop the node. The client must exit 0 (asserted, with both outputs)
-    and print one line ``CLIENT <json>``; returns (that json, the node's output)."""
-    (tmp_path / "requests.pkl").write_bytes(pickle.dumps(requests))
+def node_with_client(name: str, node_args, client_code: str, client_args, timeout: float) -> tuple[Any, str, int]:
+    """Start the node ``name`` (arguments ``node_args``), run ``client_code`` with ``client_args`` in a second
+    process until it exits (within ``timeout``), then stop the node. The client must exit 0 (asserted, with
+    both outputs) and print one line ``CLIENT <json>``; returns (that json, the node's output, its exit status)."""
     env = ros_env()
-    node = start_node(name, env=env)
+    node = start_node(name, *node_args, env=env)
     try:
-        client = start_python(client_code, str(tmp_path / "requests.pkl"), env=env)
+        client = start_python(client_code, *client_args, env=env)
         rc, out = wait_output(client, timeout=timeout)
     finally:
         node_out = stop(node)
     assert rc == 0, out + node_out
-    answers = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
+    return tagged_json(out, "CLIENT"), node_out, node.returncode
+
+
+def call_service_node(name: str, client_code: str, requests, tmp_path: Path, timeout: float) -> tuple[list, str]:
+    """:func:`node_with_client` for a service node: the client's one argument is the path of the pickled
+    ``requests``; returns (the client's json, the node's output)."""
+    (tmp_path / "requests.pkl").write_bytes(pickle.dumps(requests))
+    answers, node_out, _ = node_with_client(name, (), client_code, [str(tmp_path / "requests.pkl")], timeout)
     return answers, node_out
 
 
@@ -191,17 +223,33 @@ def node_counts(out: str, name: str) -> tuple[int, int]:
     return int(found[-1].group(2)), int(found[-1].group(3))
 
 
-def subscriber_beside_replay(code: str, bag: Path, last_token: str, env: dict[str, str]) -> tuple[str, str]:
-    """Run the subscriber ``code`` (a script taking the last scene's token) beside a 20 Hz replay of ``bag``
-    that waits for it; both must exit 0 by themselves (asserted). Returns (subscriber output, replay output)."""
-    sub = start_python(code, last_token, env=env)
-    replay = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={bag}", "-p", "rate_hz:=20.0",
-                        "-p", "wait_for_subscribers:=1", "-p", "linger_s:=3.0", env=env)
+def replay_node(bag: Path, env: dict[str, str], *extra: str, linger_s: float = 0.5) -> subprocess.Popen:
+    """scene_replay_node on ``bag`` at 20 Hz, waiting for one subscriber, lingering ``linger_s`` (a float)
+    after the end; ``extra``: more ``-p name:=value`` arguments."""
+    return start_node("scene_replay_node", "--ros-args", "-p", f"bag:={bag}", "-p", "rate_hz:=20.0",
+                      "-p", "wait_for_subscribers:=1", "-p", f"linger_s:={float(linger_s)}", *extra, env=env)
+
+
+def beside_replay(code: str, args, bag: Path, env: dict[str, str], *, linger_s: float,
+                  timeouts: tuple[float, float]) -> tuple[int | None, str, int | None, str]:
+    """Start the subscriber ``code`` (arguments ``args``), then a :func:`replay_node` of ``bag`` that waits
+    for it; wait for both to exit by themselves (``timeouts``: subscriber, replay), stop both. Returns
+    (rc_subscriber, out_subscriber, rc_replay, out_replay)."""
+    sub = start_python(code, *args, env=env)
+    replay = replay_node(bag, env, linger_s=linger_s)
     try:
-        rc, out = wait_output(sub, timeout=330)
-        rc_replay, out_replay = wait_output(replay, timeout=60)
+        rc, out = wait_output(sub, timeout=timeouts[0])
+        rc_replay, out_replay = wait_output(replay, timeout=timeouts[1])
     finally:
         stop(sub)
         stop(replay)
+    return rc, out, rc_replay, out_replay
+
+
+def subscriber_beside_replay(code: str, bag: Path, last_token: str, env: dict[str, str]) -> tuple[str, str]:
+    """Run the subscriber ``code`` (a script taking the last scene's token) beside a 20 Hz replay of ``bag``
+    (:func:`beside_replay`, 330 s / 60 s); both must exit 0 by themselves (asserted). Returns (subscriber
+    output, replay output)."""
+    rc, out, rc_replay, out_replay = beside_replay(code, [last_token], bag, env, linger_s=3.0, timeouts=(330, 60))
     assert rc == 0 and rc_replay == 0, out + out_replay
     return out, out_replay

@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from navscore_ros import names
 from navscore_ros.core.data import bags
 from navscore_ros.core.data.bags import BagError, BagWriter, read_pools, read_scenes, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes, synthetic_pool, synthetic_scene
 from navscore_ros.core.scene import SceneValidationError
+from navscore_ros.wire import mapping, msgtypes, names
+from tests.factories import bag_with_bad_scene
 from tests.rosutil import REPO, assert_same
 
 
@@ -84,7 +85,7 @@ def test_bag_is_readable_by_mcap_ros2_support(bag100):
     assert {n for _, n, _ in got} == {names.SCENE_TYPE, names.POOL_TYPE}
     assert len(scene_msgs) == 100 and len(pool_msgs) == 100
     # decoded by an independent implementation into the same scenes
-    assert_same(bags.msg_to_scene(scene_msgs[3]), next(s for i, s in enumerate(read_scenes(bag100)) if i == 3))
+    assert_same(mapping.msg_to_scene(scene_msgs[3]), next(s for i, s in enumerate(read_scenes(bag100)) if i == 3))
     assert list(pool_msgs[1].planner_scores) == list(next(p for i, p in enumerate(read_pools(bag100)) if i == 1)
                                                       .planner_scores)
 
@@ -94,28 +95,28 @@ def test_typestore_hashes_match_rosidl_when_built(repo):
     share = repo / "install" / "navscore_msgs" / "share" / "navscore_msgs" / "msg"
     if not share.is_dir():
         pytest.skip("workspace not built (make setup); covered again by tests/test_msgs.py")
-    for msg in sorted(bags.msg_dir().glob("*.msg")):
+    for msg in sorted(msgtypes.msg_dir().glob("*.msg")):
         desc = json.loads((share / f"{msg.stem}.json").read_text())
         rosidl_hash = next(h["hash_string"] for h in desc["type_hashes"] if h["type_name"] == f"navscore_msgs/msg/{msg.stem}")
-        assert bags.typestore().hash_rihs01(f"navscore_msgs/msg/{msg.stem}") == rosidl_hash, msg.stem
+        assert msgtypes.typestore().hash_rihs01(f"navscore_msgs/msg/{msg.stem}") == rosidl_hash, msg.stem
 
 
 def test_msg_dir_lookup_order(monkeypatch, tmp_path):
     """$NAVSCORE_MSG_DIR, else the checkout's msg_defs/msg, else share/navscore_msgs/msg on $AMENT_PREFIX_PATH."""
-    from navscore_ros.core.data.bags import msgtypes
+    from navscore_ros.wire import msgtypes
 
-    assert bags.msg_dir() == REPO / "msg_defs" / "msg"
+    assert msgtypes.msg_dir() == REPO / "msg_defs" / "msg"
     monkeypatch.setenv("NAVSCORE_MSG_DIR", str(tmp_path / "env"))
-    assert bags.msg_dir() == tmp_path / "env"
+    assert msgtypes.msg_dir() == tmp_path / "env"
     monkeypatch.delenv("NAVSCORE_MSG_DIR")
-    monkeypatch.setattr(msgtypes, "__file__", str(tmp_path / "a" / "b" / "c" / "d" / "msgtypes.py"))  # no checkout
+    monkeypatch.setattr(msgtypes, "CHECKOUT", tmp_path / "a")  # no checkout
     installed = tmp_path / "second" / "share" / "navscore_msgs" / "msg"
     installed.mkdir(parents=True)
     monkeypatch.setenv("AMENT_PREFIX_PATH", f"{tmp_path / 'first'}:{tmp_path / 'second'}")
-    assert bags.msg_dir() == installed
+    assert msgtypes.msg_dir() == installed
     monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "first"))
     with pytest.raises(BagError, match="no navscore_msgs message definitions"):
-        bags.msg_dir()
+        msgtypes.msg_dir()
 
 
 def test_truncated_bag_is_a_clear_error(bag100, tmp_path):
@@ -192,20 +193,8 @@ def test_message_definition_mismatch(tmp_path):
         list(read_scenes(tmp_path / "mismatch"))
 
 
-def _bag_with_bad_scene(path):
-    """Scenes 0..4 where message 2 carries a NaN ego speed (written around the validation)."""
-    scenes, _ = sample_scenes()
-    with BagWriter(path) as w:
-        for i, scene in enumerate(scenes[:5]):
-            msg = bags.scene_to_msg(scene, bags.rosbags_factory())
-            if i == 2:
-                msg.ego.velocity[0] = np.nan
-            w._write(names.SCENE_TOPIC, msg, scene.timestamp_us * 1000)
-    return scenes[:5]
-
-
 def test_bad_single_message_raises_or_is_skipped(tmp_path):
-    scenes = _bag_with_bad_scene(tmp_path / "bad")
+    scenes = bag_with_bad_scene(tmp_path / "bad")
     with pytest.raises(BagError, match=r"Scene message 2 is bad: SceneValidationError: .*ego.velocity"):
         list(read_scenes(tmp_path / "bad"))
     stats = bags.ReadStats()
@@ -268,14 +257,14 @@ def test_killed_writer_leaves_a_recoverable_mcap(tmp_path):
 
 
 def test_conversion_errors_name_scene_and_field(hundred):
-    msg = bags.scene_to_msg(hundred[0][1], bags.rosbags_factory())
+    msg = mapping.scene_to_msg(hundred[0][1], msgtypes.rosbags_factory())
     msg.ego.history_poses = np.zeros(7)
     with pytest.raises(SceneValidationError, match="scene 'scene-001': field 'ego.history_poses'"):
-        bags.msg_to_scene(msg)
-    pool = bags.pool_to_msg(hundred[1][0], bags.rosbags_factory())
+        mapping.msg_to_scene(msg)
+    pool = mapping.pool_to_msg(hundred[1][0], msgtypes.rosbags_factory())
     pool.context_rows = 3
     with pytest.raises(SceneValidationError, match="pool.context"):
-        bags.msg_to_pool(pool)
+        mapping.msg_to_pool(pool)
 
 
 def test_sample_tiny_bag_and_cli_info(repo):
@@ -303,21 +292,21 @@ OLD_TRAJECTORY = "uint8 STEPS=8\nfloat64 DT=0.5\nfloat64[24] poses\n"
 
 
 def test_trajectories_to_msgs_names_the_bad_shape():
-    make = bags.rosbags_factory()
+    make = msgtypes.rosbags_factory()
     with pytest.raises(ValueError, match=r"trajectories: shape \(3, 7, 3\), expected \(N, 8, 3\)"):
-        bags.trajectories_to_msgs(make, np.zeros((3, 7, 3)))
+        mapping.trajectories_to_msgs(make, np.zeros((3, 7, 3)))
     with pytest.raises(ValueError, match=r"trajectories: shape \(21,\)"):
-        bags.trajectories_to_msgs(make, np.zeros(21))
+        mapping.trajectories_to_msgs(make, np.zeros(21))
     with pytest.raises(ValueError, match=r"trajectory: shape \(8, 2\)"):
-        bags.trajectory_to_msg(make, np.zeros((8, 2)))
+        mapping.trajectory_to_msg(make, np.zeros((8, 2)))
 
 
 def test_a_short_poses_sequence_is_rejected_naming_its_length():
-    make = bags.rosbags_factory()
-    msg = bags.trajectories_to_msgs(make, np.zeros((2, 8, 3)))
+    make = msgtypes.rosbags_factory()
+    msg = mapping.trajectories_to_msgs(make, np.zeros((2, 8, 3)))
     msg[1].poses = np.zeros(23)  # a sequence: the length travels with it and is checked on receipt
     with pytest.raises(SceneValidationError, match=r"field 'trajectories\[1\]': flat array of 23 values, expected 8 x 3"):
-        bags.msgs_to_trajectories(msg)
+        mapping.msgs_to_trajectories(msg)
 
 
 def test_upgrade_rewrites_a_bag_of_the_old_trajectory_definition(tmp_path):
@@ -325,8 +314,8 @@ def test_upgrade_rewrites_a_bag_of_the_old_trajectory_definition(tmp_path):
     converts to the current definitions with identical decoded contents, README kept."""
     from rosbags.rosbag2 import Writer
 
-    from navscore_ros.core.data.bags.msgtypes import build_typestore, msg_dir
     from navscore_ros.core.data.bags.upgrade import upgrade
+    from navscore_ros.wire.msgtypes import build_typestore, msg_dir
 
     texts = {p.stem: p.read_text() for p in sorted(msg_dir().glob("*.msg"))}
     old = build_typestore({**texts, "Trajectory": OLD_TRAJECTORY})
@@ -340,8 +329,8 @@ def test_upgrade_rewrites_a_bag_of_the_old_trajectory_definition(tmp_path):
         sc = w.add_connection(names.SCENE_TOPIC, names.SCENE_TYPE, typestore=old)
         pc = w.add_connection(names.CANDIDATES_TOPIC, names.POOL_TYPE, typestore=old)
         for i, (scene, pool) in enumerate(zip(scenes, pools, strict=True)):
-            w.write(sc, 2 * i + 1, old.serialize_cdr(bags.scene_to_msg(scene, make), names.SCENE_TYPE))
-            w.write(pc, 2 * i + 2, old.serialize_cdr(bags.pool_to_msg(pool, make), names.POOL_TYPE))
+            w.write(sc, 2 * i + 1, old.serialize_cdr(mapping.scene_to_msg(scene, make), names.SCENE_TYPE))
+            w.write(pc, 2 * i + 2, old.serialize_cdr(mapping.pool_to_msg(pool, make), names.POOL_TYPE))
     (path / "README.md").write_text("notice\n")
     with pytest.raises(BagError, match=r"message definition mismatch .*navscore bags upgrade"):
         list(read_scenes(path))

@@ -11,7 +11,6 @@ from __future__ import annotations
 import ast
 import dataclasses
 import fcntl
-import json
 import os
 import pty
 import re
@@ -28,9 +27,9 @@ import pytest
 from navscore_ros.cli import main
 from navscore_ros.core.data.bags import write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes, synthetic_scene
+from tests.cliutil import NAVSCORE, last_json, strict_json
 
 REPO = Path(__file__).resolve().parents[1]
-NAVSCORE = REPO / ".venv" / "bin" / "navscore"
 SAMPLE_TINY = REPO / "bags" / "sample_tiny"
 PROCEDURAL_TEST = REPO / "bags" / "procedural_test"
 SCENARIONET_FILE = REPO.parent / "shared" / "data" / "scenarionet_nuscenes_mini" / "sd_nuscenes_v1.0-mini_scene-0757.pkl"
@@ -42,17 +41,6 @@ def _pty() -> tuple[int, int]:
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))
     return master, slave
-
-
-def _strict_json(line: str):
-    """``json.loads`` that rejects NaN / Infinity (what most JSON readers do)."""
-    def reject(name: str):
-        raise ValueError(f"not strict JSON: {name}")
-    return json.loads(line, parse_constant=reject)
-
-
-def _last_json(out: str):
-    return _strict_json(out.strip().splitlines()[-1])
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +66,7 @@ def test_regenerated_sample_tiny_equals_the_shipped_bag(tmp_path):
     diff = subprocess.run([str(NAVSCORE), "bags", "diff", str(SAMPLE_TINY), str(out)],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert diff.returncode == 0, diff.stdout + diff.stderr
-    summary = _last_json(diff.stdout)
+    summary = last_json(diff.stdout, strict=True)
     assert summary["equal"] is True and summary["differences"] == 0
     assert summary["contract"] is True and (summary["atol"], summary["rtol"]) == (1e-5, 1e-5)
     assert summary["max_abs_diff"] < 1e-9  # far inside the contract (1.4e-17 on an AMD EPYC: one heading's last bit)
@@ -98,7 +86,7 @@ def test_the_same_contents_written_twice_are_byte_identical(tmp_path):
     diff = subprocess.run([str(NAVSCORE), "bags", "diff", str(a), str(b), "--exact"],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert diff.returncode == 0, diff.stdout + diff.stderr
-    summary = _last_json(diff.stdout)
+    summary = last_json(diff.stdout, strict=True)
     assert summary["equal"] is True and summary["max_abs_diff"] == 0.0
     assert (summary["atol"], summary["rtol"], summary["contract"]) == (0.0, 0.0, False)
     for name in ("metadata.yaml", "sample_tiny.mcap"):
@@ -127,18 +115,18 @@ def test_bags_diff_names_message_token_and_field_and_honours_the_tolerance(tmp_p
     short = _bag(tmp_path / "short", scenes[:3])
 
     assert main(["bags", "diff", str(a), str(a), "--exact"]) == 0
-    assert _last_json(capsys.readouterr().out)["equal"] is True
+    assert last_json(capsys.readouterr().out, strict=True)["equal"] is True
 
     # 2e-6 m/s: inside the float contract (the default), a difference when exact or with a tighter atol
     assert main(["bags", "diff", str(a), str(b)]) == 0
-    summary = _last_json(capsys.readouterr().out)
+    summary = last_json(capsys.readouterr().out, strict=True)
     assert summary["equal"] is True and summary["contract"] is True
     assert summary["max_abs_diff"] == pytest.approx(2e-6, rel=1e-6)
     for flags in (["--exact"], ["--atol", "0"], ["--atol", "1e-6"], ["--atol", "1e-6", "--rtol", "1e-7"]):
         assert main(["bags", "diff", str(a), str(b), *flags]) == 1
         out = capsys.readouterr().out
         assert out.splitlines()[0].startswith("/navscore/scene[2] (tok-2) ego.velocity:"), out
-        assert _last_json(out)["differences"] == 1 and _last_json(out)["equal"] is False
+        assert last_json(out, strict=True)["differences"] == 1 and last_json(out, strict=True)["equal"] is False
 
     # 1 mm/s is a difference under the contract too
     assert main(["bags", "diff", str(a), str(c)]) == 1
@@ -152,9 +140,9 @@ def test_bags_diff_names_message_token_and_field_and_honours_the_tolerance(tmp_p
         assert main(["bags", "diff", str(a), str(d), *flags]) == 1
         out = capsys.readouterr().out
         assert "/navscore/scene[1] (tok-1) ego_pose_global:" in out
-        assert _last_json(out)["rtol"] == 0.0 and _last_json(out)["contract"] is False
+        assert last_json(out, strict=True)["rtol"] == 0.0 and last_json(out, strict=True)["contract"] is False
     assert main(["bags", "diff", str(a), str(d), "--atol", "1e-5", "--rtol", "1e-5"]) == 0  # = the contract
-    assert _last_json(capsys.readouterr().out)["contract"] is True
+    assert last_json(capsys.readouterr().out, strict=True)["contract"] is True
 
     # ids are exact under any tolerance
     assert main(["bags", "diff", str(a), str(e), "--atol", "1", "--rtol", "1"]) == 1
@@ -163,7 +151,7 @@ def test_bags_diff_names_message_token_and_field_and_honours_the_tolerance(tmp_p
     assert main(["bags", "diff", str(a), str(short)]) == 1
     out = capsys.readouterr().out
     assert "/navscore/scene[3] <count>: 4 messages in a, 3 in b" in out
-    assert _last_json(out)["messages"] == {"/navscore/scene": [4, 3]}
+    assert last_json(out, strict=True)["messages"] == {"/navscore/scene": [4, 3]}
 
 
 @pytest.mark.parametrize("flags, says", [
@@ -311,17 +299,17 @@ def test_planners_stats_prints_null_not_nan_without_ec_frames(tiny, capsys, tmp_
     side = tmp_path / "stats.json"
     assert main(["planners", "stats", "--planner", "logged", "--scenes", str(tiny), "--max-scenes", "1",
                  "--json", str(side), "--quiet"]) == 0
-    summary = _last_json(capsys.readouterr().out)
+    summary = last_json(capsys.readouterr().out, strict=True)
     assert summary["ec_frames"] == 0
     assert summary["own_pick_ec_rate"] is None and summary["best_of_n_ec_rate"] is None
     assert summary["proposal_ec_rate"] is None
-    assert _strict_json(side.read_text()) == summary
+    assert strict_json(side.read_text()) == summary
 
 
 def test_bench_labeling_without_oracle_prints_strict_json(capsys):
     assert main(["bench", "labeling", "--scenes", "1", "--repeats", "1", "--passes", "1", "--oracle-scenes", "0",
                  "--agents", "5", "--pool", "4"]) == 0
-    summary = _last_json(capsys.readouterr().out)
+    summary = last_json(capsys.readouterr().out, strict=True)
     assert summary["oracle_cps"] is None and summary["ratio"] is None
 
 

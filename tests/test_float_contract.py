@@ -14,7 +14,6 @@ where OpenBLAS switched kernels, the imported scenes) are not bit-identical acro
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import subprocess
@@ -26,14 +25,14 @@ import pytest
 from navscore_ros.core.data.bags import (
     EXACT,
     FLOAT_CONTRACT,
-    SCENE_TOPIC,
     diff_bags,
     read_scenes,
     write_scenes,
 )
+from navscore_ros.wire.names import SCENE_TOPIC
+from tests.cliutil import NAVSCORE, last_json
 
 REPO = Path(__file__).resolve().parents[1]
-NAVSCORE = REPO / ".venv" / "bin" / "navscore"
 SCENARIONET = REPO.parent / "shared" / "data" / "scenarionet_nuscenes_mini"
 LOGS = ("scene-0061", "scene-0757")  # two of the ten; both move in the last bits when OpenBLAS switches kernels
 FILES = [SCENARIONET / f"sd_nuscenes_v1.0-mini_{log}.pkl" for log in LOGS]
@@ -67,7 +66,7 @@ def runs(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
     for name, proc in procs.items():
         out, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, f"{name}: {out[-2000:]}{err[-2000:]}"
-        result[name] = (root / name, json.loads(out.strip().splitlines()[-1]))
+        result[name] = (root / name, last_json(out))
     return result
 
 
@@ -83,7 +82,7 @@ def _bags_diff(a: Path, b: Path, *flags: str) -> tuple[int, dict, str]:
     proc = subprocess.run([str(NAVSCORE), "bags", "diff", str(a), str(b), "--quiet", *flags], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
-    return proc.returncode, json.loads(proc.stdout.strip().splitlines()[-1]), proc.stdout
+    return proc.returncode, last_json(proc.stdout), proc.stdout
 
 
 def test_the_levers_switch_kernels(runs):

@@ -11,10 +11,9 @@ import textwrap
 
 import pytest
 
-from navscore_ros import names
-from navscore_ros.core.data import bags
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
 from navscore_ros.core.scene import scene_sha256
+from navscore_ros.wire import mapping, msgtypes, names
 from tests.rosutil import INSTALL, PYTHON, REPO, assert_same, ros_env
 
 pytestmark = pytest.mark.ros
@@ -30,23 +29,24 @@ RCLPY_SIDE = textwrap.dedent("""
     from rclpy.serialization import serialize_message, deserialize_message
     import navscore_msgs.msg as M, navscore_msgs.srv as S
     from navscore_ros.core.data.make_sample_tiny import sample_scenes
-    from navscore_ros.ros import convert
+    from navscore_ros.ros.messages import rclpy_factory
+    from navscore_ros.wire import mapping
     scenes, pools = sample_scenes()
     out = {"scene_bytes": [], "pool_bytes": [], "scenes": [], "pools": [], "from_rosbags": [], "srv": []}
     for s in scenes:
-        raw = serialize_message(convert.scene_to_msg(s, M))
+        raw = serialize_message(mapping.scene_to_msg(s, rclpy_factory(M)))
         out["scene_bytes"].append(raw)
-        out["scenes"].append(convert.msg_to_scene(deserialize_message(raw, M.Scene)))
+        out["scenes"].append(mapping.msg_to_scene(deserialize_message(raw, M.Scene)))
     for s, p in zip(scenes, pools):
-        raw = serialize_message(convert.pool_to_msg(p, M, s.timestamp_us))
+        raw = serialize_message(mapping.pool_to_msg(p, rclpy_factory(M), s.timestamp_us))
         out["pool_bytes"].append(raw)
-        out["pools"].append(convert.msg_to_pool(deserialize_message(raw, M.CandidatePool)))
+        out["pools"].append(mapping.msg_to_pool(deserialize_message(raw, M.CandidatePool)))
     for raw in pickle.load(open(sys.argv[1], "rb")):   # rosbags-serialized scenes -> rclpy
-        out["from_rosbags"].append(convert.msg_to_scene(deserialize_message(raw, M.Scene)))
-    req = S.LabelCandidates.Request(scene=convert.scene_to_msg(scenes[0]),
-                                    trajectories=convert.trajectories_to_msgs(pools[0].trajectories))
-    sub = convert.subscores_to_msg({"NC": 1.0, "DAC": 0.0, "EP": 0.5, "epdms": 0.0}, "v-test")
-    out["srv"] = [len(req.trajectories), convert.msg_to_subscores(sub), S.GenerateRungs.Request().designs]
+        out["from_rosbags"].append(mapping.msg_to_scene(deserialize_message(raw, M.Scene)))
+    req = S.LabelCandidates.Request(scene=mapping.scene_to_msg(scenes[0], rclpy_factory()),
+                                    trajectories=mapping.trajectories_to_msgs(rclpy_factory(), pools[0].trajectories))
+    sub = mapping.subscores_to_msg({"NC": 1.0, "DAC": 0.0, "EP": 0.5, "epdms": 0.0}, rclpy_factory(), "v-test")
+    out["srv"] = [len(req.trajectories), mapping.msg_to_subscores(sub), S.GenerateRungs.Request().designs]
     pickle.dump(out, open(sys.argv[2], "wb"))
 """)
 
@@ -61,7 +61,7 @@ def test_interface_package_built():
     for name in MSGS:
         desc = json.loads((share / "msg" / f"{name}.json").read_text())
         want = next(h["hash_string"] for h in desc["type_hashes"] if h["type_name"] == f"navscore_msgs/msg/{name}")
-        assert bags.typestore().hash_rihs01(f"navscore_msgs/msg/{name}") == want, name
+        assert msgtypes.typestore().hash_rihs01(f"navscore_msgs/msg/{name}") == want, name
 
 
 def test_imports_in_workspace_env():
@@ -76,9 +76,9 @@ def test_imports_in_workspace_env():
 
 def test_round_trip_rclpy_and_rosbags(tmp_path):
     scenes, pools = sample_scenes()
-    store = bags.typestore()
-    make = bags.rosbags_factory()
-    rosbags_bytes = [bytes(store.serialize_cdr(bags.scene_to_msg(s, make), names.SCENE_TYPE)) for s in scenes]
+    store = msgtypes.typestore()
+    make = msgtypes.rosbags_factory()
+    rosbags_bytes = [bytes(store.serialize_cdr(mapping.scene_to_msg(s, make), names.SCENE_TYPE)) for s in scenes]
     (tmp_path / "in.pkl").write_bytes(pickle.dumps(rosbags_bytes))
     proc = subprocess.run([str(PYTHON), "-c", RCLPY_SIDE, str(tmp_path / "in.pkl"), str(tmp_path / "out.pkl")],
                           env=ros_env(), cwd=REPO, capture_output=True, text=True, timeout=120)
@@ -87,16 +87,16 @@ def test_round_trip_rclpy_and_rosbags(tmp_path):
     for i, scene in enumerate(scenes):
         assert_same(scene, out["scenes"][i])                      # dataclass -> rclpy -> bytes -> rclpy -> dataclass
         assert_same(scene, out["from_rosbags"][i])                # rosbags bytes decoded by rclpy
-        from_rclpy = bags.msg_to_scene(bags.deserialize(out["scene_bytes"][i], names.SCENE_TYPE))
+        from_rclpy = mapping.msg_to_scene(msgtypes.deserialize(out["scene_bytes"][i], names.SCENE_TYPE))
         assert_same(scene, from_rclpy)                            # rclpy bytes decoded by rosbags
         # compare after decoding: re-encoding rclpy's bytes with rosbags gives rosbags' canonical bytes
-        canon = bytes(store.serialize_cdr(bags.deserialize(out["scene_bytes"][i], names.SCENE_TYPE), names.SCENE_TYPE))
+        canon = bytes(store.serialize_cdr(msgtypes.deserialize(out["scene_bytes"][i], names.SCENE_TYPE), names.SCENE_TYPE))
         assert canon == rosbags_bytes[i]
     for i, pool in enumerate(pools):
         assert_same(pool, out["pools"][i])
         # the scene checksum travels with the pool and is the decoded scene's (issue 22, item 14)
         assert out["pools"][i].scene_sha256 == scene_sha256(out["scenes"][i]) == scene_sha256(scenes[i])
-        assert_same(pool, bags.msg_to_pool(bags.deserialize(out["pool_bytes"][i], names.POOL_TYPE)))
+        assert_same(pool, mapping.msg_to_pool(msgtypes.deserialize(out["pool_bytes"][i], names.POOL_TYPE)))
     n_traj, subscores, designs = out["srv"]
     assert n_traj == len(pools[0])
     assert subscores["NC"] == 1.0 and subscores["EP"] == 0.5 and subscores["TTC"] != subscores["TTC"]  # NaN

@@ -1,7 +1,7 @@
 """Tests of the planners package core: featurisation, models, training, checkpoints, logged pools.
 
-Scenes are built here in code (a straight or gently curved two-lane road with a lead vehicle and the
-human driving along it), so these tests do not depend on the procedural generator.
+Scenes are built in code (tests/factories.py::make_scene: a straight or gently curved two-lane road with
+traffic and the human driving along it), so these tests do not depend on the procedural generator.
 """
 
 from __future__ import annotations
@@ -17,45 +17,10 @@ from navscore_ros.core.planners.features import FeatureSpec, featurize
 from navscore_ros.core.planners.learned import LearnedPlanner, build_model, load_planner, save_checkpoint
 from navscore_ros.core.planners.logged import LoggedPoolPlanner, read_npz_pools, write_npz_pools
 from navscore_ros.core.planners.train import fit_anchors, train_planner
-from navscore_ros.core.scene import SIM_STEPS, CandidatePool, MapLayers, MapPolygon, MapType, Scene, TrafficLight
-from tests.scenes import HISTORY_TIMES, SIM_TIMES, build_scene, car, rect, straight_road, straight_trajectory
-
-
-def arc(speed: float, curvature: float, times: np.ndarray) -> np.ndarray:
-    """Poses (len(times), 3) of constant speed and curvature from the origin heading +x."""
-    s = speed * times
-    if abs(curvature) < 1e-9:
-        return np.stack([s, np.zeros_like(s), np.zeros_like(s)], axis=1)
-    h = curvature * s
-    return np.stack([np.sin(h) / curvature, (1 - np.cos(h)) / curvature, h], axis=1)
-
-
-def make_scene(seed: int, n_agents: int = 2, token: str | None = None, red: bool = False) -> Scene:
-    """A two-lane road following an arc of random curvature, the human driving it at a random speed."""
-    rng = np.random.default_rng(seed)
-    speed = float(rng.uniform(0.0, 15.0))
-    curvature = float(rng.choice([0.0, rng.uniform(-0.02, 0.02)]))
-    s = np.linspace(-30.0, 120.0, 76)
-    center = arc(1.0, curvature, s)
-    normal = np.stack([-np.sin(center[:, 2]), np.cos(center[:, 2])], axis=1)
-    left, right = center[:, :2] + 5.0 * normal, center[:, :2] - 2.0 * normal
-    road = MapPolygon("road", MapType.ROADBLOCK, np.vstack([right, left[::-1]]), speed_limit=15.0)
-    lane = MapPolygon("lane", MapType.LANE, np.vstack([center[:, :2] - 1.7 * normal, (center[:, :2] + 1.7 * normal)[::-1]]))
-    conn = MapPolygon("conn", MapType.LANE_CONNECTOR, rect(60, 70, -2.0, 2.0))
-    times = np.arange(1, 9) * 0.5
-    human = arc(speed, curvature, times)
-    agents = []
-    for a in range(n_agents):
-        gap = float(rng.uniform(8.0, 60.0))
-        v = float(rng.uniform(0.0, 12.0))
-        poses = arc(1.0, curvature, gap + v * SIM_TIMES)
-        agents.append(car(poses[:, 0], poses[:, 1], heading=poses[:, 2], vx=v * np.cos(poses[:, 2]),
-                          vy=v * np.sin(poses[:, 2]), id=f"car{a}"))
-    lights = (TrafficLight("conn", np.full(SIM_STEPS, red)),)
-    layers = MapLayers((road, lane, conn), frozenset({"lane", "conn"}), center[:, :2], lights)
-    return build_scene(token or f"scene{seed}", speed=speed, map=layers, agents=agents, human=human,
-                       history_poses=arc(speed, curvature, HISTORY_TIMES), log_name=f"log{seed // 10}", split="train")
-
+from navscore_ros.core.scene import CandidatePool, MapLayers, MapPolygon, MapType, Scene
+from tests.cliutil import last_json
+from tests.factories import make_scene
+from tests.scenes import build_scene, car, rect, straight_road, straight_trajectory
 
 SMALL = FeatureSpec(max_agents=4, max_polygons=4, polygon_points=8, centerline_points=8)
 
@@ -274,7 +239,7 @@ def test_bad_scene_input_names_the_problem(saved):
 
 
 def test_profile_config_rejects_unknown_keys():
-    with pytest.raises(ValueError, match="unknown planner config keys"):
+    with pytest.raises(ValueError, match="planner config: unknown key 'no_such_key'"):
         profile_config("dd20", {"no_such_key": 1})
     with pytest.raises(ValueError, match="unknown planner profile"):
         profile_config("dd21")
@@ -353,7 +318,7 @@ def test_cli_train_planner_writes_checkpoint_and_sidecar(tmp_path, scene_bag, ca
     assert meta["config"]["num_proposals"] == 6 and meta["metric_version"]
     planner = load_planner(out, "mf8")
     assert planner.meta["data_hash"] == meta["data_hash"]
-    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    last = last_json(capsys.readouterr().out)
     assert last["checkpoint"] == str(out)
     # the same command on the same scenes reproduces the data hash and the weights
     out2 = tmp_path / "again.pt"
@@ -529,7 +494,7 @@ def test_cli_train_from_generated_procedural_logs_and_stats(tmp_path, capsys):
     capsys.readouterr()
     assert main(["planners", "stats", "--planner", "dd20", "--checkpoint", str(out), "--scenes",
                  str(tmp_path / "scenes")]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    summary = last_json(capsys.readouterr().out)
     assert summary["planner"] == "dd20" and summary["scenes"] == 3 and summary["proposals"] == 18
     assert 0.0 <= summary["nc_fail_rate"] <= 1.0 and summary["best_of_n_epdms"] >= summary["own_pick_epdms"]
 

@@ -8,18 +8,18 @@ clear line.
 
 from __future__ import annotations
 
-import json
 import pickle
 
 import numpy as np
 import pytest
 import torch
-from rosutil import ros_env, start_node, start_python, stop, wait_output
-from test_planners import make_scene, small_config
+from test_planners import small_config
 
 from navscore_ros.core.planners.learned import build_model, load_planner, save_checkpoint
 from navscore_ros.core.planners.logged import read_npz_pools
 from navscore_ros.core.planners.train import fit_anchors
+from tests.factories import make_scene
+from tests.rosutil import node_with_client, ros_env, start_node, wait_output
 
 pytestmark = pytest.mark.ros
 
@@ -27,8 +27,10 @@ CLIENT = r"""
 import json, pickle, sys, time
 import rclpy
 from navscore_msgs.msg import CandidatePool, Scene
-from navscore_ros import names
-from navscore_ros.ros import common, convert
+from navscore_ros.wire import names
+from navscore_ros.ros import qos
+from navscore_ros.ros.messages import rclpy_factory
+from navscore_ros.wire import mapping
 from navscore_ros.core.planners.logged import write_npz_pools
 
 scenes_path, out_path, expected = sys.argv[1], sys.argv[2], int(sys.argv[3])
@@ -36,18 +38,18 @@ scenes = pickle.load(open(scenes_path, "rb"))
 rclpy.init()
 node = rclpy.create_node("planner_test_client")
 got = []
-node.create_subscription(CandidatePool, names.CANDIDATES_TOPIC, lambda m: got.append(convert.msg_to_pool(m)),
-                         common.reliable_qos(50))
-pub = node.create_publisher(Scene, names.SCENE_TOPIC, common.reliable_qos(50))
+node.create_subscription(CandidatePool, names.CANDIDATES_TOPIC, lambda m: got.append(mapping.msg_to_pool(m)),
+                         qos.reliable_qos(50))
+pub = node.create_publisher(Scene, names.SCENE_TOPIC, qos.reliable_qos(50))
 deadline = time.monotonic() + 60
 while time.monotonic() < deadline and (pub.get_subscription_count() < 1 or node.count_publishers(names.CANDIDATES_TOPIC) < 1):
     rclpy.spin_once(node, timeout_sec=0.1)
-bad = convert.scene_to_msg(scenes[0])
+bad = mapping.scene_to_msg(scenes[0], rclpy_factory())
 bad.token = "broken-scene"
 bad.ego.velocity[0] = float("nan")
 pub.publish(bad)
 for scene in scenes:
-    pub.publish(convert.scene_to_msg(scene))
+    pub.publish(mapping.scene_to_msg(scene, rclpy_factory()))
 while time.monotonic() < deadline and len(got) < expected:
     rclpy.spin_once(node, timeout_sec=0.1)
 if got:
@@ -74,17 +76,10 @@ def test_planner_node_answers_each_scene_and_skips_a_bad_one(tmp_path, tiny_chec
     ckpt, planner = tiny_checkpoint
     scenes = [make_scene(100 + i) for i in range(3)]
     (tmp_path / "scenes.pkl").write_bytes(pickle.dumps(scenes))
-    env = ros_env()
-    node = start_node("planner_node", "--ros-args", "-p", "profile:=dd20", "-p", f"checkpoint:={ckpt}", env=env)
-    try:
-        client = start_python(CLIENT, str(tmp_path / "scenes.pkl"), str(tmp_path / "got.npz"), str(len(scenes)),
-                              env=env)
-        rc, out = wait_output(client, timeout=90)
-    finally:
-        node_out = stop(node)
-    assert rc == 0, out + node_out
-    line = next(x for x in out.splitlines() if x.startswith("CLIENT "))
-    assert json.loads(line[7:])["received"] == [s.token for s in scenes], node_out
+    report, node_out, _ = node_with_client(
+        "planner_node", ["--ros-args", "-p", "profile:=dd20", "-p", f"checkpoint:={ckpt}"], CLIENT,
+        [str(tmp_path / "scenes.pkl"), str(tmp_path / "got.npz"), str(len(scenes))], timeout=90)
+    assert report["received"] == [s.token for s in scenes], node_out
     assert "skipping scene 'broken-scene'" in node_out and "non-finite" in node_out
     for got, scene in zip(read_npz_pools(tmp_path / "got.npz"), scenes, strict=True):
         want = planner.propose(scene)

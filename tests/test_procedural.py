@@ -4,7 +4,6 @@ rates, bad input, and the `navscore scenes` / `render` / `bench scenes` commands
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ from navscore_ros.core.data.procedural.cutting import CutReport, cut_scene, cut_
 from navscore_ros.core.data.procedural.stats import scene_stats
 from navscore_ros.core.geometry import local_to_global, wrap_angle
 from navscore_ros.core.scene import MapType, SceneValidationError
+from tests.cliutil import last_json
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = ScenesConfig().replace(log={"duration_s": [20.0, 20.0]})
@@ -244,7 +244,7 @@ def test_cli_generate_stats_render_bench(tmp_path, capsys):
     out = tmp_path / "bag"
     assert main(["scenes", "generate", "--split", "test", "--logs", "2", "--seed", "5", "--out", str(out),
                  "--config", str(cfg), "--no-progress"]) == 0
-    gen = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    gen = last_json(capsys.readouterr().out)
     assert gen["scenes"] == 60 and gen["skipped_no_route"] == 0
     (out / "README.md").write_text("kept")
     assert main(["scenes", "generate", "--split", "test", "--logs", "1", "--seed", "5", "--out", str(out),
@@ -254,7 +254,7 @@ def test_cli_generate_stats_render_bench(tmp_path, capsys):
     assert (out / "README.md").read_text() == "kept"
     capsys.readouterr()
     assert main(["scenes", "stats", str(tmp_path)]) == 0
-    stats = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    stats = last_json(capsys.readouterr().out)
     assert stats["scenes"] == 60 and stats["logs"] == 2 and stats["splits"] == {"test": 60}
     from navscore_ros.core.data.bags import read_scenes
 
@@ -266,7 +266,7 @@ def test_cli_generate_stats_render_bench(tmp_path, capsys):
     assert main(["render", str(out), "--token", "nope", "--out", str(png)]) == 1
     capsys.readouterr()
     assert main(["bench", "scenes", "--logs", "1", "--config", str(cfg)]) == 0
-    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    last = last_json(capsys.readouterr().out)
     assert last["scenes"] == 30 and last["scenes_per_s"] > 0
 
 
@@ -416,7 +416,7 @@ def test_cli_import_scenarionet_wiring(tmp_path, capsys):
     bad.write_bytes(src.read_bytes()[:100])
     out = tmp_path / "real"
     assert main(["scenes", "import-scenarionet", str(src), str(bad), "--out", str(out), "--stride", "2.0"]) == 0
-    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    res = last_json(capsys.readouterr().out)
     assert res["scenes"] > 0 and res["skipped"] >= 1
     assert main(["scenes", "stats", str(out)]) == 0
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["scenes"] == res["scenes"]
+    assert last_json(capsys.readouterr().out)["scenes"] == res["scenes"]

@@ -20,6 +20,7 @@ import pytest
 from navscore_ros.core.data.bags import BagWriter, read_scenes
 from navscore_ros.core.scorer import dataset as ds
 from navscore_ros.core.scorer.executors import RAY_VERSION
+from tests.cliutil import last_json
 from tests.raycluster import PYTHON, REPO, RayCluster, require_ray
 
 pytestmark = pytest.mark.slow
@@ -87,7 +88,7 @@ def test_build_on_two_nodes_is_bit_identical_to_local(cluster, bag, local, tmp_p
     ran_on = {m["file"]: m["node"] for line in proc.stdout.splitlines() if (m := NODE.match(line))}
     assert len(ran_on) == 6, proc.stdout
     assert set(ran_on.values()) == {ids["head"][:12], ids["worker1"][:12]}  # both nodes computed shards
-    assert json.loads(proc.stdout.strip().splitlines()[-1])["shards_built"] == 6
+    assert last_json(proc.stdout)["shards_built"] == 6
     _assert_same_shards(out, local)
 
 

@@ -19,8 +19,9 @@ CLIENT = textwrap.dedent("""
     import numpy as np
     import rclpy
     from navscore_msgs.srv import LabelCandidates
-    from navscore_ros import names
-    from navscore_ros.ros import convert
+    from navscore_ros.wire import names
+    from navscore_ros.ros.messages import rclpy_factory
+    from navscore_ros.wire import mapping
     requests = pickle.load(open(sys.argv[1], "rb"))
     rclpy.init()
     node = rclpy.create_node("test_label_client")
@@ -28,10 +29,10 @@ CLIENT = textwrap.dedent("""
     assert client.wait_for_service(timeout_sec=30), "labeler service not available"
     answers = []
     for kind, scene, trajs, prev in requests:
-        msgs = convert.trajectories_to_msgs(trajs)
+        msgs = mapping.trajectories_to_msgs(rclpy_factory(), trajs)
         if kind == "short":  # a client that sends 23 pose values: the wire format carries the length
             msgs[2].poses = list(msgs[2].poses)[:23]
-        req = LabelCandidates.Request(scene=convert.scene_to_msg(scene), trajectories=msgs,
+        req = LabelCandidates.Request(scene=mapping.scene_to_msg(scene, rclpy_factory()), trajectories=msgs,
                                       previous_states=np.asarray(prev, np.float64).ravel())
         if kind == "scene_heading":  # a scene heading no constructor would accept, set on the message
             poses = list(req.scene.ego.history_poses)
@@ -41,7 +42,7 @@ CLIENT = textwrap.dedent("""
         rclpy.spin_until_future_complete(node, future, timeout_sec=60)
         res = future.result()
         answers.append({"kind": kind, "success": res.success, "message": res.message,
-                        "scores": [convert.msg_to_subscores(s) for s in res.scores],
+                        "scores": [mapping.msg_to_subscores(s) for s in res.scores],
                         "states": list(res.simulated_states)})
     print("CLIENT " + json.dumps(answers))
     node.destroy_node(); rclpy.shutdown()

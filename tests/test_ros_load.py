@@ -3,7 +3,7 @@
 - a selection that comes after the replay's pacing deadline frees the slot, is accepted as late, and is
   recorded; the replay counts it late, not lost (``core/pacing.py``, scene_replay_node);
 - a node that has finished its work exits 0 when stop requests reach it during the interpreter's
-  teardown (``ros/common.py::run_node``; run-pipeline's replay exited -2 under load);
+  teardown (``ros/lifecycle.py::run_node``; run-pipeline's replay exited -2 under load);
 - messages that reached a subscriber's queue after it matched, and were overwritten before a busy node took
   its first message, are a queue overflow, not "sent before this node matched" (``SequenceGaps``).
 
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import re
 import signal
-import subprocess
 import textwrap
 import time
 
@@ -25,7 +24,6 @@ from navscore_ros.core.data.bags import read_scenes, read_selections, write_scen
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
 from tests.rosutil import (
     REPO,
-    executable,
     node_counts,
     ros_env,
     start_node,
@@ -44,10 +42,8 @@ def test_a_finished_node_exits_0_when_stop_requests_reach_its_teardown(tmp_path)
     run-pipeline's stop does on a loaded machine, where the interpreter's teardown takes seconds. Python
     removes its signal handlers before that teardown, so a stop request there killed the node (-2)."""
     log = tmp_path / "replay.log"
-    with log.open("w") as f:
-        proc = subprocess.Popen([str(executable("scene_replay_node")), "--ros-args", "-p", f"bag:={SAMPLE_TINY}",
-                                 "-p", "rate_hz:=20.0", "-p", "max_scenes:=2", "-p", "linger_s:=0.0"],
-                                env=ros_env(), cwd=REPO, text=True, stdout=f, stderr=subprocess.STDOUT)
+    proc = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={SAMPLE_TINY}", "-p", "rate_hz:=20.0",
+                      "-p", "max_scenes:=2", "-p", "linger_s:=0.0", env=ros_env(), log=log)
     try:
         deadline = time.monotonic() + 120
         while "scene_replay_node counts:" not in log.read_text() and proc.poll() is None \
@@ -73,7 +69,7 @@ SLOW_RELAY = textwrap.dedent("""
     import sys, time
     from navscore_msgs.msg import Selection
     from rclpy.node import Node
-    from navscore_ros.ros import common
+    from navscore_ros.ros import counting, lifecycle, qos
 
     class SlowRelay(Node):
         def __init__(self):
@@ -81,7 +77,7 @@ SLOW_RELAY = textwrap.dedent("""
             self.held, self.hold_s, self.queue, self.out = sys.argv[1], float(sys.argv[2]), [], None
             self.relayed = 0
             self.sub = self.create_subscription(Selection, "/navscore/selection_raw", self._on_selection,
-                                                common.reliable_qos(100))
+                                                qos.reliable_qos(100))
             self.timer = self.create_timer(0.02, self._tick)
 
         def _on_selection(self, msg):
@@ -90,7 +86,7 @@ SLOW_RELAY = textwrap.dedent("""
 
         def _tick(self):
             if self.out is None and self.sub.get_publisher_count() > 0:
-                self.out = self.create_publisher(Selection, "/navscore/selection", common.reliable_qos(100))
+                self.out = self.create_publisher(Selection, "/navscore/selection", qos.reliable_qos(100))
             now = time.monotonic()
             for item in [q for q in self.queue if q[0] <= now]:
                 self.queue.remove(item)
@@ -98,7 +94,7 @@ SLOW_RELAY = textwrap.dedent("""
                 self.relayed += 1
                 print(f"RELAYED {item[1].scene_token}", flush=True)
 
-    raise SystemExit(common.run_node(SlowRelay))
+    raise SystemExit(lifecycle.run_node(SlowRelay))
 """)
 
 
@@ -147,15 +143,15 @@ BUSY_AT_START = textwrap.dedent("""
     import sys, time
     from navscore_msgs.msg import Scene
     from rclpy.node import Node
-    from navscore_ros.ros import common
+    from navscore_ros.ros import counting, lifecycle, qos
 
     class BusyAtStart(Node):
         def __init__(self):
             super().__init__("busy_subscriber")
-            self.counts = common.Counts("busy_subscriber", ("received",))
+            self.counts = counting.Counts("busy_subscriber", ("received",))
             self.last, self.start, self.matched_at, self.blocked = None, time.monotonic(), None, False
-            self.sub = common.subscribe_counted(self, self.counts, Scene, "/navscore/scene", self._on_scene,
-                                                common.reliable_qos(1))
+            self.sub = counting.subscribe_counted(self, self.counts, Scene, "/navscore/scene", self._on_scene,
+                                                qos.reliable_qos(1))
             self.timer = self.create_timer(0.05, self._tick)
 
         def _tick(self):
@@ -172,7 +168,7 @@ BUSY_AT_START = textwrap.dedent("""
         def done(self):
             return self.last == sys.argv[1] or time.monotonic() - self.start > 300
 
-    raise SystemExit(common.run_node(BusyAtStart))
+    raise SystemExit(lifecycle.run_node(BusyAtStart))
 """)
 
 def test_a_queue_overflowed_before_the_first_take_is_not_called_sent_before_matching(tmp_path):

@@ -1,10 +1,11 @@
 """Nodes refuse bad parameters in one line (issue 22, items 8 and 15).
 
-Every node validates each parameter before it opens or starts anything (``ros/common.py::declare`` with a
-check, ``refuse_unknown_parameters``): a value out of range, outside its enumeration, a topic or service
-name ROS would refuse, ``device:=cuda`` without CUDA, or a parameter name the node does not declare (on
-the command line or in a ``--params-file``) is one ``cannot start: ...`` line naming the parameter, and
-exit status 2. The shipped parameter files still start their nodes.
+Every node validates each parameter before it opens or starts anything (its parameter dataclass, declared by
+``ros/params.py::declare_all``: each field's check, ``refuse_unknown_parameters``, required fields): a value
+out of range, outside its enumeration, a topic or service name ROS would refuse, ``device:=cuda`` without
+CUDA, a required parameter not given, or a parameter name the node does not declare (on the command line or
+in a ``--params-file``) is one ``cannot start: ...`` line naming the parameter, and exit status 2. The
+shipped parameter files still start their nodes.
 
 ROS tests start real processes on the session's private domain (tests/rosutil.py).
 """
@@ -74,6 +75,12 @@ REFUSED = [
                  id="counter-timeout"),
     pytest.param("scene_replay_node", [*BAG, "-p", "max_in_flight:=0"], "parameter 'max_in_flight' must be >= 1",
                  id="replay-max-in-flight"),
+    # required parameters (params.param(..., required=EXAMPLE)), checked after the unknown names
+    pytest.param("scene_replay_node", [], "parameter 'bag' is required (-p bag:=PATH)", id="replay-bag-required"),
+    pytest.param("selection_recorder_node", [], "parameter 'bag' is required (-p bag:=runs/NAME/bag)",
+                 id="recorder-bag-required"),
+    pytest.param("scene_replay_node", ["-p", "rate:=4.0"], "unknown parameter 'rate' (did you mean 'rate_hz'?)",
+                 id="replay-unknown-before-bag-required"),
     # item 15: misspelled parameter names, each answered with the closest declared one
     pytest.param("labeler_node", ["-p", "servce:=/x"], "unknown parameter 'servce' (did you mean 'service'?)",
                  id="labeler-unknown"),

@@ -26,7 +26,7 @@ import pytest
 
 from navscore_ros.core import labeling, rungs
 from navscore_ros.core.data.bags import read_scenes
-from navscore_ros.core.scene import CandidatePool
+from tests.factories import sideways_pool
 from tests.rosutil import REPO, ros_env, start_node, start_python, stop, wait_output
 
 pytestmark = pytest.mark.ros
@@ -131,22 +131,24 @@ PUBLISHER = textwrap.dedent("""
     import math, pickle, sys, time
     import rclpy
     from navscore_msgs.msg import CandidatePool, Scene
-    from navscore_ros import names
-    from navscore_ros.ros import common, convert
+    from navscore_ros.wire import names
+    from navscore_ros.ros import qos
+    from navscore_ros.ros.messages import rclpy_factory
+    from navscore_ros.wire import mapping
     steps = pickle.load(open(sys.argv[1], "rb"))
     rclpy.init()
     node = rclpy.create_node("test_publisher")
-    pubs = {"scene": node.create_publisher(Scene, names.SCENE_TOPIC, common.reliable_qos(10)),
-            "pool": node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, common.reliable_qos(10))}
+    pubs = {"scene": node.create_publisher(Scene, names.SCENE_TOPIC, qos.reliable_qos(10)),
+            "pool": node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, qos.reliable_qos(10))}
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and min(p.get_subscription_count() for p in pubs.values()) < 1:
         rclpy.spin_once(node, timeout_sec=0.1)
     for kind, payload, pause in steps:
         if kind == "scene":
-            msg = convert.scene_to_msg(payload)
+            msg = mapping.scene_to_msg(payload, rclpy_factory())
         else:
             pool, nan_pose = payload
-            msg = convert.pool_to_msg(pool)
+            msg = mapping.pool_to_msg(pool, rclpy_factory())
             if nan_pose:
                 poses = list(msg.trajectories[0].poses)
                 poses[3] = math.nan
@@ -162,24 +164,17 @@ PUBLISHER = textwrap.dedent("""
 """)
 
 
-def _pool(scene, planner="test") -> CandidatePool:
-    """The human trajectory and two sideways copies (a valid pool of 3)."""
-    human = scene.human_trajectory
-    trajs = np.stack([human + np.array([0.0, dy, 0.0]) for dy in (0.0, 0.5, -0.5)])
-    return CandidatePool(scene.token, planner, trajs, np.array([0.2, 0.9, 0.1]), np.zeros((2, 4), np.float32))
-
-
 def test_inspector_skips_bad_and_unmatched_messages_and_survives_a_rejected_call(tmp_path):
     scenes = list(itertools.islice(read_scenes(BAG), 40))
     no_human = dataclasses.replace(scenes[30], human_trajectory=None)  # the rung generator needs a human
     good = scenes[35]
     steps = [
-        ("pool", (_pool(scenes[20]), True), 0.1),  # NaN pose: a bad message
-        ("pool", (_pool(scenes[21]), False), 0.1),  # three pools whose scenes never come (buffer 2)
-        ("pool", (_pool(scenes[22]), False), 0.1),
-        ("pool", (_pool(scenes[23]), False), 0.5),
-        ("scene", no_human, 0.3), ("pool", (_pool(scenes[30]), False), 0.3),
-        ("scene", good, 0.3), ("pool", (_pool(good), False), 0.3),
+        ("pool", (sideways_pool(scenes[20]), True), 0.1),  # NaN pose: a bad message
+        ("pool", (sideways_pool(scenes[21]), False), 0.1),  # three pools whose scenes never come (buffer 2)
+        ("pool", (sideways_pool(scenes[22]), False), 0.1),
+        ("pool", (sideways_pool(scenes[23]), False), 0.5),
+        ("scene", no_human, 0.3), ("pool", (sideways_pool(scenes[30]), False), 0.3),
+        ("scene", good, 0.3), ("pool", (sideways_pool(good), False), 0.3),
     ]
     (tmp_path / "steps.pkl").write_bytes(pickle.dumps(steps))
     summary_path = tmp_path / "summary.json"
@@ -197,7 +192,7 @@ def test_inspector_skips_bad_and_unmatched_messages_and_survives_a_rejected_call
     assert [s["token"] for s in summary["per_scene"]] == [good.token]
     record = summary["per_scene"][0]
     assert record["pool_size"] == 3 and record["own_pick"] == 1
-    labels = labeling.label(good, _pool(good).trajectories)
+    labels = labeling.label(good, sideways_pool(good).trajectories)
     assert record["own_pick_epdms"] == pytest.approx(float(np.nan_to_num(labels.epdms[1])), abs=1e-9)
     assert not math.isnan(record["best_of_n_epdms"])
     assert "skipping bad candidate pool message" in out and "non-finite" in out, out

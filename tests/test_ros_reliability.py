@@ -1,10 +1,10 @@
 """Nothing lost, nothing silent: wrong-typed parameters, pools of another scene, dropped messages.
 
 - every node answers a parameter of the wrong type with one ``cannot start: ...`` line and exit status 2
-  (``ros/common.py::declare``), and takes an integer for a float parameter;
+  (``ros/params.py::declare``), and takes an integer for a float parameter;
 - a pool whose ``scene_token`` is not the scene's is rejected (``core/scene.py::check_pool_matches``);
 - a message a subscriber never got (sent before it matched, or lost in a full queue) is counted dropped
-  and warned (``ros/common.py::subscribe_counted``), and the counts are logged at exit (``run_node``);
+  and warned (``ros/counting.py::subscribe_counted``), and the counts are logged at exit (``run_node``);
 - the README's examples, run as written, lose nothing.
 
 ROS tests start real processes on the session's private domain (tests/rosutil.py).
@@ -14,21 +14,18 @@ from __future__ import annotations
 
 import re
 import shlex
-import subprocess
 import textwrap
 import time
 
-import numpy as np
 import pytest
-from test_rungs import pool_for, straight_scene
 
 from navscore_ros.core import rungs
 from navscore_ros.core.data.bags import read_scenes, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
-from navscore_ros.core.scene import CandidatePool, SceneValidationError, check_pool_matches
+from navscore_ros.core.scene import SceneValidationError, check_pool_matches
+from tests.factories import fallback_pool, pool_for, straight_scene
 from tests.rosutil import (
     REPO,
-    executable,
     node_counts,
     ros_env,
     start_node,
@@ -86,8 +83,8 @@ def test_an_integer_for_a_float_parameter_is_taken_as_that_float(tmp_path):
     assert "at 40 Hz" in out and "published 1 scenes" in out, out
 
 
-def test_no_node_declares_a_parameter_around_common_declare():
-    """Every parameter goes through common.declare, so every node gets its type check."""
+def test_no_node_declares_a_parameter_around_params_declare():
+    """Every parameter goes through params.declare, so every node gets its type check."""
     direct = [p.name for p in (REPO / "navscore_ros" / "ros" / "nodes").glob("*.py")
               if "declare_parameter" in p.read_text()]
     assert direct == []
@@ -95,23 +92,18 @@ def test_no_node_declares_a_parameter_around_common_declare():
 
 # -- item 7: a pool of another scene ---------------------------------------------------------------------
 
-def _pool(scene, token: str) -> CandidatePool:
-    trajs = pool_for(scene)
-    return CandidatePool(token, "fallback", trajs, np.zeros(len(trajs)), np.zeros((1, 4), np.float32))
-
-
 def test_check_pool_matches_names_both_tokens():
     scene = straight_scene(left=1.8, token="curb")
-    check_pool_matches(scene, _pool(scene, "curb"))
+    check_pool_matches(scene, fallback_pool(scene, token="curb"))
     with pytest.raises(SceneValidationError, match=r"scene 'curb'.*pool.scene_token.*'other'.*'curb'"):
-        check_pool_matches(scene, _pool(scene, "other"))
+        check_pool_matches(scene, fallback_pool(scene, token="other"))
 
 
 def test_generate_rungs_rejects_a_pool_of_another_scene():
     scene = straight_scene(left=1.8, token="curb")
     with pytest.raises(rungs.RungError, match=r"'other'.*'curb'"):
-        rungs.generate_rungs(scene, _pool(scene, "other"), designs=("lateral",), evaluator="identity")
-    ok = rungs.generate_rungs(scene, _pool(scene, "curb"), designs=("lateral",), evaluator="identity")
+        rungs.generate_rungs(scene, fallback_pool(scene, token="other"), designs=("lateral",), evaluator="identity")
+    ok = rungs.generate_rungs(scene, fallback_pool(scene, token="curb"), designs=("lateral",), evaluator="identity")
     same = rungs.generate_rungs(scene, pool_for(scene), designs=("lateral",), evaluator="identity")
     assert [r.delta for r in ok.rungs] == [r.delta for r in same.rungs]
 
@@ -124,15 +116,15 @@ SLOW_SUBSCRIBER = textwrap.dedent("""
     import sys, time
     from navscore_msgs.msg import Scene
     from rclpy.node import Node
-    from navscore_ros.ros import common
+    from navscore_ros.ros import counting, lifecycle, qos
 
     class SlowSubscriber(Node):
         def __init__(self):
             super().__init__("slow_subscriber")
-            self.counts = common.Counts("slow_subscriber", ("received",))
+            self.counts = counting.Counts("slow_subscriber", ("received",))
             self.last, self.start = None, time.monotonic()
-            common.subscribe_counted(self, self.counts, Scene, "/navscore/scene", self._on_scene,
-                                     common.reliable_qos(1))
+            counting.subscribe_counted(self, self.counts, Scene, "/navscore/scene", self._on_scene,
+                                     qos.reliable_qos(1))
 
         def _on_scene(self, msg):
             self.last = msg.token
@@ -141,7 +133,7 @@ SLOW_SUBSCRIBER = textwrap.dedent("""
         def done(self):
             return self.last == sys.argv[1] or time.monotonic() - self.start > 300
 
-    raise SystemExit(common.run_node(SlowSubscriber))
+    raise SystemExit(lifecycle.run_node(SlowSubscriber))
 """)
 
 @ros
@@ -161,10 +153,8 @@ def test_scenes_sent_before_the_counter_matched_are_counted_and_warned(tmp_path)
     bag, _ = _bag(tmp_path, 2, 3)
     env = ros_env()
     log = tmp_path / "replay.log"
-    with log.open("w") as f:  # debug: one line per published scene
-        replay = subprocess.Popen([str(executable("scene_replay_node")), "--ros-args", "--log-level", "debug",
-                                   "-p", f"bag:={bag}", "-p", "rate_hz:=10.0", "-p", "loop:=true"],
-                                  env=env, cwd=REPO, text=True, stdout=f, stderr=subprocess.STDOUT)
+    replay = start_node("scene_replay_node", "--ros-args", "--log-level", "debug",  # debug: a line per scene
+                        "-p", f"bag:={bag}", "-p", "rate_hz:=10.0", "-p", "loop:=true", env=env, log=log)
     try:
         # the replay is well into its loop (10 scenes published, however long its start took): the counter
         # starts late

@@ -14,8 +14,8 @@ import pytest
 
 from navscore_ros.core.data.bags import read_scenes, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
-from tests.rosutil import assert_same, ros_env, start_node, start_python, stop, wait_output
-from tests.test_bags import _bag_with_bad_scene
+from tests.factories import bag_with_bad_scene
+from tests.rosutil import assert_same, beside_replay, replay_node, ros_env, start_node, start_python, stop, wait_output
 
 pytestmark = pytest.mark.ros
 
@@ -24,17 +24,18 @@ RECEIVER = textwrap.dedent("""
     import pickle, sys, time
     import rclpy
     from navscore_msgs.msg import Scene
-    from navscore_ros import names
-    from navscore_ros.ros import common, convert
+    from navscore_ros.wire import names
+    from navscore_ros.ros import lifecycle, qos
+    from navscore_ros.wire import mapping
     expect, out, timeout = int(sys.argv[1]), sys.argv[2], float(sys.argv[3])
     rclpy.init()
     node = rclpy.create_node("test_receiver")
     got = []
-    node.create_subscription(Scene, names.SCENE_TOPIC, lambda m: got.append(convert.msg_to_scene(m)),
-                             common.reliable_qos(10))
+    node.create_subscription(Scene, names.SCENE_TOPIC, lambda m: got.append(mapping.msg_to_scene(m)),
+                             qos.reliable_qos(10))
     start = time.monotonic()
     try:
-        common.spin(node, until=lambda: len(got) >= expect or time.monotonic() - start > timeout)
+        lifecycle.spin(node, until=lambda: len(got) >= expect or time.monotonic() - start > timeout)
     finally:
         pickle.dump(got, open(out, "wb"))
         node.destroy_node()
@@ -43,23 +44,10 @@ RECEIVER = textwrap.dedent("""
 """)
 
 
-def _replay(bag, env, *extra):
-    return start_node("scene_replay_node", "--ros-args", "-p", f"bag:={bag}", "-p", "rate_hz:=20.0",
-                      "-p", "wait_for_subscribers:=1", "-p", "linger_s:=0.5", *extra, env=env)
-
-
 def _replay_to_receiver(bag, expect, got_path, env):
-    """Start the receiver (waiting for ``expect`` scenes, pickled to ``got_path``) and a replay of ``bag``;
-    wait for both to exit by themselves (40 s / 15 s), stop both. Returns (rc_recv, out_recv, rc_node, out_node)."""
-    receiver = start_python(RECEIVER, str(expect), str(got_path), "30", env=env)
-    node = _replay(bag, env)
-    try:
-        rc_recv, out_recv = wait_output(receiver, timeout=40)
-        rc_node, out_node = wait_output(node, timeout=15)
-    finally:
-        stop(receiver)
-        stop(node)
-    return rc_recv, out_recv, rc_node, out_node
+    """The receiver (waiting for ``expect`` scenes, pickled to ``got_path``) beside a replay of ``bag``, both
+    left to exit by themselves (40 s / 15 s). Returns (rc_recv, out_recv, rc_node, out_node)."""
+    return beside_replay(RECEIVER, [str(expect), str(got_path), "30"], bag, env, linger_s=0.5, timeouts=(40, 15))
 
 
 def test_replay_delivers_every_scene_in_order(tmp_path):
@@ -77,7 +65,7 @@ def test_replay_delivers_every_scene_in_order(tmp_path):
 
 
 def test_replay_skips_a_bad_message_and_keeps_going(tmp_path):
-    scenes = _bag_with_bad_scene(tmp_path / "bad")
+    scenes = bag_with_bad_scene(tmp_path / "bad")
     rc_recv, out_recv, rc_node, out_node = _replay_to_receiver(tmp_path / "bad", 4, tmp_path / "got.pkl", ros_env())
     assert rc_recv == 0 and rc_node == 0, out_recv + out_node
     assert "skipping scene message 2" in out_node and "ego.velocity" in out_node
@@ -103,7 +91,7 @@ def test_replay_startup_error_on_bad_bag(tmp_path, repo, damage):
 def test_looping_replay_stops_cleanly_on_sigint(repo, tmp_path):
     env = ros_env()
     receiver = start_python(RECEIVER, "9", str(tmp_path / "got.pkl"), "30", env=env)  # > 6: needs a loop
-    node = _replay(repo / "bags" / "sample_tiny", env, "-p", "loop:=true")
+    node = replay_node(repo / "bags" / "sample_tiny", env, "-p", "loop:=true")
     try:
         rc_recv, out_recv = wait_output(receiver, timeout=40)
     finally:

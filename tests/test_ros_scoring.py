@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import contextlib
 import csv
 import dataclasses
 import itertools
 import json
-import os
 import pickle
 import signal
 import struct
@@ -45,13 +45,23 @@ from navscore_ros.core.data.bags import BagWriter, read_pools, read_scenes, read
 from navscore_ros.core.scorer.memory import SelectionMemory
 from navscore_ros.core.scorer.recorded import RecordedRunError, evaluate_recorded
 from navscore_ros.core.scorer.runtime import PoolScorer, own_pick
-from navscore_ros.names import CANDIDATES_TOPIC, FRAME_ID, SCENE_TOPIC, SELECTION_TOPIC
 from navscore_ros.ros.pipeline import PipelineConfig, PipelineResult, run_pipeline
-from tests.rosutil import REPO, assert_same, executable, ros_env, start_node, start_python, stop, wait_output
+from navscore_ros.wire.names import CANDIDATES_TOPIC, FRAME_ID, SCENE_TOPIC, SELECTION_TOPIC
+from tests.cliutil import finish, last_json, navscore, tagged_json
+from tests.rosutil import (
+    REPO,
+    assert_same,
+    node_with_client,
+    ros_env,
+    start_node,
+    start_python,
+    stop,
+    wait_for_line,
+    wait_output,
+)
 
 pytestmark = pytest.mark.ros
 
-NAVSCORE = REPO / ".venv" / "bin" / "navscore"
 SAMPLE_TINY = REPO / "bags" / "sample_tiny"
 PROCEDURAL = REPO / "bags" / "procedural_test"
 NUSCENES = REPO / "bags" / "nuscenes_mini"
@@ -70,42 +80,6 @@ class Run:
 
 def _first(bag: Path, n: int) -> list:
     return list(itertools.islice(read_scenes(bag), n)) if n else list(read_scenes(bag))
-
-
-def _cli(*args: str, cwd: Path) -> subprocess.Popen:
-    """``navscore ARGS`` (the venv's CLI wrapper), stdout and stderr captured apart."""
-    return subprocess.Popen([str(NAVSCORE), *args], cwd=cwd, text=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-
-
-def _finish(proc: subprocess.Popen, timeout: float) -> tuple[int | None, str, str]:
-    """(rc, stdout, stderr) of a CLI process within ``timeout``; killed (rc None) past it."""
-    try:
-        out, err = proc.communicate(timeout=timeout)
-        return proc.returncode, out, err
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, err = proc.communicate(timeout=10)
-        return None, out, err
-
-
-def _start_logged(name: str, *args: str, env: dict, log: Path) -> subprocess.Popen:
-    """An installed node with its output going to ``log`` (so a test can watch it while it runs)."""
-    with log.open("w") as f:
-        return subprocess.Popen([str(executable(name)), *args], env=env, cwd=REPO, text=True, stdout=f,
-                                stderr=subprocess.STDOUT)
-
-
-def _wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> bool:
-    """Poll ``log`` until a line holds ``text`` (True), the process exits or ``timeout`` passes (False)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if text in log.read_text(errors="replace"):
-            return True
-        if proc.poll() is not None:
-            return text in log.read_text(errors="replace")
-        time.sleep(0.05)
-    return False
 
 
 def _assert_same_scenes(got: list, want: list) -> None:
@@ -243,10 +217,6 @@ def test_recorded_metadata_lists_offered_qos(runs, name):
         assert profiles[0]["durability"] == "volatile", (topic, profiles)
 
 
-def _last_json(stdout: str) -> dict:
-    return json.loads(stdout.strip().splitlines()[-1])
-
-
 def _csv_rows(path: Path) -> tuple[list[str], list[dict]]:
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
@@ -257,14 +227,14 @@ def _csv_rows(path: Path) -> tuple[list[str], list[dict]]:
 def test_eval_bag_equals_eval_on_the_same_scenes(runs, name, tmp_path):
     run = runs[name]
     bag, planner, max_scenes, n = RUNS[name]
-    live = _cli("eval", "--planner", planner, "--scenes", str(bag), "--max-scenes", str(n), "--csv",
-                str(tmp_path / "eval.csv"), cwd=tmp_path)
-    offline = _cli("eval-bag", str(run.result.out), "--csv", str(tmp_path / "eval_bag.csv"), cwd=tmp_path)
-    rc_eval, out_eval, err_eval = _finish(live, 120)
-    rc_bag, out_bag, err_bag = _finish(offline, 120)
+    live = navscore("eval", "--planner", planner, "--scenes", str(bag), "--max-scenes", str(n), "--csv",
+                    str(tmp_path / "eval.csv"), cwd=tmp_path)
+    offline = navscore("eval-bag", str(run.result.out), "--csv", str(tmp_path / "eval_bag.csv"), cwd=tmp_path)
+    rc_eval, out_eval, err_eval = finish(live, 120)
+    rc_bag, out_bag, err_bag = finish(offline, 120)
     assert rc_eval == 0, out_eval + err_eval
     assert rc_bag == 0, out_bag + err_bag
-    want, got = _last_json(out_eval), _last_json(out_bag)
+    want, got = last_json(out_eval), last_json(out_bag)
     assert got == want
     assert got["scenes"] == n
     assert f"{n} recorded scenes of {run.result.bag}" in out_bag and "warning" not in out_bag
@@ -295,18 +265,20 @@ POOL_CLIENT = textwrap.dedent("""
     from navscore_msgs.msg import CandidatePool, Selection
     from nav_msgs.msg import Path
     from visualization_msgs.msg import MarkerArray
-    from navscore_ros import names
-    from navscore_ros.ros import common, convert
+    from navscore_ros.wire import names
+    from navscore_ros.ros import qos
+    from navscore_ros.ros.messages import rclpy_factory
+    from navscore_ros.wire import mapping
     phases, out = pickle.load(open(sys.argv[1], "rb")), sys.argv[2]
     rclpy.init()
     node = rclpy.create_node("test_pool_client")
-    pub = node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, common.reliable_qos(10))
+    pub = node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, qos.reliable_qos(10))
     got, shown = [], []
     sub = node.create_subscription(Selection, names.SELECTION_TOPIC,
-                                   lambda m: got.append(convert.msg_to_selection(m)), common.reliable_qos(10))
+                                   lambda m: got.append(mapping.msg_to_selection(m)), qos.reliable_qos(10))
     paths, markers = [], []
-    node.create_subscription(Path, names.SELECTION_PATH_TOPIC, paths.append, common.reliable_qos(10))
-    node.create_subscription(MarkerArray, names.SELECTION_MARKERS_TOPIC, markers.append, common.reliable_qos(10))
+    node.create_subscription(Path, names.SELECTION_PATH_TOPIC, paths.append, qos.reliable_qos(10))
+    node.create_subscription(MarkerArray, names.SELECTION_MARKERS_TOPIC, markers.append, qos.reliable_qos(10))
 
     def spin_until(cond, timeout):
         end = time.monotonic() + timeout
@@ -315,7 +287,7 @@ POOL_CLIENT = textwrap.dedent("""
         return cond()
 
     def damaged(pool, damage):
-        msg = convert.pool_to_msg(pool)
+        msg = mapping.pool_to_msg(pool, rclpy_factory())
         if damage == "nan":
             poses = list(msg.trajectories[2].poses)
             poses[4] = math.nan
@@ -355,18 +327,11 @@ def _scorer_node_with_client(params: list[str], client: str, client_args: list[s
     """A dd20 scorer_node (``params``: extra ``name:=value``) beside the ``client`` script; the client must
     exit 0 and report (its ``CLIENT {json}`` line) that it matched the node. Returns (report, node output,
     node exit status)."""
-    env = ros_env()
-    node = start_node("scorer_node", "--ros-args", "-p", "planner:=dd20",
-                      *(x for p in params for x in ("-p", p)), env=env)
-    try:
-        proc = start_python(client, *client_args, env=env)
-        rc, out = wait_output(proc, timeout=timeout)
-    finally:
-        node_out = stop(node)
-    assert rc == 0, out + node_out
-    report = json.loads(next(x for x in out.splitlines() if x.startswith("CLIENT "))[7:])
-    assert report["matched"], out + node_out
-    return report, node_out, node.returncode
+    report, node_out, node_rc = node_with_client(
+        "scorer_node", ["--ros-args", "-p", "planner:=dd20", *(x for p in params for x in ("-p", p))], client,
+        client_args, timeout)
+    assert report["matched"], (report, node_out)
+    return report, node_out, node_rc
 
 
 BAD_POOLS = {  # scene token -> (damage, what the scorer's warning must name)
@@ -444,16 +409,18 @@ PAIRING_CLIENT = textwrap.dedent("""
     import json, pickle, sys, time
     import rclpy
     from navscore_msgs.msg import CandidatePool, Scene, Selection
-    from navscore_ros import names
-    from navscore_ros.ros import common, convert
+    from navscore_ros.wire import names
+    from navscore_ros.ros import qos
+    from navscore_ros.ros.messages import rclpy_factory
+    from navscore_ros.wire import mapping
     items, expect = pickle.load(open(sys.argv[1], "rb"))
     rclpy.init()
     node = rclpy.create_node("test_pairing_client")
-    pools = node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, common.reliable_qos(10))
-    scenes = node.create_publisher(Scene, names.SCENE_TOPIC, common.reliable_qos(10))
+    pools = node.create_publisher(CandidatePool, names.CANDIDATES_TOPIC, qos.reliable_qos(10))
+    scenes = node.create_publisher(Scene, names.SCENE_TOPIC, qos.reliable_qos(10))
     got = []
     sub = node.create_subscription(Selection, names.SELECTION_TOPIC,
-                                   lambda m: got.append((m.scene_token, m.index)), common.reliable_qos(10))
+                                   lambda m: got.append((m.scene_token, m.index)), qos.reliable_qos(10))
 
     def spin_until(cond, timeout):
         end = time.monotonic() + timeout
@@ -468,9 +435,9 @@ PAIRING_CLIENT = textwrap.dedent("""
         if kind == "sleep":
             spin_until(lambda: False, obj)
         elif kind == "scene":
-            scenes.publish(convert.scene_to_msg(obj))
+            scenes.publish(mapping.scene_to_msg(obj, rclpy_factory()))
         else:
-            pools.publish(convert.pool_to_msg(obj))
+            pools.publish(mapping.pool_to_msg(obj, rclpy_factory()))
     spin_until(lambda: {t for t, _ in got} >= set(expect), 120)
     spin_until(lambda: False, 1.0)
     print("CLIENT " + json.dumps({"matched": matched, "got": got}), flush=True)
@@ -522,18 +489,20 @@ SCENE_PUBLISHER = textwrap.dedent("""
     import json, pickle, sys, time
     import rclpy
     from navscore_msgs.msg import Scene
-    from navscore_ros import names
-    from navscore_ros.ros import common, convert
+    from navscore_ros.wire import names
+    from navscore_ros.ros import qos
+    from navscore_ros.ros.messages import rclpy_factory
+    from navscore_ros.wire import mapping
     scenes = pickle.load(open(sys.argv[1], "rb"))
     rclpy.init()
     node = rclpy.create_node("test_scene_publisher")
-    pub = node.create_publisher(Scene, names.SCENE_TOPIC, common.reliable_qos(len(scenes) + 10))
+    pub = node.create_publisher(Scene, names.SCENE_TOPIC, qos.reliable_qos(len(scenes) + 10))
     end = time.monotonic() + 60
     while time.monotonic() < end and pub.get_subscription_count() < 1:
         rclpy.spin_once(node, timeout_sec=0.05)
     matched = pub.get_subscription_count()
     for scene in scenes:
-        pub.publish(convert.scene_to_msg(scene))
+        pub.publish(mapping.scene_to_msg(scene, rclpy_factory()))
     acked = pub.wait_for_all_acked(rclpy.duration.Duration(seconds=20))
     print("PUBLISHER " + json.dumps({"matched": matched, "published": len(scenes), "acked": bool(acked)}), flush=True)
     node.destroy_node()
@@ -545,7 +514,7 @@ def _publish_to_recorder(tmp_path: Path, scenes: list, env: dict) -> dict:
     (tmp_path / "scenes.pkl").write_bytes(pickle.dumps(scenes))
     rc, out = wait_output(start_python(SCENE_PUBLISHER, str(tmp_path / "scenes.pkl"), env=env), timeout=60)
     assert rc == 0, out
-    report = json.loads(next(x for x in out.splitlines() if x.startswith("PUBLISHER "))[10:])
+    report = tagged_json(out, "PUBLISHER")
     assert report == {"matched": 1, "published": len(scenes), "acked": True}, out
     return report
 
@@ -566,17 +535,24 @@ def _flushed_messages(mcap_file: Path) -> int:
     return count
 
 
-def _start_recorder(tmp_path: Path, bag: Path, env: dict, *params: str) -> tuple[subprocess.Popen, Path]:
-    """selection_recorder_node recording to ``bag`` (extra ``-p`` params), once its log says it records."""
+@contextlib.contextmanager
+def _recorder(tmp_path: Path, bag: Path, env: dict, *params: str):
+    """selection_recorder_node recording to ``bag`` (extra ``-p`` params), once its log says it records;
+    yields (node, log) and stops the node on leaving."""
     log = tmp_path / "recorder.log"
     args = [x for param in (f"bag:={bag}", *params) for x in ("-p", param)]
-    node = _start_logged("selection_recorder_node", "--ros-args", *args, env=env, log=log)
+    node = start_node("selection_recorder_node", "--ros-args", *args, env=env, log=log)
     try:
-        assert _wait_for_line(log, "recording", node, 30), log.read_text()
-    except BaseException:
+        assert wait_for_line(log, "recording", node, 30), log.read_text()
+        yield node, log
+    finally:
         stop(node)
-        raise
-    return node, log
+
+
+def _signal(node: subprocess.Popen, sig: int, timeout: float = 15) -> int:
+    """Send ``sig`` to the node and return its exit status (within ``timeout``)."""
+    node.send_signal(sig)
+    return node.wait(timeout=timeout)
 
 
 def test_recorder_sigterm_closes_the_bag_with_every_scene(tmp_path):
@@ -584,16 +560,12 @@ def test_recorder_sigterm_closes_the_bag_with_every_scene(tmp_path):
     bag = tmp_path / "rec"
     env = ros_env()
     # flush_period_s 0: nothing reaches the file before the bag is closed (rosbags' chunks are 1 MiB)
-    node, log = _start_recorder(tmp_path, bag, env, "flush_period_s:=0.0", f"stats_json:={tmp_path / 'stats.json'}")
-    try:
+    with _recorder(tmp_path, bag, env, "flush_period_s:=0.0", f"stats_json:={tmp_path / 'stats.json'}") as (node, log):
         _publish_to_recorder(tmp_path, scenes, env)
         time.sleep(1.0)  # acknowledged by the recorder's reader: give its callback time to take them
         assert not bag.exists()  # staged until closed
         assert _flushed_messages(BagWriter(bag).staging / "rec.mcap") == 0  # still buffered in the open chunk
-        node.send_signal(signal.SIGTERM)
-        rc = node.wait(timeout=15)
-    finally:
-        stop(node)
+        rc = _signal(node, signal.SIGTERM)
     out = log.read_text()
     assert rc == 0, out
     assert (bag / "metadata.yaml").is_file(), out
@@ -606,12 +578,8 @@ def test_recorder_sigterm_closes_the_bag_with_every_scene(tmp_path):
 def test_recorder_that_received_nothing_writes_no_bag_and_exits_1(tmp_path):
     """An empty recording is an error, not an empty bag: exit 1, one error line, no bag, no staging left."""
     bag = tmp_path / "rec"
-    node, log = _start_recorder(tmp_path, bag, ros_env())
-    try:
-        node.send_signal(signal.SIGTERM)
-        rc = node.wait(timeout=15)
-    finally:
-        stop(node)
+    with _recorder(tmp_path, bag, ros_env()) as (node, log):
+        rc = _signal(node, signal.SIGTERM)
     out = log.read_text()
     assert rc == 1, out
     assert "nothing recorded" in out and "no messages to write" in out
@@ -623,25 +591,21 @@ def test_recorder_sigkill_leaves_a_bag_that_recovers_to_the_last_flush(tmp_path)
     bag = tmp_path / "rec"
     env = ros_env()
     staged = BagWriter(bag).staging  # where the recorder writes until it closes the bag
-    node, log = _start_recorder(tmp_path, bag, env, "flush_period_s:=0.2")
-    try:
+    with _recorder(tmp_path, bag, env, "flush_period_s:=0.2") as (node, log):
         _publish_to_recorder(tmp_path, scenes, env)
         end = time.monotonic() + 15  # a flush (every 0.2 s) puts them on the disk
         while time.monotonic() < end and _flushed_messages(staged / "rec.mcap") < len(scenes):
             time.sleep(0.1)
         time.sleep(0.3)
         assert _flushed_messages(staged / "rec.mcap") == len(scenes), log.read_text()
-        node.send_signal(signal.SIGKILL)
-        rc = node.wait(timeout=10)
-    finally:
-        stop(node)
+        rc = _signal(node, signal.SIGKILL, timeout=10)
     assert rc == -signal.SIGKILL
     assert not bag.exists() and not (staged / "metadata.yaml").exists()
     with pytest.raises(Exception, match="metadata.yaml is missing"):
         list(read_scenes(staged))
     out = tmp_path / "recovered"
-    proc = _cli("bags", "recover", str(staged / "rec.mcap"), str(out), cwd=tmp_path)
-    rc, stdout, stderr = _finish(proc, 60)
+    proc = navscore("bags", "recover", str(staged / "rec.mcap"), str(out), cwd=tmp_path)
+    rc, stdout, stderr = finish(proc, 60)
     assert rc == 0, stdout + stderr
     _assert_same_scenes(list(read_scenes(out)), scenes)
     assert (out / "metadata.yaml").is_file()
@@ -707,7 +671,7 @@ def test_node_startup_errors_exit_2_with_one_line(tmp_path):
 
 def test_eval_bag_errors(runs, tmp_path):
     # a scene bag: no selections
-    rc, out, err = _finish(_cli("eval-bag", str(SAMPLE_TINY), cwd=tmp_path), 60)
+    rc, out, err = finish(navscore("eval-bag", str(SAMPLE_TINY), cwd=tmp_path), 60)
     assert rc == 1, out + err
     assert f"{SAMPLE_TINY}: no /navscore/selection messages" in err and "Traceback" not in err, err
     # selections whose pools were not recorded (scenes + selections of a recorded run)
@@ -721,7 +685,7 @@ def test_eval_bag_errors(runs, tmp_path):
                 if sel.scene_token == scene.token:
                     w.write_selection(sel)
     assert list(read_pools(bag)) == [] and len(list(read_selections(bag))) == len(scenes)
-    rc, out, err = _finish(_cli("eval-bag", str(bag), cwd=tmp_path), 60)
+    rc, out, err = finish(navscore("eval-bag", str(bag), cwd=tmp_path), 60)
     assert rc == 1, out + err
     n = len(selections)
     assert f"{bag}: {n} of {n} selections have no recorded dd20 pool (/navscore/candidates)" in err, err
@@ -735,7 +699,7 @@ STATUS_LISTENER = textwrap.dedent("""
     import json, sys, time
     import rclpy
     from navscore_msgs.msg import ReplayStatus
-    from navscore_ros import names
+    from navscore_ros.wire import names
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     rclpy.init()
     node = rclpy.create_node("test_status_listener")
@@ -760,11 +724,11 @@ def test_replay_status_is_latched_for_a_late_subscriber(tmp_path):
     n = len(list(read_scenes(SAMPLE_TINY)))
     env = ros_env()
     log = tmp_path / "replay.log"
-    replay = _start_logged("scene_replay_node", "--ros-args", "-p", f"bag:={SAMPLE_TINY}", "-p", "rate_hz:=50.0",
-                           "-p", "linger_s:=5.0", env=env, log=log)
+    replay = start_node("scene_replay_node", "--ros-args", "-p", f"bag:={SAMPLE_TINY}", "-p", "rate_hz:=50.0",
+                        "-p", "linger_s:=5.0", env=env, log=log)
     listener = None
     try:
-        assert _wait_for_line(log, "replay finished", replay, 30), log.read_text()
+        assert wait_for_line(log, "replay finished", replay, 30), log.read_text()
         assert replay.poll() is None  # lingering
         listener = start_python(STATUS_LISTENER, "20", env=env)  # starts after the status was published
         rc, out = wait_output(listener, timeout=30)
@@ -775,7 +739,7 @@ def test_replay_status_is_latched_for_a_late_subscriber(tmp_path):
             stop(listener)
         stop(replay)
     assert rc == 0, out
-    statuses = json.loads(next(x for x in out.splitlines() if x.startswith("STATUS "))[7:])
+    statuses = tagged_json(out, "STATUS")
     assert statuses == [{"bag": str(SAMPLE_TINY), "sent": n, "skipped": 0, "lost": 0, "done": True, "ok": True}]
     assert alive_after, log.read_text()
     assert rc_replay == 0, log.read_text()

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
@@ -25,9 +26,9 @@ import pytest
 
 from navscore_ros.cli import main
 from navscore_ros.core.data.bags import read_scenes, read_selections
+from tests.cliutil import NAVSCORE, navscore
 
 REPO = Path(__file__).resolve().parents[1]
-NAVSCORE = REPO / ".venv" / "bin" / "navscore"
 SAMPLE_TINY = REPO / "bags" / "sample_tiny"
 PROCEDURAL = REPO / "bags" / "procedural_test"
 SCORERS = REPO / "checkpoints" / "scorers"
@@ -152,10 +153,8 @@ def test_help_names_the_default_scorer(capsys):
 
 # ------------------------------------------------------------------------------------ part 2: live runs
 def _start(out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([str(NAVSCORE), "run-pipeline", "--scenes", str(PROCEDURAL), "--planner", "dd20",
-                             "--out", str(out), "--timeout", "300", *extra], cwd=REPO, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    return navscore("run-pipeline", "--scenes", str(PROCEDURAL), "--planner", "dd20", "--out", str(out),
+                    "--timeout", "300", *extra, cwd=REPO)
 
 
 def _flushed_selections(mcap_file: Path) -> int:
@@ -206,18 +205,30 @@ def _finish(proc: subprocess.Popen, timeout: float = 90) -> tuple[int, str, str]
     return proc.returncode, out, err
 
 
-@pytest.mark.ros
-def test_killed_recorder_is_one_error_line_and_a_restart_touches_nothing(tmp_path):
-    out = tmp_path / "run"
+@contextlib.contextmanager
+def _live_run(out: Path):
+    """A run into ``out`` that has recorded 3 selections: yields its process; on leaving, one still running
+    is stopped (SIGINT, SIGKILL past 60 s)."""
     proc = _start(out)
     try:
         _wait_for_selections(proc, out, 3)
-        os.kill(_recorder_pid(proc), signal.SIGKILL)
-        rc, stdout, stderr = _finish(proc)
+        yield proc
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
-            proc.communicate(timeout=60)
+            try:
+                proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate(timeout=30)
+
+
+@pytest.mark.ros
+def test_killed_recorder_is_one_error_line_and_a_restart_touches_nothing(tmp_path):
+    out = tmp_path / "run"
+    with _live_run(out) as proc:
+        os.kill(_recorder_pid(proc), signal.SIGKILL)
+        rc, stdout, stderr = _finish(proc)
     assert rc == 2, stdout + stderr
     assert "on ROS domain" in stdout, stdout  # the line a run says when it starts its nodes
     line = one_line(stderr)
@@ -246,15 +257,9 @@ def test_killed_recorder_is_one_error_line_and_a_restart_touches_nothing(tmp_pat
 @pytest.mark.ros
 def test_sigint_says_the_recording_was_kept(tmp_path):
     out = tmp_path / "run"
-    proc = _start(out)
-    try:
-        _wait_for_selections(proc, out, 3)
+    with _live_run(out) as proc:
         proc.send_signal(signal.SIGINT)
         rc, stdout, stderr = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate(timeout=30)
     assert rc == 130, stdout + stderr
     line = one_line(stderr)
     selections = len(list(read_selections(out / "bag")))

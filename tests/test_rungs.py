@@ -1,7 +1,8 @@
 """Rung generator (paper §4, Algorithm 1) on hand-made scenes with known geometry.
 
-Scenes: a straight road along +x whose left curb sits at y = ``left`` and right curb at y = -``right``;
-the human drives straight at ``speed``; optionally a lead vehicle ahead at a known bumper gap. The ego
+Scenes (tests/factories.py::straight_scene): a straight road along +x whose left curb sits at y = ``left``
+and right curb at y = -``right``; the human drives straight at ``speed``; optionally a lead vehicle ahead
+at a known bumper gap. The ego
 box is NAVSIM's Pacifica (half width 1.1485 m, rear axle -> front bumper 4.049 m).
 """
 
@@ -15,8 +16,8 @@ import pytest
 
 from navscore_ros.core import rungs, sim
 from navscore_ros.core.metric import drivable_area
-from navscore_ros.core.scene import SIM_STEPS, MapPolygon, MapType, Scene
-from tests.scenes import TRAJ_TIMES, build_scene, car, rect, straight_road
+from navscore_ros.core.scene import MapPolygon, MapType, Scene
+from tests.factories import pool_for, straight_scene
 
 HALF_WIDTH = sim.PACIFICA.half_width
 FRONT = sim.PACIFICA.front_length
@@ -24,29 +25,6 @@ FRONT = sim.PACIFICA.front_length
 # moves at most ~1 m per m of delta, so |achieved - target| stays under grid step / 64 (measured: <= 6 mm
 # on these scenes; see docs/RUNGS.md). The assertions use 2 cm to leave room for the tracker's nonlinearity.
 TOL = 0.02
-
-
-def straight_scene(left: float = 1.8, right: float = 6.0, speed: float = 10.0, lead_gap: float | None = None,
-                   lead_speed: float | None = None, lead_y: float = 0.0, token: str = "straight",
-                   curve: float = 0.0) -> Scene:
-    """A straight road (ROADBLOCK y in [-right, left]) and a human at constant speed; optional lead car
-    whose rear is ``lead_gap`` ahead of the ego front bumper at t0. ``curve`` bends the human path
-    (y = curve * x^2) for family tests."""
-    road = straight_road(MapPolygon("rb", MapType.ROADBLOCK, rect(-30, 200, -right, left)),
-                         MapPolygon("lane", MapType.LANE, rect(-30, 200, -1.8, 1.8)),
-                         route=["lane"], centerline_x=[-30, 200])
-    x = speed * TRAJ_TIMES
-    human = np.stack([x, curve * x**2, np.arctan(2 * curve * x)], axis=1)
-    agents = []
-    if lead_gap is not None:
-        v = speed if lead_speed is None else lead_speed
-        x_lead = FRONT + lead_gap + 4.5 / 2 + v * np.arange(SIM_STEPS) * 0.1  # the 4.5 m car's centre
-        agents.append(car(x_lead, lead_y, vx=v, width=2.0, id="lead"))
-    return build_scene(token, speed=speed, map=road, agents=agents, human=human, log_name="log")
-
-
-def pool_for(scene: Scene, longest: float = 1.2) -> np.ndarray:
-    return rungs.fallback_pool(scene.human_trajectory, (0.9, 1.0, longest))
 
 
 def by_design(result: rungs.SceneRungs, design: str) -> list[rungs.Rung]:
@@ -312,6 +290,51 @@ def test_human_already_past_the_target_is_masked_not_duplicated():
     result = rungs.generate_rungs(scene, pool_for(scene), evaluator="identity", designs=("longitudinal",))
     lon = by_design(result, "longitudinal")
     assert lon[0].reason == rungs.AT_ZERO and not lon[1].masked
+
+
+# ------------------------------------------------------------------------------------ design objects
+def test_the_registry_names_every_design_its_rule_and_its_random_baseline():
+    assert rungs.DESIGNS == ("lateral", "longitudinal")
+    assert rungs.RANDOM_DESIGNS == ("random_lateral", "random_longitudinal")
+    assert {name: d.rule for name, d in rungs.REGISTRY.items()} == {"lateral": "DAC", "longitudinal": "NC"}
+    cfg = rungs.DEFAULT_RUNG_CONFIG
+    for d in rungs.REGISTRY.values():
+        assert rungs.design_of(d.name) is d and rungs.design_of(d.random_name) is d
+        assert rungs.is_random(d.random_name) and not rungs.is_random(d.name)
+        assert d.params(cfg) is getattr(cfg, d.name)  # each design reads its own config section
+    with pytest.raises(rungs.RungError, match="unknown design 'diagonal'"):
+        rungs.design_of("diagonal")
+    with pytest.raises(rungs.RungError, match="unknown design 'diagonal'"):
+        rungs.RungConfig(designs=("diagonal",))
+
+
+@dataclasses.dataclass(frozen=True)
+class AwayFromCurb(rungs.LateralDesign):
+    """A toy third design: the lateral family pushed the other way (toward the far curb), reading the
+    lateral section. Nothing else is written for it: the generator's steps take it as it is."""
+
+    @property
+    def section(self) -> str:
+        return "lateral"
+
+
+def test_a_third_design_is_one_object_through_the_generator_steps():
+    scene = straight_scene(left=1.8, right=3.0)  # nearest curb left: n points right, sign +1 moves right
+    away = AwayFromCurb("away", rule="DAC", sign=1.0, human_relative=True)
+    cfg = rungs.RungConfig(evaluator="identity")
+    setup = rungs.scene_setup(scene, pool_for(scene), cfg)
+    evaluator = rungs.make_evaluator(scene, cfg)
+    plans = rungs.plan_designs(setup, [away, rungs.LATERAL])
+    solved, human_margin = rungs.solve_designs(plans, setup, evaluator)
+    assert human_margin["away"] == pytest.approx(1.8 - HALF_WIDTH) == human_margin["lateral"]
+    emitted = [r for r in solved["away"] if not r.masked]
+    assert len(emitted) == 4 and all(r.design == "away" and r.delta > 0 for r in emitted)
+    for r in emitted:
+        assert r.trajectory[-1, 1] < 0  # toward the right (far) curb
+        assert r.target_margin - TOL <= r.achieved_margin <= r.target_margin
+    drawn = rungs.random_baseline([rungs.Draw(plans["away"], 3)], setup, evaluator)
+    assert [r.design for r in drawn] == ["random_away"] * 3
+    assert all(0 <= r.delta <= plans["away"].cap for r in drawn)
 
 
 # ------------------------------------------------------------------------------------ random baseline

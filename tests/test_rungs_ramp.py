@@ -7,7 +7,6 @@ same-speed lead car at a known bumper gap).
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from itertools import islice
 from pathlib import Path
@@ -17,7 +16,9 @@ import pytest
 
 from navscore_ros.cli import main
 from navscore_ros.core import rungs
-from tests.test_rungs import TOL, by_design, pool_for, straight_scene
+from tests.cliutil import last_json
+from tests.factories import pool_for, straight_scene
+from tests.test_rungs import TOL, by_design
 
 PROCEDURAL = Path(__file__).resolve().parents[1] / "bags" / "procedural_test"
 
@@ -121,7 +122,7 @@ def test_stats_headroom_comes_from_the_planners_proposals(planner, capsys):
 
     assert main(["rungs", "stats", str(PROCEDURAL), "--planner", planner, "--max-scenes", "3", "--no-labels",
                  "--set", "longitudinal.ramp_scale=speed"]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    summary = last_json(capsys.readouterr().out)
     assert summary["planner"] == planner and summary["scenes"] == 3
     assert summary["ramp"]["longitudinal"]["ramp_scale"] == "speed" and summary["ramp"]["lateral"]["ramp_scale"] == "fixed"
     scenes = _first_scenes(3)

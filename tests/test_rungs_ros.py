@@ -11,11 +11,10 @@ import dataclasses
 
 import numpy as np
 import pytest
-from rosutil import call_service_node
-from test_rungs import pool_for, straight_scene
 
 from navscore_ros.core import rungs
-from navscore_ros.core.scene import CandidatePool
+from tests.factories import fallback_pool, straight_scene
+from tests.rosutil import call_service_node
 
 pytestmark = pytest.mark.ros
 
@@ -23,8 +22,9 @@ CLIENT = r"""
 import json, math, pickle, sys, time
 import rclpy
 from navscore_msgs.srv import GenerateRungs
-from navscore_ros import names
-from navscore_ros.ros import convert
+from navscore_ros.wire import names
+from navscore_ros.ros.messages import rclpy_factory
+from navscore_ros.wire import mapping
 
 requests = pickle.load(open(sys.argv[1], "rb"))
 rclpy.init()
@@ -36,8 +36,8 @@ if not client.wait_for_service(timeout_sec=60):
 answers = []
 for kind, scene, pool, designs in requests:
     req = GenerateRungs.Request()
-    req.scene = convert.scene_to_msg(scene)
-    req.pool = convert.pool_to_msg(pool)
+    req.scene = mapping.scene_to_msg(scene, rclpy_factory())
+    req.pool = mapping.pool_to_msg(pool, rclpy_factory())
     req.designs = list(designs)
     if kind == "no_human":
         req.scene.has_human_trajectory = False
@@ -78,20 +78,15 @@ rclpy.shutdown()
 """
 
 
-def _pool(scene, longest=1.2) -> CandidatePool:
-    trajs = pool_for(scene, longest)
-    return CandidatePool(scene.token, "fallback", trajs, np.zeros(len(trajs)), np.zeros((1, 4), np.float32))
-
-
 def test_rung_service_answers_good_requests_and_rejects_bad_ones(tmp_path):
     curb = straight_scene(left=1.8, token="curb")
     lead = straight_scene(lead_gap=1.5, right=1.8, speed=4.0, token="lead")
     requests = [
-        ("good", curb, _pool(curb), ["lateral"]),
-        ("no_human", curb, _pool(curb), []),
-        ("empty_pool", curb, _pool(curb), []),
-        ("nan_pool", curb, _pool(curb), []),
-        ("good", lead, _pool(lead, 1.5), ["longitudinal", "random_longitudinal"]),
+        ("good", curb, fallback_pool(curb), ["lateral"]),
+        ("no_human", curb, fallback_pool(curb), []),
+        ("empty_pool", curb, fallback_pool(curb), []),
+        ("nan_pool", curb, fallback_pool(curb), []),
+        ("good", lead, fallback_pool(lead, 1.5), ["longitudinal", "random_longitudinal"]),
     ]
     answers, node_out = call_service_node("rung_generator_node", CLIENT, requests, tmp_path, timeout=120)
     assert [a["success"] for a in answers] == [True, False, False, False, True], answers
@@ -118,7 +113,7 @@ def test_rung_service_answers_good_requests_and_rejects_bad_ones(tmp_path):
 
 def test_rung_service_rejects_a_pool_of_another_scene_and_keeps_serving(tmp_path):
     curb = straight_scene(left=1.8, token="curb")
-    requests = [("wrong_token", curb, _pool(curb), ["lateral"]), ("good", curb, _pool(curb), ["lateral"])]
+    requests = [("wrong_token", curb, fallback_pool(curb), ["lateral"]), ("good", curb, fallback_pool(curb), ["lateral"])]
     answers, node_out = call_service_node("rung_generator_node", CLIENT, requests, tmp_path, timeout=120)
     assert [a["success"] for a in answers] == [False, True], answers
     assert "'curb'" in answers[0]["message"] and "'someone_else'" in answers[0]["message"], answers[0]
@@ -134,7 +129,7 @@ def test_rung_service_rejects_non_physical_values_and_other_content(tmp_path):
 
     curb = straight_scene(left=1.8, token="curb")
     wider = straight_scene(left=2.4, token="curb")  # same token, other content
-    pool = dataclasses.replace(_pool(curb), scene_sha256=scene_sha256(curb))
+    pool = dataclasses.replace(fallback_pool(curb), scene_sha256=scene_sha256(curb))
     requests = [("huge_heading", curb, pool, ["lateral"]), ("scene_heading", curb, pool, ["lateral"]),
                 ("other_content", wider, pool, ["lateral"]), ("good", curb, pool, ["lateral"])]
     answers, node_out = call_service_node("rung_generator_node", CLIENT, requests, tmp_path, timeout=120)

@@ -230,7 +230,8 @@ def test_bad_stride(raw):
 
 
 def test_shipped_bag_is_the_current_import(repo, converted):
-    from navscore_ros.core.data.bags import FLOAT_CONTRACT, SCENE_TOPIC, diff_messages, read_scenes
+    from navscore_ros.core.data.bags import FLOAT_CONTRACT, diff_messages, read_scenes
+    from navscore_ros.wire.names import SCENE_TOPIC
 
     bag = repo / "bags" / "nuscenes_mini"
     size = sum(f.stat().st_size for f in bag.iterdir())

@@ -12,12 +12,11 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from navscore_ros import names
-from navscore_ros.core.data import bags
 from navscore_ros.core.data.bags import BagWriter, read_pools, read_scenes, read_selections
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
 from navscore_ros.core.planners import LoggedPoolPlanner, PlannerInputError
 from navscore_ros.core.scene import CandidatePool, SceneValidationError, Selection, check_pool_matches, scene_sha256
+from navscore_ros.wire import mapping, names
 from tests.rosutil import REPO
 
 
@@ -117,8 +116,8 @@ def _strip_sha256_field(text: str) -> str:
 
 
 def test_upgrade_gives_the_pools_of_an_older_bag_the_checksum_of_their_scene(tmp_path):
-    from navscore_ros.core.data.bags.msgtypes import build_typestore, msg_dir
     from navscore_ros.core.data.bags.upgrade import upgrade
+    from navscore_ros.wire.msgtypes import build_typestore, msg_dir
 
     texts = {p.stem: p.read_text() for p in sorted(msg_dir().glob("*.msg"))}
     old = build_typestore({**texts, "CandidatePool": _strip_sha256_field(texts["CandidatePool"]),
@@ -138,10 +137,10 @@ def test_upgrade_gives_the_pools_of_an_older_bag_the_checksum_of_their_scene(tmp
         pc = w.add_connection(names.CANDIDATES_TOPIC, names.POOL_TYPE, typestore=old)
         lc = w.add_connection(names.SELECTION_TOPIC, names.SELECTION_TYPE, typestore=old)
         for i, (scene, pool) in enumerate(zip(scenes, pools, strict=True)):
-            w.write(sc, 3 * i + 1, old.serialize_cdr(bags.scene_to_msg(scene, make), names.SCENE_TYPE))
-            w.write(pc, 3 * i + 2, old.serialize_cdr(bags.pool_to_msg(pool, make), names.POOL_TYPE))
+            w.write(sc, 3 * i + 1, old.serialize_cdr(mapping.scene_to_msg(scene, make), names.SCENE_TYPE))
+            w.write(pc, 3 * i + 2, old.serialize_cdr(mapping.pool_to_msg(pool, make), names.POOL_TYPE))
             if i == 0:
-                w.write(lc, 3, old.serialize_cdr(bags.selection_to_msg(sel, make), names.SELECTION_TYPE))
+                w.write(lc, 3, old.serialize_cdr(mapping.selection_to_msg(sel, make), names.SELECTION_TYPE))
     assert upgrade(path, tmp_path / "new") == 2 * len(scenes) + 1
     got = list(read_pools(tmp_path / "new"))
     assert [p.scene_sha256 for p in got] == [scene_sha256(s) for s in scenes]

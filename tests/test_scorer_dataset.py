@@ -23,6 +23,7 @@ from navscore_ros.core.planners import PlannerInputError, load_planner
 from navscore_ros.core.rungs import generate_rungs, load_config
 from navscore_ros.core.scorer import dataset as ds
 from navscore_ros.foundation.compute import cpu_threads
+from tests.cliutil import last_json
 from tests.raycluster import require_ray
 
 REPO = Path(__file__).resolve().parents[1]
@@ -345,14 +346,14 @@ def test_cli_build_and_info(bag, tmp_path, capsys):
     out = tmp_path / "cli"
     assert main(["dataset", "build", "--planner", "mf8", "--scenes", str(bag), "--design", "lateral",
                  "--out", str(out), "--max-scenes", "4", "--quiet"]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    summary = last_json(capsys.readouterr().out)
     assert summary["scenes"] == 4 and summary["shards_built"] == 1 and summary["errors"] == 0
     assert set(summary) == {"out", "scenes", "pool_rows", "extra_rows", "errors", "shards_valid", "shards_built",
                             "shards_rebuilt_damaged", "shards_rebuilt_stale", "seconds"}
     assert summary["extra_rows"]["lateral"] > 0
     assert main(["dataset", "info", str(out)]) == 0
     text = capsys.readouterr().out
-    info = json.loads(text.strip().splitlines()[-1])
+    info = last_json(text)
     assert info["planner"] == "mf8" and info["design"] == "lateral" and info["scenes"] == 4
     assert info["stale"] == [] and info["damaged"] == [] and info["scenes_checked"]
     assert set(info["label_rates"]) == {"pool", "lateral"} and "rung lateral" in text
@@ -379,7 +380,7 @@ def test_damage_is_reported_refused_by_train_scorer_and_rebuilt(built, bag, tmp_
 
     assert main(["dataset", "info", str(out)]) == 1
     text = capsys.readouterr().out
-    info = json.loads(text.strip().splitlines()[-1])
+    info = last_json(text)
     assert info["complete"] is False and info["build_finished"] is True
     assert info["damaged"] == [f"shards/{log0}.npz", f"shards/{log1}.npz"]
     problems = {d["file"]: d["problem"] for d in info["damaged_problems"]}
@@ -407,7 +408,7 @@ def test_damage_is_reported_refused_by_train_scorer_and_rebuilt(built, bag, tmp_
     for log in WINDOWS:
         _arrays_equal(_shard(out, log), _shard(built[0], log))
     assert main(["dataset", "info", str(out)]) == 0
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["complete"] is True
+    assert last_json(capsys.readouterr().out)["complete"] is True
 
 
 def test_a_broken_sidecar_alone_is_damage(built, tmp_path, capsys):
@@ -419,10 +420,37 @@ def test_a_broken_sidecar_alone_is_damage(built, tmp_path, capsys):
     (out / "shards" / f"{log0}.json").write_text("{not json")
     (out / "shards" / f"{log1}.json").unlink()
     assert main(["dataset", "info", str(out)]) == 1
-    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    info = last_json(capsys.readouterr().out)
     assert info["complete"] is False and info["damaged"] == [f"shards/{log0}.npz", f"shards/{log1}.npz"]
     problems = [d["problem"] for d in info["damaged_problems"]]
     assert problems == [f"sidecar {log0}.json is not valid JSON (JSONDecodeError: Expecting property name enclosed "
                         "in double quotes: line 1 column 2 (char 1))", f"sidecar {log1}.json missing"]
     with pytest.raises(ds.DatasetError, match="damaged, refused"):
         ds.load_dataset(out)
+
+
+def test_typed_manifest_reads_and_writes_the_same_json(built, tmp_path):
+    """`Manifest` round-trips the written manifest.json (keys, values and their order), the file is the
+    strict JSON of its `to_json()`, and a manifest of an older build (no reference_version, complete,
+    errors) still loads, with the defaults the readers always assumed; a manifest lacking a key every
+    reader needs is a clear DatasetError."""
+    from navscore_ros.foundation.files import json_text
+
+    text = (built[0] / "manifest.json").read_text()
+    raw = json.loads(text)
+    out, m = ds.load_manifest(built[0])
+    assert out == built[0] and m.to_json() == raw and list(m.to_json()) == list(raw)
+    assert json_text(m.to_json(), indent=1) + "\n" == text
+    assert [e.log for e in m.shards] == list(WINDOWS) and m.sources == ("lateral", "longitudinal")
+    assert m.shards[0] == ds.ShardEntry.from_json(raw["shards"][0])
+    old = tmp_path / "old"
+    shutil.copytree(built[0], old)
+    legacy = {k: v for k, v in raw.items() if k not in ("reference_version", "complete", "errors")}
+    (old / "manifest.json").write_text(json.dumps(legacy))
+    lm = ds.load_manifest(old)[1]
+    assert lm.complete and lm.errors == () and lm.reference_version == raw["reference_version"]
+    assert ds.load_dataset(old).num_scenes == ds.load_dataset(built[0]).num_scenes == 12
+    assert ds.inspect_dataset(old)["complete"] is True
+    (old / "manifest.json").write_text(json.dumps({k: v for k, v in raw.items() if k != "planner_checkpoint"}))
+    with pytest.raises(ds.DatasetError, match="lacks \\['planner_checkpoint'\\]"):
+        ds.load_manifest(old)

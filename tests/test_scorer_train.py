@@ -21,6 +21,7 @@ from navscore_ros.core.planners import load_planner
 from navscore_ros.core.scorer import dataset as ds
 from navscore_ros.core.scorer.model import load_scorer
 from navscore_ros.core.scorer.train import SceneBatches, TrainConfig, train_scorer, validate
+from tests.cliutil import last_json
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = {"width": 16, "heads": 2, "ffn": 32, "layers": 1}
@@ -121,7 +122,7 @@ def test_cli_dataset_train_and_eval(logs, tmp_path, capsys):
     ckpt = tmp_path / "mf8_test.pt"
     assert main(["train-scorer", "--config", str(cfg), "--set", "sources=[lateral]", "--out", str(ckpt),
                  "--quiet"]) == 0
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["best_epoch"] == 1
+    assert last_json(capsys.readouterr().out)["best_epoch"] == 1
     assert json.loads(ckpt.with_suffix(".json").read_text())["sources"] == ["lateral"]
     scenes_csv = tmp_path / "eval.csv"
     assert main(["eval", "--planner", "mf8", "--scorer", str(ckpt), "--against", str(ckpt), "--scenes", str(bag),
@@ -141,7 +142,7 @@ def test_experiment_smoke(tmp_path, capsys):
     out = tmp_path / "smoke"
     assert main(["experiment", "--config", str(REPO / "config/experiments/smoke.yaml"), "--out", str(out),
                  "--quiet", "--export", str(tmp_path / "exported")]) == 0
-    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    last = last_json(capsys.readouterr().out)
     variants = ("plain", "design", "design+exact", "plain-agents")
     res = json.loads((out / "results.json").read_text())
     chosen = ("default",) if res["planners"]["mf8"]["default"]["variant"] else ()

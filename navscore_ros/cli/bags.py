@@ -36,7 +36,7 @@ from navscore_ros.core.data.bags import (
 from navscore_ros.core.data.bags.upgrade import upgrade
 from navscore_ros.core.data.make_sample_tiny import synthetic_pool, synthetic_scene
 from navscore_ros.foundation.files import json_text
-from navscore_ros.names import POOL_TYPE, SCENE_TYPE
+from navscore_ros.wire.names import POOL_TYPE, SCENE_TYPE
 
 
 def register(subparsers, bench) -> None:

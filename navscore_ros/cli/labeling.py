@@ -34,6 +34,7 @@ import cProfile
 import io
 import pstats
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -129,82 +130,49 @@ def _same(a: metric.Labels, b: metric.Labels) -> bool:
             and a.human == b.human and a.metric_version == b.metric_version)
 
 
+@dataclass(frozen=True)
+class BackendTimes:
+    """Fast path and baseline over the same pools: wall and CPU seconds of every pass per backend, the
+    candidates each pass labels, and whether both backends label every pool identically."""
+
+    walls: dict[str, list[float]]
+    cpus: dict[str, list[float]]
+    candidates: int
+    identical: bool
+
+    def cps(self, backend: str, cpu: bool = False) -> float:
+        """Candidates/s of the best pass (wall clock, or CPU time with ``cpu``)."""
+        return self.candidates / min((self.cpus if cpu else self.walls)[backend])
+
+
 def _bench(args: argparse.Namespace) -> int:
-    rng = np.random.default_rng(args.seed)
-    scenes = _scenes(args, rng)
+    scenes = _scenes(args, np.random.default_rng(args.seed))
     first_call_s = labeling.warm_up()  # numba's import and the kernels, before anything else runs them
-    work = []
-    context_seconds = 0.0
-    for scene, pool, previous in scenes:
-        start = time.perf_counter()
-        ctx = SceneContext.build(scene)
-        context_seconds += time.perf_counter() - start
-        work.append((ctx, pool, previous))
+    work, context_seconds = _contexts(scenes)
     source = f"bag {args.scenes_bag} (dense pools)" if args.scenes_bag else f"random, {args.agents} agents"
     print(f"scenes: {len(work)} ({source}), pools of {args.pool}, threads: 1; SceneContext.build "
           f"(maps, PDM-Closed reference, reference + human): {context_seconds / len(work) * 1e3:.1f} ms/scene, once")
-
-    def run(backend: str) -> list[metric.Labels]:
-        return [labeling.label(ctx, pool, previous=previous, backend=backend)
-                for ctx, pool, previous in work for _ in range(args.repeats)]
-
-    warm = [(labeling.label(ctx, pool, previous=previous, backend=FAST),  # warm-up (constant matrices, kernels)
-             labeling.label(ctx, pool, previous=previous, backend=BASELINE)) for ctx, pool, previous in work]
-    identical = all(_same(fast, base) for fast, base in warm)
-    n = len(work) * args.repeats * args.pool
-    walls: dict[str, list[float]] = {FAST: [], BASELINE: []}
-    cpus: dict[str, list[float]] = {FAST: [], BASELINE: []}
-    for _ in range(args.passes):  # alternating: a drifting machine slows both alike; best of the passes
-        for backend in (BASELINE, FAST):
-            start, start_cpu = time.perf_counter(), time.thread_time()
-            run(backend)
-            cpus[backend].append(time.thread_time() - start_cpu)
-            walls[backend].append(time.perf_counter() - start)
-    cps = {k: n / min(v) for k, v in walls.items()}
-    cpu_cps = {k: n / min(v) for k, v in cpus.items()}
+    times = _time_backends(work, args.repeats, args.passes, args.pool)
     n_pools = len(work) * args.repeats
     for name, backend in (("fast path", FAST), ("baseline ", BASELINE)):
-        print(f"{name} : {cps[backend]:10.0f} candidates/s  ({min(walls[backend]) / n_pools * 1e3:.2f} ms per pool of "
-              f"{args.pool}, best of {args.passes} passes; median pass {n / float(np.median(walls[backend])):.0f}/s; "
-              f"CPU time {cpu_cps[backend]:.0f}/s)  backend={backend}")
-    speedup, cpu_speedup = cps[FAST] / cps[BASELINE], cpu_cps[FAST] / cpu_cps[BASELINE]
-    print(f"speedup   : {speedup:10.2f}x  (CPU time {cpu_speedup:.2f}x); labels identical: {identical}; "
+        print(f"{name} : {times.cps(backend):10.0f} candidates/s  ({min(times.walls[backend]) / n_pools * 1e3:.2f} ms "
+              f"per pool of {args.pool}, best of {args.passes} passes; median pass "
+              f"{times.candidates / float(np.median(times.walls[backend])):.0f}/s; CPU time "
+              f"{times.cps(backend, cpu=True):.0f}/s)  backend={backend}")
+    speedup, cpu_speedup = times.cps(FAST) / times.cps(BASELINE), times.cps(FAST, True) / times.cps(BASELINE, True)
+    print(f"speedup   : {speedup:10.2f}x  (CPU time {cpu_speedup:.2f}x); labels identical: {times.identical}; "
           f"fast path's first use in this process (numba import + kernels): {first_call_s:.2f} s")
-    repeats = max(3, min(200, 20000 // args.pool))
-    sims = {backend: bench_simulate(n_candidates=args.pool, repeats=repeats, backend=backend)
-            for backend in (BASELINE, FAST)}
-    sims20 = {backend: bench_simulate(n_candidates=20, repeats=200, backend=backend) for backend in (BASELINE, FAST)}
-    for pool_size, table in ((args.pool, sims), (20, sims20)):
-        print(f"simulator : {table[FAST]['sims_per_s']:10.0f} simulations/s ({table[FAST]['ms_per_pool_median']:.2f} ms "
-              f"median, {table[FAST]['cpu_ms_per_pool_min']:.2f} CPU ms best per pool of {pool_size}); baseline "
-              f"{table[BASELINE]['sims_per_s']:.0f}/s ({table[BASELINE]['ms_per_pool_median']:.2f} ms median)")
-
-    oracle_cps = float("nan")
-    if args.oracle_scenes:
-        start = time.perf_counter()
-        n_oracle = 0
-        for ctx, pool, previous in work[: args.oracle_scenes]:
-            oracle.label(ctx.scene, pool, ctx.reference, previous)
-            n_oracle += len(pool)
-        oracle_s = time.perf_counter() - start
-        oracle_cps = n_oracle / oracle_s
-        print(f"oracle    : {oracle_cps:10.1f} candidates/s  ({oracle_s / n_oracle * 1e3:.1f} ms per candidate, "
-              f"{n_oracle} candidates)")
-    ratio = cps[FAST] / oracle_cps if oracle_cps == oracle_cps else float("nan")
+    sims, sims20 = _bench_simulator(args.pool)
+    oracle_cps = _bench_oracle(work[: args.oracle_scenes]) if args.oracle_scenes else float("nan")
+    ratio = times.cps(FAST) / oracle_cps if oracle_cps == oracle_cps else float("nan")
     print(f"ratio     : {ratio:10.1f}x  (fast path / oracle)")
-
     if args.profile:
-        prof = cProfile.Profile()
-        prof.enable()
-        run(FAST)
-        prof.disable()
-        out = io.StringIO()
-        pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(18)
-        print(out.getvalue())
-    print(json_text({"fast_cps": round(cps[FAST], 1), "fast_cpu_cps": round(cpu_cps[FAST], 1),
-                     "baseline_cps": round(cps[BASELINE], 1), "baseline_cpu_cps": round(cpu_cps[BASELINE], 1),
+        print(_profile(lambda: _label_all(work, args.repeats, FAST)))
+    print(json_text({"fast_cps": round(times.cps(FAST), 1), "fast_cpu_cps": round(times.cps(FAST, True), 1),
+                     "baseline_cps": round(times.cps(BASELINE), 1),
+                     "baseline_cpu_cps": round(times.cps(BASELINE, True), 1),
                      "speedup": round(speedup, 2), "cpu_speedup": round(cpu_speedup, 2),
-                     "labels_identical": identical, "first_call_s": round(first_call_s, 3),
+                     "labels_identical": times.identical, "first_call_s": round(first_call_s, 3),
                      "oracle_cps": round(oracle_cps, 2), "ratio": round(ratio, 1),
                      "sim_per_s": round(sims[FAST]["sims_per_s"], 1),
                      "sim_baseline_per_s": round(sims[BASELINE]["sims_per_s"], 1),
@@ -214,3 +182,73 @@ def _bench(args: argparse.Namespace) -> int:
                      "scenes_bag": args.scenes_bag, "threads": 1,
                      "context_ms_per_scene": round(context_seconds / len(work) * 1e3, 2)}))
     return 0
+
+
+def _contexts(scenes: list) -> tuple[list, float]:
+    """([(SceneContext, pool, previous)], seconds building the contexts): built once, outside the timing."""
+    work = []
+    seconds = 0.0
+    for scene, pool, previous in scenes:
+        start = time.perf_counter()
+        ctx = SceneContext.build(scene)
+        seconds += time.perf_counter() - start
+        work.append((ctx, pool, previous))
+    return work, seconds
+
+
+def _label_all(work: list, repeats: int, backend: str) -> list[metric.Labels]:
+    return [labeling.label(ctx, pool, previous=previous, backend=backend)
+            for ctx, pool, previous in work for _ in range(repeats)]
+
+
+def _time_backends(work: list, repeats: int, passes: int, pool_size: int) -> BackendTimes:
+    """Both backends warmed up and compared label by label, then timed in alternating passes (a drifting
+    machine slows both alike; the best pass of each counts)."""
+    warm = [(labeling.label(ctx, pool, previous=previous, backend=FAST),  # warm-up (constant matrices, kernels)
+             labeling.label(ctx, pool, previous=previous, backend=BASELINE)) for ctx, pool, previous in work]
+    identical = all(_same(fast, base) for fast, base in warm)
+    walls: dict[str, list[float]] = {FAST: [], BASELINE: []}
+    cpus: dict[str, list[float]] = {FAST: [], BASELINE: []}
+    for _ in range(passes):
+        for backend in (BASELINE, FAST):
+            start, start_cpu = time.perf_counter(), time.thread_time()
+            _label_all(work, repeats, backend)
+            cpus[backend].append(time.thread_time() - start_cpu)
+            walls[backend].append(time.perf_counter() - start)
+    return BackendTimes(walls, cpus, len(work) * repeats * pool_size, identical)
+
+
+def _bench_simulator(pool: int) -> tuple[dict, dict]:
+    """The simulator alone on both backends, for pools of ``pool`` and of 20 (printed; {backend: figures} each)."""
+    repeats = max(3, min(200, 20000 // pool))
+    sims = {backend: bench_simulate(n_candidates=pool, repeats=repeats, backend=backend) for backend in (BASELINE, FAST)}
+    sims20 = {backend: bench_simulate(n_candidates=20, repeats=200, backend=backend) for backend in (BASELINE, FAST)}
+    for pool_size, table in ((pool, sims), (20, sims20)):
+        print(f"simulator : {table[FAST]['sims_per_s']:10.0f} simulations/s ({table[FAST]['ms_per_pool_median']:.2f} ms "
+              f"median, {table[FAST]['cpu_ms_per_pool_min']:.2f} CPU ms best per pool of {pool_size}); baseline "
+              f"{table[BASELINE]['sims_per_s']:.0f}/s ({table[BASELINE]['ms_per_pool_median']:.2f} ms median)")
+    return sims, sims20
+
+
+def _bench_oracle(work: list) -> float:
+    """Candidates/s of the plain oracle on ``work`` (printed)."""
+    start = time.perf_counter()
+    n_oracle = 0
+    for ctx, pool, previous in work:
+        oracle.label(ctx.scene, pool, ctx.reference, previous)
+        n_oracle += len(pool)
+    oracle_s = time.perf_counter() - start
+    print(f"oracle    : {n_oracle / oracle_s:10.1f} candidates/s  ({oracle_s / n_oracle * 1e3:.1f} ms per candidate, "
+          f"{n_oracle} candidates)")
+    return n_oracle / oracle_s
+
+
+def _profile(fn) -> str:
+    """A cProfile summary (top 18 by own time) of ``fn()``."""
+    prof = cProfile.Profile()
+    prof.enable()
+    fn()
+    prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(18)
+    return out.getvalue()

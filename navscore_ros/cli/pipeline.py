@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from navscore_ros.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress
+from navscore_ros.foundation.checks import check_output_file
 from navscore_ros.foundation.files import json_text
 
 

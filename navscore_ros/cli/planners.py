@@ -27,7 +27,7 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from navscore_ros.checks import check_output_file
+from navscore_ros.cli.options import parse_engines
 from navscore_ros.cli.progress import add_quiet_argument, progress, show_progress
 from navscore_ros.core.data.bags import BagWriter, message_counts, read_scenes
 from navscore_ros.core.data.procedural import generate_scenes, load_config
@@ -35,9 +35,10 @@ from navscore_ros.core.metric import EPDMSConfig
 from navscore_ros.core.planners import LoggedPoolPlanner, load_planner
 from navscore_ros.core.planners.config import PROFILES, profile_config
 from navscore_ros.core.planners.stats import pool_statistics
+from navscore_ros.foundation.checks import check_output_file
 from navscore_ros.foundation.files import json_text
 from navscore_ros.foundation.paths import CHECKOUT
-from navscore_ros.names import SCENE_TYPE
+from navscore_ros.wire.names import SCENE_TYPE
 
 DEFAULT_CONFIG = CHECKOUT / "config" / "planners.yaml"
 PROFILE_CHOICES = tuple(PROFILES)  # the built-in learned planners: dd20, mf8
@@ -148,13 +149,15 @@ def _load_overrides(config: str, profile: str) -> dict:
 
 def cmd_train(args) -> int:
     # torch (and the modules that import it) only for the commands that run a model
+    import torch
 
     from navscore_ros.core.planners.learned import default_checkpoint, save_checkpoint
     from navscore_ros.core.planners.train import train_planner
-    from navscore_ros.foundation.compute import pick_device, set_cpu_threads
+    from navscore_ros.foundation.compute import pick_device
 
     check_output_file(args.out or default_checkpoint(args.profile), "--out")  # written after the training
-    set_cpu_threads(args.threads)
+    if args.threads:
+        torch.set_num_threads(args.threads)  # torch's only (the flag's meaning): BLAS keeps its default
     overrides = _load_overrides(args.config, args.profile)
     if args.epochs is not None:
         overrides["epochs"] = args.epochs
@@ -280,14 +283,8 @@ def _bench_scenes(path: str | None, procedural_logs: int) -> tuple[list, str]:
 def cmd_bench(args) -> int:
     from navscore_ros.core.inference import empty_cache
     from navscore_ros.core.planners.bench import BENCH_ENGINES, bench_planner_engines
-    from navscore_ros.foundation.compute import set_cpu_threads
 
-    engines = BENCH_ENGINES if args.engines == "all" else tuple(e.strip() for e in args.engines.split(",") if e.strip())
-    unknown = sorted(set(engines) - set(BENCH_ENGINES))
-    if unknown or not engines:
-        raise ValueError(f"--engines: unknown {', '.join(unknown) or 'none given'} "
-                         f"(expected {', '.join(BENCH_ENGINES)} or all)")
-    set_cpu_threads(1)
+    engines = parse_engines(args.engines, BENCH_ENGINES)  # bench_planner_engines runs on one thread
     scenes, source = _bench_scenes(args.scenes, args.procedural_logs)
     results = {}
     for profile in [p.strip() for p in args.profiles.split(",") if p.strip()]:

@@ -30,15 +30,13 @@ import argparse
 import os
 import sys
 import time
-from collections import Counter, defaultdict
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 
-from navscore_ros.checks import check_output_file
 from navscore_ros.cli.progress import add_quiet_argument, progress
-from navscore_ros.core import metric, rungs, sim
+from navscore_ros.core import rungs
 from navscore_ros.core.data.bags import message_counts, read_pools, read_scenes
 from navscore_ros.core.planners import load_planner
 from navscore_ros.core.scene import (
@@ -53,10 +51,11 @@ from navscore_ros.core.scene import (
     Scene,
 )
 from navscore_ros.foundation import config
+from navscore_ros.foundation.checks import check_output_file
 from navscore_ros.foundation.compute import THREAD_VARS, single_thread_env
 from navscore_ros.foundation.files import json_text
 from navscore_ros.foundation.paths import CHECKOUT
-from navscore_ros.names import SCENE_TYPE
+from navscore_ros.wire.names import SCENE_TYPE
 
 DEFAULT_BENCH_SCENES = CHECKOUT / "bags" / "nuscenes_mini"
 PLANNER_BATCH = 32  # scenes per planner forward pass (dd20 / mf8)
@@ -74,17 +73,17 @@ def register(subparsers, bench) -> None:
     _common_args(s)
     s.add_argument("--random", action="store_true", help="also generate and label the random baseline")
     s.add_argument("--no-labels", action="store_true", help="skip labeling (rates and margins only)")
-    s.add_argument("--designs", default="lateral,longitudinal",
-                   help="comma-separated designs (lateral, longitudinal; --random adds their random baselines)")
+    s.add_argument("--designs", default=",".join(rungs.DESIGNS),
+                   help=f"comma-separated designs ({', '.join(rungs.DESIGNS)}; --random adds their random baselines)")
     s.add_argument("--json", default=None, help="also write the summary to this file")
     s.set_defaults(func=cmd_stats)
 
     f = sub.add_parser("figure", help="Fig. 3-like PNGs: one lateral and one longitudinal scene with all rungs")
     _common_args(f)
     f.add_argument("--out", default=str(CHECKOUT / "docs" / "figures"), help="output directory")
-    f.add_argument("--lateral-token", default=None)
-    f.add_argument("--longitudinal-token", default=None)
-    f.add_argument("--designs", default="lateral,longitudinal", help="comma-separated designs to draw")
+    for name in rungs.DESIGNS:
+        f.add_argument(f"--{name}-token", default=None, help=f"the scene of the {name} figure (default: searched)")
+    f.add_argument("--designs", default=",".join(rungs.DESIGNS), help="comma-separated designs to draw")
     f.set_defaults(func=cmd_figure)
 
     b = bench.add_parser("rungs", help="ms and simulations per scene, both designs (8 rungs), one CPU core")
@@ -199,86 +198,20 @@ def scenes_with_pools(args):
 
 
 # ------------------------------------------------------------------------------------------ stats
-def _percentiles(values) -> dict:
-    v = np.asarray(values, dtype=float)
-    if not len(v):
-        return {}
-    q = np.percentile(v, [0, 5, 50, 95, 100])
-    return {"min": q[0], "p5": q[1], "p50": q[2], "p95": q[3], "max": q[4], "mean_abs": float(np.abs(v).mean())}
-
-
-def rung_statistics(records: list[dict]) -> dict:
-    """Aggregate per-rung records (design, index, masked, reason, target, achieved, DAC, NC, TTC)."""
-    groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
-    for r in records:
-        groups[(r["design"], r["index"])].append(r)
-    out: dict[str, dict] = {}
-    for (design, k), rows in sorted(groups.items()):
-        n = len(rows)
-        emitted = [r for r in rows if not r["masked"]]
-        entry = {"n": n, "emitted": len(emitted), "emitted_rate": len(emitted) / n if n else 0.0,
-                 "masked_reasons": dict(Counter(r["reason"] for r in rows if r["masked"]))}
-        base = design.removeprefix("random_")
-        rule = "DAC" if base == "lateral" else "NC"
-        labeled = [r for r in emitted if r.get(rule) is not None and np.isfinite(r[rule])]
-        if labeled:
-            passed = np.array([r[rule] == 1.0 for r in labeled])
-            ttc = np.array([r["TTC"] == 1.0 for r in labeled if np.isfinite(r.get("TTC", np.nan))])
-            if design.startswith("random_"):
-                entry[f"{rule}_pass_rate"] = float(passed.mean())
-                entry["TTC_pass_rate"] = float(ttc.mean()) if len(ttc) else None
-            elif k == 0:  # near-miss: should pass its rule
-                entry[f"near_miss_{rule}_pass_rate"] = float(passed.mean())
-                entry["near_miss_TTC_pass_rate"] = float(ttc.mean()) if len(ttc) else None
-            else:  # violation: should fail it
-                entry[f"violation_{rule}_fail_rate"] = float(1.0 - passed.mean())
-                entry["violation_TTC_fail_rate"] = float(1.0 - ttc.mean()) if len(ttc) else None
-        if not design.startswith("random_"):
-            err = [r["achieved"] - r["target"] for r in emitted]
-            entry["achieved_minus_target"] = _percentiles(err)
-        out[f"{design}[{k}]"] = entry
-    return out
-
-
-def _records(result) -> list[dict]:
-    labels = result.labels
-    rows, j = [], 0
-    for r in result.rungs:
-        row = {"design": r.design, "index": r.index, "masked": r.masked, "reason": r.reason,
-               "target": r.target_margin, "achieved": r.achieved_margin}
-        if labels is not None and not r.masked:
-            for name in ("DAC", "NC", "TTC"):
-                row[name] = float(np.asarray(getattr(labels, name))[j])
-            j += 1
-        rows.append(row)
-    return rows
-
-
-def cmd_stats(args) -> int:
-    cfg = _config(args)
+def _stats_designs(args) -> tuple[str, ...]:
+    """--designs (checked against the registry), plus their random baselines with --random."""
     base = tuple(d for d in args.designs.split(",") if d)
-    unknown = [d for d in base if d not in rungs.DESIGNS]
+    unknown = [d for d in base if d not in rungs.REGISTRY]
     if unknown or not base:
         raise rungs.RungError(f"--designs {args.designs!r}: unknown {unknown} (known: {rungs.DESIGNS})")
-    designs = base + (tuple(f"random_{d}" for d in base) if args.random else ())
-    check_output_file(args.json, "--json")  # written after every scene is labelled
-    records, scenes, sims, headroom_masked, headrooms = [], 0, 0, 0, []
-    t0 = time.perf_counter()
-    for scene, pool in progress(scenes_with_pools(args), args.quiet, total=scene_total(args), desc="rungs",
-                                unit="scene"):
-        result = rungs.generate_rungs(scene, pool, cfg, designs=designs, label=not args.no_labels)
-        records += _records(result)
-        scenes += 1
-        sims += result.simulations
-        headroom_masked += result.headroom < cfg.min_headroom
-        headrooms.append(result.headroom)
-    if not scenes:
-        raise ValueError(f"{args.scenes}: no scene with a human trajectory (and a pool) to build rungs from")
-    per_rung = rung_statistics(records)
-    hr = _percentiles(headrooms)
-    print(f"{scenes} scenes, planner {args.planner}: headroom R p5/p50/p95 {hr['p5']:.2f}/{hr['p50']:.2f}/"
-          f"{hr['p95']:.2f} m, {headroom_masked} scenes with R < {cfg.min_headroom} m")
-    for key, entry in per_rung.items():
+    return base + (tuple(rungs.REGISTRY[d].random_name for d in base) if args.random else ())
+
+
+def _print_stats(summary: dict, min_headroom: float) -> None:
+    hr = summary["headroom_m"]
+    print(f"{summary['scenes']} scenes, planner {summary['planner']}: headroom R p5/p50/p95 {hr['p5']:.2f}/"
+          f"{hr['p50']:.2f}/{hr['p95']:.2f} m, {summary['headroom_masked_scenes']} scenes with R < {min_headroom} m")
+    for key, entry in summary["rungs"].items():
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(entry["masked_reasons"].items())) or "-"
         rules = {k: v for k, v in entry.items() if k.endswith("_rate") and k != "emitted_rate" and v is not None}
         err = entry.get("achieved_minus_target", {})
@@ -287,12 +220,21 @@ def cmd_stats(args) -> int:
         rules_s = "  ".join(f"{k} {v:.3f}" for k, v in rules.items())
         print(f"{key:24s} emitted {entry['emitted']:4d}/{entry['n']:4d} ({entry['emitted_rate']:.3f})  "
               f"masked: {reasons}  {rules_s}{err_s}")
-    summary = {"scenes": scenes, "planner": args.planner, "evaluator": cfg.evaluator,
-               "ramp": {d: {"ramp_scale": getattr(cfg, d).ramp_scale, "ramp_s0": getattr(cfg, d).ramp_s0,
-                            "ramp_time": getattr(cfg, d).ramp_time} for d in rungs.DESIGNS},
-               "headroom_masked_scenes": int(headroom_masked), "headroom_m": _percentiles(headrooms),
-               "sims_per_scene": sims / scenes,
-               "seconds": round(time.perf_counter() - t0, 3), "rungs": per_rung}
+
+
+def cmd_stats(args) -> int:
+    cfg = _config(args)
+    designs = _stats_designs(args)
+    check_output_file(args.json, "--json")  # written after every scene is labelled
+    tally = rungs.StatsTally(cfg.min_headroom)
+    t0 = time.perf_counter()
+    for scene, pool in progress(scenes_with_pools(args), args.quiet, total=scene_total(args), desc="rungs",
+                                unit="scene"):
+        tally.add(rungs.generate_rungs(scene, pool, cfg, designs=designs, label=not args.no_labels))
+    if not tally.scenes:
+        raise ValueError(f"{args.scenes}: no scene with a human trajectory (and a pool) to build rungs from")
+    summary = tally.summary(args.planner, cfg, time.perf_counter() - t0)
+    _print_stats(summary, cfg.min_headroom)
     if args.json:
         Path(args.json).write_text(json_text(summary, indent=2))
     print(json_text(summary))
@@ -306,22 +248,11 @@ def cmd_figure(args) -> int:
     cfg = _config(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    wanted = {"lateral": args.lateral_token, "longitudinal": args.longitudinal_token}
-    designs = tuple(args.designs.split(","))
-    best: dict[str, tuple] = {}  # design -> (emitted count, scene, pool, rungs, headroom)
+    designs = tuple(rungs.design_of(d).name for d in args.designs.split(","))
+    tokens = {d: getattr(args, f"{d}_token") for d in designs}
     # a bar without a total: the search stops at the first scenes that emit every rung
-    for scene, pool in progress(scenes_with_pools(args), args.quiet, desc="searching scenes", unit="scene"):
-        todo = [d for d in designs if wanted[d] in (None, scene.token) and best.get(d, (0,))[0] < 4]
-        if not todo:
-            if all(best.get(d, (0,))[0] == 4 or wanted[d] is not None and d in best for d in designs):
-                break
-            continue
-        result = rungs.generate_rungs(scene, pool, cfg, designs=tuple(todo))
-        for design in todo:
-            mine = [r for r in result.rungs if r.design == design]
-            count = sum(not r.masked for r in mine)
-            if count > best.get(design, (0,))[0] or (wanted[design] is not None and design not in best):
-                best[design] = (count, scene, pool, mine, result.headroom)
+    items = progress(scenes_with_pools(args), args.quiet, desc="searching scenes", unit="scene")
+    best = rungs.figure_scenes(items, cfg, designs, tokens)
     missing = [d for d in designs if d not in best]
     if len(missing) == len(designs):
         raise ValueError(f"{args.scenes}: no scene emitted any {' / '.join(missing)} rung "
@@ -329,16 +260,24 @@ def cmd_figure(args) -> int:
     for d in missing:
         print(f"warning: {args.scenes}: no scene emitted any {d} rung; no {d} figure written", file=sys.stderr)
     written = {}
-    for design, (count, scene, pool, mine, headroom) in best.items():
+    for design, fig in best.items():
+        scene, mine = fig.scene, fig.rungs
         png = out / f"rungs_{design}.png"
-        render.render_scene(scene, png, pool=_candidate_pool(args, scene, pool), rungs=mine)
+        render.render_scene(scene, png, pool=_candidate_pool(args, scene, fig.pool), rungs=mine)
         margins = "; ".join(f"k={r.index}: target {r.target_margin:+.2f} achieved {r.achieved_margin:+.3f} "
                             f"delta {r.delta:+.2f}" if not r.masked else f"k={r.index}: {r.reason}" for r in mine)
-        print(f"{png}: scene {scene.token} ({design}, {count}/4 emitted, R = {headroom:.2f} m): {margins}")
-        profile = out / f"rungs_{design}_profile.png"
-        plot_profile(scene, pool, mine, design, cfg, profile)
-        print(f"{profile}: margin profile of the same scene")
-        written[design] = {"png": str(png), "profile": str(profile), "scene": scene.token, "emitted": count}
+        print(f"{png}: scene {scene.token} ({design}, {fig.emitted}/{len(mine)} emitted, R = {fig.headroom:.2f} m): "
+              f"{margins}")
+        profile = rungs.margin_profile(scene, fig.pool, mine, rungs.REGISTRY[design], cfg)
+        if isinstance(profile, rungs.Masked):
+            print(f"warning: scene {scene.token}: no {design} margin profile ({profile.reason})", file=sys.stderr)
+            profile_png = None
+        else:
+            profile_png = out / f"rungs_{design}_profile.png"
+            plot_profile(profile, scene.token, profile_png)
+            print(f"{profile_png}: margin profile of the same scene")
+        written[design] = {"png": str(png), "profile": profile_png and str(profile_png), "scene": scene.token,
+                           "emitted": fig.emitted}
     print(json_text(written))
     return 0
 
@@ -359,82 +298,39 @@ def _candidate_pool(args, scene, pool):
     return CandidatePool(scene.token, args.planner, pool, list(-np.abs(s - 1.0)), [[0.0]])
 
 
-def plot_profile(scene, pool, mine, design, cfg, png: Path) -> None:
-    """The solver's view of one scene: M(delta) over the design's range on the rollout (E = sim) and on
-    the waypoints (E = identity), the targets and the solved rungs (left); the per-step margin of each
+def plot_profile(profile: rungs.MarginProfile, token: str, png: Path) -> None:
+    """Draw a :func:`rungs.margin_profile`: M(delta) over the design's range on the rollout (E = sim) and
+    on the waypoints (E = identity), the targets and the solved rungs (left); the per-step margin of each
     simulated rung over the horizon (right: corner clearance for lateral, bumper gap for longitudinal)."""
     import matplotlib  # deferred: matplotlib only when drawing
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    human = scene.human_trajectory
-    s = rungs.arc_lengths(human)
-    w = rungs.design_weights(human, getattr(cfg, design))
-    R = rungs.headroom(human, pool)
-    len_max = float(rungs.path_length(pool).max())
-    if design == "lateral":
-        area = metric.drivable_area(scene)
-        n, _ = rungs.lateral_normal(human, area)
-
-        def family(d):
-            return rungs.lateral_family(human, w, n, d)
-
-        cap = rungs.length_cap(family, -1.0, cfg.lateral.delta_max, len_max)
-        deltas = -np.linspace(0, cap, 200)
-
-        def margin(ev):
-            return rungs.lateral_margin(ev, area, cfg.lateral.boundary_pad)
-
-        def per_step(ev):
-            corners = sim.footprint_corners(ev.poses)
-            return area.signed_distance(corners, cfg.lateral.boundary_pad).min(axis=-1)
-        ylabel = "lateral margin M_lat [m]"
-    else:
-        def family(d):
-            return rungs.longitudinal_family(human, s, w, d)
-
-        cap = rungs.length_cap(family, 1.0, cfg.longitudinal.delta_max, len_max)
-        lead = rungs.choose_lead(scene, human, cap, cfg.longitudinal)
-        deltas = np.linspace(0, cap, 200)
-
-        def margin(ev):
-            return rungs.longitudinal_margin(ev, lead)
-
-        def per_step(ev):
-            return rungs.bumper_gaps(ev, lead)
-        ylabel = "bumper gap M_lon [m]"
-    trajs = family(deltas)
-    m_sim = margin(rungs.sim_evaluator(scene)(trajs))
-    m_id = margin(rungs.identity_evaluator()(trajs))
+    design = profile.design.name
+    ylabel = profile.design.margin_label
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5))
-    ax.plot(np.abs(deltas), m_sim, color="C0", label="E = sim (rollout, 41 states)")
-    ax.plot(np.abs(deltas), m_id, color="C7", ls="--", label="E = identity (8 waypoints)")
-    for r in mine:
+    ax.plot(profile.magnitudes, profile.sim_margins, color="C0", label="E = sim (rollout, 41 states)")
+    ax.plot(profile.magnitudes, profile.identity_margins, color="C7", ls="--", label="E = identity (8 waypoints)")
+    for r in profile.rungs:
         ax.axhline(r.target_margin, color="C3", lw=0.6, ls=":")
         if not r.masked:
             ax.plot(abs(r.delta), r.achieved_margin, "o", color="C3")
             ax.annotate(f"k={r.index}", (abs(r.delta), r.achieved_margin), textcoords="offset points",
                         xytext=(5, 5), fontsize=8)
     ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_xlabel(f"|delta| [m] (range capped at {cap:.2f} m; R = {R:.2f} m)")
+    ax.set_xlabel(f"|delta| [m] (range capped at {profile.cap:.2f} m; R = {profile.headroom:.2f} m)")
     ax.set_ylabel(ylabel)
     ax.set_title(f"{design}: margin vs displacement, targets (dotted), solved rungs (dots)", fontsize=9)
     ax.legend(fontsize=8)
-    emitted = [r for r in mine if not r.masked]
-    t = np.arange(41) * 0.1
-    if emitted:
-        states = sim.simulate(np.stack([r.trajectory for r in emitted]), scene.ego.velocity, scene.ego.acceleration)
-        steps = per_step(rungs.Evaluated(states[..., :3], rungs.ALL_STEPS))
-        hs = sim.simulate(human[None], scene.ego.velocity, scene.ego.acceleration)
-        hstep = per_step(rungs.Evaluated(hs[..., :3], rungs.ALL_STEPS))[0]
-        bx.plot(t, np.where(np.isfinite(hstep), hstep, np.nan), color="k", label="human (simulated)")
-        for r, m in zip(emitted, steps, strict=True):
-            bx.plot(t, np.where(np.isfinite(m), m, np.nan), label=f"rung k={r.index} (target {r.target_margin:+.2f})")
+    if profile.emitted:
+        bx.plot(profile.times, profile.human_steps, color="k", label="human (simulated)")
+        for r, m in zip(profile.emitted, profile.rung_steps, strict=True):
+            bx.plot(profile.times, m, label=f"rung k={r.index} (target {r.target_margin:+.2f})")
     bx.axhline(0.0, color="k", lw=0.8)
     bx.set_xlabel("t [s]")
     bx.set_ylabel(ylabel + " per step")
-    bx.set_title(f"scene {scene.token}: simulated rungs over the horizon", fontsize=9)
+    bx.set_title(f"scene {token}: simulated rungs over the horizon", fontsize=9)
     bx.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=110)

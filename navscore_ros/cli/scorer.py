@@ -18,20 +18,18 @@ import json
 import shlex
 import shutil
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 import yaml
 
-from navscore_ros.checks import check_output_dir, check_output_file
+from navscore_ros.cli.options import parse_engines
 from navscore_ros.cli.progress import add_quiet_argument, show_progress
 from navscore_ros.core.metric import SUBSCORES
-from navscore_ros.core.planners.config import PROFILES
-from navscore_ros.core.scorer.evaluate import component_table, evaluate, gap_closed, write_scene_csv
+from navscore_ros.core.scorer.evaluate import component_table, gap_closed, write_scene_csv
 from navscore_ros.core.scorer.executors import EXECUTORS
 from navscore_ros.core.scorer.experiment import ExperimentConfig, run_experiment
 from navscore_ros.foundation import config
+from navscore_ros.foundation.checks import check_output_dir, check_output_file
 from navscore_ros.foundation.files import json_text, jsonable
 from navscore_ros.foundation.paths import CHECKOUT, repo_path
 
@@ -40,6 +38,13 @@ PAPER_CONFIG = CHECKOUT / "config" / "scorer" / "paper.yaml"
 
 
 def register(subparsers, bench) -> None:
+    _register_train(subparsers)
+    _register_eval(subparsers)
+    _register_experiment(subparsers)
+    _register_bench(bench)
+
+
+def _register_train(subparsers) -> None:
     t = subparsers.add_parser("train-scorer", help="train a scorer on built datasets (config/scorer/*.yaml)")
     t.add_argument("--config", default=str(CPU_CONFIG), help="YAML with a 'scorer:' mapping (TrainConfig)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -48,6 +53,8 @@ def register(subparsers, bench) -> None:
     add_quiet_argument(t)
     t.set_defaults(func=cmd_train)
 
+
+def _register_eval(subparsers) -> None:
     e = subparsers.add_parser("eval", help="realised EPDMS: own pick vs scorer pick vs best-of-N on a scene bag")
     e.add_argument("--planner", required=True, choices=("dd20", "mf8"))
     e.add_argument("--scorer", default=None,
@@ -73,6 +80,9 @@ def register(subparsers, bench) -> None:
     add_quiet_argument(e)
     e.set_defaults(func=cmd_eval)
 
+
+def _register_experiment(subparsers) -> None:
+    """``experiment`` and ``report`` (the page of an experiment run)."""
     x = subparsers.add_parser("experiment", help="the paper's Tables 2-5 on our scenes (config/experiments/*.yaml)")
     x.add_argument("--config", required=True)
     x.add_argument("--out", required=True, help="run directory (resumable: finished steps are reused)")
@@ -93,6 +103,8 @@ def register(subparsers, bench) -> None:
     r.add_argument("--workers", type=int, default=1, help="processes drawing the figures")
     r.set_defaults(func=cmd_report)
 
+
+def _register_bench(bench) -> None:
     b = bench.add_parser("scorer", help="scorer inference latency (pool of 20, one thread) and training rows/s")
     b.add_argument("--seconds", type=float, default=3.0, help="measuring time per figure")
     b.add_argument("--configs", default="cpu,paper", help="cpu (config/scorer/cpu.yaml) and/or paper")
@@ -154,74 +166,31 @@ def _repo_path(p: str | Path) -> Path:
 
 # ------------------------------------------------------------------------------------------ eval
 def cmd_eval(args) -> int:
-    import numpy as np
+    from navscore_ros.core.scorer.eval_run import EvalRequest, evaluate_scorer
+    from navscore_ros.core.scorer.evaluate import calibration_lines
 
-    from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
-    from navscore_ros.core.scorer.evaluate import (
-        calibration,
-        calibration_lines,
-        deploy,
-        realise,
-        scorer_predictions,
-    )
-    from navscore_ros.core.scorer.exact import parse_exact
-    from navscore_ros.core.scorer.runtime import (
-        check_fit,
-        deployment,
-        load_checked_scorer,
-        seen_logs_warning,
-        shipped_scorer,
-    )
-
-    scorer_path = Path(args.scorer) if args.scorer else shipped_scorer(args.planner)
-    # check first (before the pools are labelled, a minute on nuScenes): both scorers load and fit the planner,
-    # the scene bags are there, the CSV and the dataset directory can be written
-    width = PROFILES[args.planner].d_model
-    model, cfg, meta = load_checked_scorer(scorer_path, args.planner, width, args.device)
-    # --exact '' is 'none' here (absent: the checkpoint's own); --exact / --switch-margin checked before the build
-    exact, margin = deployment(meta, None if args.exact is None else parse_exact(args.exact or "none"),
-                               args.switch_margin)
-    m2 = cfg2 = meta2 = None
-    if args.against:
-        m2, cfg2, meta2 = load_checked_scorer(args.against, args.planner, width, args.device)
-    for bag in args.scenes:
-        if not Path(bag).exists():
-            raise FileNotFoundError(f"--scenes {bag}: scene bag does not exist")
-    check_output_file(args.csv, "--csv")
-    check_output_dir(args.dataset, "--dataset")
-    tmp = None
-    out = Path(args.dataset) if args.dataset else Path(tmp := tempfile.mkdtemp(prefix="navscore-eval-"))
-    try:
-        t0 = time.perf_counter()
-        build_dataset(args.scenes, args.planner, out, design="none", checkpoint=args.checkpoint,
-                      workers=args.workers, max_scenes=args.max_scenes, progress=show_progress(args.quiet))
-        data = load_dataset(out)
-        check_fit(scorer_path, cfg, meta, args.planner, int(data.context.shape[-1]))
-        for name, m in ((scorer_path.name, meta), *([(Path(args.against).name, meta2)] if args.against else [])):
-            if (warning := seen_logs_warning(name, m, data.log_name.tolist())) is not None:
-                print(warning, file=sys.stderr)
-        predictions = scorer_predictions(model, data, device=args.device)
-        ev = evaluate(data, predictions, meta.get("composition", "epdms"), exact, margin)
-        against = None
-        if args.against:
-            check_fit(args.against, cfg2, meta2, args.planner, int(data.context.shape[-1]))
-            dep = deploy(scorer_predictions(m2, data, device=args.device), data, meta2.get("composition", "epdms"),
-                         *deployment(meta2))
-            against = (Path(args.against).name,
-                       realise("against", dep.picks, data.pool_labels, data.pool_ec_pairs, data.previous).summary())
-        print(f"{ev.scenes} scenes of {', '.join(args.scenes)} ({len(np.unique(data.log_name))} logs), planner "
-              f"{args.planner}, scorer {scorer_path} (trained on {', '.join(meta.get('sources') or ['pools only'])}"
-              f"{'; exact ' + ' '.join(exact) if exact else ''}{f'; switch margin {margin:g}' if margin else ''}); "
-              "deployed in time order, EC of each policy "
-              "against its own previous pick; percent")
-        if args.calibration:  # before the report: its last line is the JSON one
-            for line in calibration_lines(calibration(data, predictions, ev.scorer.picks)):
-                print(line)
-        print_report(ev, scorer_path.name, against, args.csv, time.perf_counter() - t0)
-    finally:
-        if tmp:
-            shutil.rmtree(tmp, ignore_errors=True)
+    run = evaluate_scorer(EvalRequest(
+        planner=args.planner, scenes=tuple(args.scenes), scorer=args.scorer, against=args.against,
+        exact=args.exact, switch_margin=args.switch_margin, checkpoint=args.checkpoint, dataset=args.dataset,
+        max_scenes=args.max_scenes, workers=args.workers, device=args.device, calibration=args.calibration,
+        csv=args.csv), progress=show_progress(args.quiet))
+    for warning in run.warnings:
+        print(warning, file=sys.stderr)
+    print(eval_header(run, args.scenes, args.planner))
+    if run.calibration is not None:  # before the report: its last line is the JSON one
+        for line in calibration_lines(run.calibration):
+            print(line)
+    print_report(run.evaluation, run.scorer.name, run.against, args.csv, run.seconds)
     return 0
+
+
+def eval_header(run, scenes: list[str], planner: str) -> str:
+    """The first line of ``navscore eval``: which scenes, planner and scorer, deployed how."""
+    return (f"{run.evaluation.scenes} scenes of {', '.join(scenes)} ({run.logs} logs), planner {planner}, scorer "
+            f"{run.scorer} (trained on {', '.join(run.sources)}"
+            f"{'; exact ' + ' '.join(run.exact) if run.exact else ''}"
+            f"{f'; switch margin {run.margin:g}' if run.margin else ''}); "
+            "deployed in time order, EC of each policy against its own previous pick; percent")
 
 
 def print_report(ev, scorer_name: str, against: tuple[str, dict] | None = None, csv: str | None = None,
@@ -422,12 +391,9 @@ def _bench_engines(args) -> dict:
     from navscore_ros.core.inference import empty_cache
     from navscore_ros.core.scorer.bench import BENCH_ENGINES, bench_engines
 
-    engines = BENCH_ENGINES if args.engines == "all" else tuple(e.strip() for e in args.engines.split(",") if e.strip())
-    if engines in ((), ("none",)):
+    engines = parse_engines(args.engines, BENCH_ENGINES, allow_none=True)
+    if not engines:
         return {}
-    unknown = sorted(set(engines) - set(BENCH_ENGINES))
-    if unknown:
-        raise ValueError(f"--engines: unknown {', '.join(unknown)} (expected {', '.join(BENCH_ENGINES)}, all, none)")
     if "torch" not in engines:
         engines = (*engines, "torch")  # the baseline, always beside the figure
     variants = tuple(v.strip() for v in args.engine_variants.split(",") if v.strip())

@@ -275,3 +275,26 @@ def interleaved_ms(calls: dict[str, Callable[[int], object]], items: int, second
                 times[name].append(time.perf_counter() - t0)
         i += block
     return {name: np.asarray(t) * 1e3 for name, t in times.items()}
+
+
+#: torch's own compilers, timed beside the runtime's engines by ``navscore bench scorer`` / ``bench planner``.
+TORCH_COMPILERS = ("jit", "compile")
+
+
+def torch_compiled(module: torch.nn.Module, example: tuple[torch.Tensor, ...], compiler: str, *,
+                   dynamic: bool | None = None, check_trace: bool = True) -> Callable:
+    """``module`` (eval mode) compiled by torch and called once on ``example`` under no_grad, so the first
+    timed call does not compile: ``jit`` = ``torch.jit.trace`` (``check_trace``) + ``freeze`` +
+    ``optimize_for_inference``; ``compile`` = ``torch.compile`` (inductor; ``dynamic`` shapes as given).
+    Benchmarks only: the runtime runs ONNX Runtime or eager torch (:func:`choose_engine`)."""
+    if compiler not in TORCH_COMPILERS:
+        raise ValueError(f"compiler {compiler!r}: expected one of {', '.join(TORCH_COMPILERS)}")
+    module = module.eval()
+    with torch.no_grad():
+        if compiler == "jit":
+            traced = torch.jit.trace(module, example, check_trace=check_trace)
+            fn = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+        else:
+            fn = torch.compile(module, dynamic=dynamic)
+        fn(*example)  # compiles
+    return fn

@@ -441,7 +441,10 @@ def first_contacts(centers, extent, step_motion, cos, sin, offsets, union_bounds
     is decided by the baseline's separating-axis expression (``geometry.boxes_apart`` on centre
     offsets of the ego's centres, step motions, cos and sin (the rows of ``EgoAreas.table``) and the
     tracks' ``track_rows`` (A*T, 7), ``TrackTable.rows`` transposed). A pair stops scanning once both
-    of its answers are known."""
+    of its answers are known.
+
+    Per proposal: :func:`_proposal_window_bounds`, then window by window :func:`_near_tracks` (the
+    dense test), :func:`_window_ego_rows` and :func:`_scan_window` (the pairs' tuples in order)."""
     n_b, t_steps = ttc_allowed.shape[0], ttc_allowed.shape[1]
     n_w, n_k = union_bounds.shape[1], offsets.shape[0]
     n_a = union_bounds.shape[2]
@@ -458,93 +461,153 @@ def first_contacts(centers, extent, step_motion, cos, sin, offsets, union_bounds
         found_nc[:] = False
         found_ttc[:] = False
         done[:] = False
-        for w in range(n_w):  # the proposal's window bounds (reduceat over the window's steps)
-            t0, t1 = 4 * w, min(4 * w + 4, t_steps)
-            ttc_window = False
-            for t in range(t0, t1):
-                ttc_window |= ttc_allowed[b, t]
-            for j in range(2):
-                lo, hi = np.inf, -np.inf
-                mlo, mhi = np.inf, -np.inf
-                for t in range(t0, t1):
-                    lo = min(lo, centers[b, t, j] - extent[b, t, j])
-                    hi = max(hi, centers[b, t, j] + extent[b, t, j])
-                    mlo = min(mlo, step_motion[b, t, j])
-                    mhi = max(mhi, step_motion[b, t, j])
-                for k in range(n_k):
-                    if (k == nc_index) | ttc_window:
-                        elo[w, k, j] = lo + offsets[k] * mlo
-                        ehi[w, k, j] = hi + offsets[k] * mhi
-                    else:
-                        elo[w, k, j] = np.inf
-                        ehi[w, k, j] = -np.inf
-            ubox[w, 0], ubox[w, 1], ubox[w, 2], ubox[w, 3] = np.inf, np.inf, -np.inf, -np.inf
-            for k in range(n_k):
-                ubox[w, 0] = min(ubox[w, 0], elo[w, k, 0])
-                ubox[w, 1] = min(ubox[w, 1], elo[w, k, 1])
-                ubox[w, 2] = max(ubox[w, 2], ehi[w, k, 0])
-                ubox[w, 3] = max(ubox[w, 3], ehi[w, k, 1])
+        _proposal_window_bounds(b, centers, extent, step_motion, ttc_allowed, offsets, nc_index, elo, ehi, ubox)
         for w in range(n_w):  # windows in step order: each pair meets its tuples in (step, offset) order
-            ulo_x, ulo_y, uhi_x, uhi_y = ubox[w, 0], ubox[w, 1], ubox[w, 2], ubox[w, 3]
-            alo_x, alo_y, ahi_x, ahi_y = union_bounds[0, w], union_bounds[1, w], union_bounds[2, w], union_bounds[3, w]
-            for a in range(n_a):  # the dense test, branch-free over the tracks
-                near[a] = (uhi_x >= alo_x[a]) & (ulo_x <= ahi_x[a]) & (uhi_y >= alo_y[a]) & (ulo_y <= ahi_y[a])
-            no_ttc_after = 4 * w + 3 >= ttc_last_step
-            for step in range(min(4, t_steps - 4 * w)):
-                t = 4 * w + step
-                ego[step, 0], ego[step, 1] = centers[b, t, 0], centers[b, t, 1]
-                ego[step, 2], ego[step, 3] = step_motion[b, t, 0], step_motion[b, t, 1]
-                ego[step, 4], ego[step, 5] = cos[b, t], sin[b, t]
-            for a in range(n_a):
-                if done[a] or not near[a]:
-                    continue
-                aw = a * n_w + w
-                any_fine = False
-                for k in range(n_k):
-                    fine[k] = ((ehi[w, k, 0] >= window_lo[aw, k, 0]) & (elo[w, k, 0] <= window_hi[aw, k, 0])
-                               & (ehi[w, k, 1] >= window_lo[aw, k, 1]) & (elo[w, k, 1] <= window_hi[aw, k, 1]))
-                    any_fine |= fine[k]
-                if not any_fine:
-                    continue
-                for step in range(4):
-                    t = 4 * w + step
-                    if t >= t_steps:
-                        break
-                    ex, ey, mx, my, ec, es = ego[step, 0], ego[step, 1], ego[step, 2], ego[step, 3], ego[step, 4], ego[step, 5]
-                    for k in range(n_k):
-                        if not (fine[k] & ((k == nc_index) | ttc_allowed[b, t])):
-                            continue
-                        counts_nc = (k == nc_index) & ~found_nc[a]
-                        counts_ttc = (k < n_ttc) & ttc_allowed[b, t] & ~found_ttc[a]
-                        if not (counts_nc | counts_ttc):
-                            continue
-                        o = offsets[k]
-                        g = a * t_steps + t + int(o)
-                        if not track_rows[g, 6] > 0:
-                            continue
-                        gc, gs, ghl, ghw = track_rows[g, 2], track_rows[g, 3], track_rows[g, 4], track_rows[g, 5]
-                        dx = track_rows[g, 0] - ex - o * mx
-                        dy = track_rows[g, 1] - ey - o * my
-                        cc = abs(gc * ec + gs * es)
-                        ss = abs(gs * ec - gc * es)
-                        apart = abs(dx * ec + dy * es) > a_half_length + ghl * cc + ghw * ss
-                        apart |= abs(dy * ec - dx * es) > a_half_width + ghl * ss + ghw * cc
-                        apart |= abs(dx * gc + dy * gs) > ghl + a_half_length * cc + a_half_width * ss
-                        apart |= abs(dy * gc - dx * gs) > ghw + a_half_length * ss + a_half_width * cc
-                        if apart:
-                            continue
-                        if counts_nc:
-                            nc_t[b, a] = t
-                            found_nc[a] = True
-                        if counts_ttc:
-                            ttc_t[b, a] = t
-                            ttc_k[b, a] = k
-                            found_ttc[a] = True
-                    if found_nc[a] & (found_ttc[a] | (t >= ttc_last_step)):
-                        done[a] = True
-                        break
-                if found_nc[a] & (found_ttc[a] | no_ttc_after):
-                    done[a] = True
+            _near_tracks(w, ubox, union_bounds, near)
+            _window_ego_rows(b, w, t_steps, centers, step_motion, cos, sin, ego)
+            _scan_window(b, w, ego, near, elo, ehi, window_lo, window_hi, offsets, ttc_allowed, track_rows,
+                         nc_index, n_ttc, ttc_last_step, a_half_length, a_half_width, fine, found_nc, found_ttc,
+                         done, nc_t, ttc_t, ttc_k)
+
+
+@njit(inline="always", **_JIT)
+def _proposal_window_bounds(b, centers, extent, step_motion, ttc_allowed, offsets, nc_index, elo, ehi, ubox):
+    """Proposal b's ego window bounds per (window, offset) into ``elo`` / ``ehi`` (W, K, 2) (+-inf where
+    no step of the window allows the offset) and their union over the offsets into ``ubox`` (W, 4):
+    the baseline's reduceat over the window's steps."""
+    t_steps = ttc_allowed.shape[1]
+    n_w, n_k = elo.shape[0], elo.shape[1]
+    for w in range(n_w):
+        t0, t1 = 4 * w, min(4 * w + 4, t_steps)
+        ttc_window = False
+        for t in range(t0, t1):
+            ttc_window |= ttc_allowed[b, t]
+        for j in range(2):
+            lo, hi = np.inf, -np.inf
+            mlo, mhi = np.inf, -np.inf
+            for t in range(t0, t1):
+                lo = min(lo, centers[b, t, j] - extent[b, t, j])
+                hi = max(hi, centers[b, t, j] + extent[b, t, j])
+                mlo = min(mlo, step_motion[b, t, j])
+                mhi = max(mhi, step_motion[b, t, j])
+            for k in range(n_k):
+                if (k == nc_index) | ttc_window:
+                    elo[w, k, j] = lo + offsets[k] * mlo
+                    ehi[w, k, j] = hi + offsets[k] * mhi
+                else:
+                    elo[w, k, j] = np.inf
+                    ehi[w, k, j] = -np.inf
+        ubox[w, 0], ubox[w, 1], ubox[w, 2], ubox[w, 3] = np.inf, np.inf, -np.inf, -np.inf
+        for k in range(n_k):
+            ubox[w, 0] = min(ubox[w, 0], elo[w, k, 0])
+            ubox[w, 1] = min(ubox[w, 1], elo[w, k, 1])
+            ubox[w, 2] = max(ubox[w, 2], ehi[w, k, 0])
+            ubox[w, 3] = max(ubox[w, 3], ehi[w, k, 1])
+
+
+@njit(inline="always", **_JIT)
+def _near_tracks(w, ubox, union_bounds, near):
+    """The dense test of window w, branch-free over the tracks: ``near`` (A,) = the proposal's union box
+    overlaps the track's union bounds."""
+    ulo_x, ulo_y, uhi_x, uhi_y = ubox[w, 0], ubox[w, 1], ubox[w, 2], ubox[w, 3]
+    alo_x, alo_y, ahi_x, ahi_y = union_bounds[0, w], union_bounds[1, w], union_bounds[2, w], union_bounds[3, w]
+    for a in range(near.shape[0]):
+        near[a] = (uhi_x >= alo_x[a]) & (ulo_x <= ahi_x[a]) & (uhi_y >= alo_y[a]) & (ulo_y <= ahi_y[a])
+
+
+@njit(inline="always", **_JIT)
+def _window_ego_rows(b, w, t_steps, centers, step_motion, cos, sin, ego):
+    """Proposal b's table rows (centre x, y, step motion x, y, cos, sin) at the steps of window w into
+    ``ego`` (4, 6)."""
+    for step in range(min(4, t_steps - 4 * w)):
+        t = 4 * w + step
+        ego[step, 0], ego[step, 1] = centers[b, t, 0], centers[b, t, 1]
+        ego[step, 2], ego[step, 3] = step_motion[b, t, 0], step_motion[b, t, 1]
+        ego[step, 4], ego[step, 5] = cos[b, t], sin[b, t]
+
+
+@njit(inline="always", **_JIT)
+def _scan_window(b, w, ego, near, elo, ehi, window_lo, window_hi, offsets, ttc_allowed, track_rows, nc_index,
+                 n_ttc, ttc_last_step, a_half_length, a_half_width, fine, found_nc, found_ttc, done, nc_t, ttc_t,
+                 ttc_k):
+    """Window w of proposal b: for each near track not yet done, the offsets passing the per-offset test
+    (``fine``), then the window's steps in order (:func:`_step_contacts`); a pair is done once NC's
+    answer is known and TTC's is too (or no later step counts for TTC)."""
+    t_steps = ttc_allowed.shape[1]
+    n_w = elo.shape[0]
+    no_ttc_after = 4 * w + 3 >= ttc_last_step
+    for a in range(near.shape[0]):
+        if done[a] or not near[a]:
+            continue
+        if not _fine_offsets(w, a * n_w + w, elo, ehi, window_lo, window_hi, fine):
+            continue
+        for step in range(4):
+            t = 4 * w + step
+            if t >= t_steps:
+                break
+            _step_contacts(b, a, t, step, ego, fine, offsets, ttc_allowed, track_rows, nc_index, n_ttc,
+                           a_half_length, a_half_width, found_nc, found_ttc, nc_t, ttc_t, ttc_k)
+            if found_nc[a] & (found_ttc[a] | (t >= ttc_last_step)):
+                done[a] = True
+                break
+        if found_nc[a] & (found_ttc[a] | no_ttc_after):
+            done[a] = True
+
+
+@njit(inline="always", **_JIT)
+def _fine_offsets(w, aw, elo, ehi, window_lo, window_hi, fine):
+    """The per-offset test of window w against track window ``aw``: ``fine`` (K,); whether any passed."""
+    any_fine = False
+    for k in range(fine.shape[0]):
+        fine[k] = ((ehi[w, k, 0] >= window_lo[aw, k, 0]) & (elo[w, k, 0] <= window_hi[aw, k, 0])
+                   & (ehi[w, k, 1] >= window_lo[aw, k, 1]) & (elo[w, k, 1] <= window_hi[aw, k, 1]))
+        any_fine |= fine[k]
+    return any_fine
+
+
+@njit(inline="always", **_JIT)
+def _step_contacts(b, a, t, step, ego, fine, offsets, ttc_allowed, track_rows, nc_index, n_ttc, a_half_length,
+                   a_half_width, found_nc, found_ttc, nc_t, ttc_t, ttc_k):
+    """Step t of pair (b, a): the allowed offsets in order whose tuple still counts for NC or TTC and
+    whose boxes touch record the first contacts (``nc_t``; ``ttc_t``, ``ttc_k``)."""
+    t_steps = ttc_allowed.shape[1]
+    ex, ey, mx, my, ec, es = ego[step, 0], ego[step, 1], ego[step, 2], ego[step, 3], ego[step, 4], ego[step, 5]
+    for k in range(fine.shape[0]):
+        if not (fine[k] & ((k == nc_index) | ttc_allowed[b, t])):
+            continue
+        counts_nc = (k == nc_index) & ~found_nc[a]
+        counts_ttc = (k < n_ttc) & ttc_allowed[b, t] & ~found_ttc[a]
+        if not (counts_nc | counts_ttc):
+            continue
+        o = offsets[k]
+        g = a * t_steps + t + int(o)
+        if not track_rows[g, 6] > 0:
+            continue
+        if _boxes_apart(track_rows, g, ex, ey, mx, my, ec, es, o, a_half_length, a_half_width):
+            continue
+        if counts_nc:
+            nc_t[b, a] = t
+            found_nc[a] = True
+        if counts_ttc:
+            ttc_t[b, a] = t
+            ttc_k[b, a] = k
+            found_ttc[a] = True
+
+
+@njit(inline="always", **_JIT)
+def _boxes_apart(track_rows, g, ex, ey, mx, my, ec, es, o, a_half_length, a_half_width):
+    """``geometry.boxes_apart`` of the ego box (centre ex, ey moved o steps of mx, my; cos ec, sin es) and
+    track row g: the separating-axis test on the four box axes, with the baseline's expressions."""
+    gc, gs, ghl, ghw = track_rows[g, 2], track_rows[g, 3], track_rows[g, 4], track_rows[g, 5]
+    dx = track_rows[g, 0] - ex - o * mx
+    dy = track_rows[g, 1] - ey - o * my
+    cc = abs(gc * ec + gs * es)
+    ss = abs(gs * ec - gc * es)
+    apart = abs(dx * ec + dy * es) > a_half_length + ghl * cc + ghw * ss
+    apart |= abs(dy * ec - dx * es) > a_half_width + ghl * ss + ghw * cc
+    apart |= abs(dx * gc + dy * gs) > ghl + a_half_length * cc + a_half_width * ss
+    apart |= abs(dy * gc - dx * gs) > ghw + a_half_length * ss + a_half_width * cc
+    return apart
 
 
 @njit(**_JIT)

@@ -170,105 +170,147 @@ def draw_scene(ax, scene: Scene, *, pool: CandidatePool | None = None, rungs=Non
                show_pick: bool = True) -> None:
     """Draw ``scene`` and its overlays on the matplotlib axes ``ax`` (what :func:`render_scene` saves).
     selections: [(trajectory (8, 3), label, color)] drawn bold on top; show_pick: highlight the planner's
-    own pick of ``pool``."""
+    own pick of ``pool``. The layers are drawn (and listed in the legend) bottom to top."""
     rungs = list(rungs or ())
     selections = [(validate_trajectories(scene.token, t, "selection")[0], label, color) for t, label, color in selections]
-    xmin, xmax, ymin, ymax = extent if extent is not None else _scene_extent(scene, pool, rungs, selections)
-    legend: list = []
+    extent = extent if extent is not None else _scene_extent(scene, pool, rungs, selections)
+    legend = _draw_map(ax, scene)
+    legend += _draw_agents(ax, scene.agents)
+    legend += _draw_ego(ax, scene)
+    if pool is not None:
+        legend += _draw_pool(ax, pool, show_pick)
+    if rungs:
+        legend += _draw_rungs(ax, rungs)
+    legend += _draw_human(ax, scene)
+    legend += _draw_selections(ax, selections)
+    _finish_axes(ax, scene, extent, legend, title)
 
-    # map
+
+def _draw_map(ax, scene: Scene) -> list:
+    """The drivable area, lane and connector outlines, route lanes, connectors red at t0, the centerline."""
     red_now = {tl.lane_connector_id for tl in scene.map.traffic_lights if bool(tl.red[0])}
     for poly in scene.map.polygons:
         if poly.type.is_drivable:
             _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["drivable"],
-                                   edgecolor="#c8c8c8", lw=0.6, zorder=1))
+                               edgecolor="#c8c8c8", lw=0.6, zorder=1))
     for poly in scene.map.polygons:
-        if poly.type not in (MapType.LANE, MapType.LANE_CONNECTOR):
-            continue
-        on_route = poly.id in scene.map.route_lane_ids
-        if on_route:
-            _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["route"],
-                                   edgecolor="none", alpha=0.45, zorder=2))
-        color = COLORS["lane"] if poly.type == MapType.LANE else COLORS["connector"]
-        _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor="none", edgecolor=color,
-                               lw=0.5, ls="-" if poly.type == MapType.LANE else ":", zorder=3))
-        if poly.id in red_now:
-            _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["red_light"],
-                                   edgecolor=COLORS["red_light"], alpha=0.35, lw=1.2, zorder=3))
-    legend += [Patch(facecolor=COLORS["drivable"], edgecolor="#c8c8c8", label="drivable area"),
-               Line2D([], [], color=COLORS["lane"], lw=0.8, label="lanes (connectors dotted)"),
-               Patch(facecolor=COLORS["route"], alpha=0.45, label="route lanes")]
+        if poly.type in (MapType.LANE, MapType.LANE_CONNECTOR):
+            _draw_lane(ax, poly, poly.id in scene.map.route_lane_ids, poly.id in red_now)
+    legend = [Patch(facecolor=COLORS["drivable"], edgecolor="#c8c8c8", label="drivable area"),
+              Line2D([], [], color=COLORS["lane"], lw=0.8, label="lanes (connectors dotted)"),
+              Patch(facecolor=COLORS["route"], alpha=0.45, label="route lanes")]
     if red_now:
         legend.append(Patch(facecolor=COLORS["red_light"], alpha=0.35, label="red light"))
     cl = scene.map.centerline
     ax.plot(cl[:, 0], cl[:, 1], color=COLORS["centerline"], lw=1.0, ls="--", zorder=4)
     legend.append(Line2D([], [], color=COLORS["centerline"], lw=1.0, ls="--", label="route centerline"))
+    return legend
 
-    # agents and their future ghosts
-    ag = scene.agents
-    if len(ag):
-        for step, alpha in ((s, 0.5 * (1 - s / 50.0)) for s in GHOST_STEPS[::-1]):
-            sel_a = ag.valid[:, step]
-            corners = oriented_box_corners(ag.states[sel_a, step, :2], ag.states[sel_a, step, 2],
-                                           ag.length[sel_a] / 2, ag.width[sel_a] / 2)
-            for c, t in zip(corners, ag.types[sel_a], strict=True):
-                _add(ax, MplPolygon(c, closed=True, facecolor="none", edgecolor=AGENT_COLORS[AgentType(int(t))],
-                                        lw=0.6, alpha=alpha, zorder=5))
-        now = ag.valid[:, 0]
-        corners = oriented_box_corners(ag.states[now, 0, :2], ag.states[now, 0, 2], ag.length[now] / 2,
-                                       ag.width[now] / 2)
-        for c, t in zip(corners, ag.types[now], strict=True):
-            _add(ax, MplPolygon(c, closed=True, facecolor=AGENT_COLORS[AgentType(int(t))], edgecolor="black",
-                                    lw=0.5, alpha=0.85, zorder=6))
-        present = sorted({int(t) for t in ag.types[ag.valid.any(axis=1)]})
-        legend += [Patch(facecolor=AGENT_COLORS[AgentType(t)], label=AgentType(t).name.lower().replace("_", " "))
-                   for t in present]
-        legend.append(Patch(facecolor="none", edgecolor="#555555", alpha=0.5, label="agent future (every 1 s)"))
 
-    # ego box (Pacifica about the rear axle) and history
+def _draw_lane(ax, poly, on_route: bool, red: bool) -> None:
+    """One lane or lane connector: the route fill, the outline (connectors dotted), a red-light fill."""
+    if on_route:
+        _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["route"],
+                           edgecolor="none", alpha=0.45, zorder=2))
+    color = COLORS["lane"] if poly.type == MapType.LANE else COLORS["connector"]
+    _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor="none", edgecolor=color,
+                       lw=0.5, ls="-" if poly.type == MapType.LANE else ":", zorder=3))
+    if red:
+        _add(ax, PathPatch(_polygon_path(poly.exterior, poly.holes), facecolor=COLORS["red_light"],
+                           edgecolor=COLORS["red_light"], alpha=0.35, lw=1.2, zorder=3))
+
+
+def _draw_agents(ax, ag) -> list:
+    """The agents' boxes at t0 and their future as fading outlines every second."""
+    if not len(ag):
+        return []
+    for step, alpha in ((s, 0.5 * (1 - s / 50.0)) for s in GHOST_STEPS[::-1]):
+        sel_a = ag.valid[:, step]
+        corners = oriented_box_corners(ag.states[sel_a, step, :2], ag.states[sel_a, step, 2],
+                                       ag.length[sel_a] / 2, ag.width[sel_a] / 2)
+        for c, t in zip(corners, ag.types[sel_a], strict=True):
+            _add(ax, MplPolygon(c, closed=True, facecolor="none", edgecolor=AGENT_COLORS[AgentType(int(t))],
+                                lw=0.6, alpha=alpha, zorder=5))
+    now = ag.valid[:, 0]
+    corners = oriented_box_corners(ag.states[now, 0, :2], ag.states[now, 0, 2], ag.length[now] / 2,
+                                   ag.width[now] / 2)
+    for c, t in zip(corners, ag.types[now], strict=True):
+        _add(ax, MplPolygon(c, closed=True, facecolor=AGENT_COLORS[AgentType(int(t))], edgecolor="black",
+                            lw=0.5, alpha=0.85, zorder=6))
+    present = sorted({int(t) for t in ag.types[ag.valid.any(axis=1)]})
+    legend = [Patch(facecolor=AGENT_COLORS[AgentType(t)], label=AgentType(t).name.lower().replace("_", " "))
+              for t in present]
+    legend.append(Patch(facecolor="none", edgecolor="#555555", alpha=0.5, label="agent future (every 1 s)"))
+    return legend
+
+
+def _draw_ego(ax, scene: Scene) -> list:
+    """The ego box (Pacifica about the rear axle) and its history."""
     ego = np.array([[EGO_FRONT, EGO_WIDTH / 2], [EGO_FRONT, -EGO_WIDTH / 2], [-EGO_REAR, -EGO_WIDTH / 2],
                     [-EGO_REAR, EGO_WIDTH / 2]])
     _add(ax, MplPolygon(ego, closed=True, facecolor=COLORS["ego"], edgecolor="black", lw=0.8, zorder=9))
-    legend.append(Patch(facecolor=COLORS["ego"], label="ego (t0)"))
     hp = scene.ego.history_poses
     if len(hp):
         ax.plot(hp[:, 0], hp[:, 1], color=COLORS["ego"], lw=1.0, marker=".", ms=3, alpha=0.6, zorder=9)
+    return [Patch(facecolor=COLORS["ego"], label="ego (t0)")]
 
-    # overlays
-    if pool is not None:
-        trajs = pool.trajectories
-        for t in trajs:
-            p = _with_origin(t)
-            ax.plot(p[:, 0], p[:, 1], color=COLORS["pool"], lw=0.5, alpha=0.35, zorder=7)
-        legend.append(Line2D([], [], color=COLORS["pool"], lw=0.6, label=f"pool ({len(trajs)}, {pool.planner})"))
-        if show_pick:
-            pick = _with_origin(trajs[int(np.argmax(pool.planner_scores))])
-            ax.plot(pick[:, 0], pick[:, 1], color=COLORS["pick"], lw=2.0, zorder=8)
-            legend.append(Line2D([], [], color=COLORS["pick"], lw=2.0, label="planner pick"))
-    if rungs:
-        indices = np.array([float(getattr(r, "index", k)) for k, r in enumerate(rungs)])
-        span = max(np.ptp(indices), 1.0)
-        kinds = set()
-        for r, idx in zip(rungs, indices, strict=True):
-            p = _with_origin(_trajectory_of(r))
-            design = str(getattr(r, "design", ""))
-            masked = bool(getattr(r, "masked", False))
-            ax.plot(p[:, 0], p[:, 1], color=_rung_color(design, (idx - indices.min()) / span), lw=1.2,
-                    ls="--" if masked else "-", zorder=8)
-            kinds.add(("lateral" if design.lower().startswith("lat") else "longitudinal"
-                       if design.lower().startswith("lon") else "other", masked))
-        for kind, masked in sorted(kinds):
-            legend.append(Line2D([], [], color=_rung_color(kind, 0.6), lw=1.2, ls="--" if masked else "-",
-                                 label=f"{kind} rungs{' (masked)' if masked else ''}"))
-    if scene.human_trajectory is not None:
-        h = _with_origin(scene.human_trajectory)
-        ax.plot(h[:, 0], h[:, 1], color=COLORS["human"], lw=1.6, marker="o", ms=3.5, zorder=10)
-        legend.append(Line2D([], [], color=COLORS["human"], lw=1.6, marker="o", ms=3.5, label="human (logged)"))
+
+def _draw_pool(ax, pool: CandidatePool, show_pick: bool) -> list:
+    """The pool's candidates as thin lines and, with ``show_pick``, the planner's own pick."""
+    trajs = pool.trajectories
+    for t in trajs:
+        p = _with_origin(t)
+        ax.plot(p[:, 0], p[:, 1], color=COLORS["pool"], lw=0.5, alpha=0.35, zorder=7)
+    legend = [Line2D([], [], color=COLORS["pool"], lw=0.6, label=f"pool ({len(trajs)}, {pool.planner})")]
+    if show_pick:
+        pick = _with_origin(trajs[int(np.argmax(pool.planner_scores))])
+        ax.plot(pick[:, 0], pick[:, 1], color=COLORS["pick"], lw=2.0, zorder=8)
+        legend.append(Line2D([], [], color=COLORS["pick"], lw=2.0, label="planner pick"))
+    return legend
+
+
+def _draw_rungs(ax, rungs: list) -> list:
+    """Rungs shaded by index within their design's colour map (masked ones dashed); one legend entry per
+    (design kind, masked)."""
+    indices = np.array([float(getattr(r, "index", k)) for k, r in enumerate(rungs)])
+    span = max(np.ptp(indices), 1.0)
+    kinds = set()
+    for r, idx in zip(rungs, indices, strict=True):
+        p = _with_origin(_trajectory_of(r))
+        design = str(getattr(r, "design", ""))
+        masked = bool(getattr(r, "masked", False))
+        ax.plot(p[:, 0], p[:, 1], color=_rung_color(design, (idx - indices.min()) / span), lw=1.2,
+                ls="--" if masked else "-", zorder=8)
+        kinds.add(("lateral" if design.lower().startswith("lat") else "longitudinal"
+                   if design.lower().startswith("lon") else "other", masked))
+    return [Line2D([], [], color=_rung_color(kind, 0.6), lw=1.2, ls="--" if masked else "-",
+                   label=f"{kind} rungs{' (masked)' if masked else ''}") for kind, masked in sorted(kinds)]
+
+
+def _draw_human(ax, scene: Scene) -> list:
+    """The logged human trajectory, if the scene has one."""
+    if scene.human_trajectory is None:
+        return []
+    h = _with_origin(scene.human_trajectory)
+    ax.plot(h[:, 0], h[:, 1], color=COLORS["human"], lw=1.6, marker="o", ms=3.5, zorder=10)
+    return [Line2D([], [], color=COLORS["human"], lw=1.6, marker="o", ms=3.5, label="human (logged)")]
+
+
+def _draw_selections(ax, selections) -> list:
+    """The selections bold on top, each a little thinner than the one before."""
+    legend = []
     for k, (t, label, color) in enumerate(selections):
         p = _with_origin(t)
         ax.plot(p[:, 0], p[:, 1], color=color, lw=3.2 - 0.8 * k, zorder=11 + k, solid_capstyle="round")
         legend.append(Line2D([], [], color=color, lw=3.2 - 0.8 * k, label=label))
+    return legend
 
+
+def _finish_axes(ax, scene: Scene, extent: tuple[float, float, float, float], legend: list,
+                 title: str | None) -> None:
+    """Limits, equal aspect, axis labels, a 10 m scale bar, the legend and the title (default: log, token,
+    split and the ego's speed)."""
+    xmin, xmax, ymin, ymax = extent
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
     ax.set_aspect("equal")

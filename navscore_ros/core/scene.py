@@ -14,7 +14,7 @@ naming the scene token and the field. Physical bounds (one set, shared by bags, 
 ego-frame coordinates within ``MAX_COORD`` (2 km), headings within ``MAX_HEADING`` (|h| <= 100 rad; not
 normalised), speeds up to ``MAX_SPEED`` (70 m/s), accelerations up to ``MAX_ACCEL`` (100 m/s^2), the
 global pose within ``MAX_GLOBAL_COORD`` (1e8 m) and ``MAX_HEADING``. The ROS messages in ``msg_defs/`` mirror these classes field by
-field; ``navscore_ros.ros.convert`` and ``navscore_ros.core.data.bags`` convert between the two.
+field; the wire mapping (``navscore_ros.wire.mapping``) converts between the two, for the rclpy nodes and the bags alike.
 """
 
 from __future__ import annotations
@@ -386,10 +386,7 @@ class CandidatePool:
     scene_sha256: str = ""
 
     def __post_init__(self):
-        token = str(self.scene_token)
-        if not token:
-            raise SceneValidationError("<empty>", "pool.scene_token", "must be a non-empty string")
-        object.__setattr__(self, "scene_sha256", _checked_sha256(token, "pool.scene_sha256", self.scene_sha256))
+        token = _checked_identity(self, "pool")
         trajs = validate_trajectories(token, self.trajectories, "pool.trajectories")
         if len(trajs) == 0:
             raise SceneValidationError(token, "pool.trajectories", "empty pool")
@@ -471,6 +468,15 @@ def scene_sha256(scene: Scene) -> str:
 _SHA256_HEX = re.compile(r"[0-9a-f]{64}")
 
 
+def _checked_identity(obj: CandidatePool | Selection, kind: str) -> str:
+    """The scene token of a pool or selection (non-empty), with its ``scene_sha256`` checked and set."""
+    token = str(obj.scene_token)
+    if not token:
+        raise SceneValidationError("<empty>", f"{kind}.scene_token", "must be a non-empty string")
+    object.__setattr__(obj, "scene_sha256", _checked_sha256(token, f"{kind}.scene_sha256", obj.scene_sha256))
+    return token
+
+
 def _checked_sha256(token: str, name: str, value) -> str:
     """'' (unknown) or 64 lower-case hex digits, else SceneValidationError naming the field."""
     text = str(value)
@@ -531,10 +537,7 @@ class Selection:
     scene_sha256: str = ""
 
     def __post_init__(self):
-        token = str(self.scene_token)
-        if not token:
-            raise SceneValidationError("<empty>", "selection.scene_token", "must be a non-empty string")
-        object.__setattr__(self, "scene_sha256", _checked_sha256(token, "selection.scene_sha256", self.scene_sha256))
+        token = _checked_identity(self, "selection")
         scores = _array(token, "selection.scores", self.scores, (-1,))
         n = len(scores)
         if n == 0:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from navscore_ros.names import PACKAGE
+from navscore_ros.wire.names import PACKAGE
 
 #: The ``navscore_ros`` package directory and, in a source checkout, the directory holding it (with
 #: ``config/``, ``checkpoints/``, ``bags/``, ``msg_defs/``).

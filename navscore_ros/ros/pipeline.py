@@ -13,7 +13,7 @@ ROS domain (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``)::
 waits for the recorder to finish, then up to ``REPLAY_EXIT_S`` for the replay to exit by itself (it has
 finished: the recorder only stops after its status), then stops every process: SIGINT, wait, SIGINT again (a
 first one can be lost), then SIGKILL; also on a failure, a timeout or Ctrl-C. A node that has finished its
-work ignores a stop request during its teardown (``common.run_node``), so it exits 0 however loaded the
+work ignores a stop request during its teardown (``lifecycle.run_node``), so it exits 0 however loaded the
 machine is. The processes' logs are ``OUT/logs/*.log``,
 their counts ``OUT/stats/*.json``, and :class:`PipelineResult` adds them up (sent, pooled, selected,
 recorded, lost). Nothing here imports rclpy: the nodes do.
@@ -46,7 +46,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from navscore_ros.checks import OutputPathError, check_output_dir
+from navscore_ros.foundation.checks import OutputPathError, check_output_dir
 from navscore_ros.foundation.compute import device_problem
 from navscore_ros.foundation.paths import CHECKOUT
 
@@ -136,7 +136,7 @@ def stop(procs: dict[str, subprocess.Popen], grace_s: float = 10.0) -> list[str]
         alive = {n: p for n, p in procs.items() if p.poll() is None}
         if not alive:
             return []
-        if sig == signal.SIGKILL:  # leave the stacks of the hung nodes in their logs (common.run_node)
+        if sig == signal.SIGKILL:  # leave the stacks of the hung nodes in their logs (lifecycle.run_node)
             _signal_all(alive.values(), signal.SIGUSR1)
             time.sleep(0.3)
         _signal_all(alive.values(), sig)
@@ -237,7 +237,7 @@ def _check_numbers(cfg: PipelineConfig) -> None:
 
 def _check_scenes(scenes: str) -> None:
     from navscore_ros.core.data.bags import BagError, message_counts, read_scenes
-    from navscore_ros.names import SCENE_TYPE
+    from navscore_ros.wire.names import SCENE_TYPE
 
     path = Path(scenes)
     if not path.exists():
@@ -401,7 +401,7 @@ def recorded_state(out: Path) -> str:
     """What a stopped run left in ``out``, in words: the bag and its counts, the killed recorder's partial
     recording (and how to recover it), or nothing."""
     from navscore_ros.core.data.bags import BagError, message_counts
-    from navscore_ros.names import SCENE_TYPE, SELECTION_TYPE
+    from navscore_ros.wire.names import SCENE_TYPE, SELECTION_TYPE
 
     bag = Path(out) / "bag"
     if bag.exists():

@@ -53,82 +53,22 @@ def _straight(speed: float, heading: float, x0: float, y0: float, times: np.ndar
                      np.full_like(times, vx), np.full_like(times, vy)], axis=-1)
 
 
+_AGENT_KINDS = (AgentType.VEHICLE, AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.TRAFFIC_CONE,
+                AgentType.BICYCLE, AgentType.BARRIER)  # agent i is of kind i mod 6
+
+
 def synthetic_scene(rng: np.random.Generator, token: str, log_name: str = "synthetic_log", *,
                     previous_token: str = "", split: str = "", timestamp_us: int = 0,
                     with_human: bool = True, n_agents: int | None = None) -> Scene:
-    """A valid, varied synthetic scene in the ego frame (random speeds, agents, light timing)."""
+    """A valid, varied synthetic scene in the ego frame (random speeds, agents, light timing).
+
+    Drawn in this order: ego speed and status, the number of agents (unless given), the agents, the
+    light's switch to red, the human trajectory, the global pose."""
     speed = float(rng.uniform(3.0, 12.0))
-    t_sim = np.arange(SIM_STEPS) * SIM_DT
-    hist_t = np.array([-1.5, -1.0, -0.5, 0.0])
-    hist = np.zeros((4, 3))
-    hist[:, 0] = speed * hist_t
-    hist[:, 1] = rng.normal(0, 0.05, 4) * (hist_t < 0)
-    ego = EgoStatus(
-        velocity=np.array([speed, rng.normal(0, 0.1)]),
-        acceleration=np.array([rng.normal(0, 0.5), rng.normal(0, 0.1)]),
-        driving_command=DrivingCommand(int(rng.integers(0, 4))),
-        history_times=hist_t,
-        history_poses=hist,
-        history_velocities=np.column_stack([np.full(4, speed), np.zeros(4)]),
-        history_accelerations=rng.normal(0, 0.2, (4, 2)),
-    )
+    ego = _synthetic_ego(rng, speed)
     n = int(rng.integers(1, 6)) if n_agents is None else n_agents
-    kinds = [AgentType.VEHICLE, AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.TRAFFIC_CONE,
-             AgentType.BICYCLE, AgentType.BARRIER]
-    types, lengths, widths, heights, states, valid = [], [], [], [], [], []
-    for i in range(n):
-        kind = kinds[i % len(kinds)]
-        if kind == AgentType.VEHICLE and i == 0:  # lead vehicle in the ego lane
-            st = _straight(speed * rng.uniform(0.5, 1.0), 0.0, rng.uniform(12, 30), 0.0, t_sim)
-            size = (4.8, 2.0, 1.6)
-        elif kind == AgentType.VEHICLE:  # oncoming in the other lane
-            st = _straight(rng.uniform(5, 12), np.pi, rng.uniform(40, 70), 3.5, t_sim)
-            size = (4.5, 1.9, 1.5)
-        elif kind == AgentType.PEDESTRIAN:
-            st = _straight(1.3, np.pi / 2, rng.uniform(20, 40), -6.0, t_sim)
-            size = (0.6, 0.6, 1.8)
-        elif kind == AgentType.BICYCLE:
-            st = _straight(4.0, 0.0, rng.uniform(-10, 10), -2.5, t_sim)
-            size = (1.8, 0.6, 1.5)
-        else:  # static object on the shoulder
-            st = _straight(0.0, 0.0, rng.uniform(10, 50), -3.0, t_sim)
-            size = (0.5, 0.5, 0.8) if kind == AgentType.TRAFFIC_CONE else (2.0, 0.4, 1.0)
-        v = np.ones(SIM_STEPS, bool)
-        if kind == AgentType.PEDESTRIAN:
-            v[int(rng.integers(25, 41)):] = False  # leaves the sensor range
-        types.append(int(kind))
-        lengths.append(size[0])
-        widths.append(size[1])
-        heights.append(size[2])
-        states.append(st)
-        valid.append(v)
-    agents = AgentTracks(
-        ids=tuple(f"{token}_trk{i}" for i in range(n)),
-        types=np.array(types, np.int64),
-        length=np.array(lengths),
-        width=np.array(widths),
-        height=np.array(heights),
-        states=np.array(states).reshape(n, SIM_STEPS, 5),
-        valid=np.array(valid).reshape(n, SIM_STEPS),
-    )
-    polygons = (
-        MapPolygon("rb_main", MapType.ROADBLOCK, _box(-30, 60, -1.75, 5.25)),
-        MapPolygon("lane_ego", MapType.LANE, _box(-30, 60, -1.75, 1.75), speed_limit=13.9),
-        MapPolygon("lane_oncoming", MapType.LANE, _box(-30, 60, 1.75, 5.25)),  # speed limit unknown (NaN)
-        MapPolygon("isec", MapType.INTERSECTION, _box(60, 80, -10, 15)),
-        MapPolygon("lc_straight", MapType.LANE_CONNECTOR, _box(60, 80, -1.75, 1.75), speed_limit=11.1),
-        MapPolygon("rbc_straight", MapType.ROADBLOCK_CONNECTOR, _box(60, 80, -1.75, 5.25)),
-        MapPolygon("carpark", MapType.CARPARK_AREA, _box(0, 30, -25, -6),
-                   holes=(_box(10, 15, -20, -15), _box(20, 22, -12, -10))),
-    )
-    red = np.zeros(SIM_STEPS, bool)
-    red[int(rng.integers(0, SIM_STEPS)):] = True
-    layers = MapLayers(
-        polygons=polygons,
-        route_lane_ids=frozenset({"lane_ego", "lc_straight"}),
-        centerline=np.column_stack([np.linspace(-30, 80, 23), np.zeros(23)]),
-        traffic_lights=(TrafficLight("lc_straight", red),),
-    )
+    agents = _synthetic_agents(rng, token, speed, n)
+    layers = _synthetic_map(rng)
     human = None
     if with_human:
         t = np.arange(1, TRAJ_STEPS + 1) * TRAJ_DT
@@ -145,6 +85,94 @@ def synthetic_scene(rng: np.random.Generator, token: str, log_name: str = "synth
         timestamp_us=timestamp_us,
         ego_pose_global=np.array([rng.uniform(0, 1000), rng.uniform(0, 1000), rng.uniform(-np.pi, np.pi)]),
         map_name="synthetic-straight",
+    )
+
+
+def _synthetic_ego(rng: np.random.Generator, speed: float) -> EgoStatus:
+    """The ego driving at ``speed`` along x, with a slightly noisy 1.5 s history and a random command."""
+    hist_t = np.array([-1.5, -1.0, -0.5, 0.0])
+    hist = np.zeros((4, 3))
+    hist[:, 0] = speed * hist_t
+    hist[:, 1] = rng.normal(0, 0.05, 4) * (hist_t < 0)
+    return EgoStatus(
+        velocity=np.array([speed, rng.normal(0, 0.1)]),
+        acceleration=np.array([rng.normal(0, 0.5), rng.normal(0, 0.1)]),
+        driving_command=DrivingCommand(int(rng.integers(0, 4))),
+        history_times=hist_t,
+        history_poses=hist,
+        history_velocities=np.column_stack([np.full(4, speed), np.zeros(4)]),
+        history_accelerations=rng.normal(0, 0.2, (4, 2)),
+    )
+
+
+def _synthetic_agents(rng: np.random.Generator, token: str, speed: float, n: int) -> AgentTracks:
+    """``n`` tracks, agent i of kind ``_AGENT_KINDS[i % 6]`` (see :func:`_synthetic_track`)."""
+    t_sim = np.arange(SIM_STEPS) * SIM_DT
+    types, sizes, states, valid = [], [], [], []
+    for i in range(n):
+        kind = _AGENT_KINDS[i % len(_AGENT_KINDS)]
+        size, st, v = _synthetic_track(rng, kind, i == 0, speed, t_sim)
+        types.append(int(kind))
+        sizes.append(size)
+        states.append(st)
+        valid.append(v)
+    return AgentTracks(
+        ids=tuple(f"{token}_trk{i}" for i in range(n)),
+        types=np.array(types, np.int64),
+        length=np.array([s[0] for s in sizes]),
+        width=np.array([s[1] for s in sizes]),
+        height=np.array([s[2] for s in sizes]),
+        states=np.array(states).reshape(n, SIM_STEPS, 5),
+        valid=np.array(valid).reshape(n, SIM_STEPS),
+    )
+
+
+def _synthetic_track(rng: np.random.Generator, kind: AgentType, first: bool, ego_speed: float,
+                     t_sim: np.ndarray) -> tuple[tuple[float, float, float], np.ndarray, np.ndarray]:
+    """One agent: the first vehicle leads in the ego lane, later ones come oncoming in the other lane; a
+    pedestrian crosses ahead (and leaves the sensor range), a cyclist rides on the right, other kinds stand
+    on the shoulder. Returns ((length, width, height), states (T, 5), valid (T,))."""
+    if kind == AgentType.VEHICLE and first:  # lead vehicle in the ego lane
+        st = _straight(ego_speed * rng.uniform(0.5, 1.0), 0.0, rng.uniform(12, 30), 0.0, t_sim)
+        size = (4.8, 2.0, 1.6)
+    elif kind == AgentType.VEHICLE:  # oncoming in the other lane
+        st = _straight(rng.uniform(5, 12), np.pi, rng.uniform(40, 70), 3.5, t_sim)
+        size = (4.5, 1.9, 1.5)
+    elif kind == AgentType.PEDESTRIAN:
+        st = _straight(1.3, np.pi / 2, rng.uniform(20, 40), -6.0, t_sim)
+        size = (0.6, 0.6, 1.8)
+    elif kind == AgentType.BICYCLE:
+        st = _straight(4.0, 0.0, rng.uniform(-10, 10), -2.5, t_sim)
+        size = (1.8, 0.6, 1.5)
+    else:  # static object on the shoulder
+        st = _straight(0.0, 0.0, rng.uniform(10, 50), -3.0, t_sim)
+        size = (0.5, 0.5, 0.8) if kind == AgentType.TRAFFIC_CONE else (2.0, 0.4, 1.0)
+    v = np.ones(SIM_STEPS, bool)
+    if kind == AgentType.PEDESTRIAN:
+        v[int(rng.integers(25, 41)):] = False  # leaves the sensor range
+    return size, st, v
+
+
+def _synthetic_map(rng: np.random.Generator) -> MapLayers:
+    """The straight two-lane road, the junction ahead with its straight connector (the light turns red at a
+    random step), a car park with holes; one speed limit left unknown (NaN)."""
+    polygons = (
+        MapPolygon("rb_main", MapType.ROADBLOCK, _box(-30, 60, -1.75, 5.25)),
+        MapPolygon("lane_ego", MapType.LANE, _box(-30, 60, -1.75, 1.75), speed_limit=13.9),
+        MapPolygon("lane_oncoming", MapType.LANE, _box(-30, 60, 1.75, 5.25)),  # speed limit unknown (NaN)
+        MapPolygon("isec", MapType.INTERSECTION, _box(60, 80, -10, 15)),
+        MapPolygon("lc_straight", MapType.LANE_CONNECTOR, _box(60, 80, -1.75, 1.75), speed_limit=11.1),
+        MapPolygon("rbc_straight", MapType.ROADBLOCK_CONNECTOR, _box(60, 80, -1.75, 5.25)),
+        MapPolygon("carpark", MapType.CARPARK_AREA, _box(0, 30, -25, -6),
+                   holes=(_box(10, 15, -20, -15), _box(20, 22, -12, -10))),
+    )
+    red = np.zeros(SIM_STEPS, bool)
+    red[int(rng.integers(0, SIM_STEPS)):] = True
+    return MapLayers(
+        polygons=polygons,
+        route_lane_ids=frozenset({"lane_ego", "lc_straight"}),
+        centerline=np.column_stack([np.linspace(-30, 80, 23), np.zeros(23)]),
+        traffic_lights=(TrafficLight("lc_straight", red),),
     )
 
 

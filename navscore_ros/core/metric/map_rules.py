@@ -79,7 +79,7 @@ def traffic_lights(maps: SceneMaps, ego: EgoAreas, backend: Backend = DEFAULT_BA
     return tlc
 
 
-_CERTIFY_BOXES = 1024  # boxes near one red connector above which certifying it for the call pays (~0.2 ms)
+_CERTIFY_BOXES = 1024  # boxes near one red connector above which certifying it for the call pays (docs/METRIC.md, "Implementation notes")
 
 
 def lane_keeping(maps: SceneMaps, ego: EgoAreas, backend: Backend = DEFAULT_BACKEND) -> np.ndarray:

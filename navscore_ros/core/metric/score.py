@@ -39,8 +39,7 @@ from navscore_ros.core.sim import MAX_STEERING_ANGLE, N_STATE, STATE_COLUMNS
 #: and heading as for poses (core/scene.py), velocity and acceleration components as for the ego, the
 #: simulator's steering clip, and rates no car reaches (steering 100 rad/s, yaw 100 rad/s, yaw acceleration
 #: 1e4 rad/s^2). Every state given from outside (previous_states of EC, reference and human states) is checked.
-#: Measured: the simulated states of every dd20 and mf8 pool and every human trajectory of the three shipped
-#: bags (588 scenes) reach at most |vx| 27.1 m/s, |ax| 42.5 m/s^2, yaw rate 9.0 rad/s, the steering clip.
+#: The shipped bags' simulated states stay far inside them (docs/METRIC.md, "Bounds of a simulated state").
 STATE_BOUNDS = (MAX_COORD, MAX_COORD, MAX_HEADING, MAX_SPEED, MAX_SPEED, MAX_ACCEL, MAX_ACCEL,
                 MAX_STEERING_ANGLE + 1e-9, 100.0, 100.0, 1e4)
 

@@ -14,20 +14,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from navscore_ros.core.inference import interleaved_ms
+from navscore_ros.core.inference import TORCH_COMPILERS, interleaved_ms, torch_compiled
 from navscore_ros.core.planners.engine import FEATURES, SceneGraph, probe_inputs
 from navscore_ros.core.planners.learned import LearnedPlanner, load_planner
 from navscore_ros.foundation.compute import cpu_threads
 
 #: onnx (the runtime's), torch (eager), and for comparison torch's own compilers on the same forward.
-BENCH_ENGINES = ("onnx", "torch", "jit", "compile")
+BENCH_ENGINES = ("onnx", "torch", *TORCH_COMPILERS)
 
 
 def bench_planner(checkpoint: str | Path | None, profile: str, engine: str) -> tuple[LearnedPlanner, float]:
     """(planner, seconds to build its network) on ``engine`` of :data:`BENCH_ENGINES`: onnx / torch are
-    ``load_planner(engine=...)`` (onnx: export or cache read, with its checks); jit = ``torch.jit.trace``
-    + ``freeze`` + ``optimize_for_inference`` of the model's forward, compile = ``torch.compile`` (inductor;
-    the seconds include compiling on the first call)."""
+    ``load_planner(engine=...)`` (onnx: export or cache read, with its checks); jit / compile
+    ``inference.torch_compiled`` of the model's forward (the seconds include compiling on the first call)."""
     t0 = time.perf_counter()
     if engine in ("onnx", "torch"):
         planner = load_planner(checkpoint, profile, "cpu", engine=engine)
@@ -35,13 +34,9 @@ def bench_planner(checkpoint: str | Path | None, profile: str, engine: str) -> t
     if engine not in BENCH_ENGINES:
         raise ValueError(f"engine {engine!r}: expected one of {', '.join(BENCH_ENGINES)}")
     planner = load_planner(checkpoint, profile, "cpu", engine="torch")
-    graph = SceneGraph(planner.model).eval()
     features, noise = probe_inputs(planner.model)
     example = tuple(torch.from_numpy(features[k]) for k in FEATURES) + (torch.from_numpy(noise),)
-    with torch.no_grad():
-        fn = (torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(graph, example, check_trace=False)))
-              if engine == "jit" else torch.compile(graph))
-        fn(*example)  # compiles
+    fn = torch_compiled(SceneGraph(planner.model), example, engine, check_trace=False)
 
     def network(features: dict[str, np.ndarray], noise: np.ndarray):
         with torch.no_grad():

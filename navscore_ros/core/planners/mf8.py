@@ -26,7 +26,7 @@ from torch import nn
 
 from navscore_ros.core.planners.config import PlannerConfig
 from navscore_ros.core.planners.encoder import from_local, mlp
-from navscore_ros.core.planners.losses import ImitationPoolModel
+from navscore_ros.core.planners.pool_model import ImitationPoolModel
 from navscore_ros.core.scene import TRAJ_STEPS
 
 

@@ -87,34 +87,41 @@ always holds; |achieved - target| shrinks with ``n_bisect`` (measured in the tes
 same ranges ``[0, cap]`` (not solved), as many per design as the designed rungs the scene emits,
 seeded by ``random_seed`` and the scene token.
 
-Modules: ``config`` (RungConfig, design and mask-reason names), ``families`` (steps 2-3 and 5: path
-geometry, ramp, families, targets, headroom), ``margins`` (step 1: evaluators, both margins, the lead
-vehicle), ``solver`` (Algorithm 1), ``generate`` (:func:`generate_rungs`, the random baseline, labeling).
+**Designs are objects** (``designs``): :data:`REGISTRY` maps each name to a :class:`Design` that owns
+its rule, config section, family direction, envelope cap, margin and targets (and names its random
+baseline, ``random_<name>``); the generator, the config check, the statistics and the CLI read the
+registry, never a design's name, so a third design is one new object (docs/RUNGS.md).
+
+Modules, leaf first: ``sections`` (the per-design config sections, mask-reason names, RungError),
+``families`` (steps 2-3 and 5: path geometry, ramp, families, targets, headroom, length cap), ``margins``
+(step 1: evaluators, both margins, the lead vehicle), ``solver`` (Algorithm 1), ``designs`` (the design
+objects and the registry), ``config`` (RungConfig, checked against the registry), ``generate``
+(:func:`generate_rungs` in named steps, the random baseline, labeling), ``stats`` (statistics over
+scenes and the figures' data).
 """
 
 from navscore_ros.core.rungs.config import (
-    ALL_STEPS,
-    AT_ZERO,
     DEFAULT_CONFIG_PATH,
     DEFAULT_RUNG_CONFIG,
-    DESIGNS,
-    HEADROOM,
-    MASK_REASONS,
-    NO_AREA,
-    NO_HUMAN,
-    NO_LEAD,
-    OFF_DRIVABLE,
-    RAMP_SCALES,
-    RANDOM_DESIGNS,
-    RULE_OF_DESIGN,
-    UNREACHABLE,
-    WAYPOINT_STEPS,
-    LateralConfig,
-    LongitudinalConfig,
     RungConfig,
-    RungError,
     config_from_dict,
     load_config,
+)
+from navscore_ros.core.rungs.designs import (
+    DESIGNS,
+    LATERAL,
+    LONGITUDINAL,
+    RANDOM_DESIGNS,
+    RANDOM_OF,
+    REGISTRY,
+    Design,
+    LateralDesign,
+    LongitudinalDesign,
+    Masked,
+    Plan,
+    SceneSetup,
+    design_of,
+    is_random,
 )
 from navscore_ros.core.rungs.families import (
     arc_lengths,
@@ -123,6 +130,7 @@ from navscore_ros.core.rungs.families import (
     headroom,
     lateral_family,
     lateral_targets,
+    length_cap,
     longitudinal_family,
     longitudinal_targets,
     path_length,
@@ -131,7 +139,19 @@ from navscore_ros.core.rungs.families import (
     read_path,
     with_origin,
 )
-from navscore_ros.core.rungs.generate import Rung, SceneRungs, generate_rungs, label_rungs, length_cap, random_baseline
+from navscore_ros.core.rungs.generate import (
+    Draw,
+    Rung,
+    SceneRungs,
+    generate_rungs,
+    label_rungs,
+    plan_designs,
+    random_baseline,
+    random_draws,
+    requested_designs,
+    scene_setup,
+    solve_designs,
+)
 from navscore_ros.core.rungs.margins import (
     CountingEvaluator,
     Evaluated,
@@ -140,22 +160,55 @@ from navscore_ros.core.rungs.margins import (
     bumper_gaps,
     choose_lead,
     identity_evaluator,
+    lateral_clearances,
     lateral_margin,
     lateral_normal,
     longitudinal_margin,
     make_evaluator,
     sim_evaluator,
 )
+from navscore_ros.core.rungs.sections import (
+    ALL_STEPS,
+    AT_ZERO,
+    HEADROOM,
+    MASK_REASONS,
+    NO_AREA,
+    NO_HUMAN,
+    NO_LEAD,
+    OFF_DRIVABLE,
+    RAMP_SCALES,
+    UNREACHABLE,
+    WAYPOINT_STEPS,
+    LateralConfig,
+    LongitudinalConfig,
+    RungError,
+)
 from navscore_ros.core.rungs.solver import Problem, Solution, solve
+from navscore_ros.core.rungs.stats import (
+    FigureScene,
+    MarginProfile,
+    StatsTally,
+    figure_scenes,
+    margin_profile,
+    percentiles,
+    ramp_settings,
+    rung_records,
+    rung_statistics,
+)
 
 __all__ = [
-    "ALL_STEPS", "AT_ZERO", "DEFAULT_CONFIG_PATH", "DEFAULT_RUNG_CONFIG", "DESIGNS", "HEADROOM", "MASK_REASONS",
-    "NO_AREA", "NO_HUMAN", "NO_LEAD", "OFF_DRIVABLE", "RAMP_SCALES", "RANDOM_DESIGNS", "RULE_OF_DESIGN",
-    "UNREACHABLE", "WAYPOINT_STEPS", "LateralConfig", "LongitudinalConfig", "RungConfig", "RungError",
-    "config_from_dict", "load_config", "arc_lengths", "design_weights", "fallback_pool", "headroom",
-    "lateral_family", "lateral_targets", "longitudinal_family", "longitudinal_targets", "path_length", "ramp",
-    "ramp_scale", "read_path", "with_origin", "Rung", "SceneRungs", "generate_rungs", "label_rungs", "length_cap",
-    "random_baseline", "CountingEvaluator", "Evaluated", "Evaluator", "Lead", "bumper_gaps", "choose_lead",
-    "identity_evaluator", "lateral_margin", "lateral_normal", "longitudinal_margin", "make_evaluator",
-    "sim_evaluator", "Problem", "Solution", "solve",
+    "DEFAULT_CONFIG_PATH", "DEFAULT_RUNG_CONFIG", "RungConfig", "config_from_dict", "load_config",
+    "DESIGNS", "LATERAL", "LONGITUDINAL", "RANDOM_DESIGNS", "RANDOM_OF", "REGISTRY", "Design", "LateralDesign",
+    "LongitudinalDesign", "Masked", "Plan", "SceneSetup", "design_of", "is_random",
+    "arc_lengths", "design_weights", "fallback_pool", "headroom", "lateral_family", "lateral_targets", "length_cap",
+    "longitudinal_family", "longitudinal_targets", "path_length", "ramp", "ramp_scale", "read_path", "with_origin",
+    "Draw", "Rung", "SceneRungs", "generate_rungs", "label_rungs", "plan_designs", "random_baseline", "random_draws",
+    "requested_designs", "scene_setup", "solve_designs",
+    "CountingEvaluator", "Evaluated", "Evaluator", "Lead", "bumper_gaps", "choose_lead", "identity_evaluator",
+    "lateral_clearances", "lateral_margin", "lateral_normal", "longitudinal_margin", "make_evaluator", "sim_evaluator",
+    "ALL_STEPS", "AT_ZERO", "HEADROOM", "MASK_REASONS", "NO_AREA", "NO_HUMAN", "NO_LEAD", "OFF_DRIVABLE",
+    "RAMP_SCALES", "UNREACHABLE", "WAYPOINT_STEPS", "LateralConfig", "LongitudinalConfig", "RungError",
+    "Problem", "Solution", "solve",
+    "FigureScene", "MarginProfile", "StatsTally", "figure_scenes", "margin_profile", "percentiles", "ramp_settings",
+    "rung_records", "rung_statistics",
 ]

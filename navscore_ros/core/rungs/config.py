@@ -1,77 +1,25 @@
-"""The rung generator's parameters: :class:`RungConfig` (loaded from ``config/rungs.yaml``), the design
-and mask-reason names, and :class:`RungError`. ``docs/RUNGS.md`` explains every parameter."""
+"""The rung generator's parameters: :class:`RungConfig` (loaded from ``config/rungs.yaml``), checked
+against the design registry (``designs.py``). The per-design sections, the mask-reason names and
+:class:`RungError` live in ``sections.py``. ``docs/RUNGS.md`` explains every parameter."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from navscore_ros.core.scene import SIM_STEPS, TRAJ_DT, TRAJ_STEPS, AgentType
+from navscore_ros.core.rungs.designs import DESIGNS, RANDOM_DESIGNS, REGISTRY
+from navscore_ros.core.rungs.sections import LateralConfig, LongitudinalConfig, RungError, section_problems
+from navscore_ros.core.scene import AgentType
 from navscore_ros.foundation.config import from_dict, read_yaml
 from navscore_ros.foundation.paths import data_path
-
-DESIGNS = ("lateral", "longitudinal")
-RANDOM_DESIGNS = ("random_lateral", "random_longitudinal")
-RULE_OF_DESIGN = {"lateral": "DAC", "longitudinal": "NC"}
-WAYPOINT_STEPS = np.arange(1, TRAJ_STEPS + 1) * 5  # agent-grid (10 Hz) index of each waypoint time
-ALL_STEPS = np.arange(SIM_STEPS)
-
-# Mask reasons (Rung.reason); "" for an emitted rung.
-HEADROOM = "headroom"
-NO_LEAD = "no_lead_vehicle"
-UNREACHABLE = "unreachable_in_range"
-AT_ZERO = "human_within_target"
-OFF_DRIVABLE = "human_off_drivable"
-NO_HUMAN = "no_human_trajectory"
-NO_AREA = "no_drivable_area"
-MASK_REASONS = (HEADROOM, NO_LEAD, UNREACHABLE, AT_ZERO, OFF_DRIVABLE, NO_HUMAN, NO_AREA)
-RAMP_SCALES = ("fixed", "speed")
-HORIZON_S = TRAJ_STEPS * TRAJ_DT  # 4 s: the time of the last waypoint
-
 
 DEFAULT_CONFIG_PATH = data_path("config/rungs.yaml")  # the checkout's, else the installed share/navscore_ros
 
 
-class RungError(ValueError):
-    """A bad rung request (no human trajectory, empty pool, NaN poses, bad config); names scene and field."""
-
-
-@dataclass(frozen=True)
-class LateralConfig:
-    """Lateral design: target schedule (paper eq. lattargets), range and margin details."""
-
-    near_miss_fraction: float = 0.30  # m1 = +min(fraction * m_h, cap)
-    near_miss_cap: float = 0.80
-    alpha: tuple[float, ...] = (0.10, 0.25, 0.50)
-    floors: tuple[float, ...] = (0.15, 0.35, 0.60)
-    caps: tuple[float, ...] = (0.40, 0.80, 1.40)
-    delta_max: float = 6.0  # largest offset magnitude tried [m] (before the envelope cap)
-    envelope_cap: str = "length"  # "length" (rung no longer than the longest proposal) | "magnitude" (|d| <= R)
-    ramp_s0: float = 10.0  # ramp scale s0 [m] (ramp_scale: fixed)
-    ramp_scale: str = "fixed"  # "fixed" (s0 = ramp_s0) | "speed" (s0 = ramp_time * len(tau_h) / 4 s)
-    ramp_time: float = 4.0  # ramp_scale: speed: the ramp completes this many seconds into the horizon [s]
-    boundary_pad: float = 10.0  # boundary clipped to the evaluated points' box +- pad: margins exact up to pad
-
-
-@dataclass(frozen=True)
-class LongitudinalConfig:
-    """Longitudinal design: bumper-gap targets, range and lead-vehicle choice."""
-
-    targets: tuple[float, ...] = (0.5, -0.2, -0.6, -1.0)
-    delta_max: float = 20.0  # largest station advance tried [m] (before the envelope cap)
-    envelope_cap: str = "length"
-    ramp_s0: float = 10.0  # ramp scale s0 [m] (ramp_scale: fixed)
-    ramp_scale: str = "fixed"  # "fixed" (s0 = ramp_s0) | "speed" (s0 = ramp_time * len(tau_h) / 4 s)
-    ramp_time: float = 4.0  # ramp_scale: speed: the ramp completes this many seconds into the horizon [s]
-    corridor_margin: float = 0.3  # path corridor = human path +- (half ego width + this) [m]
-    lead_types: tuple[str, ...] = ("VEHICLE",)
-
-
 @dataclass(frozen=True)
 class RungConfig:
-    """Every parameter of the rung generator; ``load_config`` reads it from ``config/rungs.yaml``."""
+    """Every parameter of the rung generator; ``load_config`` reads it from ``config/rungs.yaml``. Each
+    design of the registry reads the section named after it (``lateral``, ``longitudinal``)."""
 
     min_headroom: float = 0.5  # R below this masks the scene [m]
     n_grid: int = 16  # N_Delta trial magnitudes per design, 0 included
@@ -101,15 +49,8 @@ class RungConfig:
             problems.append("lateral.alpha, floors and caps must have the same length")
         if any(lo > hi for lo, hi in zip(lat.floors, lat.caps, strict=False)):
             problems.append("lateral.floors must be <= lateral.caps")
-        for name, d in (("lateral", lat), ("longitudinal", lon)):
-            if d.envelope_cap not in ("length", "magnitude"):
-                problems.append(f"{name}.envelope_cap must be 'length' or 'magnitude', got {d.envelope_cap!r}")
-            if not d.ramp_s0 > 0:
-                problems.append(f"{name}.ramp_s0 must be > 0, got {d.ramp_s0}")
-            if d.ramp_scale not in RAMP_SCALES:
-                problems.append(f"{name}.ramp_scale must be one of {RAMP_SCALES}, got {d.ramp_scale!r}")
-            if not d.ramp_time > 0:
-                problems.append(f"{name}.ramp_time must be > 0, got {d.ramp_time}")
+        for design in REGISTRY.values():
+            problems += section_problems(design.section, design.params(self))
         if list(lon.targets) != sorted(lon.targets, reverse=True):
             problems.append("longitudinal.targets must decrease (m1 > ... > mK)")
         for t in lon.lead_types:

@@ -1,13 +1,21 @@
 """The rung families (paper §4 steps 2-3 and 5): path geometry of tau_h, the smooth-step ramp, the
-lateral and longitudinal one-parameter families, the envelope headroom R and the target schedules."""
+lateral and longitudinal one-parameter families, the envelope headroom R and length cap, and the target
+schedules. Pure functions of arrays and config sections; ``designs.py`` binds them to each design."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from navscore_ros.core.rungs.config import DEFAULT_RUNG_CONFIG, HORIZON_S, LateralConfig, LongitudinalConfig
+from navscore_ros.core.rungs.sections import (
+    DEFAULT_LATERAL,
+    DEFAULT_LONGITUDINAL,
+    HORIZON_S,
+    DesignSection,
+    LateralConfig,
+    LongitudinalConfig,
+)
 from navscore_ros.core.scene import TRAJ_STEPS
 
 
@@ -36,7 +44,7 @@ def ramp(s: np.ndarray, s0: float = 10.0) -> np.ndarray:
     return sbar * sbar * (3.0 - 2.0 * sbar)
 
 
-def ramp_scale(human: np.ndarray, design: LateralConfig | LongitudinalConfig) -> float:
+def ramp_scale(human: np.ndarray, design: DesignSection) -> float:
     """The ramp scale s0 [m] one design uses for this human: ``ramp_s0`` (``ramp_scale: fixed``, the
     paper) or ``ramp_time * len(tau_h) / 4 s`` (``ramp_scale: speed``; at least 1 mm, so a standing
     human, whose s_i are all 0, gets w = 0 rather than 0 / 0)."""
@@ -45,7 +53,7 @@ def ramp_scale(human: np.ndarray, design: LateralConfig | LongitudinalConfig) ->
     return max(design.ramp_time * float(path_length(human[None])[0]) / HORIZON_S, 1e-3)
 
 
-def design_weights(human: np.ndarray, design: LateralConfig | LongitudinalConfig) -> np.ndarray:
+def design_weights(human: np.ndarray, design: DesignSection) -> np.ndarray:
     """w(s_i) (8,) of one design: the ramp over tau_h's arc lengths with that design's scale."""
     return ramp(arc_lengths(human), ramp_scale(human, design))
 
@@ -53,6 +61,21 @@ def design_weights(human: np.ndarray, design: LateralConfig | LongitudinalConfig
 def headroom(human: np.ndarray, proposals: np.ndarray) -> float:
     """R = max_i len(tau_i) - len(tau_h) (Algorithm 1, line 1)."""
     return float(path_length(proposals).max() - path_length(human[None])[0])
+
+
+def length_cap(family: Callable[[np.ndarray], np.ndarray], sign: float, delta_max: float, len_max: float) -> float:
+    """Largest |d| <= delta_max with len(family(sign |d|)) <= len_max: the first violation on a 129-point
+    grid, then a second 129-point grid inside that cell (resolution delta_max / 128^2), two batched calls."""
+    g = np.linspace(0.0, delta_max, 129)
+    ok = path_length(family(sign * g)) <= len_max + 1e-9
+    if ok.all():
+        return float(delta_max)
+    j = int(np.argmin(ok))
+    if j == 0:
+        return 0.0
+    fine = np.linspace(g[j - 1], g[j], 129)
+    ok = path_length(family(sign * fine)) <= len_max + 1e-9
+    return float(fine[max(int(np.argmin(ok)) - 1, 0)])
 
 
 def _tangent_angles(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,14 +130,14 @@ def longitudinal_family(human: np.ndarray, s: np.ndarray, weights: np.ndarray, d
     return read_path(human, s[None, :] + deltas[:, None] * weights[None, :])
 
 
-def lateral_targets(m_h: float, cfg: LateralConfig = DEFAULT_RUNG_CONFIG.lateral) -> np.ndarray:
+def lateral_targets(m_h: float, cfg: LateralConfig = DEFAULT_LATERAL) -> np.ndarray:
     """m1 = +min(0.30 m_h, 0.80), m_{k+1} = -clip(alpha_k m_h, l_k, u_k) (paper eq. lattargets)."""
     near = min(cfg.near_miss_fraction * m_h, cfg.near_miss_cap)
     viol = -np.clip(np.asarray(cfg.alpha) * m_h, np.asarray(cfg.floors), np.asarray(cfg.caps))
     return np.concatenate([[near], viol])
 
 
-def longitudinal_targets(cfg: LongitudinalConfig = DEFAULT_RUNG_CONFIG.longitudinal) -> np.ndarray:
+def longitudinal_targets(cfg: LongitudinalConfig = DEFAULT_LONGITUDINAL) -> np.ndarray:
     """(+0.5, -0.2, -0.6, -1.0) m of bumper gap by default."""
     return np.asarray(cfg.targets, dtype=np.float64)
 

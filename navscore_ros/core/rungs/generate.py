@@ -1,50 +1,29 @@
 """``generate_rungs``: the rungs of one scene (Algorithm 1 for each design, the masks, the random
-baseline) as :class:`Rung` records, optionally labeled through ``labeling.label``."""
+baseline) as :class:`Rung` records, optionally labeled through ``labeling.label``.
+
+The steps, each a function of its own: check the request and measure what every design reads
+(:func:`scene_setup`), resolve the requested names (:func:`requested_designs`), make each design concrete
+on the scene or mask it (:func:`plan_designs`), solve every plan in one lockstep solver run
+(:func:`solve_designs`), draw the random baseline (:func:`random_draws`, :func:`random_baseline`). No step
+reads a design's name: what differs between designs is in the design objects (``designs.py``)."""
 
 from __future__ import annotations
 
 import math
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from navscore_ros.core import labeling, sim
 from navscore_ros.core.context import SceneContext
-from navscore_ros.core.metric import DrivableArea, drivable_area
-from navscore_ros.core.rungs.config import (
-    DEFAULT_RUNG_CONFIG,
-    DESIGNS,
-    HEADROOM,
-    NO_AREA,
-    NO_LEAD,
-    OFF_DRIVABLE,
-    RANDOM_DESIGNS,
-    RungConfig,
-    RungError,
-)
-from navscore_ros.core.rungs.families import (
-    arc_lengths,
-    design_weights,
-    headroom,
-    lateral_family,
-    lateral_targets,
-    longitudinal_family,
-    longitudinal_targets,
-    path_length,
-)
-from navscore_ros.core.rungs.margins import (
-    CountingEvaluator,
-    Evaluator,
-    Lead,
-    choose_lead,
-    lateral_margin,
-    lateral_normal,
-    longitudinal_margin,
-    make_evaluator,
-)
-from navscore_ros.core.rungs.solver import Problem, solve
+from navscore_ros.core.rungs.config import DEFAULT_RUNG_CONFIG, RungConfig
+from navscore_ros.core.rungs.designs import RANDOM_OF, REGISTRY, Design, Masked, Plan, SceneSetup
+from navscore_ros.core.rungs.families import arc_lengths, headroom, path_length
+from navscore_ros.core.rungs.margins import CountingEvaluator, Evaluator, make_evaluator
+from navscore_ros.core.rungs.sections import HEADROOM, RungError
+from navscore_ros.core.rungs.solver import Problem, Solution, solve
 from navscore_ros.core.scene import (
     CandidatePool,
     Scene,
@@ -109,23 +88,116 @@ def _check_request(scene: Scene, pool: np.ndarray | CandidatePool | None) -> tup
     return np.asarray(scene.human_trajectory, dtype=np.float64), trajs
 
 
+def scene_setup(subject: Scene | SceneContext, pool: np.ndarray | CandidatePool, cfg: RungConfig = DEFAULT_RUNG_CONFIG,
+                vehicle: sim.VehicleParameters = sim.PACIFICA) -> SceneSetup:
+    """Check the request (RungError naming the field) and measure what every design of the scene reads."""
+    context = subject if isinstance(subject, SceneContext) else None
+    scene = context.scene if context is not None else subject
+    human, proposals = _check_request(scene, pool)
+    return SceneSetup(scene, context, human, headroom(human, proposals), float(path_length(proposals).max()),
+                      arc_lengths(human), cfg, vehicle)
+
+
+def requested_designs(token: str, names: Sequence[str]) -> tuple[str, ...]:
+    """``names`` checked against the registry (designs and random baselines); RungError naming the scene."""
+    names = tuple(names)
+    for name in names:
+        if name not in REGISTRY and name not in RANDOM_OF:
+            raise RungError(f"scene {token!r}: unknown design {name!r}")
+    return names
+
+
+def solved_designs(names: Sequence[str]) -> list[Design]:
+    """The designs to solve, in registry order: those asked for and those whose random baseline is (it
+    draws as many rungs as the design emits)."""
+    return [d for d in REGISTRY.values() if d.name in names or d.random_name in names]
+
+
+def plan_designs(setup: SceneSetup, designs: Sequence[Design]) -> dict[str, Plan | Masked]:
+    """Each design made concrete on the scene, or masked: all of them when the planner's headroom R is
+    under ``min_headroom`` (Algorithm 1, line 1)."""
+    if setup.headroom < setup.cfg.min_headroom:
+        return {d.name: Masked(d, HEADROOM) for d in designs}
+    return {d.name: d.plan(setup) for d in designs}
+
+
 def _masked(design: str, targets: np.ndarray, human: np.ndarray, reason: str) -> list[Rung]:
     return [Rung(design, k, float(t), math.nan, math.nan, True, reason, human.copy()) for k, t in enumerate(targets)]
 
 
-def length_cap(family: Callable[[np.ndarray], np.ndarray], sign: float, delta_max: float, len_max: float) -> float:
-    """Largest |d| <= delta_max with len(family(sign |d|)) <= len_max: the first violation on a 129-point
-    grid, then a second 129-point grid inside that cell (resolution delta_max / 128^2), two batched calls."""
-    g = np.linspace(0.0, delta_max, 129)
-    ok = path_length(family(sign * g)) <= len_max + 1e-9
-    if ok.all():
-        return float(delta_max)
-    j = int(np.argmin(ok))
-    if j == 0:
-        return 0.0
-    fine = np.linspace(g[j - 1], g[j], 129)
-    ok = path_length(family(sign * fine)) <= len_max + 1e-9
-    return float(fine[max(int(np.argmin(ok)) - 1, 0)])
+def _solved(problem: Problem, sol: Solution, human: np.ndarray) -> list[Rung]:
+    """The solver's answer per target: emitted at the hit side of the bracket, or masked with its reason."""
+    out = []
+    for k, reason in enumerate(sol.reason):
+        if reason:
+            out.append(Rung(problem.design, k, float(problem.targets[k]), math.nan, math.nan, True, reason,
+                            human.copy()))
+        else:
+            out.append(Rung(problem.design, k, float(problem.targets[k]), float(sol.achieved[k]),
+                            float(sol.delta[k]), False, "", sol.trajectories[k]))
+    return out
+
+
+def solve_designs(plans: Mapping[str, Plan | Masked], setup: SceneSetup,
+                  evaluator: Evaluator) -> tuple[dict[str, list[Rung]], dict[str, float]]:
+    """The K rungs of every design (name -> rungs) and the human's margin m_h of each solved one.
+
+    All plans go through one :func:`solve` (one batched grid call, then batched bisection). A target
+    schedule relative to m_h = M(E(tau_h)) is set by the solver from the grid's d = 0 margin, so m_h
+    costs no extra simulation; a design that refuses that m_h is masked after the solve."""
+    rungs = {name: _masked(name, p.design.targets(setup.cfg), setup.human, p.reason)
+             for name, p in plans.items() if isinstance(p, Masked)}
+    live = [p for p in plans.values() if isinstance(p, Plan)]
+    if not live:
+        return rungs, {}
+    problems = [p.problem(setup.cfg) for p in live]
+    human_margin = {}
+    for plan, problem, sol in zip(live, problems, solve(problems, evaluator, setup.cfg.n_bisect), strict=True):
+        name = plan.design.name
+        human_margin[name] = m_h = float(sol.grid_margins[0])
+        refused = plan.design.refuse_human(m_h)
+        rungs[name] = _masked(name, problem.targets, setup.human, refused) if refused else _solved(problem, sol,
+                                                                                                    setup.human)
+    return rungs, human_margin
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One design's share of the random baseline: its plan (family, range) and how many magnitudes to draw."""
+
+    plan: Plan
+    count: int
+
+
+def random_draws(plans: Mapping[str, Plan | Masked], rungs: Mapping[str, Sequence[Rung]],
+                 names: Sequence[str]) -> list[Draw]:
+    """The random baselines asked for in ``names``, in registry order, each as many as its design emitted
+    (a design that emitted none draws nothing)."""
+    out = []
+    for name, design in REGISTRY.items():
+        count = sum(1 for r in rungs.get(name, []) if not r.masked)
+        if design.random_name in names and count:
+            out.append(Draw(plans[name], count))
+    return out
+
+
+def random_baseline(draws: Sequence[Draw], setup: SceneSetup, evaluator: Evaluator) -> list[Rung]:
+    """Random magnitudes uniform on each design's range [0, cap], in its direction, through its family;
+    seeded by ``random_seed`` and the scene token, drawn in ``draws`` order. Their achieved margins are
+    measured with the same E, in one batched call; targets NaN."""
+    if not draws:
+        return []
+    rng = np.random.default_rng([setup.cfg.random_seed, zlib.crc32(setup.scene.token.encode())])
+    deltas = [d.plan.design.sign * rng.uniform(0.0, d.plan.cap, d.count) for d in draws]
+    trajs = [d.plan.family(x) for d, x in zip(draws, deltas, strict=True)]
+    ev = evaluator(np.concatenate(trajs, axis=0))
+    out, o = [], 0
+    for d, delta, traj in zip(draws, deltas, trajs, strict=True):
+        margin = d.plan.margin(ev.take(slice(o, o + len(traj))))
+        o += len(traj)
+        out += [Rung(d.plan.design.random_name, k, math.nan, float(margin[k]), float(delta[k]), False, "", traj[k])
+                for k in range(len(traj))]
+    return out
 
 
 def generate_rungs(subject: Scene | SceneContext, pool: np.ndarray | CandidatePool, cfg: RungConfig = DEFAULT_RUNG_CONFIG,
@@ -136,147 +208,27 @@ def generate_rungs(subject: Scene | SceneContext, pool: np.ndarray | CandidatePo
     subject: the scene or its SceneContext (pass the context when the scene's pool is labeled too: the
     drivable area and the labeling state are then shared). pool: (N, 8, 3) the planner's proposals (for
     the envelope cap R), or the CandidatePool itself, which must be the scene's (``pool.scene_token`` ==
-    the scene's token, else RungError naming both). designs: subset of DESIGNS and RANDOM_DESIGNS (default ``cfg.designs``); random
-    designs are drawn after the designed ones, in the numbers the designed ones emit.
+    the scene's token, else RungError naming both). designs: names of the registry, designs and random
+    baselines (default ``cfg.designs``); designed rungs come first, then the random ones, in registry
+    order, the random ones in the numbers the designed ones emit.
     label: also label the emitted rungs (``SceneRungs.labels``) through ``labeling.label``.
     """
     if label and not isinstance(subject, SceneContext):
         subject = SceneContext.build(subject)
-    ctx = subject if isinstance(subject, SceneContext) else None
-    scene = ctx.scene if ctx is not None else subject
-    human, proposals = _check_request(scene, pool)
-    v = vehicle
-    designs = tuple(cfg.designs if designs is None else designs)
-    for d in designs:
-        if d not in DESIGNS + RANDOM_DESIGNS:
-            raise RungError(f"scene {scene.token!r}: unknown design {d!r}")
-    counting = CountingEvaluator(make_evaluator(scene, cfg, evaluator))
-    solved = tuple(d for d in DESIGNS if d in designs or f"random_{d}" in designs)
-
-    R = headroom(human, proposals)
-    len_max = float(path_length(proposals).max())
-    s = arc_lengths(human)
-    w_lat = design_weights(human, cfg.lateral)
-    w_lon = design_weights(human, cfg.longitudinal)
-    lat_default = lateral_targets(1.0, cfg.lateral) * np.nan
-    lon_targets = longitudinal_targets(cfg.longitudinal)
-
-    rungs: dict[str, list[Rung]] = {}
-    problems: list[Problem] = []
-    caps: dict[str, float] = {}
-    human_margin: dict[str, float] = {}
-    lead = None
-    area = None
-    lat_normal = None
-
-    if R < cfg.min_headroom:
-        if "lateral" in solved:
-            rungs["lateral"] = _masked("lateral", lat_default, human, HEADROOM)
-        if "longitudinal" in solved:
-            rungs["longitudinal"] = _masked("longitudinal", lon_targets, human, HEADROOM)
-    else:
-        if "lateral" in solved:
-            area = ctx.drivable if ctx is not None else drivable_area(scene)
-            if area.empty:
-                rungs["lateral"] = _masked("lateral", lat_default, human, NO_AREA)
-            else:
-                lat_normal, _ = lateral_normal(human, area, v)
-                lc = cfg.lateral
-
-                def lat_fam(d, n=lat_normal):
-                    return lateral_family(human, w_lat, n, d)
-
-                cap = (min(lc.delta_max, R) if lc.envelope_cap == "magnitude"
-                       else length_cap(lat_fam, -1.0, lc.delta_max, len_max))
-                caps["lateral"] = cap
-                problems.append(Problem(
-                    "lateral", lat_fam,
-                    lambda ev, a=area: lateral_margin(ev, a, lc.boundary_pad, v),
-                    lat_default.copy(), -np.linspace(0.0, cap, cfg.n_grid),
-                    targets_from_human=lambda m_h: lateral_targets(m_h, lc),
-                ))
-        if "longitudinal" in solved:
-            oc = cfg.longitudinal
-
-            def lon_fam(d):
-                return longitudinal_family(human, s, w_lon, d)
-
-            cap = (min(oc.delta_max, R) if oc.envelope_cap == "magnitude"
-                   else length_cap(lon_fam, 1.0, oc.delta_max, len_max))
-            caps["longitudinal"] = cap
-            lead = choose_lead(scene, human, cap, oc, v)
-            if lead is None:
-                rungs["longitudinal"] = _masked("longitudinal", lon_targets, human, NO_LEAD)
-            else:
-                problems.append(Problem(
-                    "longitudinal", lon_fam, lambda ev, ld=lead: longitudinal_margin(ev, ld, v),
-                    lon_targets, np.linspace(0.0, cap, cfg.n_grid),
-                ))
-
-    if problems:
-        # The lateral targets depend on m_h = M(E(tau_h)), the margin at grid[0] = 0: solve() sets
-        # them from the shared grid call before bisecting, so measuring m_h costs no extra simulation.
-        solutions = solve(problems, counting, cfg.n_bisect)
-        for p, sol in zip(problems, solutions, strict=True):
-            m_h = float(sol.grid_margins[0])
-            human_margin[p.design] = m_h
-            if p.design == "lateral" and m_h <= 0:
-                rungs["lateral"] = _masked("lateral", p.targets, human, OFF_DRIVABLE)
-                continue
-            rungs[p.design] = [
-                Rung(p.design, k, float(p.targets[k]),
-                     float(sol.achieved[k]) if not sol.reason[k] else math.nan,
-                     float(sol.delta[k]) if not sol.reason[k] else math.nan,
-                     bool(sol.reason[k]), sol.reason[k],
-                     sol.trajectories[k] if not sol.reason[k] else human.copy())
-                for k in range(len(p.targets))
-            ]
-
-    out = [r for d in DESIGNS if d in designs for r in rungs.get(d, [])]
-    randoms = [d for d in RANDOM_DESIGNS if d in designs]
-    if randoms:
-        out += random_baseline(scene, human, rungs, caps, lat_normal, (w_lat, w_lon), s, cfg, randoms,
-                               counting, area, lead, v)
-    result = SceneRungs(scene.token, out, R, human_margin, caps, None if lead is None else lead.track_id,
+    setup = scene_setup(subject, pool, cfg, vehicle)
+    names = requested_designs(setup.scene.token, cfg.designs if designs is None else designs)
+    counting = CountingEvaluator(make_evaluator(setup.scene, cfg, evaluator))
+    plans = plan_designs(setup, solved_designs(names))
+    rungs, human_margin = solve_designs(plans, setup, counting)
+    out = [r for name in REGISTRY if name in names for r in rungs.get(name, [])]
+    out += random_baseline(random_draws(plans, rungs, names), setup, counting)
+    caps = {name: p.cap for name, p in plans.items() if p.cap is not None}
+    leads = [p.lead.track_id for p in plans.values() if isinstance(p, Plan) and p.lead is not None]
+    result = SceneRungs(setup.scene.token, out, setup.headroom, human_margin, caps, leads[0] if leads else None,
                         counting.trajectories, counting.calls)
     if label:
-        result.labels = label_rungs(ctx, result.rungs)
+        result.labels = label_rungs(subject, result.rungs)
     return result
-
-
-def random_baseline(scene: Scene, human: np.ndarray, rungs: dict[str, list[Rung]], caps: dict[str, float],
-                    lat_normal: np.ndarray | None, w: tuple[np.ndarray, np.ndarray], s: np.ndarray, cfg: RungConfig,
-                    designs: Sequence[str], evaluator: Evaluator, area: DrivableArea | None,
-                    lead: Lead | None, vehicle: sim.VehicleParameters) -> list[Rung]:
-    """Random magnitudes over each design's range [0, cap], as many as that design emitted; seeded by
-    cfg.random_seed and the scene token. ``w`` = (lateral, longitudinal) ramp weights (8,) each. Their
-    achieved margins are measured with the same E."""
-    rng = np.random.default_rng([cfg.random_seed, zlib.crc32(scene.token.encode())])
-    plan = []
-    for d in designs:
-        base = d.removeprefix("random_")
-        n = sum(1 for r in rungs.get(base, []) if not r.masked)
-        if n == 0:
-            continue
-        mag = rng.uniform(0.0, caps[base], n)
-        if base == "lateral":
-            deltas = -mag
-            trajs = lateral_family(human, w[0], lat_normal, deltas)
-        else:
-            deltas = mag
-            trajs = longitudinal_family(human, s, w[1], deltas)
-        plan.append((d, base, deltas, trajs))
-    if not plan:
-        return []
-    ev = evaluator(np.concatenate([p[3] for p in plan], axis=0))
-    out, o = [], 0
-    for d, base, deltas, trajs in plan:
-        part = ev.take(slice(o, o + len(trajs)))
-        o += len(trajs)
-        m = (lateral_margin(part, area, cfg.lateral.boundary_pad, vehicle) if base == "lateral"
-             else longitudinal_margin(part, lead, vehicle))
-        out += [Rung(d, k, math.nan, float(m[k]), float(deltas[k]), False, "", trajs[k]) for k in range(len(trajs))]
-    return out
 
 
 def label_rungs(subject: Scene | SceneContext, rungs: Sequence[Rung]) -> labeling.Labels | None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
@@ -14,16 +15,18 @@ import shapely
 from navscore_ros.core import geometry, sim
 from navscore_ros.core.metric import DrivableArea
 from navscore_ros.core.metric.maps import overlaps_ego_at_t0
-from navscore_ros.core.rungs.config import (
+from navscore_ros.core.rungs.families import arc_lengths, with_origin
+from navscore_ros.core.rungs.sections import (
     ALL_STEPS,
-    DEFAULT_RUNG_CONFIG,
+    DEFAULT_LONGITUDINAL,
     WAYPOINT_STEPS,
     LongitudinalConfig,
-    RungConfig,
     RungError,
 )
-from navscore_ros.core.rungs.families import arc_lengths, with_origin
 from navscore_ros.core.scene import SIM_DT, TRAJ_DT, TRAJ_STEPS, AgentType, Scene
+
+if TYPE_CHECKING:  # config.py sits above the design registry, which reads this module
+    from navscore_ros.core.rungs.config import RungConfig
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,14 @@ def lateral_margin(evaluated: Evaluated, area: DrivableArea, pad: float = 10.0,
     return area.signed_distance(corners, pad).min(axis=(-1, -2))
 
 
+def lateral_clearances(evaluated: Evaluated, area: DrivableArea, pad: float = 10.0,
+                       vehicle: sim.VehicleParameters = sim.PACIFICA) -> np.ndarray:
+    """Per step (B, T): min over the 4 corners of the signed boundary distance (the margin before its
+    min over steps; what a margin profile draws over the horizon)."""
+    corners = sim.footprint_corners(evaluated.poses, vehicle)  # (B, T, 4, 2)
+    return area.signed_distance(corners, pad).min(axis=-1)
+
+
 def lateral_normal(human: np.ndarray, area: DrivableArea,
                    vehicle: sim.VehicleParameters = sim.PACIFICA) -> tuple[np.ndarray, float]:
     """n: unit vector from the nearest boundary point into the drivable area, at the waypoint-footprint
@@ -131,7 +142,7 @@ class Lead:
 
 
 def choose_lead(scene: Scene, human: np.ndarray, extension: float,
-                cfg: LongitudinalConfig = DEFAULT_RUNG_CONFIG.longitudinal,
+                cfg: LongitudinalConfig = DEFAULT_LONGITUDINAL,
                 vehicle: sim.VehicleParameters = sim.PACIFICA) -> Lead | None:
     """Nearest track ahead whose box overlaps the human path corridor at some step: the smallest
     along-path distance (its centre's station minus the human's own station at the same step, > 0)."""

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navscore_ros.core.rungs.config import AT_ZERO, UNREACHABLE
 from navscore_ros.core.rungs.margins import Evaluated, Evaluator
+from navscore_ros.core.rungs.sections import AT_ZERO, UNREACHABLE
 
 
 @dataclass

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from navscore_ros.core.inference import TORCH_COMPILERS, torch_compiled
 from navscore_ros.core.metric.config import SUBSCORES
 from navscore_ros.core.scorer.loss import EP_INDEX, scorer_loss
 from navscore_ros.core.scorer.model import POSES, TRAJ_DIM, Scorer, ScorerConfig
@@ -167,14 +168,14 @@ def bench_select(planner: str, bags: dict[str, str], scenes: int = 30, repeats: 
 #: Engines ``bench_engines`` can time: the runtime's choices (core/inference.py) and, for comparison,
 #: torch's own compilers on the same export-friendly forward (``engine.PoolGraph``) and ONNX Runtime with
 #: its "all" optimisation level.
-BENCH_ENGINES = ("onnx", "torch", "jit", "compile", "onnx-all")
+BENCH_ENGINES = ("onnx", "torch", *TORCH_COMPILERS, "onnx-all")
 
 
 def bench_network(model: Scorer, engine: str):
     """(network, seconds to build it) of ``engine`` in :data:`BENCH_ENGINES` for one shipped ``model``:
-    onnx / torch through ``engine.pool_network`` (onnx: export or cache read, with its checks), jit =
-    ``torch.jit.trace`` + ``freeze`` + ``optimize_for_inference`` of PoolGraph, compile = ``torch.compile``
-    of PoolGraph (inductor, dynamic shapes; the seconds include compiling on the first call)."""
+    onnx / torch through ``engine.pool_network`` (onnx: export or cache read, with its checks), onnx-all the
+    same graph with ONNX Runtime's "all" optimisations, jit / compile ``inference.torch_compiled`` of PoolGraph
+    (compile with dynamic shapes; the seconds include compiling on the first call)."""
     from navscore_ros.core.scorer.engine import PoolGraph, _probe, onnx_pool_network, pool_network, real_tokens
 
     t0 = time.perf_counter()
@@ -185,23 +186,17 @@ def bench_network(model: Scorer, engine: str):
 
         def network(traj, context):
             return graph.run({"trajectories": traj, "context": real_tokens(context)})[0].astype(np.float64)
-    else:
-        traj, context = (torch.from_numpy(a) for a in _probe(model.cfg))
-        context = torch.from_numpy(real_tokens(context.numpy()))
-        graph = PoolGraph(model).eval()
-        with torch.no_grad():
-            if engine == "jit":
-                fn = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(graph, (traj, context))))
-            elif engine == "compile":
-                fn = torch.compile(graph, dynamic=True)
-            else:
-                raise ValueError(f"engine {engine!r}: expected one of {', '.join(BENCH_ENGINES)}")
-            fn(traj, context)  # compiles
+    elif engine in TORCH_COMPILERS:
+        traj, context = _probe(model.cfg)
+        fn = torch_compiled(PoolGraph(model), (torch.from_numpy(traj), torch.from_numpy(real_tokens(context))), engine,
+                            dynamic=True)
 
         def network(traj, context):
             with torch.no_grad():
                 out = fn(torch.from_numpy(traj), torch.from_numpy(real_tokens(context)))
             return out.double().numpy()
+    else:
+        raise ValueError(f"engine {engine!r}: expected one of {', '.join(BENCH_ENGINES)}")
     return network, time.perf_counter() - t0
 
 

@@ -23,7 +23,7 @@ Everything is numpy over (scenes, candidates); nothing here depends on torch exc
 from __future__ import annotations
 
 import csv
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -180,6 +180,22 @@ def deploy(predictions: np.ndarray, data, composition: str = "epdms", exact: Seq
         composed[s] = compose_epdms_np(c, with_ec=with_ec)
         picks[s] = select_keeping_own(composed[s], int(own[s]), margin)
     return Deployment(picks, composed, prev)
+
+
+def fold_rows(log_name: np.ndarray, test_logs: Sequence[str]) -> np.ndarray:
+    """Indices of the windows whose log is one of ``test_logs`` (the logs a fold holds out)."""
+    return np.flatnonzero(np.isin(log_name, test_logs))
+
+
+def merge_out_of_fold(data, folds: Iterable[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Predictions (S, N, 9) of ``data``'s windows, each window's from the scorer of the fold that held its log
+    out: ``folds`` yields per fold (its rows of ``data``, :func:`fold_rows`; that fold's scorer's predictions
+    on ``data.subset(rows)``). A window no fold holds out keeps zeros. The experiment's pooled real set and
+    the report's figures of it both deploy these."""
+    merged = np.zeros((*data.pool_traj.shape[:2], len(SUBSCORES)))
+    for rows, predictions in folds:
+        merged[rows] = predictions
+    return merged
 
 
 @dataclass(frozen=True)

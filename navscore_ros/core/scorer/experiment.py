@@ -33,13 +33,14 @@ import contextlib
 import copy
 import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from navscore_ros.core.metric import SUBSCORES
-from navscore_ros.core.scorer.evaluate import evaluate, gap_closed, write_scene_csv
+from navscore_ros.core.scorer.evaluate import evaluate, fold_rows, gap_closed, merge_out_of_fold, write_scene_csv
 from navscore_ros.core.scorer.exact import EXACT_COMPONENTS
 from navscore_ros.core.scorer.executors import make_executor
 from navscore_ros.foundation.config import check_keys, read_yaml
@@ -345,38 +346,72 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
         return _run(cfg, Path(out), progress, log, ex)
 
 
+@dataclass
+class _Laps:
+    """The run's step timings (results.json ``timings``), each logged with the time since the run began."""
+
+    log: Callable[[str], object]
+    t0: float = field(default_factory=time.perf_counter)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def lap(self, name: str, since: float) -> None:
+        self.timings[name] = round(time.perf_counter() - since, 1)
+        self.log(f"[{time.perf_counter() - self.t0:7.1f} s] {name}: {self.timings[name]} s")
+
+
 def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
     import torch  # noqa: F401  (fail early when torch is missing)
-
-    from navscore_ros.core.scorer.dataset import build_dataset, load_dataset
-    from navscore_ros.core.scorer.folds import make_folds
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
-    t0 = time.perf_counter()
-    timings: dict[str, float] = {}
-
-    def lap(name: str, since: float) -> None:
-        timings[name] = round(time.perf_counter() - since, 1)
-        log(f"[{time.perf_counter() - t0:7.1f} s] {name}: {timings[name]} s")
-
+    laps = _Laps(log)
     t = time.perf_counter()
     train_bag = generate_split("train", cfg.train_logs, cfg.procedural_seed, cfg.procedural_config,
                                out / "scenes" / "train", progress)
     val_bag = generate_split("val", cfg.val_logs, cfg.procedural_seed, cfg.procedural_config, out / "scenes" / "val",
                              progress)
-    lap("scenes", t)
-    rcfg = rung_config(cfg.rungs)
+    laps.lap("scenes", t)
+    common = dict(workers=cfg.workers, executor=ex, progress=progress, rung_config=rung_config(cfg.rungs))
     tests = {name: repo_path(p) for name, p in cfg.tests.items()}
-    ds = out / "datasets"
-    scorers = out / "scorers"
-    real = cfg.real_set
-
+    ds, scorers = out / "datasets", out / "scorers"
     # 1. datasets of every planner (the real logs with rungs and random rows: they are trained on)
+    _build_datasets(cfg, ds, train_bag, val_bag, tests, common, laps)
+    # 2. the splits: the procedural one, or one per fold of the real logs
+    splits, folds = _make_splits(cfg, ds)
+    # 3. every scorer (variant x seed x split) that is not reusable, trained train_workers at a time
+    jobs = _scorer_jobs(cfg, splits, scorers, log)
+    t = time.perf_counter()
+    train_all(jobs, cfg.train_workers, log)
+    laps.lap("scorers", t)
+    # 4. evaluation, per planner
+    results: dict = {"experiment": cfg.name, "config": asdict(cfg), "planners": {}}
     for planner in cfg.planners:
         t = time.perf_counter()
-        common = dict(workers=cfg.workers, executor=ex, progress=progress, rung_config=rcfg)
+        results["planners"][planner] = _evaluate_planner(cfg, planner, splits[planner], folds.get(planner), ds,
+                                                         scorers, out, tests, log)
+        laps.lap(f"{planner} evaluation", t)
+    # 5. with real logs: each planner's default trained once more, on every real log (the scorer shipped)
+    if cfg.real_set:
+        t = time.perf_counter()
+        _train_shipped(cfg, results, ds, scorers, log)
+        laps.lap("scorers on every real log", t)
+    results["seconds"] = round(time.perf_counter() - laps.t0, 1)
+    results["timings"] = laps.timings
+    _write_outputs(cfg, out, results, tests, log)
+    return results
+
+
+def _build_datasets(cfg: ExperimentConfig, ds: Path, train_bag: Path, val_bag: Path, tests: dict, common: dict,
+                    laps: _Laps) -> None:
+    """Every planner's datasets: train (design all), val and the test sets (design none), the fold bags
+    (design all: they are trained on); resumable, a damaged shard rebuilt."""
+    from navscore_ros.core.scorer.dataset import build_dataset
+
+    real = cfg.real_set
+    log = laps.log
+    for planner in cfg.planners:
+        t = time.perf_counter()
 
         def echo(name: str):
             """Each build's report lines, named: a damaged shard (changed npz, broken or missing sidecar)
@@ -392,9 +427,15 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
         if real:
             build_dataset([repo_path(b) for b in cfg.folds["bags"]], planner, ds / f"{planner}_{real}",
                           design="all", echo=echo(f"{planner}_{real}"), **common)
-        lap(f"{planner} datasets", t)
+        laps.lap(f"{planner} datasets", t)
 
-    # 2. the splits: the procedural one, or one per fold of the real logs
+
+def _make_splits(cfg: ExperimentConfig, ds: Path) -> tuple[dict[str, list[Split]], dict[str, list]]:
+    """({planner: its splits}, {planner: its folds}): the procedural split, or one per fold of the real logs."""
+    from navscore_ros.core.scorer.dataset import load_dataset
+    from navscore_ros.core.scorer.folds import make_folds
+
+    real = cfg.real_set
     splits: dict[str, list[Split]] = {}
     folds: dict[str, list] = {}
     for planner in cfg.planners:
@@ -406,8 +447,11 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
         folds[planner] = make_folds(load_dataset(real_dir).logs(), int(cfg.folds["k"]))
         splits[planner] = [Split(f"f{f.index}", (proc_train, (real_dir, f.train)), (proc_val, (real_dir, f.val)),
                                  f.test) for f in folds[planner]]
+    return splits, folds
 
-    # 3. every scorer (variant x seed x split) that is not reusable, trained train_workers at a time
+
+def _scorer_jobs(cfg: ExperimentConfig, splits: dict[str, list[Split]], scorers: Path, log) -> list[TrainJob]:
+    """A job per scorer (planner x trained variant x seed x split) whose checkpoint is not reusable."""
     jobs = []
     for planner in cfg.planners:
         for trained in dict.fromkeys(trained_variant(v) for v in cfg.variants):
@@ -415,39 +459,34 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
                 for split in splits[planner]:
                     jobs += _job(cfg, planner, trained, seed, split.train, split.val,
                                  split.checkpoint(scorers, planner, trained, seed), log)
-    t = time.perf_counter()
-    train_all(jobs, cfg.train_workers, log)
-    lap("scorers", t)
+    return jobs
 
-    # 4. evaluation, per planner
-    results: dict = {"experiment": cfg.name, "config": asdict(cfg), "planners": {}}
+
+def _train_shipped(cfg: ExperimentConfig, results: dict, ds: Path, scorers: Path, log) -> None:
+    """With real logs: each planner's default (if any) trained once more on every real log (the scorer to
+    ship), recorded as ``results["planners"][planner]["shipped"]``."""
+    real = cfg.real_set
+    jobs, shipped = [], {}
     for planner in cfg.planners:
-        t = time.perf_counter()
-        results["planners"][planner] = _evaluate_planner(cfg, planner, splits[planner], folds.get(planner), ds,
-                                                         scorers, out, tests, log)
-        lap(f"{planner} evaluation", t)
+        d = results["planners"][planner]["default"]
+        if d["variant"] is None:
+            continue
+        trained, seed = trained_variant(d["variant"]), cfg.seeds[0]
+        real_dir = str(ds / f"{planner}_{real}")
+        ckpt = scorers / f"{planner}_{trained}_s{seed}_all.pt"
+        train_parts = ((str(ds / f"{planner}_train"), None), (real_dir, None))
+        jobs += _job(cfg, planner, trained, seed, train_parts, ((str(ds / f"{planner}_val"), None),), ckpt, log)
+        shipped[planner] = {"checkpoint": str(ckpt), "variant": d["variant"], "switch_margin": d["switch_margin"]}
+    train_all(jobs, cfg.train_workers, log)
+    for planner, entry in shipped.items():
+        results["planners"][planner]["shipped"] = entry
 
-    # 5. with real logs: each planner's default trained once more, on every real log (the scorer shipped)
-    if real:
-        t = time.perf_counter()
-        jobs, shipped = [], {}
-        for planner in cfg.planners:
-            d = results["planners"][planner]["default"]
-            if d["variant"] is None:
-                continue
-            trained, seed = trained_variant(d["variant"]), cfg.seeds[0]
-            real_dir = str(ds / f"{planner}_{real}")
-            ckpt = scorers / f"{planner}_{trained}_s{seed}_all.pt"
-            train_parts = ((str(ds / f"{planner}_train"), None), (real_dir, None))
-            jobs += _job(cfg, planner, trained, seed, train_parts, ((str(ds / f"{planner}_val"), None),), ckpt, log)
-            shipped[planner] = {"checkpoint": str(ckpt), "variant": d["variant"], "switch_margin": d["switch_margin"]}
-        train_all(jobs, cfg.train_workers, log)
-        for planner, entry in shipped.items():
-            results["planners"][planner]["shipped"] = entry
-        lap("scorers on every real log", t)
 
-    results["seconds"] = round(time.perf_counter() - t0, 1)
-    results["timings"] = timings
+def _write_outputs(cfg: ExperimentConfig, out: Path, results: dict, tests: dict, log) -> None:
+    """results.json (with the aggregate), tables.md, the plain-vs-design figures and the HTML report."""
+    from navscore_ros.core.scorer.report import write_report
+
+    real = cfg.real_set
     results["aggregate"] = aggregate(results, cfg)
     write_json(out / "results.json", results)
     (out / "tables.md").write_text(tables_markdown(results, cfg))
@@ -457,10 +496,7 @@ def _run(cfg: ExperimentConfig, out: Path, progress: bool, log, ex) -> dict:
             figure_plain_vs_design(results, planner, out, figure_sets)
         except (KeyError, ValueError) as exc:
             log(f"figure for {planner}: skipped ({exc})")
-    from navscore_ros.core.scorer.report import write_report
-
     write_report(out, workers=cfg.workers, log=log)  # navscore report OUT: the page to browse
-    return results
 
 
 def _job(cfg: ExperimentConfig, planner: str, trained: str, seed: int, train: Parts, val: Parts, ckpt: Path,
@@ -477,89 +513,141 @@ def _evaluate_planner(cfg: ExperimentConfig, planner: str, splits: list[Split], 
                       out: Path, tests: dict, log) -> dict:
     """Every variant and seed of one planner on val, every test set and (with folds) the pooled
     out-of-fold real windows; the default chosen on val and measured on every set."""
+    pe = _PlannerEval(cfg, planner, splits, scorers, out, _planner_sets(cfg, planner, splits, ds, tests))
+    runs = {f"{variant}/s{seed}": pe.run_entry(variant, seed) for variant in cfg.variants for seed in cfg.seeds}
+    base, windows = pe.base_and_windows()
+    default = choose_default(runs, base["val"])
+    if default["variant"] is not None:  # the chosen deployment, measured on every set (reported, never chosen on)
+        default["eval"] = {f"s{seed}": pe.measure(default["variant"], seed, default["switch_margin"], "default")
+                           for seed in cfg.seeds}
+    entry = {"base": base, "runs": runs, "default": default, "windows": windows,
+             "tokens": {n: d.token.tolist() for n, d in pe.sets.scored().items()}}
+    if cfg.real_set:
+        entry["folds"] = [f.to_dict() for f in folds]
+        _write_fold_manifests(out, planner, splits)
+    return entry
+
+
+@dataclass(frozen=True)
+class _PlannerSets:
+    """The scene sets one planner is evaluated on: each split's val logs, the test sets by name and, with
+    folds, the real set's pools (``real``: its name) with the rows each split holds out."""
+
+    vals: list
+    tests: dict
+    real: str | None = None
+    pools: object | None = None
+    fold_rows: tuple[np.ndarray, ...] = ()
+
+    def scored(self) -> dict:
+        """The sets reported per window: the test sets and the pooled real windows."""
+        return {**self.tests, **({self.real: self.pools} if self.real else {})}
+
+    def of_split(self, i: int) -> dict:
+        """What split ``i``'s scorers predict: its val logs, every test set, its held-out real windows."""
+        return {"val": self.vals[i], **self.tests, **({self.real: self.pools.subset(self.fold_rows[i])}
+                                                      if self.real else {})}
+
+
+def _planner_sets(cfg: ExperimentConfig, planner: str, splits: list[Split], ds: Path, tests: dict) -> _PlannerSets:
     from navscore_ros.core.scorer.dataset import load_dataset
-    from navscore_ros.core.scorer.evaluate import scorer_predictions
-    from navscore_ros.core.scorer.model import load_scorer
 
     real = cfg.real_set
     test_data = {name: load_dataset(ds / f"{planner}_{name}") for name in tests}
     vals = [load_parts(s.val, ()) for s in splits]
-    pools = load_dataset(ds / f"{planner}_{real}").select_sources(()) if real else None
-    fold_rows = [np.flatnonzero(np.isin(pools.log_name, s.test_logs)) for s in splits] if real else []
-    test_sets = {**test_data, **({real: pools} if real else {})}
-    composition = cfg.train.get("composition", "epdms")
-    # checkpoint -> (its meta, {set: predictions}): each scorer loaded and run once, variants sharing it included
-    loaded: dict[str, tuple[dict, dict]] = {}
+    if not real:
+        return _PlannerSets(vals, test_data)
+    pools = load_dataset(ds / f"{planner}_{real}").select_sources(())
+    return _PlannerSets(vals, test_data, real, pools, tuple(fold_rows(pools.log_name, s.test_logs) for s in splits))
 
-    def load(ckpt: Path, i: int) -> tuple[dict, dict]:
-        if str(ckpt) not in loaded:
+
+@dataclass
+class _PlannerEval:
+    """One planner's deployments measured: each scorer loaded and run once on its split's sets (variants
+    sharing a scorer included), its predictions kept by checkpoint."""
+
+    cfg: ExperimentConfig
+    planner: str
+    splits: list[Split]
+    scorers: Path
+    out: Path
+    sets: _PlannerSets
+    loaded: dict[str, tuple[dict, dict]] = field(default_factory=dict)  # checkpoint -> (meta, {set: predictions})
+
+    @property
+    def composition(self) -> str:
+        return self.cfg.train.get("composition", "epdms")
+
+    def checkpoint(self, split: Split, variant: str, seed: int) -> Path:
+        return split.checkpoint(self.scorers, self.planner, trained_variant(variant), seed)
+
+    def load(self, i: int, variant: str, seed: int) -> tuple[dict, dict]:
+        """(meta, {set: predictions}) of split ``i``'s scorer of ``variant`` and ``seed``."""
+        from navscore_ros.core.scorer.evaluate import scorer_predictions
+        from navscore_ros.core.scorer.model import load_scorer
+
+        ckpt = str(self.checkpoint(self.splits[i], variant, seed))
+        if ckpt not in self.loaded:
             model, _, meta = load_scorer(ckpt)
-            sets = {"val": vals[i], **test_data, **({real: pools.subset(fold_rows[i])} if real else {})}
-            loaded[str(ckpt)] = meta, {name: scorer_predictions(model, d) for name, d in sets.items()}
-        return loaded[str(ckpt)]
+            self.loaded[ckpt] = meta, {name: scorer_predictions(model, d) for name, d in self.sets.of_split(i).items()}
+        return self.loaded[ckpt]
 
-    def predictions(ckpt: Path, i: int) -> dict:
-        return load(ckpt, i)[1]
-
-    def measure(variant: str, seed: int, margin: float, csv_name: str) -> dict:
+    def measure(self, variant: str, seed: int, margin: float, csv_name: str) -> dict:
         """The entries of one deployment (variant, seed, switch margin) on every set."""
-        trained, exact = trained_variant(variant), VARIANTS[variant].exact
-        per_set: dict[str, list] = {"val": [], **{name: [] for name in tests}}
-        merged = np.zeros((pools.num_scenes, *pools.pool_traj.shape[1:2], len(SUBSCORES))) if real else None
-        for i, split in enumerate(splits):
-            pred = predictions(split.checkpoint(scorers, planner, trained, seed), i)
-            per_set["val"].append(_eval_entry(evaluate(vals[i], pred["val"], composition, exact, margin),
+        exact, sets, real = VARIANTS[variant].exact, self.sets, self.sets.real
+        per_set: dict[str, list] = {"val": [], **{name: [] for name in sets.tests}}
+        out_of_fold = []
+        for i, split in enumerate(self.splits):
+            pred = self.load(i, variant, seed)[1]
+            per_set["val"].append(_eval_entry(evaluate(sets.vals[i], pred["val"], self.composition, exact, margin),
                                               windows=False))
-            for name, data in test_data.items():
-                ev = evaluate(data, pred[name], composition, exact, margin)
-                write_scene_csv(out / "eval" / f"{planner}_{csv_name}_s{seed}_{name}{split.suffix}.csv", ev)
+            for name, data in sets.tests.items():
+                ev = evaluate(data, pred[name], self.composition, exact, margin)
+                write_scene_csv(self.out / "eval" / f"{self.planner}_{csv_name}_s{seed}_{name}{split.suffix}.csv", ev)
                 per_set[name].append(_eval_entry(ev))
             if real:
-                merged[fold_rows[i]] = pred[real]
+                out_of_fold.append((sets.fold_rows[i], pred[real]))
         entries = {name: mean_entry(e) for name, e in per_set.items()}
         if real:  # every real window scored once, by the scorer of the fold that held its log out
-            ev = evaluate(pools, merged, composition, exact, margin)
-            write_scene_csv(out / "eval" / f"{planner}_{csv_name}_s{seed}_{real}.csv", ev)
+            ev = evaluate(sets.pools, merge_out_of_fold(sets.pools, out_of_fold), self.composition, exact, margin)
+            write_scene_csv(self.out / "eval" / f"{self.planner}_{csv_name}_s{seed}_{real}.csv", ev)
             entries[real] = _eval_entry(ev)
         return entries
 
-    runs: dict = {}
-    for variant in cfg.variants:
-        for seed in cfg.seeds:
-            trained = trained_variant(variant)
-            evals = measure(variant, seed, 0.0, variant)
-            margins = {}
-            for m in cfg.switch_margins:
-                margins[str(m)] = mean_entry([
-                    _eval_entry(evaluate(vals[i], predictions(s.checkpoint(scorers, planner, trained, seed), i)["val"],
-                                         composition, VARIANTS[variant].exact, m),
-                                picks=False, windows=False) for i, s in enumerate(splits)])
-            metas = [load(s.checkpoint(scorers, planner, trained, seed), i)[0] for i, s in enumerate(splits)]
-            runs[f"{variant}/s{seed}"] = {
-                "variant": variant, "seed": seed, "exact": list(VARIANTS[variant].exact),
-                "checkpoint": str(splits[0].checkpoint(scorers, planner, trained, seed)),
-                "checkpoints": [str(s.checkpoint(scorers, planner, trained, seed)) for s in splits],
-                "best_epoch": [m.get("best_epoch") for m in metas] if real else metas[0].get("best_epoch"),
-                "best_val_epdms": [m.get("best_val_epdms") for m in metas] if real else metas[0].get("best_val_epdms"),
-                "train_seconds": float(sum(m.get("train_seconds") or 0 for m in metas)), "eval": evals,
-                "val_by_margin": margins, "composition": composition}
-    base = {"val": mean_entry([{"summary": evaluate(v).summary()} for v in vals])["summary"]}
-    windows = {}
-    for name, data in test_sets.items():
-        ev = evaluate(data)
-        base[name] = ev.summary() | {"logs": len(set(data.log_name.tolist()))}
-        windows[name] = {"logs": data.log_name.tolist(), "own_pick": ev.own.epdms.tolist(),
-                         "best_of_n": ev.best.epdms.tolist()}
-    default = choose_default(runs, base["val"])
-    if default["variant"] is not None:  # the chosen deployment, measured on every set (reported, never chosen on)
-        default["eval"] = {f"s{seed}": measure(default["variant"], seed, default["switch_margin"], "default")
-                           for seed in cfg.seeds}
-    entry = {"base": base, "runs": runs, "default": default, "windows": windows,
-             "tokens": {n: d.token.tolist() for n, d in test_sets.items()}}
-    if real:
-        entry["folds"] = [f.to_dict() for f in folds]
-        _write_fold_manifests(out, planner, splits)
-    return entry
+    def val_by_margin(self, variant: str, seed: int) -> dict:
+        """{switch margin: the val entry (no picks, no windows)} of ``variant``'s scorers of ``seed``."""
+        return {str(m): mean_entry([_eval_entry(evaluate(self.sets.vals[i], self.load(i, variant, seed)[1]["val"],
+                                                         self.composition, VARIANTS[variant].exact, m),
+                                                picks=False, windows=False) for i in range(len(self.splits))])
+                for m in self.cfg.switch_margins}
+
+    def run_entry(self, variant: str, seed: int) -> dict:
+        """results.json's run of (variant, seed): its checkpoints, training numbers, every set at margin 0
+        and the val logs at every switch margin."""
+        evals = self.measure(variant, seed, 0.0, variant)
+        margins = self.val_by_margin(variant, seed)
+        metas = [self.load(i, variant, seed)[0] for i in range(len(self.splits))]
+        real = self.sets.real
+        return {
+            "variant": variant, "seed": seed, "exact": list(VARIANTS[variant].exact),
+            "checkpoint": str(self.checkpoint(self.splits[0], variant, seed)),
+            "checkpoints": [str(self.checkpoint(s, variant, seed)) for s in self.splits],
+            "best_epoch": [m.get("best_epoch") for m in metas] if real else metas[0].get("best_epoch"),
+            "best_val_epdms": [m.get("best_val_epdms") for m in metas] if real else metas[0].get("best_val_epdms"),
+            "train_seconds": float(sum(m.get("train_seconds") or 0 for m in metas)), "eval": evals,
+            "val_by_margin": margins, "composition": self.composition}
+
+    def base_and_windows(self) -> tuple[dict, dict]:
+        """(own pick and best-of-N summaries per set, val the mean over splits; the per-window own pick and
+        best-of-N EPDMS of every scored set with its logs)."""
+        base = {"val": mean_entry([{"summary": evaluate(v).summary()} for v in self.sets.vals])["summary"]}
+        windows = {}
+        for name, data in self.sets.scored().items():
+            ev = evaluate(data)
+            base[name] = ev.summary() | {"logs": len(set(data.log_name.tolist()))}
+            windows[name] = {"logs": data.log_name.tolist(), "own_pick": ev.own.epdms.tolist(),
+                             "best_of_n": ev.best.epdms.tolist()}
+        return base, windows
 
 
 def _write_fold_manifests(out: Path, planner: str, splits: list[Split]) -> None:
@@ -712,7 +800,19 @@ def _cell(row: dict, metric: str, scale: float = 100.0, digits: int = 2, std: bo
 
 def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
     """The paper's tables on our scenes (percent; mean ± std over seeds where there are several)."""
-    agg = results["aggregate"]
+    lines = _preamble_lines(results, cfg)
+    for test in ("val", *cfg.tests, *([cfg.real_set] if cfg.real_set else [])):
+        lines += ["## Validation logs (`val`: checkpoints and the default are chosen here)" if test == "val"
+                  else f"## Test set `{test}`" + (" (pooled out-of-fold windows)" if test == cfg.real_set else ""), ""]
+        for planner in cfg.planners:
+            lines += _set_lines(results, cfg, planner, test)
+    lines += ["## Timings (s)", "", "| step | seconds |", "|---|---:|"]
+    lines += [f"| {k} | {v} |" for k, v in results.get("timings", {}).items()]
+    return "\n".join(lines) + "\n"
+
+
+def _preamble_lines(results: dict, cfg: ExperimentConfig) -> list[str]:
+    """The title, what was trained and selected on, the folds' protocol, and each planner's default."""
     lines = [f"# Experiment `{cfg.name}`", "",
              f"Seeds {list(cfg.seeds)}; variants {list(cfg.variants)}; train {cfg.train_logs} procedural logs, "
              f"checkpoint selected on {cfg.val_logs} val logs; {results.get('seconds', 0):.0f} s in all. "
@@ -737,68 +837,79 @@ def tables_markdown(results: dict, cfg: ExperimentConfig) -> str:
                          + (f"`{chosen}` with switch margin {d['switch_margin']:g} ({100 * d['val'][key]['EPDMS']:.2f}, "
                             f"worse in {100 * d['val'][key]['worse_than_own']:.0f} % of windows)" if chosen
                             else "none qualifies"))
-    lines.append("")
-    for test in ("val", *cfg.tests, *([cfg.real_set] if cfg.real_set else [])):
-        lines += ["## Validation logs (`val`: checkpoints and the default are chosen here)" if test == "val"
-                  else f"## Test set `{test}`" + (" (pooled out-of-fold windows)" if test == cfg.real_set else ""), ""]
-        for planner in cfg.planners:
-            rows = agg[planner][test]
-            base = results["planners"][planner]["base"][test]
-            n = f"{base['scenes']:.0f} windows" + (f" of {base['logs']} logs" if "logs" in base else "")
-            if "intervals" in rows:
-                lines += headline_lines(planner, rows, results["planners"][planner], cfg)
-            lines += [f"### {planner}: realised components (Tables 2/3), {n}", ""]
-            table = [("base planner (own pick)", "own_pick")] + [(LABELS[v], v) for v in cfg.variants if v in rows]
-            d = results["planners"][planner].get("default") or {}
-            if "default" in rows:
-                table.append((f"**default**: {d['variant']}, switch margin {d['switch_margin']:g} (chosen on val)",
-                              "default"))
-            table.append(("best-of-N (ceiling)", "best_of_n"))
-            cols = [*SUBSCORES, "EPDMS"]
-            lines.append("| method | " + " | ".join(cols) + " | NC/DAC-failing deployed | worse / better than own |")
-            lines.append("|---|" + "---:|" * (len(cols) + 2))
-            for label, key in table:
-                wb = "-" if "worse_than_own" not in rows[key] else (
-                    f"{_cell(rows[key], 'worse_than_own', digits=0)} / "
-                    f"{_cell(rows[key], 'better_than_own', digits=0)} %")
-                lines.append(f"| {label} | " + " | ".join(_cell(rows[key], c) for c in cols)
-                             + f" | {_cell(rows[key], 'fail_NC_or_DAC')} | {wb} |")
-            lines.append("")
-            if "plain" in rows and "design" in rows:
-                lines += [f"### {planner}: component headroom (Table 4)", "",
-                          "| component | own pick | plain | design | gap closed (design - plain) | ceiling |",
-                          "|---|---:|---:|---:|---:|---:|"]
-                for c in cols:
-                    p, d, ceil = rows["plain"][c]["mean"], rows["design"][c]["mean"], rows["best_of_n"][c]["mean"]
-                    gc = gap_closed(d, p, ceil)
-                    lines.append(f"| {c} | {_cell(rows['own_pick'], c, std=False)} | {_cell(rows['plain'], c)} | "
-                                 f"{_cell(rows['design'], c)} | "
-                                 f"{'-' if not np.isfinite(gc) else f'{100 * gc:+.1f} %'} | "
-                                 f"{_cell(rows['best_of_n'], c, std=False)} |")
-                lines.append("")
-            for suffix, what in (("", "all nine heads learned"), ("+exact", "the same scorers, exact t0 + EC"),
-                                 ("-agents", "only NC/TTC/TLC/EP learned")):
-                trio = [v + suffix for v in ("plain", "random", "design") if v + suffix in rows]
-                if len(trio) >= 2:
-                    lines += [f"### {planner}: designed against random samples (Table 5), {what}", "",
-                              "| | " + " | ".join(trio) + " |", "|---|" + "---:|" * len(trio)]
-                    for c in ("EPDMS", "NC", "DAC", "TTC", "EP", "EC", "fail_NC_or_DAC"):
-                        lines.append(f"| {c} | " + " | ".join(_cell(rows[v], c) for v in trio) + " |")
-                    lines.append("")
-            gens = [v for v in ("plain", "longitudinal", "lateral", "design") if v in rows]
-            if "lateral" in rows or "longitudinal" in rows:
-                lines += [f"### {planner}: each generator alone", "",
-                          "| | " + " | ".join(gens) + " |", "|---|" + "---:|" * len(gens)]
-                for c in ("EPDMS", "NC", "DAC", "TTC"):
-                    lines.append(f"| {c} | " + " | ".join(_cell(rows[v], c) for v in gens) + " |")
-                lines.append("")
-            gc_row = [f"{v}: {100 * rows[v]['gap_closed']['mean']:+.1f} %" for v in cfg.variants
-                      if v in rows and np.isfinite(rows[v]["gap_closed"]["mean"])]
-            if gc_row:
-                lines += ["Gap to best-of-N closed (scorer - own pick) / (ceiling - own pick): " + ", ".join(gc_row), ""]
-    lines += ["## Timings (s)", "", "| step | seconds |", "|---|---:|"]
-    lines += [f"| {k} | {v} |" for k, v in results.get("timings", {}).items()]
-    return "\n".join(lines) + "\n"
+    return [*lines, ""]
+
+
+def _set_lines(results: dict, cfg: ExperimentConfig, planner: str, test: str) -> list[str]:
+    """One planner's tables on one set: the headline (test sets), Tables 2/3, 4 and 5, each generator
+    alone, and the gap to best-of-N closed."""
+    rows = results["aggregate"][planner][test]
+    base = results["planners"][planner]["base"][test]
+    n = f"{base['scenes']:.0f} windows" + (f" of {base['logs']} logs" if "logs" in base else "")
+    lines = headline_lines(planner, rows, results["planners"][planner], cfg) if "intervals" in rows else []
+    lines += _components_lines(results, cfg, planner, rows, n)
+    if "plain" in rows and "design" in rows:
+        lines += _headroom_lines(planner, rows)
+    lines += _versus_random_lines(planner, rows)
+    if "lateral" in rows or "longitudinal" in rows:
+        gens = [v for v in ("plain", "longitudinal", "lateral", "design") if v in rows]
+        lines += _compare_lines(f"### {planner}: each generator alone", gens, ("EPDMS", "NC", "DAC", "TTC"), rows)
+    gc_row = [f"{v}: {100 * rows[v]['gap_closed']['mean']:+.1f} %" for v in cfg.variants
+              if v in rows and np.isfinite(rows[v]["gap_closed"]["mean"])]
+    if gc_row:
+        lines += ["Gap to best-of-N closed (scorer - own pick) / (ceiling - own pick): " + ", ".join(gc_row), ""]
+    return lines
+
+
+def _components_lines(results: dict, cfg: ExperimentConfig, planner: str, rows: dict, n: str) -> list[str]:
+    """Tables 2/3: every policy's realised components, failing rate, and windows worse / better than own."""
+    table = [("base planner (own pick)", "own_pick")] + [(LABELS[v], v) for v in cfg.variants if v in rows]
+    d = results["planners"][planner].get("default") or {}
+    if "default" in rows:
+        table.append((f"**default**: {d['variant']}, switch margin {d['switch_margin']:g} (chosen on val)", "default"))
+    table.append(("best-of-N (ceiling)", "best_of_n"))
+    cols = [*SUBSCORES, "EPDMS"]
+    lines = [f"### {planner}: realised components (Tables 2/3), {n}", "",
+             "| method | " + " | ".join(cols) + " | NC/DAC-failing deployed | worse / better than own |",
+             "|---|" + "---:|" * (len(cols) + 2)]
+    for label, key in table:
+        wb = "-" if "worse_than_own" not in rows[key] else (
+            f"{_cell(rows[key], 'worse_than_own', digits=0)} / {_cell(rows[key], 'better_than_own', digits=0)} %")
+        lines.append(f"| {label} | " + " | ".join(_cell(rows[key], c) for c in cols)
+                     + f" | {_cell(rows[key], 'fail_NC_or_DAC')} | {wb} |")
+    return [*lines, ""]
+
+
+def _headroom_lines(planner: str, rows: dict) -> list[str]:
+    """Table 4: per component, own pick, plain, design, the gap design closes over plain, the ceiling."""
+    lines = [f"### {planner}: component headroom (Table 4)", "",
+             "| component | own pick | plain | design | gap closed (design - plain) | ceiling |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for c in [*SUBSCORES, "EPDMS"]:
+        gc = gap_closed(rows["design"][c]["mean"], rows["plain"][c]["mean"], rows["best_of_n"][c]["mean"])
+        lines.append(f"| {c} | {_cell(rows['own_pick'], c, std=False)} | {_cell(rows['plain'], c)} | "
+                     f"{_cell(rows['design'], c)} | {'-' if not np.isfinite(gc) else f'{100 * gc:+.1f} %'} | "
+                     f"{_cell(rows['best_of_n'], c, std=False)} |")
+    return [*lines, ""]
+
+
+def _versus_random_lines(planner: str, rows: dict) -> list[str]:
+    """Table 5 per family of variants: plain, random and design side by side (where two of them ran)."""
+    lines: list[str] = []
+    for suffix, what in (("", "all nine heads learned"), ("+exact", "the same scorers, exact t0 + EC"),
+                         ("-agents", "only NC/TTC/TLC/EP learned")):
+        trio = [v + suffix for v in ("plain", "random", "design") if v + suffix in rows]
+        if len(trio) >= 2:
+            lines += _compare_lines(f"### {planner}: designed against random samples (Table 5), {what}", trio,
+                                    ("EPDMS", "NC", "DAC", "TTC", "EP", "EC", "fail_NC_or_DAC"), rows)
+    return lines
+
+
+def _compare_lines(title: str, variants: list[str], metrics: tuple[str, ...], rows: dict) -> list[str]:
+    """A table of ``metrics`` (rows) by ``variants`` (columns) under ``title``."""
+    lines = [title, "", "| | " + " | ".join(variants) + " |", "|---|" + "---:|" * len(variants)]
+    lines += [f"| {c} | " + " | ".join(_cell(rows[v], c) for v in variants) + " |" for c in metrics]
+    return [*lines, ""]
 
 
 def headline_lines(planner: str, rows: dict, pr: dict, cfg: ExperimentConfig) -> list[str]:

@@ -27,8 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-from navscore_ros.core.metric import SUBSCORES
-
 FAILING = ("NC", "DAC", "DDC", "TLC", "TTC", "LK", "HC", "EC")  # below 1 = failing; EP is a ratio
 COLUMNS = ("planner", "set", "variant", "seed", "log", "token", "own", "scorer", "best", "delta", "failing")
 
@@ -99,18 +97,17 @@ def _deployed(pr: dict, run: Path, planner: str, set_name: str, real: str | None
               margin: float):
     """(pools of the set, its evaluation with the figure scorer): the real set's windows by their fold's scorer."""
     from navscore_ros.core.scorer.dataset import load_dataset
-    from navscore_ros.core.scorer.evaluate import evaluate, scorer_predictions
+    from navscore_ros.core.scorer.evaluate import evaluate, fold_rows, merge_out_of_fold, scorer_predictions
     from navscore_ros.core.scorer.experiment import VARIANTS
     from navscore_ros.core.scorer.model import load_scorer
 
     r = pr["runs"][f"{variant}/s{seed}"]
     ckpts = r.get("checkpoints") or [r["checkpoint"]]
     data = load_dataset(run / "datasets" / f"{planner}_{set_name}").select_sources(())
-    if set_name == real:
-        pred = np.zeros((*data.pool_traj.shape[:2], len(SUBSCORES)))
-        for fold, ckpt in zip(pr["folds"], ckpts, strict=True):
-            rows = np.flatnonzero(np.isin(data.log_name, fold["test"]))
-            pred[rows] = scorer_predictions(load_scorer(_local(ckpt, run))[0], data.subset(rows))
+    if set_name == real:  # as the experiment pooled them: each window by the scorer of the fold holding its log out
+        rows = [fold_rows(data.log_name, fold["test"]) for fold in pr["folds"]]
+        pred = merge_out_of_fold(data, ((r, scorer_predictions(load_scorer(_local(ckpt, run))[0], data.subset(r)))
+                                        for r, ckpt in zip(rows, ckpts, strict=True)))
     else:
         pred = scorer_predictions(load_scorer(_local(ckpts[0], run))[0], data)
     return data, evaluate(data, pred, r.get("composition", "epdms"), VARIANTS[variant].exact, margin)

@@ -20,6 +20,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import hashlib
@@ -39,6 +40,7 @@ from navscore_ros.core.scorer.exact import check_exact
 from navscore_ros.core.scorer.loss import scorer_loss
 from navscore_ros.core.scorer.model import Scorer, ScorerConfig, context_mask, save_scorer
 from navscore_ros.foundation.config import check_keys
+from navscore_ros.foundation.files import write_atomic
 
 
 @dataclass(frozen=True)
@@ -170,11 +172,38 @@ def validate(model: Scorer, val, composition: str, device, exact: tuple[str, ...
     return ev.summary()
 
 
-def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, progress: bool = True,
-                 command: str = "") -> TrainResult:
-    """Train one scorer on ``train`` and select its epoch on ``val``; write ``out`` (.pt/.json/.epochs.csv)."""
-    from navscore_ros.foundation.compute import pick_device
+@dataclass
+class _Loop:
+    """The training state: model, optimiser, batches, the schedule's length, the shuffling generator and
+    the optimiser steps taken so far."""
 
+    model: Scorer
+    mcfg: ScorerConfig
+    opt: torch.optim.Optimizer
+    batches: SceneBatches
+    rng: np.random.Generator
+    steps_per_epoch: int
+    total_steps: int
+    device: torch.device
+    step: int = 0
+
+
+@dataclass
+class _Best:
+    """The epoch kept so far: the best realised val EPDMS (the earliest on ties) and its weights."""
+
+    val_epdms: float = -math.inf
+    epoch: int = -1
+    state: dict | None = None
+
+    def offer(self, row: dict, model: Scorer) -> None:
+        if row["val_epdms"] > self.val_epdms:
+            self.val_epdms, self.epoch, self.state = row["val_epdms"], row["epoch"], copy.deepcopy(model.state_dict())
+
+
+def _checked_train(train, val, cfg: TrainConfig):
+    """The training data to use (the first ``max_train_scenes`` scenes when set), or ValueError for data of
+    another planner or an empty set."""
     if train.planner != cfg.planner or val.planner != cfg.planner:
         raise ValueError(f"scorer config is for planner {cfg.planner!r}, but the datasets hold "
                          f"{train.planner!r} (train) and {val.planner!r} (val)")
@@ -182,75 +211,119 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
         raise ValueError(f"empty dataset: {train.num_scenes} training and {val.num_scenes} validation scenes")
     if cfg.max_train_scenes:
         train = train.subset(np.arange(min(cfg.max_train_scenes, train.num_scenes)))
-    device = pick_device(cfg.device)
-    prev_threads = torch.get_num_threads()
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    return train
+
+
+def _setup(train, cfg: TrainConfig, device) -> _Loop:
+    """Seed, model (normalised on the training trajectories), optimiser and batches: deterministic by seed."""
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-
     mcfg = model_config(cfg.model, int(train.context.shape[-1]))
     model = Scorer(mcfg)
-    mean, std = normalisation(train)
-    model.set_normalisation(mean, std)
+    model.set_normalisation(*normalisation(train))
     model.to(device)
     batches = SceneBatches(train, cfg.extra_heads, cfg.learn)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(train.num_scenes / cfg.batch_scenes)
-    total = steps_per_epoch * cfg.epochs
+    return _Loop(model, mcfg, opt, batches, rng, steps_per_epoch, steps_per_epoch * cfg.epochs, device)
 
+
+def _train_step(loop: _Loop, scenes: np.ndarray, cfg: TrainConfig) -> tuple[float, dict[str, float]]:
+    """One optimiser step on the given scenes at the scheduled learning rate; (loss, loss per component)."""
+    b = {k: v.to(loop.device) for k, v in loop.batches.batch(scenes).items()}
+    for g in loop.opt.param_groups:
+        g["lr"] = lr_at(loop.step, loop.total_steps, cfg)
+    logits = loop.model(b["traj"], b["mask"], b["context"], b["context_mask"])
+    loss, parts = scorer_loss(logits, b["labels"], b["mask"])
+    loop.opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.grad_clip:
+        torch.nn.utils.clip_grad_norm_(loop.model.parameters(), cfg.grad_clip)
+    loop.opt.step()
+    loop.step += 1
+    return float(loss.detach()), {k: float(parts[k]) for k in SUBSCORES}
+
+
+def _train_epoch(loop: _Loop, num_scenes: int, cfg: TrainConfig, epoch: int, progress: bool) -> dict[str, float]:
+    """One pass over the training scenes in a fresh random order: the mean loss and mean loss per component."""
+    loop.model.train()
+    order = loop.rng.permutation(num_scenes)
+    sums = dict.fromkeys(SUBSCORES, 0.0)
+    total_loss = 0.0
+    bar = tqdm(range(loop.steps_per_epoch), desc=f"{cfg.planner} epoch {epoch + 1}/{cfg.epochs}", unit="batch",
+               disable=not progress, leave=False)
+    for i in bar:
+        loss, parts = _train_step(loop, order[i * cfg.batch_scenes:(i + 1) * cfg.batch_scenes], cfg)
+        total_loss += loss
+        for k in SUBSCORES:
+            sums[k] += parts[k]
+        bar.set_postfix(loss=f"{loss:.4f}")
+    n = loop.steps_per_epoch
+    return {"loss": total_loss / n, **{f"loss_{k}": sums[k] / n for k in SUBSCORES}}
+
+
+def _epoch_row(epoch: int, loop: _Loop, cfg: TrainConfig, losses: dict[str, float], v: dict, train_s: float,
+               t0: float) -> dict:
+    """The history row of an epoch: learning rate, training losses, the validation summary, throughput."""
+    return {"epoch": epoch + 1, "lr": lr_at(loop.step - 1, loop.total_steps, cfg), **losses,
+            "val_epdms": v["scorer"]["EPDMS"], "val_own_pick_epdms": v["own_pick"]["EPDMS"],
+            "val_best_of_n_epdms": v["best_of_n"]["EPDMS"], "val_gap_closed": v["gap_closed"],
+            "val_fail_NC": v["scorer"]["fail_NC"], "val_fail_DAC": v["scorer"]["fail_DAC"],
+            "train_rows_per_s": loop.batches.rows() / train_s, "seconds": time.perf_counter() - t0}
+
+
+def _print_epoch(row: dict) -> None:
+    tqdm.write(f"epoch {row['epoch']}: loss {row['loss']:.4f}  val EPDMS {row['val_epdms']:.4f} "
+               f"(own pick {row['val_own_pick_epdms']:.4f}, best-of-N {row['val_best_of_n_epdms']:.4f})  "
+               f"{row['train_rows_per_s']:.0f} rows/s")
+
+
+def _threads(threads: int):
+    """torch and the BLAS / OpenMP pools on ``threads`` threads for the block, restored after (0: as they are)."""
+    from navscore_ros.foundation.compute import cpu_threads
+
+    return cpu_threads(threads) if threads else contextlib.nullcontext()
+
+
+def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, progress: bool = True,
+                 command: str = "") -> TrainResult:
+    """Train one scorer on ``train`` and select its epoch on ``val``; write ``out`` (.pt/.json/.epochs.csv).
+
+    Setup, then per epoch: one pass over the training scenes, validation (the scorer deployed on the val
+    pools), the epoch kept when its realised val EPDMS is the best so far; the kept weights are returned."""
+    from navscore_ros.foundation.compute import pick_device
+
+    train = _checked_train(train, val, cfg)
+    device = pick_device(cfg.device)
     history: list[dict] = []
-    best = (-math.inf, -1, None)
-    step = 0
-    t_start = time.perf_counter()
-    try:
+    best = _Best()
+    with _threads(cfg.threads):
+        loop = _setup(train, cfg, device)
+        t_start = time.perf_counter()
         for epoch in range(cfg.epochs):
-            model.train()
             t0 = time.perf_counter()
-            order = rng.permutation(train.num_scenes)
-            sums = dict.fromkeys(SUBSCORES, 0.0)
-            total_loss = 0.0
-            bar = tqdm(range(steps_per_epoch), desc=f"{cfg.planner} epoch {epoch + 1}/{cfg.epochs}", unit="batch",
-                       disable=not progress, leave=False)
-            for i in bar:
-                b = batches.batch(order[i * cfg.batch_scenes:(i + 1) * cfg.batch_scenes])
-                b = {k: v.to(device) for k, v in b.items()}
-                for g in opt.param_groups:
-                    g["lr"] = lr_at(step, total, cfg)
-                logits = model(b["traj"], b["mask"], b["context"], b["context_mask"])
-                loss, parts = scorer_loss(logits, b["labels"], b["mask"])
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                if cfg.grad_clip:
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                opt.step()
-                step += 1
-                total_loss += float(loss.detach())
-                for k in SUBSCORES:
-                    sums[k] += float(parts[k])
-                bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
+            losses = _train_epoch(loop, train.num_scenes, cfg, epoch, progress)
             train_s = time.perf_counter() - t0
-            v = validate(model, val, cfg.composition, device, cfg.exact)
-            row = {"epoch": epoch + 1, "lr": lr_at(step - 1, total, cfg), "loss": total_loss / steps_per_epoch,
-                   **{f"loss_{k}": sums[k] / steps_per_epoch for k in SUBSCORES},
-                   "val_epdms": v["scorer"]["EPDMS"], "val_own_pick_epdms": v["own_pick"]["EPDMS"],
-                   "val_best_of_n_epdms": v["best_of_n"]["EPDMS"], "val_gap_closed": v["gap_closed"],
-                   "val_fail_NC": v["scorer"]["fail_NC"], "val_fail_DAC": v["scorer"]["fail_DAC"],
-                   "train_rows_per_s": batches.rows() / train_s, "seconds": time.perf_counter() - t0}
-            history.append(row)
+            v = validate(loop.model, val, cfg.composition, device, cfg.exact)
+            history.append(row := _epoch_row(epoch, loop, cfg, losses, v, train_s, t0))
             if progress:
-                tqdm.write(f"epoch {epoch + 1}: loss {row['loss']:.4f}  val EPDMS {row['val_epdms']:.4f} "
-                           f"(own pick {row['val_own_pick_epdms']:.4f}, best-of-N {row['val_best_of_n_epdms']:.4f})  "
-                           f"{row['train_rows_per_s']:.0f} rows/s")
-            if row["val_epdms"] > best[0]:
-                best = (row["val_epdms"], epoch + 1, copy.deepcopy(model.state_dict()))
-    finally:
-        torch.set_num_threads(prev_threads)
-    model.load_state_dict(best[2])
+                _print_epoch(row)
+            best.offer(row, loop.model)
+    model = loop.model
+    model.load_state_dict(best.state)
     model.cpu()
-    meta = {
+    meta = _meta(cfg, loop, train, val, best, history, command, time.perf_counter() - t_start)
+    if out is not None:
+        write_outputs(out, model, loop.mcfg, meta)
+    return TrainResult(model, loop.mcfg, best.epoch, best.val_epdms, history, meta)
+
+
+def _meta(cfg: TrainConfig, loop: _Loop, train, val, best: _Best, history: list[dict], command: str,
+          seconds: float) -> dict:
+    """The run's record (the checkpoint's meta and the ``.json`` sidecar)."""
+    return {
         "planner": cfg.planner,
-        "context_dim": mcfg.context_dim,
+        "context_dim": loop.mcfg.context_dim,
         "num_proposals": int(train.pool_traj.shape[1]),
         "sources": list(cfg.sources),
         "composition": cfg.composition,
@@ -258,23 +331,20 @@ def train_scorer(train, val, cfg: TrainConfig, out: str | Path | None = None, pr
         "exact": list(cfg.exact),
         "command": command,
         "config": cfg.to_dict(),
-        "model": mcfg.to_dict(),
+        "model": loop.mcfg.to_dict(),
         "seed": cfg.seed,
         "metric_version": EPDMSConfig().metric_version,
         "train_dataset": {"path": cfg.train, "fingerprint": dataset_fingerprint(train.manifest),
-                          "scenes": train.num_scenes, "rows": batches.rows()},
+                          "scenes": train.num_scenes, "rows": loop.batches.rows()},
         "val_dataset": {"path": cfg.val, "fingerprint": dataset_fingerprint(val.manifest), "scenes": val.num_scenes},
         "train_logs": train.logs(),  # every log it was trained on (navscore eval warns on a bag holding one)
         "val_logs": val.logs(),
-        "best_epoch": best[1],
-        "best_val_epdms": best[0],
-        "train_seconds": time.perf_counter() - t_start,
-        "num_parameters": model.num_parameters(),
+        "best_epoch": best.epoch,
+        "best_val_epdms": best.val_epdms,
+        "train_seconds": seconds,
+        "num_parameters": loop.model.num_parameters(),
         "epochs": history,
     }
-    if out is not None:
-        write_outputs(out, model, mcfg, meta)
-    return TrainResult(model, mcfg, best[1], best[0], history, meta)
 
 
 def dataset_fingerprint(manifest: dict) -> str:
@@ -290,14 +360,18 @@ def write_outputs(out: str | Path, model: Scorer, mcfg: ScorerConfig, meta: dict
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = json.loads(json.dumps(meta, default=_json_default))
     save_scorer(out, model, mcfg, meta)
-    out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+    text = json.dumps(meta, indent=2) + "\n"  # as always written (NaN kept as NaN: not write_json's null)
+    write_atomic(out.with_suffix(".json"), lambda f: f.write(text), "w")
     history = meta["epochs"]
     if history:
-        with out.with_suffix(".epochs.csv").open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(history[0]))
-            w.writeheader()
-            w.writerows(history)
+        write_atomic(out.with_suffix(".epochs.csv"), lambda f: _write_csv(f, history), "w", newline="")
     return out
+
+
+def _write_csv(f, rows: list[dict]) -> None:
+    w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
 
 
 def _json_default(x):

@@ -16,12 +16,14 @@ its bound, an error inside the labeler) is answered ``success=false`` with a mes
 field; the node logs one warning and keeps serving. Counts (requests received, answered, rejected by exception type) are logged
 at exit.
 
-Parameters: ``service`` (default /navscore/label_candidates; a name ROS refuses, or a parameter this node
-does not declare, is one ``cannot start: ...`` line and exit status 2).
+Parameters: :class:`LabelerParams` (a service name ROS refuses, or a parameter this node does not declare,
+is one ``cannot start: ...`` line and exit status 2).
 Run: ``make run NODE=labeler_node`` (or ``ros2 run navscore_ros labeler_node``).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from navscore_msgs.srv import LabelCandidates
@@ -30,29 +32,35 @@ from rclpy.node import Node
 from navscore_ros.core import labeling
 from navscore_ros.core.metric.score import check_states
 from navscore_ros.core.scene import SIM_STEPS
-from navscore_ros.names import LABEL_SERVICE
-from navscore_ros.ros import common, convert
+from navscore_ros.ros import counting, lifecycle, params
+from navscore_ros.ros.messages import labels_to_subscores
+from navscore_ros.wire import mapping
+from navscore_ros.wire.names import LABEL_SERVICE
 
 STATE_DIM = 11
+
+
+@dataclass(frozen=True)
+class LabelerParams:
+    service: str = params.param(LABEL_SERVICE, "service name", params.service_name)
 
 
 class LabelerNode(Node):
     def __init__(self):
         super().__init__("labeler_node")
         self._label = labeling.label
-        self.service_name = str(common.declare(self, "service", LABEL_SERVICE, "service name", common.service_name))
-        common.refuse_unknown_parameters(self)
+        self.params = params.declare_all(self, LabelerParams)
         labeling.warm_up()  # the compiled kernels load now, not during the first request
-        self.counts = common.Counts("labeler_node", ("received", "answered"))
-        self.create_service(LabelCandidates, self.service_name, self._serve)
-        self.get_logger().info(f"serving LabelCandidates on {self.service_name}")
+        self.counts = counting.Counts("labeler_node", ("received", "answered"))
+        self.create_service(LabelCandidates, self.params.service, self._serve)
+        self.get_logger().info(f"serving LabelCandidates on {self.params.service}")
 
     def _serve(self, request, response):
         token = request.scene.token or "<empty>"
         self.counts.add("received")
         try:
-            scene = convert.msg_to_scene(request.scene)
-            trajs = convert.msgs_to_trajectories(request.trajectories, token, "trajectories")
+            scene = mapping.msg_to_scene(request.scene)
+            trajs = mapping.msgs_to_trajectories(request.trajectories, token, "trajectories")
             if len(trajs) == 0:
                 raise ValueError(f"scene {token!r}: field 'trajectories': empty request")
             prev = np.asarray(request.previous_states, np.float64)
@@ -67,7 +75,7 @@ class LabelerNode(Node):
             if previous is not None:  # finite and within the physical bounds (metric.score.STATE_BOUNDS)
                 check_states(token, previous, "previous_states", len(trajs))
             labels = self._label(scene, trajs, previous=previous)
-            response.scores = convert.labels_to_subscores(labels)
+            response.scores = labels_to_subscores(labels)
             response.simulated_states = np.ascontiguousarray(labels.states, np.float64).ravel()
             response.success = True
             response.message = f"labeled {len(trajs)} trajectories"
@@ -76,13 +84,13 @@ class LabelerNode(Node):
             response.scores = []
             response.simulated_states = np.zeros(0)
             response.success = False
-            response.message = common.log_bad_request(self, f"LabelCandidates for scene {token!r} rejected", exc)
+            response.message = lifecycle.log_bad_request(self, f"LabelCandidates for scene {token!r} rejected", exc)
             self.counts.skip(f"rejected ({type(exc).__name__})")
         return response
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(LabelerNode, args)
+    return lifecycle.run_node(LabelerNode, args)
 
 
 if __name__ == "__main__":

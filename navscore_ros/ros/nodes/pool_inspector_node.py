@@ -28,32 +28,17 @@ summary also holds its EC rates (``ec_frames``, ``own_pick_ec_rate``, ``best_of_
 pool-shape keys (``spread_m``, ``min_ade_m``, ...; ``human_epdms`` stays null: the human trajectory is not
 labeled here); a value that is undefined (NaN, or any rate before the first scene) is written as null.
 
-Parameters (``--ros-args -p name:=value``):
-
-    expect             (int)    stop after this many scenes (inspected or failed); 0 = run until Ctrl-C
-    timeout_s          (float)  stop after this long [s]; 0 = no limit. Exit status 1 when it stops with
-                                fewer than ``expect`` inspected scenes
-    summary_json       (str)    write the totals to this file at the end ('' = don't)
-    service_timeout_s  (float)  a service call unanswered after this long counts as failed (> 0; default 60)
-    designs            (str)    rung designs, comma-separated ('' = the rung generator's configured ones;
-                                an unknown one is a startup error)
-    max_in_flight      (int)    scene pairs being labeled at once (default 4)
-    buffer             (int)    unmatched scenes / pools kept while waiting for their partner (default 64);
-                                the oldest is dropped (and counted as unmatched) beyond that
-    pair_timeout_s     (float)  a scene or pool whose partner has not come after this long is dropped,
-                                counted unmatched and warned (default 30; 0 = wait forever)
-    depth              (int)    subscription queue depth (default 1000): labeling is slower than a replay,
-                                so the scenes and pools wait here instead of overflowing a short queue
-    scene_topic, candidates_topic, label_service, rungs_service   (str)  the /navscore/... defaults
+Parameters (``--ros-args -p name:=value``): :class:`InspectorParams`. Exit status 1 when it stops with fewer
+than ``expect`` inspected scenes.
 
 Robustness: a message that fails to decode or validate is logged (one warning) and skipped; a pool
 whose scene never arrives (or the reverse) is dropped from the bounded buffer and counted as
 unmatched (as is one whose partner has not come within ``pair_timeout_s``); a service answer
 ``success=false``, an exception or a timeout is logged and the scene counted as failed; the node keeps
 going. A scene or pool lost before this node took it (sent before it matched, or a full queue) is
-counted dropped and warned (``ros/common.py::subscribe_counted``); the totals line reports the dropped
+counted dropped and warned (``ros/counting.py::subscribe_counted``); the totals line reports the dropped
 and still-unpaired messages, and the counts per topic are logged at exit. Service calls are asynchronous (``call_async`` + done callbacks):
-nothing blocks inside a callback, so the single-threaded bounded spin loop of ``ros/common.py`` serves
+nothing blocks inside a callback, so the single-threaded bounded spin loop of ``ros/lifecycle.py`` serves
 both subscriptions and both clients.
 
 Run (with labeler_node, rung_generator_node, planner_node and a scene source running)::
@@ -79,8 +64,9 @@ from navscore_ros.core.planners.stats import PoolStats
 from navscore_ros.core.rungs import DESIGNS, RANDOM_DESIGNS
 from navscore_ros.core.scene import SIM_STEPS, CandidatePool, SceneValidationError, check_pool_matches
 from navscore_ros.foundation.files import json_text
-from navscore_ros.names import CANDIDATES_TOPIC, LABEL_SERVICE, RUNGS_SERVICE, SCENE_TOPIC
-from navscore_ros.ros import common, convert
+from navscore_ros.ros import counting, lifecycle, params, qos
+from navscore_ros.wire import mapping
+from navscore_ros.wire.names import CANDIDATES_TOPIC, LABEL_SERVICE, RUNGS_SERVICE, SCENE_TOPIC
 
 STATE_DIM = 11
 DISPATCH_PERIOD_S = 0.05
@@ -114,7 +100,7 @@ class PoolLabels(NamedTuple):
     @classmethod
     def from_msgs(cls, scores) -> PoolLabels:
         """N ``navscore_msgs.msg.SubScores`` -> the arrays (NaN kept)."""
-        values = [convert.msg_to_subscores(s) for s in scores]
+        values = [mapping.msg_to_subscores(s) for s in scores]
         return cls(*(np.array([v[name] for v in values], float) for name in cls._fields))
 
 
@@ -153,43 +139,47 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
+@dataclass(frozen=True)
+class InspectorParams:
+    # scenes inspected or failed; then the node exits
+    expect: int = params.param(0, "stop after this many scenes (0 = run forever)",
+                               params.at_least(0, "0 = run until Ctrl-C"))
+    timeout_s: float = params.param(0.0, "stop after this long (0 = no limit)", params.at_least(0, "0 = no limit"))
+    summary_json: str = params.param("", "write the totals to this JSON file")  # at the end; '' = don't
+    # a service call unanswered after this long counts as failed
+    service_timeout_s: float = params.param(60.0, "service call timeout", params.above(0))
+    # '' = the rung generator's configured ones; an unknown one is a startup error
+    designs: str = params.param("", "rung designs, comma-separated ('' = configured)",
+                                params.each_of(*DESIGNS, *RANDOM_DESIGNS))
+    max_in_flight: int = params.param(4, "scene pairs labeled at once", params.at_least(1))
+    # unmatched scenes / pools kept while waiting for their partner; the oldest is dropped (and counted as
+    # unmatched) beyond that
+    buffer: int = params.param(64, "unmatched scenes/pools kept", params.at_least(1))
+    # a scene or pool whose partner has not come after this long is dropped, counted unmatched and warned
+    pair_timeout_s: float = params.param(30.0, "drop a scene/pool without partner after this long (0 = never)",
+                                         params.at_least(0, "0 = wait forever"))
+    # labeling is slower than a replay, so the scenes and pools wait here instead of overflowing a short queue
+    depth: int = params.param(1000, "subscription queue depth", params.at_least(1))
+    scene_topic: str = params.param(SCENE_TOPIC, "Scene topic", params.topic_name)
+    candidates_topic: str = params.param(CANDIDATES_TOPIC, "CandidatePool topic", params.topic_name)
+    label_service: str = params.param(LABEL_SERVICE, "LabelCandidates service", params.service_name)
+    rungs_service: str = params.param(RUNGS_SERVICE, "GenerateRungs service", params.service_name)
+
+
 class PoolInspectorNode(Node):
     def __init__(self):
         super().__init__("pool_inspector_node")
-        self.expect = int(common.declare(self, "expect", 0, "stop after this many scenes (0 = run forever)",
-                                         common.at_least(0, "0 = run until Ctrl-C")))
-        self.timeout_s = float(common.declare(self, "timeout_s", 0.0, "stop after this long (0 = no limit)",
-                                              common.at_least(0, "0 = no limit")))
-        self.summary_json = str(common.declare(self, "summary_json", "", "write the totals to this JSON file"))
-        self.service_timeout_s = float(common.declare(self, "service_timeout_s", 60.0, "service call timeout",
-                                                      common.above(0)))
-        designs = str(common.declare(self, "designs", "", "rung designs, comma-separated ('' = configured)",
-                                     common.each_of(*DESIGNS, *RANDOM_DESIGNS)))
-        self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "scene pairs labeled at once",
-                                                common.at_least(1)))
-        self.buffer = int(common.declare(self, "buffer", 64, "unmatched scenes/pools kept", common.at_least(1)))
-        self.pair_timeout_s = float(common.declare(self, "pair_timeout_s", 30.0,
-                                                   "drop a scene/pool without partner after this long (0 = never)",
-                                                   common.at_least(0, "0 = wait forever")))
-        depth = int(common.declare(self, "depth", 1000, "subscription queue depth", common.at_least(1)))
-        scene_topic = str(common.declare(self, "scene_topic", SCENE_TOPIC, "Scene topic", common.topic_name))
-        pool_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC, "CandidatePool topic",
-                                        common.topic_name))
-        label_service = str(common.declare(self, "label_service", LABEL_SERVICE, "LabelCandidates service",
-                                           common.service_name))
-        rungs_service = str(common.declare(self, "rungs_service", RUNGS_SERVICE, "GenerateRungs service",
-                                           common.service_name))
-        common.refuse_unknown_parameters(self)
-        self.designs = [d.strip() for d in designs.split(",") if d.strip()]
+        self.params = p = params.declare_all(self, InspectorParams)
+        self.designs = [d.strip() for d in p.designs.split(",") if d.strip()]
 
-        self.label_client = self.create_client(LabelCandidates, label_service)
-        self.rungs_client = self.create_client(GenerateRungs, rungs_service)
-        self.counts = {"scenes": common.Counts("pool_inspector_node scenes", ("received", "paired")),
-                       "pools": common.Counts("pool_inspector_node pools", ("received", "paired"))}
-        common.subscribe_counted(self, self.counts["scenes"], navscore_msgs.msg.Scene, scene_topic, self._on_scene,
-                                 common.reliable_qos(depth))
-        common.subscribe_counted(self, self.counts["pools"], navscore_msgs.msg.CandidatePool, pool_topic,
-                                 self._on_pool, common.reliable_qos(depth))
+        self.label_client = self.create_client(LabelCandidates, p.label_service)
+        self.rungs_client = self.create_client(GenerateRungs, p.rungs_service)
+        self.counts = {"scenes": counting.Counts("pool_inspector_node scenes", ("received", "paired")),
+                       "pools": counting.Counts("pool_inspector_node pools", ("received", "paired"))}
+        counting.subscribe_counted(self, self.counts["scenes"], navscore_msgs.msg.Scene, p.scene_topic,
+                                   self._on_scene, qos.reliable_qos(p.depth))
+        counting.subscribe_counted(self, self.counts["pools"], navscore_msgs.msg.CandidatePool, p.candidates_topic,
+                                   self._on_pool, qos.reliable_qos(p.depth))
         self.totals = Totals()
         self.exit_code = 0
         # token -> (Scene msg, Scene, arrival time) waiting for its pool; token -> (pool msg, CandidatePool, arrival)
@@ -205,19 +195,19 @@ class PoolInspectorNode(Node):
         self._start = time.monotonic()
         self.create_timer(DISPATCH_PERIOD_S, self._dispatch)
         self.get_logger().info(
-            f"inspecting pools: {scene_topic} + {pool_topic} -> {label_service}, {rungs_service}"
-            + (f" (expecting {self.expect} scenes)" if self.expect else ""))
+            f"inspecting pools: {p.scene_topic} + {p.candidates_topic} -> {p.label_service}, {p.rungs_service}"
+            + (f" (expecting {p.expect} scenes)" if p.expect else ""))
 
     # -- matching -------------------------------------------------------------------------------------
 
     def _on_scene(self, msg) -> None:
         token = getattr(msg, "token", "") or "<empty>"
         try:
-            scene = convert.msg_to_scene(msg)
+            scene = mapping.msg_to_scene(msg)
         except Exception as exc:  # a bad message is skipped, the node keeps going
             self.totals.bad_messages += 1
             self.counts["scenes"].skip("bad message")
-            common.log_bad_request(self, f"skipping bad scene message {token!r}", exc)
+            lifecycle.log_bad_request(self, f"skipping bad scene message {token!r}", exc)
             return
         if scene.token in self._pools:
             pool_msg, pool, _ = self._pools.pop(scene.token)
@@ -228,11 +218,11 @@ class PoolInspectorNode(Node):
     def _on_pool(self, msg) -> None:
         token = getattr(msg, "scene_token", "") or "<empty>"
         try:
-            pool = convert.msg_to_pool(msg)
+            pool = mapping.msg_to_pool(msg)
         except Exception as exc:
             self.totals.bad_messages += 1
             self.counts["pools"].skip("bad message")
-            common.log_bad_request(self, f"skipping bad candidate pool message for scene {token!r}", exc)
+            lifecycle.log_bad_request(self, f"skipping bad candidate pool message for scene {token!r}", exc)
             return
         waiting = self._scenes.pop(pool.scene_token, None)
         if waiting is not None:
@@ -246,9 +236,9 @@ class PoolInspectorNode(Node):
             self.get_logger().warning(f"second {what} for scene {token!r}: keeping the newer one")
         store[token] = item
         store.move_to_end(token)
-        while len(store) > self.buffer:
+        while len(store) > self.params.buffer:
             old, _ = store.popitem(last=False)
-            self._unmatched(what, old, f"no partner among the last {self.buffer}")
+            self._unmatched(what, old, f"no partner among the last {self.params.buffer}")
 
     def _unmatched(self, what: str, token: str, why: str) -> None:
         """Count and warn a scene or pool dropped without its partner."""
@@ -259,12 +249,13 @@ class PoolInspectorNode(Node):
 
     def _expire_unmatched(self, now: float) -> None:
         """Drop the scenes and pools whose partner has not come within ``pair_timeout_s``."""
-        if not self.pair_timeout_s:
+        timeout_s = self.params.pair_timeout_s
+        if not timeout_s:
             return
         for what, store in (("scene", self._scenes), ("pool", self._pools)):
-            while store and now - next(iter(store.values()))[2] > self.pair_timeout_s:
+            while store and now - next(iter(store.values()))[2] > timeout_s:
                 token, _ = store.popitem(last=False)
-                self._unmatched(what, token, f"no partner within pair_timeout_s = {self.pair_timeout_s:g} s")
+                self._unmatched(what, token, f"no partner within pair_timeout_s = {timeout_s:g} s")
 
     def _pair(self, scene_msg, scene, pool_msg, pool: CandidatePool) -> None:
         if self._finished:
@@ -273,7 +264,7 @@ class PoolInspectorNode(Node):
             check_pool_matches(scene, pool)
         except SceneValidationError as exc:
             self.totals.failed += 1
-            common.log_bad_request(self, "not inspecting a pair", exc)
+            lifecycle.log_bad_request(self, "not inspecting a pair", exc)
             return
         self.counts["scenes"].add("paired")
         self.counts["pools"].add("paired")
@@ -287,11 +278,11 @@ class PoolInspectorNode(Node):
         now = time.monotonic()
         self._expire_unmatched(now)
         for pair in list(self._in_flight):
-            if now - pair.sent_at > self.service_timeout_s:
+            if now - pair.sent_at > self.params.service_timeout_s:
                 for client, future in ((self.label_client, pair.label_future), (self.rungs_client, pair.rungs_future)):
                     if not future.done():
                         client.remove_pending_request(future)
-                self._fail(pair, f"no answer within service_timeout_s = {self.service_timeout_s:g} s")
+                self._fail(pair, f"no answer within service_timeout_s = {self.params.service_timeout_s:g} s")
         if not self._queue or self._finished:
             return
         if not (self.label_client.service_is_ready() and self.rungs_client.service_is_ready()):
@@ -307,7 +298,7 @@ class PoolInspectorNode(Node):
             self._services_ready = True
         busy = {p.token for p in self._in_flight} | {p.token for p in self._queue}
         for pair in list(self._queue):
-            if len(self._in_flight) >= self.max_in_flight:
+            if len(self._in_flight) >= self.params.max_in_flight:
                 break
             if pair.previous_token and pair.previous_token in busy and pair.previous_token != pair.token:
                 continue  # its previous frame is still being labeled: its rollout feeds EC
@@ -413,15 +404,16 @@ class PoolInspectorNode(Node):
 
     def done(self) -> bool:
         handled = self.totals.inspected + self.totals.failed
-        if self.expect and handled >= self.expect:
+        expect, timeout_s = self.params.expect, self.params.timeout_s
+        if expect and handled >= expect:
             self._finished = True
-            self.exit_code = 0 if self.totals.inspected >= self.expect else 1
+            self.exit_code = 0 if self.totals.inspected >= expect else 1
             return True
-        if self.timeout_s and time.monotonic() - self._start > self.timeout_s:
+        if timeout_s and time.monotonic() - self._start > timeout_s:
             self._finished = True
-            print(f"timeout after {self.timeout_s:g} s: inspected {self.totals.inspected}"
-                  f"/{self.expect or '?'} scenes", flush=True)
-            self.exit_code = 1 if self.expect and self.totals.inspected < self.expect else 0
+            print(f"timeout after {timeout_s:g} s: inspected {self.totals.inspected}"
+                  f"/{expect or '?'} scenes", flush=True)
+            self.exit_code = 1 if expect and self.totals.inspected < expect else 0
             return True
         return False
 
@@ -431,7 +423,7 @@ class PoolInspectorNode(Node):
         if self._reported:
             return summary
         self._reported = True
-        summary["expect"] = self.expect
+        summary["expect"] = self.params.expect
         summary["pending"] = len(self._queue) + len(self._in_flight) + len(self._scenes) + len(self._pools)
         summary["unpaired_at_exit"] = {"scenes": len(self._scenes), "pools": len(self._pools)}
         self.totals.dropped.update({k: c.total_dropped for k, c in self.counts.items()})
@@ -451,8 +443,8 @@ class PoolInspectorNode(Node):
             reasons = ", ".join(f"{r or '?'} {n}" for r, n in sorted(counts["masked_reasons"].items()))
             print(f"totals: rungs {design}: {counts['emitted']} emitted, {counts['masked']} masked"
                   + (f" ({reasons})" if reasons else ""), flush=True)
-        if self.summary_json:
-            path = Path(self.summary_json)
+        if self.params.summary_json:
+            path = Path(self.params.summary_json)
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_text(json_text(summary, indent=1) + "\n", encoding="utf-8")
@@ -468,7 +460,7 @@ class PoolInspectorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(PoolInspectorNode, args)
+    return lifecycle.run_node(PoolInspectorNode, args)
 
 
 if __name__ == "__main__":

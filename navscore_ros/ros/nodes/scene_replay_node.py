@@ -1,47 +1,7 @@
 """scene_replay_node: publish the scenes of a scene bag as ``navscore_msgs/msg/Scene``, one by one.
 
 Parameters (``--ros-args -p name:=value`` or ``--params-file config/scene_replay_node.yaml``):
-
-    bag                   (str)    rosbag2 directory or .mcap file with /navscore/scene (required)
-    rate_hz               (float)  scenes per second (default 2.0)
-    loop                  (bool)   start over at the end of the bag (default false: stop and exit 0)
-    topic                 (str)    output topic (default /navscore/scene), RELIABLE, KEEP_LAST 10
-    wait_for_subscribers  (int)    wait until this many subscribers matched before the first scene, then 1 s
-                                   for every endpoint to match (default 0); a VOLATILE topic drops what is
-                                   sent before a match
-    wait_timeout_s        (float)  give up waiting after this long and start anyway (> 0; default 300.0: nodes
-                                   that load torch took 65 s to start on a loaded machine); what is missing
-                                   is logged every 10 s meanwhile
-    linger_s              (float)  stay alive this long after the last scene so it is delivered (default 1.0)
-    max_scenes            (int)    stop after publishing this many scenes (default 0 = the whole bag; with
-                                   ``loop``, the count runs across passes)
-    paced                 (bool)   paced by the scorer instead of the clock (default false): publish the next
-                                   scene as soon as fewer than ``max_in_flight`` scenes await their
-                                   ``/navscore/selection`` (a late one frees its slot: ``pace_timeout_s``),
-                                   so a replay never outruns the graph; ``rate_hz``
-                                   is then ignored. Implies ``wait_for_scorer``
-    wait_for_candidates   (bool)   before the first scene, also wait until the candidates topic has a
-                                   publisher and a subscriber (a planner and its consumer, e.g. the pool
-                                   inspector, are up), then 1 s for them to match (default false)
-    wait_for_scorer       (bool)   ``wait_for_candidates`` and the selection topic has a publisher (the
-                                   planner -> scorer graph is up; default false)
-    candidates_subscribers (int)   with ``wait_for_candidates``: wait for this many subscribers of the candidates
-                                   topic (default 1; 2 with a recorder beside the scorer: a recorder whose
-                                   subscription has not matched the planner yet loses the first pools)
-    selection_subscribers (int)    with ``wait_for_scorer``: wait for this many subscribers of the selection topic,
-                                   this node's own (paced) included (default 0; 2 with a recorder)
-    max_in_flight         (int)    paced: scenes sent but not yet selected (>= 1; default 4; a late one frees
-                                   its slot)
-    pace_timeout_s        (float)  paced: the floor of the pacing deadline (> 0; default 10.0): a scene without a
-                                   selection after max(pace_timeout_s, pace_latency_factor x p99 of the
-                                   selection latencies seen so far) is *late*: its slot is freed for the next
-                                   scene, and the replay keeps waiting for its selection (not lost)
-    pace_latency_factor   (float)  paced: that multiple of the observed p99 latency (> 0; default 5.0)
-    final_drain_s         (float)  paced: after the last scene, a scene still without a selection is counted
-                                   lost only once this long passed without any selection arriving
-                                   (> 0; default 60.0)
-    selection_topic       (str)    paced: default /navscore/selection
-    candidates_topic      (str)    default /navscore/candidates (only its graph is checked)
+:class:`ReplayParams`.
 
 Status: ``/navscore/replay_status`` (navscore_msgs/ReplayStatus, RELIABLE + TRANSIENT_LOCAL, depth 1: a late
 subscriber still gets it) is published once at the end (``done`` true, counts sent / skipped / lost,
@@ -51,7 +11,7 @@ fault, ``core/pacing.py``) or the final drain ended; ``lost`` counts only the sc
 then. Counts (published, late: selections after the deadline, skipped by reason, dropped: paced scenes
 without a selection after the final drain) are logged at exit. Each
 scene's DDS sequence number is its publication index, so a subscriber sees a lost scene as a gap
-(``ros/common.py::subscribe_counted``).
+(``ros/counting.py::subscribe_counted``).
 
 Nothing lost: a VOLATILE topic delivers nothing sent before a subscriber matched, and a clocked replay
 faster than its slowest subscriber overflows that subscriber's queue. Set ``wait_for_subscribers`` to the
@@ -74,73 +34,85 @@ Run: ``make run NODE=scene_replay_node ARGS="--ros-args -p bag:=bags/sample_tiny
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 from navscore_msgs.msg import ReplayStatus, Scene, Selection
 from rclpy.node import Node
 
 from navscore_ros.core.data.bags import BagError, ReadStats, read_scene_messages
 from navscore_ros.core.pacing import Pacer
-from navscore_ros.names import CANDIDATES_TOPIC, REPLAY_STATUS_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
-from navscore_ros.ros import common
+from navscore_ros.ros import counting, errors, lifecycle, params, qos
+from navscore_ros.wire.names import CANDIDATES_TOPIC, REPLAY_STATUS_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
 
 # After the graph is seen (this node discovered every endpoint), the other nodes may still be matching each
 # other's endpoints (and this node's: a publisher counts a match before its subscriber does); a settle keeps
 # the first scene's pool from reaching a scorer not yet matched, and puts the first scene clearly after every
-# subscriber's match (common.SequenceGaps tells a queue that overflowed from a late match by that margin).
+# subscriber's match (counting.SequenceGaps tells a queue that overflowed from a late match by that margin).
 GRAPH_SETTLE_S = 1.0
 WAIT_LOG_S = 10.0  # while waiting for the graph, say what is missing this often
+
+
+@dataclass(frozen=True)
+class ReplayParams:
+    bag: str = params.param("", "rosbag2 directory or .mcap file with /navscore/scene", required="PATH")
+    rate_hz: float = params.param(2.0, "scenes per second", params.above(0))
+    # false: stop at the end of the bag and exit 0
+    loop: bool = params.param(False, "start over at the end of the bag")
+    topic: str = params.param(SCENE_TOPIC, "output topic", params.topic_name)  # RELIABLE, KEEP_LAST 10
+    # wait until this many subscribers matched before the first scene, then 1 s for every endpoint to match
+    # (a VOLATILE topic drops what is sent before a match)
+    wait_for_subscribers: int = params.param(0, "subscribers to wait for before the first scene",
+                                             params.at_least(0, "0 = don't wait"))
+    # then start anyway (nodes that load torch took 65 s to start on a loaded machine); what is missing is
+    # logged every 10 s meanwhile
+    wait_timeout_s: float = params.param(300.0, "max wait for subscribers", params.above(0))
+    # so that the last scene is delivered
+    linger_s: float = params.param(1.0, "stay alive after the last scene", params.at_least(0))
+    # with loop, the count runs across passes
+    max_scenes: int = params.param(0, "stop after this many scenes (0 = all)", params.at_least(0, "0 = all"))
+    # paced by the scorer instead of the clock: publish the next scene as soon as fewer than max_in_flight
+    # scenes await their /navscore/selection (a late one frees its slot: pace_timeout_s), so a replay never
+    # outruns the graph; rate_hz is then ignored. Implies wait_for_scorer
+    paced: bool = params.param(False, "publish when the previous selection arrived")
+    # wait_for_candidates, and the selection topic has a publisher (the planner -> scorer graph is up)
+    wait_for_scorer: bool = params.param(False, "wait for the planner -> scorer graph")
+    # before the first scene, also wait until the candidates topic has a publisher and a subscriber (a planner
+    # and its consumer, e.g. the pool inspector, are up), then 1 s for them to match
+    wait_for_candidates: bool = params.param(False, "wait for a publisher and a subscriber of the candidates topic")
+    # 2 with a recorder beside the scorer: a recorder whose subscription has not matched the planner yet
+    # loses the first pools
+    candidates_subscribers: int = params.param(1, "with wait_for_candidates: subscribers of it to wait for",
+                                               params.at_least(0))
+    # this node's own (paced) included; 2 with a recorder
+    selection_subscribers: int = params.param(0, "with wait_for_scorer: subscribers of it to wait for",
+                                              params.at_least(0))
+    # paced: scenes sent but not yet selected (a late one frees its slot)
+    max_in_flight: int = params.param(4, "paced: scenes awaiting a selection", params.at_least(1))
+    # paced: a scene without a selection after max(pace_timeout_s, pace_latency_factor x p99 of the selection
+    # latencies seen so far) is late: its slot is freed for the next scene, and the replay keeps waiting for
+    # its selection (not lost)
+    pace_timeout_s: float = params.param(10.0, "paced: deadline floor [s]", params.above(0))
+    pace_latency_factor: float = params.param(5.0, "paced: deadline = this x p99 latency (at least the floor)",
+                                              params.above(0))
+    # paced: after the last scene, a scene still without a selection is counted lost only once this long
+    # passed without any selection arriving
+    final_drain_s: float = params.param(60.0, "paced: after the last scene, wait this long without a selection",
+                                        params.above(0))
+    selection_topic: str = params.param(SELECTION_TOPIC, "paced: selection topic", params.topic_name)
+    # only its graph is checked
+    candidates_topic: str = params.param(CANDIDATES_TOPIC, "candidates topic (graph check)", params.topic_name)
 
 
 class SceneReplayNode(Node):
     def __init__(self):
         super().__init__("scene_replay_node")
-        self.bag = str(common.declare(self, "bag", "", "rosbag2 directory or .mcap file with /navscore/scene"))
-        self.rate_hz = float(common.declare(self, "rate_hz", 2.0, "scenes per second", common.above(0)))
-        self.loop = bool(common.declare(self, "loop", False, "start over at the end of the bag"))
-        self.topic = str(common.declare(self, "topic", SCENE_TOPIC, "output topic", common.topic_name))
-        self.wait_for_subscribers = int(common.declare(self, "wait_for_subscribers", 0,
-                                                       "subscribers to wait for before the first scene",
-                                                       common.at_least(0, "0 = don't wait")))
-        self.wait_timeout_s = float(common.declare(self, "wait_timeout_s", 300.0, "max wait for subscribers",
-                                                   common.above(0)))
-        self.linger_s = float(common.declare(self, "linger_s", 1.0, "stay alive after the last scene",
-                                             common.at_least(0)))
-        self.max_scenes = int(common.declare(self, "max_scenes", 0, "stop after this many scenes (0 = all)",
-                                             common.at_least(0, "0 = all")))
-        self.paced = bool(common.declare(self, "paced", False, "publish when the previous selection arrived"))
-        # every parameter declared whatever the others say: an undeclared one would be refused as unknown
-        wait_for_scorer = bool(common.declare(self, "wait_for_scorer", False, "wait for the planner -> scorer graph"))
-        self.wait_for_scorer = self.paced or wait_for_scorer
-        wait_for_candidates = bool(common.declare(self, "wait_for_candidates", False,
-                                                  "wait for a publisher and a subscriber of the candidates topic"))
-        self.wait_for_candidates = self.wait_for_scorer or wait_for_candidates
-        self.candidates_subscribers = int(common.declare(self, "candidates_subscribers", 1,
-                                                         "with wait_for_candidates: subscribers of it to wait for",
-                                                         common.at_least(0)))
-        self.selection_subscribers = int(common.declare(self, "selection_subscribers", 0,
-                                                        "with wait_for_scorer: subscribers of it to wait for",
-                                                        common.at_least(0)))
-        self.max_in_flight = int(common.declare(self, "max_in_flight", 4, "paced: scenes awaiting a selection",
-                                                common.at_least(1)))
-        self.pace_timeout_s = float(common.declare(self, "pace_timeout_s", 10.0, "paced: deadline floor [s]",
-                                                   common.above(0)))
-        self.pace_latency_factor = float(common.declare(self, "pace_latency_factor", 5.0,
-                                                        "paced: deadline = this x p99 latency (at least the floor)",
-                                                        common.above(0)))
-        self.final_drain_s = float(common.declare(self, "final_drain_s", 60.0,
-                                                  "paced: after the last scene, wait this long without a selection",
-                                                  common.above(0)))
-        selection_topic = str(common.declare(self, "selection_topic", SELECTION_TOPIC, "paced: selection topic",
-                                             common.topic_name))
-        self.candidates_topic = str(common.declare(self, "candidates_topic", CANDIDATES_TOPIC,
-                                                   "candidates topic (graph check)", common.topic_name))
-        common.refuse_unknown_parameters(self)
-        if not self.bag:
-            raise common.NodeStartupError("parameter 'bag' is required (-p bag:=PATH)")
+        self.params = p = params.declare_all(self, ReplayParams)
+        self.wait_for_scorer = p.paced or p.wait_for_scorer
+        self.wait_for_candidates = self.wait_for_scorer or p.wait_for_candidates
         self.stats = ReadStats()
-        self.counts = common.Counts("scene_replay_node", ("published", "late") if self.paced else ("published",))
+        self.counts = counting.Counts("scene_replay_node", ("published", "late") if p.paced else ("published",))
         self.published = 0
-        self.pacer = Pacer(self.max_in_flight, self.pace_timeout_s, self.pace_latency_factor, self.final_drain_s)
+        self.pacer = Pacer(p.max_in_flight, p.pace_timeout_s, p.pace_latency_factor, p.final_drain_s)
         self._ended_at = 0.0
         self.exit_code = 0
         self._finished_at: float | None = None
@@ -152,30 +124,29 @@ class SceneReplayNode(Node):
             self._scenes = self._open()
             self._pending = next(self._scenes, None)  # surfaces a missing/corrupt bag now, at startup
         except BagError as exc:
-            raise common.NodeStartupError(str(exc)) from None
+            raise errors.NodeStartupError(str(exc)) from None
         if self._pending is None:
-            raise common.NodeStartupError(f"bag {self.bag!r} holds no valid scene ({self.stats.skipped} bad)")
-        self.publisher = self.create_publisher(Scene, self.topic, common.reliable_qos(10))
-        self.status_pub = self.create_publisher(ReplayStatus, REPLAY_STATUS_TOPIC, common.transient_local_qos(1))
+            raise errors.NodeStartupError(f"bag {p.bag!r} holds no valid scene ({self.stats.skipped} bad)")
+        self.publisher = self.create_publisher(Scene, p.topic, qos.reliable_qos(10))
+        self.status_pub = self.create_publisher(ReplayStatus, REPLAY_STATUS_TOPIC, qos.transient_local_qos(1))
         self._started = time.monotonic()
-        self._waiting = self.wait_for_subscribers > 0 or self.wait_for_candidates
-        self.selection_topic = selection_topic
-        if self.paced:
-            self.selection_sub = self.create_subscription(Selection, selection_topic, self._on_selection,
-                                                          common.reliable_qos(100))
+        self._waiting = p.wait_for_subscribers > 0 or self.wait_for_candidates
+        if p.paced:
+            self.selection_sub = self.create_subscription(Selection, p.selection_topic, self._on_selection,
+                                                          qos.reliable_qos(100))
         # paced: the timer only starts the replay and expires lost scenes; selections drive the rest
-        self.timer = self.create_timer(0.02 if self.paced else 1.0 / self.rate_hz, self._tick)
-        pace = f"paced by {selection_topic} (max {self.max_in_flight} in flight)" if self.paced else f"at {self.rate_hz:g} Hz"
-        self.get_logger().info(f"replaying {self.bag} on {self.topic} {pace}"
-                               f"{' (looping)' if self.loop else ''}"
-                               f"{f' (first {self.max_scenes} scenes)' if self.max_scenes else ''}")
+        self.timer = self.create_timer(0.02 if p.paced else 1.0 / p.rate_hz, self._tick)
+        pace = f"paced by {p.selection_topic} (max {p.max_in_flight} in flight)" if p.paced else f"at {p.rate_hz:g} Hz"
+        self.get_logger().info(f"replaying {p.bag} on {p.topic} {pace}"
+                               f"{' (looping)' if p.loop else ''}"
+                               f"{f' (first {p.max_scenes} scenes)' if p.max_scenes else ''}")
 
     def _open(self):
         def on_skip(index: int, exc: Exception) -> None:
             self.counts.skip("bad scene message in the bag")
-            common.log_bad_request(self, f"skipping scene message {index} of {self.bag}", exc)
+            lifecycle.log_bad_request(self, f"skipping scene message {index} of {self.params.bag}", exc)
 
-        return read_scene_messages(self.bag, skip_bad=True, on_skip=on_skip, stats=self.stats)
+        return read_scene_messages(self.params.bag, skip_bad=True, on_skip=on_skip, stats=self.stats)
 
     def _next_scene(self) -> tuple | None:
         """(Scene, its stored CDR bytes) of the next valid scene, or None at the end."""
@@ -183,26 +154,27 @@ class SceneReplayNode(Node):
             item, self._pending = self._pending, None
             return item
         item = next(self._scenes, None)
-        if item is None and self.loop and self.published:
+        if item is None and self.params.loop and self.published:
             self._scenes = self._open()
             item = next(self._scenes, None)
         return item
 
     def _graph_ready(self) -> tuple[bool, str]:
         """Whether the subscribers (and, paced, the scorer's graph) are up; the second value says what is missing."""
+        p = self.params
         matched = self.publisher.get_subscription_count()
-        if matched < self.wait_for_subscribers:
-            return False, f"{matched}/{self.wait_for_subscribers} subscribers of {self.topic}"
+        if matched < p.wait_for_subscribers:
+            return False, f"{matched}/{p.wait_for_subscribers} subscribers of {p.topic}"
         if self.wait_for_scorer:
-            subscribers = self.count_subscribers(self.selection_topic)
-            if not self.count_publishers(self.selection_topic) or subscribers < self.selection_subscribers:
-                return False, f"no publisher or {subscribers}/{self.selection_subscribers} subscribers of " \
-                              f"{self.selection_topic}"
+            subscribers = self.count_subscribers(p.selection_topic)
+            if not self.count_publishers(p.selection_topic) or subscribers < p.selection_subscribers:
+                return False, f"no publisher or {subscribers}/{p.selection_subscribers} subscribers of " \
+                              f"{p.selection_topic}"
         if self.wait_for_candidates:
-            subscribers = self.count_subscribers(self.candidates_topic)
-            if not self.count_publishers(self.candidates_topic) or subscribers < self.candidates_subscribers:
-                return False, f"no publisher or {subscribers}/{self.candidates_subscribers} subscribers of " \
-                              f"{self.candidates_topic}"
+            subscribers = self.count_subscribers(p.candidates_topic)
+            if not self.count_publishers(p.candidates_topic) or subscribers < p.candidates_subscribers:
+                return False, f"no publisher or {subscribers}/{p.candidates_subscribers} subscribers of " \
+                              f"{p.candidates_topic}"
         if not self._graph_since:
             self._graph_since = time.monotonic()
         if time.monotonic() - self._graph_since < GRAPH_SETTLE_S:  # let the endpoints match each other
@@ -215,15 +187,15 @@ class SceneReplayNode(Node):
         if self._waiting:
             ready, missing = self._graph_ready()
             waited = time.monotonic() - self._started
-            if not ready and waited < self.wait_timeout_s:
+            if not ready and waited < self.params.wait_timeout_s:
                 if waited >= self._next_wait_log:
                     self._next_wait_log += WAIT_LOG_S
-                    self.get_logger().info(f"waiting for {missing} ({waited:.0f} s of {self.wait_timeout_s:g})")
+                    self.get_logger().info(f"waiting for {missing} ({waited:.0f} s of {self.params.wait_timeout_s:g})")
                 return
             if not ready:
                 self.get_logger().warning(f"{missing} after {waited:.1f} s; starting anyway")
             self._waiting = False
-        if self.paced:
+        if self.params.paced:
             self._expire()
             self._fill()
         else:
@@ -246,7 +218,7 @@ class SceneReplayNode(Node):
         gone = self.pacer.drain(now, self._ended_at)
         for token in gone:
             self.counts.drop("no selection within final_drain_s")
-            self.get_logger().warning(f"no selection for scene {token!r} and none for {self.final_drain_s:g} s "
+            self.get_logger().warning(f"no selection for scene {token!r} and none for {self.params.final_drain_s:g} s "
                                       f"after the last scene: counted lost")
         if gone or not self.pacer.outstanding:
             self._finish()
@@ -274,10 +246,10 @@ class SceneReplayNode(Node):
     def _publish_next(self) -> bool:
         """Publish the next scene; False when there is none (end of bag, max_scenes, error)."""
         if self._ended:
-            if not (self.paced and self.pacer.outstanding):
+            if not (self.params.paced and self.pacer.outstanding):
                 self._finish()
             return False
-        if self.max_scenes and self.published >= self.max_scenes:
+        if self.params.max_scenes and self.published >= self.params.max_scenes:
             self.get_logger().info(f"max_scenes reached: published {self.published} scenes, "
                                    f"skipped {self.stats.skipped}")
             return self._end()
@@ -291,7 +263,7 @@ class SceneReplayNode(Node):
             self.get_logger().info(f"end of bag: published {self.published} scenes, skipped {self.stats.skipped}")
             return self._end()
         scene, raw = item
-        if self.paced:
+        if self.params.paced:
             self.pacer.sent(scene.token, time.monotonic())
         self.publisher.publish(raw)  # the bag's bytes as stored (decoded and validated on reading)
         self.published += 1
@@ -303,7 +275,7 @@ class SceneReplayNode(Node):
         """No more scenes; the replay finishes now (clocked) or when the last selection arrives (paced)."""
         self._ended = True
         self._ended_at = time.monotonic()
-        if not (self.paced and self.pacer.outstanding):
+        if not (self.params.paced and self.pacer.outstanding):
             self._finish()
         return False
 
@@ -311,20 +283,20 @@ class SceneReplayNode(Node):
         if self._finished_at is not None:
             return
         self._finished_at = time.monotonic()
-        status = ReplayStatus(bag=self.bag, sent=self.published, skipped=self.stats.skipped, lost=self.lost,
+        status = ReplayStatus(bag=self.params.bag, sent=self.published, skipped=self.stats.skipped, lost=self.lost,
                               done=True, ok=self.exit_code == 0)
         status.header.stamp = self.get_clock().now().to_msg()
         self.status_pub.publish(status)
-        late = f", late {self.pacer.late_selected}" if self.paced else ""
+        late = f", late {self.pacer.late_selected}" if self.params.paced else ""
         self.get_logger().info(f"replay finished: sent {self.published}, skipped {self.stats.skipped}, "
                                f"lost {self.lost}{late} (status on {REPLAY_STATUS_TOPIC})")
 
     def done(self) -> bool:
-        return self._finished_at is not None and time.monotonic() - self._finished_at >= self.linger_s
+        return self._finished_at is not None and time.monotonic() - self._finished_at >= self.params.linger_s
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(SceneReplayNode, args)
+    return lifecycle.run_node(SceneReplayNode, args)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,8 @@ Why these numbers: the floats are metres, radians, m/s, seconds and scores in [0
 1e-5 rad are three orders of magnitude below anything the simulation and the metric resolve (boxes,
 drivable-area and lane tests at centimetre scale, EPDMS printed to 1e-4 = 0.01 %). The relative part is
 what float32 planner / scorer outputs need: a 60 m trajectory coordinate has a float32 spacing of 3.8e-6 m,
-and torch reductions in another order (other SIMD kernels) move it by a few of those. Measured on one
-machine by switching kernels (docs/DEVELOPING.md, "Floats across machines"): planner outputs moved by up to
-7.6e-6 absolute (1.4e-6 on context tokens and 1.0e-6 on scores, 0.82 in size), imported float64 scenes by up
-to 4.5e-10: all at least 10x inside the contract. Bit-level checks on one machine use :data:`EXACT`
+and torch reductions in another order (other SIMD kernels) move it by a few of those; docs/DEVELOPING.md
+("Floats across machines") has what switching kernels on one machine measured, all well inside the contract. Bit-level checks on one machine use :data:`EXACT`
 (``--exact``: ``atol = rtol = 0``).
 
 The result keeps the first ``limit`` differences (topic, message index, token, field path, what differs
@@ -40,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from navscore_ros.core.data.bags.reader import read_pools, read_scenes, read_selections
-from navscore_ros.names import CANDIDATES_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
+from navscore_ros.wire.names import CANDIDATES_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
 
 # What is compared, per topic: the reader of its decoded messages.
 READERS: dict[str, Callable[[str | os.PathLike], Iterator]] = {

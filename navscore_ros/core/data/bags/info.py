@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from navscore_ros.core.data.bags.reader import check_connections, open_reader, read_pools, read_scenes
-from navscore_ros.names import SCENE_TYPE
+from navscore_ros.wire.names import SCENE_TYPE
 
 
 @dataclass

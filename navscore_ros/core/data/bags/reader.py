@@ -25,12 +25,12 @@ from typing import Any
 
 from rosbags.rosbag2 import Reader
 
-from navscore_ros.core.data.bags.errors import BagError
-from navscore_ros.core.data.bags.mapping import msg_to_pool, msg_to_scene, msg_to_selection
-from navscore_ros.core.data.bags.msgtypes import deserialize, msg_dir, typestore
 from navscore_ros.core.data.bags.writer import TOPIC_TYPES
 from navscore_ros.core.scene import CandidatePool, Scene, Selection
-from navscore_ros.names import MSG_PACKAGE, POOL_TYPE, SCENE_TYPE, SELECTION_TYPE
+from navscore_ros.wire.errors import BagError
+from navscore_ros.wire.mapping import msg_to_pool, msg_to_scene, msg_to_selection
+from navscore_ros.wire.msgtypes import deserialize, msg_dir, typestore
+from navscore_ros.wire.names import MSG_PACKAGE, POOL_TYPE, SCENE_TYPE, SELECTION_TYPE
 
 
 @dataclass

@@ -19,9 +19,9 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import MCAP0_MAGIC  # the first bytes of every MCAP file
 
-from navscore_ros.core.data.bags.errors import BagError
-from navscore_ros.core.data.bags.msgtypes import typestore
 from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter, EmptyBagError
+from navscore_ros.wire.errors import BagError
+from navscore_ros.wire.msgtypes import typestore
 
 
 def _records(stream) -> Iterator:

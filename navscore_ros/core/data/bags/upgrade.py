@@ -22,12 +22,12 @@ from pathlib import Path
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from navscore_ros.core.data.bags.errors import BagError
-from navscore_ros.core.data.bags.mapping import msg_to_pool, msg_to_scene, msg_to_selection
 from navscore_ros.core.data.bags.reader import open_reader
 from navscore_ros.core.data.bags.writer import TOPIC_TYPES, BagWriter
 from navscore_ros.core.scene import CandidatePool, Scene, Selection, scene_sha256
-from navscore_ros.names import CANDIDATES_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
+from navscore_ros.wire.errors import BagError
+from navscore_ros.wire.mapping import msg_to_pool, msg_to_scene, msg_to_selection
+from navscore_ros.wire.names import CANDIDATES_TOPIC, SCENE_TOPIC, SELECTION_TOPIC
 
 
 def _bag_typestore(path: Path, conn):

@@ -49,8 +49,9 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-from navscore_ros.core.data.bags.errors import BagError
-from navscore_ros.core.data.bags.mapping import (
+from navscore_ros.core.scene import CandidatePool, Scene, Selection
+from navscore_ros.wire.errors import BagError
+from navscore_ros.wire.mapping import (
     msg_to_pool,
     msg_to_scene,
     msg_to_selection,
@@ -58,9 +59,15 @@ from navscore_ros.core.data.bags.mapping import (
     scene_to_msg,
     selection_to_msg,
 )
-from navscore_ros.core.data.bags.msgtypes import deserialize, rosbags_factory, typestore
-from navscore_ros.core.scene import CandidatePool, Scene, Selection
-from navscore_ros.names import CANDIDATES_TOPIC, POOL_TYPE, SCENE_TOPIC, SCENE_TYPE, SELECTION_TOPIC, SELECTION_TYPE
+from navscore_ros.wire.msgtypes import deserialize, rosbags_factory, typestore
+from navscore_ros.wire.names import (
+    CANDIDATES_TOPIC,
+    POOL_TYPE,
+    SCENE_TOPIC,
+    SCENE_TYPE,
+    SELECTION_TOPIC,
+    SELECTION_TYPE,
+)
 
 #: The topics of a scene bag and the message type each holds.
 TOPIC_TYPES = {SCENE_TOPIC: SCENE_TYPE, CANDIDATES_TOPIC: POOL_TYPE, SELECTION_TOPIC: SELECTION_TYPE}

@@ -63,6 +63,8 @@ e.g. ``dataset.worker.cached_planner``):
 ``data``        :class:`ScorerData`; :func:`arrays_to_data` (e.g. :func:`build_log` results, the
                 in-memory path for evaluation) and :func:`load_dataset` (every shard verified)
 ``info``        :func:`inspect_dataset` and :func:`label_rates` (``navscore dataset info``)
+``manifest``    :class:`Manifest` (``manifest.json`` as a type, one :class:`ShardEntry` per shard) and
+                :func:`load_manifest` (the manifest of a dataset directory, typed)
 ==============  ===============================================================================
 """
 
@@ -92,6 +94,7 @@ from navscore_ros.core.scorer.dataset.format import (
     write_shard,
 )
 from navscore_ros.core.scorer.dataset.info import inspect_dataset, label_rates
+from navscore_ros.core.scorer.dataset.manifest import Manifest, SceneBag, ShardEntry, load_manifest
 from navscore_ros.core.scorer.dataset.worker import (
     LogResult,
     LogTask,
@@ -103,9 +106,10 @@ from navscore_ros.core.scorer.dataset.worker import (
 
 __all__ = [
     "ARRAYS", "DESIGNS", "DESIGN_SOURCES", "EXTRA_ARRAYS", "FORMAT", "MANIFEST", "SCENE_ARRAYS", "SHARDS_DIR",
-    "SOURCES", "BuildReport", "DatasetError", "LogResult", "LogTask", "PlannerSpec", "ScorerData",
+    "SOURCES", "BuildReport", "DatasetError", "LogResult", "LogTask", "Manifest", "PlannerSpec", "SceneBag",
+    "ScorerData", "ShardEntry",
     "arrays_to_data", "bag_sha256", "build_dataset", "build_log", "cached_planner", "design_sources",
-    "empty_arrays", "file_sha256", "group_by_log", "inspect_dataset", "label_rates", "load_dataset", "log_key",
+    "empty_arrays", "file_sha256", "group_by_log", "inspect_dataset", "label_rates", "load_dataset", "load_manifest", "log_key",
     "read_bags", "read_manifest", "read_shard", "rung_config_dict", "rung_config_sha256", "run_log_task",
     "shard_name", "shard_status", "write_shard",
 ]

@@ -4,6 +4,7 @@ writes every file itself (shard, sidecar, manifest after each shard), so workers
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shlex
@@ -41,6 +42,7 @@ from navscore_ros.core.scorer.dataset.format import (
     shard_name,
     write_shard,
 )
+from navscore_ros.core.scorer.dataset.manifest import Manifest, SceneBag, ShardEntry
 from navscore_ros.core.scorer.dataset.worker import LogResult, LogTask, PlannerSpec, cached_planner, run_log_task
 from navscore_ros.core.scorer.executors import Executor, make_executor
 from navscore_ros.foundation.files import write_json
@@ -147,14 +149,202 @@ def _sidecar(res: LogResult, key: str, sha: str, sources: Sequence[str]) -> dict
             "context_tokens": int(a["context"].shape[1])}
 
 
-def _entry(log: str, sidecar: dict, shards_dir: Path) -> dict:
-    """A shard's manifest entry (``context_tokens`` is kept out of the written manifest)."""
+def _entry(log: str, sidecar: dict, shards_dir: Path) -> tuple[ShardEntry, int]:
+    """A shard's manifest entry and its context-token count (kept out of the entry: the manifest records
+    it once, for the whole dataset)."""
     tokens = sidecar.get("context_tokens")
     if tokens is None:  # sidecar of an older writer: read it from the shard
         tokens = int(read_shard(shards_dir / f"{shard_name(log)}.npz")["context"].shape[1])
-    return {"file": f"{SHARDS_DIR}/{shard_name(log)}.npz", "log": log, "key": sidecar["key"],
-            "sha256": sidecar["sha256"], "scenes": int(sidecar["scenes"]), "pool_rows": int(sidecar["pool_rows"]),
-            "extra_rows": dict(sidecar["extra_rows"]), "errors": list(sidecar["errors"]), "context_tokens": tokens}
+    entry = ShardEntry(file=f"{SHARDS_DIR}/{shard_name(log)}.npz", log=log, key=sidecar["key"],
+                       sha256=sidecar["sha256"], scenes=int(sidecar["scenes"]), pool_rows=int(sidecar["pool_rows"]),
+                       extra_rows=dict(sidecar["extra_rows"]), errors=tuple(sidecar["errors"]))
+    return entry, tokens
+
+
+# ------------------------------------------------------------------------------------------ the build steps
+
+@dataclass
+class ShardPlan:
+    """What a build does with each log: its build key and status (valid | missing | damaged | stale); the
+    valid shards' sidecars (listed as they are) and one task for every other log."""
+
+    keys: dict[str, str]
+    status: dict[str, str]
+    valid: dict[str, dict]
+    tasks: list[LogTask]
+
+
+@dataclass
+class _Build:
+    """A build in progress: the manifest's fixed part (``head``), the logs, the shards listed so far and the
+    report; :meth:`write_manifest` rewrites ``manifest.json`` from them after every shard."""
+
+    out: Path
+    head: Manifest
+    logs: dict[str, list[Scene]]
+    plan: ShardPlan
+    bag_errors: list[str]
+    report: BuildReport
+    echo: Callable[[str], None] | None
+    entries: dict[str, ShardEntry] = field(default_factory=dict)
+    tokens: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def shards_dir(self) -> Path:
+        return self.out / SHARDS_DIR
+
+    def say(self, line: str) -> None:
+        self.report.lines.append(line)
+        if self.echo is not None:
+            self.echo(line)
+
+    def list_shard(self, log: str, sidecar: dict) -> None:
+        self.entries[log], self.tokens[log] = _entry(log, sidecar, self.shards_dir)
+
+    def manifest(self, complete: bool) -> Manifest:
+        """The head with the listed shards (in log order) and their totals."""
+        listed = [self.entries[log] for log in self.logs if log in self.entries]
+        return dataclasses.replace(
+            self.head, context_tokens=next((self.tokens[e.log] for e in listed if self.tokens[e.log]), None),
+            shards=tuple(listed), scenes=sum(e.scenes for e in listed), pool_rows=sum(e.pool_rows for e in listed),
+            extra_rows={s: sum(e.extra_rows.get(s, 0) for e in listed) for s in self.head.sources},
+            errors=tuple(self.bag_errors + [x for e in listed for x in e.errors]), complete=complete)
+
+    def write_manifest(self, complete: bool) -> None:
+        write_json(self.out / MANIFEST, self.manifest(complete).to_json())
+
+
+def _check_arguments(scene_bags: Sequence[str | os.PathLike] | str | os.PathLike, planner_profile: str, design: str,
+                     max_scenes: int | None) -> list[str | os.PathLike]:
+    """The scene bags as a list, or DatasetError for an unknown planner or design, a bad max_scenes, no bags."""
+    if planner_profile not in PROFILES:
+        raise DatasetError(f"unknown planner {planner_profile!r} (built-in: {', '.join(PROFILES)})")
+    design_sources(design)
+    if max_scenes is not None and max_scenes < 1:
+        raise DatasetError(f"max_scenes must be >= 1, got {max_scenes}")
+    if isinstance(scene_bags, str | os.PathLike):
+        scene_bags = [scene_bags]
+    if not scene_bags:
+        raise DatasetError("no scene bags given")
+    return list(scene_bags)
+
+
+def _previous_manifest(out: Path, planner_profile: str, design: str, force: bool) -> Manifest | None:
+    """The manifest already in ``out`` (None: none, or unreadable: rewritten, its shards checked by their
+    sidecars); DatasetError when it is another planner's or design's dataset and not ``force``."""
+    mpath = out / MANIFEST
+    try:
+        old = json.loads(mpath.read_text()) if mpath.is_file() else None
+    except ValueError:
+        return None
+    if not isinstance(old, dict):
+        return None
+    if not force and (old.get("planner"), old.get("design")) != (planner_profile, design):
+        raise DatasetError(f"{out} holds a {old.get('planner')}/{old.get('design')} dataset; "
+                           "use another --out or --force")
+    try:
+        return Manifest.from_json(old)
+    except (DatasetError, TypeError, ValueError):  # not one this builder wrote: only its shards are reused
+        return None
+
+
+def _plan_shards(logs: dict[str, list[Scene]], shards_dir: Path, spec: PlannerSpec, design: str,
+                 rung_cfg: RungConfig, metric_version: str) -> ShardPlan:
+    """Each log's build key and shard status: a valid shard is kept, every other log becomes a task."""
+    rung_sha = rung_config_sha256(rung_cfg)
+    plan = ShardPlan({}, {}, {}, [])
+    for log, log_scenes in logs.items():
+        plan.keys[log] = key = log_key(spec.profile, spec.sha256, design, metric_version, rung_sha, log_scenes)
+        plan.status[log], sidecar = shard_status(shards_dir, log, key)
+        if plan.status[log] == "valid":
+            plan.valid[log] = sidecar
+        else:
+            plan.tasks.append(LogTask(log, log_scenes, spec, design, rung_cfg))
+    return plan
+
+
+def _planner_dims(plan: ShardPlan, old: Manifest | None, spec: PlannerSpec) -> tuple[int, int]:
+    """(num_proposals, context_dim) of the planner: from the previous manifest when nothing is to be built
+    with the same checkpoint (no need to load torch and the model), else from the loaded planner."""
+    if (not plan.tasks and old is not None and old.planner_checkpoint_sha256 == spec.sha256
+            and isinstance(old.num_proposals, int) and isinstance(old.context_dim, int)):
+        return old.num_proposals, old.context_dim
+    planner = cached_planner(spec)  # loaded once here; in-process workers reuse it
+    return int(planner.num_proposals), int(planner.context_dim)
+
+
+def _manifest_head(spec: PlannerSpec, ckpt: Path, dims: tuple[int, int], design: str, rung_cfg: RungConfig,
+                   rung_path: Path | None, metric_version: str, scene_bags: Sequence[str | os.PathLike],
+                   max_scenes: int | None, command: str | None) -> Manifest:
+    """The manifest's fixed part: what the dataset is built from (no shards listed yet)."""
+    return Manifest(
+        format=FORMAT, planner=spec.profile, planner_checkpoint=repo_relative(ckpt),
+        planner_checkpoint_sha256=spec.sha256, num_proposals=dims[0], context_dim=dims[1], context_tokens=None,
+        design=design, sources=design_sources(design), metric_version=metric_version,
+        reference_version=REFERENCE_VERSION, rung_config_sha256=rung_config_sha256(rung_cfg),
+        rung_config=rung_config_dict(rung_cfg),
+        rung_config_path=repo_relative(rung_path) if rung_path is not None else None,
+        scene_bags=tuple(SceneBag(repo_relative(b), bag_sha256(b)) for b in scene_bags), max_scenes=max_scenes,
+        command=command if command is not None else shlex.join([Path(sys.argv[0]).name] + sys.argv[1:]))
+
+
+def _note_foreign_shards(build: _Build) -> None:
+    """Report every shard file that is no log of these scenes (left alone, not listed)."""
+    known = {shard_name(log) for log in build.logs}
+    for f in sorted(build.shards_dir.glob("*.npz")):
+        if f.stem not in known:
+            build.report.foreign_shards.append(f.name)
+            build.say(f"shards/{f.name}: not a log of these scenes: left alone, not in the manifest")
+
+
+_DONE = {"missing": "built", "damaged": "damaged, rebuilt", "stale": "stale, rebuilt"}
+
+
+def _write_result(build: _Build, res: LogResult) -> None:
+    """Write one computed shard, its sidecar and the manifest listing it; count and report it."""
+    path, sha = write_shard(build.shards_dir, res.log_name, res.arrays)
+    sidecar = _sidecar(res, build.plan.keys[res.log_name], sha, build.head.sources)
+    write_json(path.with_suffix(".json"), sidecar)
+    build.list_shard(res.log_name, sidecar)
+    build.write_manifest(complete=len(build.entries) == len(build.logs))
+    status = build.plan.status[res.log_name]
+    if status == "missing":
+        build.report.shards_built += 1
+    elif status == "damaged":
+        build.report.shards_rebuilt_damaged += 1
+    else:
+        build.report.shards_rebuilt_stale += 1
+    build.say(f"shards/{path.name}: {_DONE[status]} ({sidecar['scenes']} scenes, "
+              f"{sum(sidecar['extra_rows'].values())} extra rows, {len(res.errors)} errors, {res.seconds:.1f} s"
+              f"{f', {res.worker}' if res.worker else ''})")
+
+
+def _run_tasks(build: _Build, executor: str | Executor, workers: int, address: str | None,
+               progress: bool) -> None:
+    """Compute every task on the executor (longest log first: better balance) and write each result as
+    soon as it arrives; an executor made here is closed here."""
+    tasks = sorted(build.plan.tasks, key=lambda t: -len(t.scenes))
+    bar = tqdm(total=len(tasks), desc="shards", unit="shard", disable=not progress)
+    ex = executor if isinstance(executor, Executor) else make_executor(executor, workers, address)
+    try:
+        for res in ex.map_unordered(run_log_task, tasks):
+            _write_result(build, res)
+            bar.update(1)
+    finally:
+        bar.close()
+        if ex is not executor:
+            ex.close()
+
+
+def _finish(build: _Build, t0: float) -> BuildReport:
+    """The report's totals (those of the complete manifest) and its summary line."""
+    report, final = build.report, build.manifest(complete=True)
+    report.scenes, report.pool_rows = final.scenes, final.pool_rows
+    report.extra_rows, report.errors = dict(final.extra_rows), list(final.errors)
+    report.seconds = time.perf_counter() - t0
+    build.say(f"shards: {report.shards_valid} valid, {report.shards_built} built, "
+              f"{report.shards_rebuilt_damaged} rebuilt (damaged), {report.shards_rebuilt_stale} rebuilt (stale)")
+    return report
 
 
 # ------------------------------------------------------------------------------------------ the build
@@ -174,134 +364,35 @@ def build_dataset(scene_bags: Sequence[str | os.PathLike], planner_profile: str,
     (its shards are then stale and rebuilt). max_scenes: only the first N scenes over all bags (tests).
     echo: called with each report line as it happens (None = quiet). command: recorded in the manifest
     (default: this process's command line).
+
+    The steps: check the inputs, read the bags, plan (each log's shard valid, or a task), write the
+    manifest, compute the tasks (each shard, its sidecar and the manifest written as it arrives), finish.
     """
     t0 = time.perf_counter()
-    if planner_profile not in PROFILES:
-        raise DatasetError(f"unknown planner {planner_profile!r} (built-in: {', '.join(PROFILES)})")
-    sources = design_sources(design)
-    if max_scenes is not None and max_scenes < 1:
-        raise DatasetError(f"max_scenes must be >= 1, got {max_scenes}")
-    if isinstance(scene_bags, str | os.PathLike):
-        scene_bags = [scene_bags]
-    if not scene_bags:
-        raise DatasetError("no scene bags given")
+    scene_bags = _check_arguments(scene_bags, planner_profile, design, max_scenes)
     rung_cfg, rung_path = _rung_config(rung_config)
-    rung_sha = rung_config_sha256(rung_cfg)
     metric_version = DEFAULT_CONFIG.metric_version
     ckpt = _checkpoint(planner_profile, checkpoint)
     spec = PlannerSpec(planner_profile, str(ckpt), file_sha256(ckpt))
-
     out = Path(out)
-    shards_dir = out / SHARDS_DIR
-    mpath = out / MANIFEST
-    old = None
-    if mpath.is_file():
-        try:
-            old = json.loads(mpath.read_text())
-        except ValueError:
-            pass  # unreadable manifest: rewritten below, shards checked by their sidecars
-    if isinstance(old, dict) and not force and (old.get("planner"), old.get("design")) != (planner_profile, design):
-        raise DatasetError(f"{out} holds a {old.get('planner')}/{old.get('design')} dataset; "
-                           "use another --out or --force")
+    old = _previous_manifest(out, planner_profile, design, force)
     for bag in scene_bags:
         if not Path(bag).exists():
             raise FileNotFoundError(f"scene bag {str(bag)!r} not found")
     scenes, bag_errors = read_bags(scene_bags, max_scenes)
     logs = group_by_log(scenes)
-    shards_dir.mkdir(parents=True, exist_ok=True)
+    (out / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
 
-    report = BuildReport(str(out), planner_profile, design)
-
-    def say(line: str) -> None:
-        report.lines.append(line)
-        if echo is not None:
-            echo(line)
-
-    # decide: a valid shard is listed as it is, every other log becomes a task
-    entries: dict[str, dict] = {}
-    tasks: list[LogTask] = []
-    keys: dict[str, str] = {}
-    status_of: dict[str, str] = {}
-    for log, log_scenes in logs.items():
-        keys[log] = key = log_key(planner_profile, spec.sha256, design, metric_version, rung_sha, log_scenes)
-        status, sidecar = shard_status(shards_dir, log, key)
-        status_of[log] = status
-        if status == "valid":
-            report.shards_valid += 1
-            entries[log] = _entry(log, sidecar, shards_dir)
-        else:
-            tasks.append(LogTask(log, log_scenes, spec, design, rung_cfg))
-    if (not tasks and isinstance(old, dict) and old.get("planner_checkpoint_sha256") == spec.sha256
-            and isinstance(old.get("num_proposals"), int) and isinstance(old.get("context_dim"), int)):
-        dims = old["num_proposals"], old["context_dim"]  # nothing to build: no need to load torch and the model
-    else:
-        planner = cached_planner(spec)  # loaded once here; in-process workers reuse it
-        dims = int(planner.num_proposals), int(planner.context_dim)
-    known = {shard_name(log) for log in logs}
-    for f in sorted(shards_dir.glob("*.npz")):
-        if f.stem not in known:
-            report.foreign_shards.append(f.name)
-            say(f"shards/{f.name}: not a log of these scenes: left alone, not in the manifest")
-
-    manifest_base = {
-        "format": FORMAT, "planner": planner_profile, "planner_checkpoint": repo_relative(ckpt),
-        "planner_checkpoint_sha256": spec.sha256, "num_proposals": dims[0],
-        "context_dim": dims[1], "context_tokens": None, "design": design, "sources": list(sources),
-        "metric_version": metric_version, "reference_version": REFERENCE_VERSION, "rung_config_sha256": rung_sha,
-        "rung_config": rung_config_dict(rung_cfg),
-        "rung_config_path": repo_relative(rung_path) if rung_path is not None else None,
-        "scene_bags": [{"path": repo_relative(b), "sha256": bag_sha256(b)} for b in scene_bags],
-        "max_scenes": max_scenes,
-        "command": command if command is not None else shlex.join([Path(sys.argv[0]).name] + sys.argv[1:]),
-    }
-
-    def write_manifest(complete: bool) -> None:
-        listed = [entries[log] for log in logs if log in entries]
-        extra = {s: sum(e["extra_rows"].get(s, 0) for e in listed) for s in sources}
-        tokens = next((e["context_tokens"] for e in listed if e.get("context_tokens")), None)
-        manifest = dict(manifest_base, context_tokens=tokens,
-                        shards=[{k: v for k, v in e.items() if k != "context_tokens"} for e in listed],
-                        scenes=sum(e["scenes"] for e in listed), pool_rows=sum(e["pool_rows"] for e in listed),
-                        extra_rows=extra, errors=bag_errors + [x for e in listed for x in e["errors"]],
-                        complete=complete)
-        write_json(mpath, manifest)
-
-    # build: every result is written (shard, sidecar, manifest) as soon as it arrives
-    write_manifest(complete=not tasks)
-    if tasks:
-        tasks.sort(key=lambda t: -len(t.scenes))  # longest first: better balance
-        bar = tqdm(total=len(tasks), desc="shards", unit="shard", disable=not progress)
-        ex = executor if isinstance(executor, Executor) else make_executor(executor, workers, address)
-        try:
-            for res in ex.map_unordered(run_log_task, tasks):
-                path, sha = write_shard(shards_dir, res.log_name, res.arrays)
-                sidecar = _sidecar(res, keys[res.log_name], sha, sources)
-                write_json(path.with_suffix(".json"), sidecar)
-                entries[res.log_name] = _entry(res.log_name, sidecar, shards_dir)
-                write_manifest(complete=len(entries) == len(logs))
-                st = status_of[res.log_name]
-                if st == "missing":
-                    report.shards_built += 1
-                elif st == "damaged":
-                    report.shards_rebuilt_damaged += 1
-                else:
-                    report.shards_rebuilt_stale += 1
-                what = {"missing": "built", "damaged": "damaged, rebuilt", "stale": "stale, rebuilt"}[st]
-                say(f"shards/{path.name}: {what} ({sidecar['scenes']} scenes, "
-                    f"{sum(sidecar['extra_rows'].values())} extra rows, {len(res.errors)} errors, {res.seconds:.1f} s"
-                    f"{f', {res.worker}' if res.worker else ''})")
-                bar.update(1)
-        finally:
-            bar.close()
-            if ex is not executor:
-                ex.close()
-
-    listed = [entries[log] for log in logs]
-    report.scenes = sum(e["scenes"] for e in listed)
-    report.pool_rows = sum(e["pool_rows"] for e in listed)
-    report.extra_rows = {s: sum(e["extra_rows"].get(s, 0) for e in listed) for s in sources}
-    report.errors = bag_errors + [x for e in listed for x in e["errors"]]
-    report.seconds = time.perf_counter() - t0
-    say(f"shards: {report.shards_valid} valid, {report.shards_built} built, "
-        f"{report.shards_rebuilt_damaged} rebuilt (damaged), {report.shards_rebuilt_stale} rebuilt (stale)")
-    return report
+    plan = _plan_shards(logs, out / SHARDS_DIR, spec, design, rung_cfg, metric_version)
+    dims = _planner_dims(plan, old, spec)
+    head = _manifest_head(spec, ckpt, dims, design, rung_cfg, rung_path, metric_version, scene_bags, max_scenes,
+                          command)
+    build = _Build(out, head, logs, plan, bag_errors, BuildReport(str(out), planner_profile, design), echo)
+    for log, sidecar in plan.valid.items():
+        build.list_shard(log, sidecar)
+    build.report.shards_valid = len(plan.valid)
+    _note_foreign_shards(build)
+    build.write_manifest(complete=not plan.tasks)
+    if plan.tasks:
+        _run_tasks(build, executor, workers, address, progress)
+    return _finish(build, t0)

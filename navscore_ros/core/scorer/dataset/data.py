@@ -7,6 +7,7 @@ import dataclasses
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -20,10 +21,10 @@ from navscore_ros.core.scorer.dataset.format import (
     damage_report,
     design_sources,
     empty_arrays,
-    read_manifest,
     read_shard,
     verified_shards,
 )
+from navscore_ros.core.scorer.dataset.manifest import Manifest, load_manifest
 
 
 @dataclass
@@ -187,11 +188,11 @@ def arrays_to_data(arrays_list: Sequence[dict[str, np.ndarray]], planner_name: s
     return ScorerData(**out, planner=planner_name, design=design, manifest=dict(manifest or {}), sources=keep)
 
 
-def read_verified_shards(out, manifest: dict) -> tuple[list[dict], list[dict]]:
+def read_verified_shards(out: Path, manifest: Manifest) -> tuple[list[dict], list[dict]]:
     """The arrays of every intact listed shard, and ``{"file", "problem"}`` for each damaged one (checksum
     or sidecar wrong, or the npz unreadable)."""
     arrays_list, damaged = [], []
-    for entry, shard, problem in verified_shards(out, manifest):
+    for entry, shard, problem in verified_shards(out, manifest.to_json()):
         if problem:
             damaged.append({"file": entry["file"], "problem": problem})
             continue
@@ -207,11 +208,12 @@ def load_dataset(path: str | os.PathLike, sources: Sequence[str] | None = None) 
     sha256 and sidecar are verified: a damaged dataset (a missing or changed shard, a missing, broken or
     disagreeing sidecar, an unreadable npz) is refused with one DatasetError naming every damaged file
     (``train-scorer`` refuses it so; ``experiment`` rebuilds first). sources: keep only these extra
-    sources (None: all the dataset holds)."""
-    out, manifest = read_manifest(path)
-    keep = _kept_sources(sources, manifest.get("sources", []), manifest.get("design"))
+    sources (None: all the dataset holds). ``ScorerData.manifest``: the manifest's JSON plus ``path``."""
+    out, manifest = load_manifest(path)
+    keep = _kept_sources(sources, manifest.sources, manifest.design)
     arrays_list, damaged = read_verified_shards(out, manifest)
     if damaged:
         raise DatasetError(f"dataset {out} is damaged, refused (against {out / MANIFEST}): "
-                           + damage_report(damaged, manifest.get("command")))
-    return arrays_to_data(arrays_list, manifest["planner"], manifest["design"], keep, dict(manifest, path=str(out)))
+                           + damage_report(damaged, manifest.command))
+    return arrays_to_data(arrays_list, manifest.planner, manifest.design, keep,
+                          dict(manifest.to_json(), path=str(out)))

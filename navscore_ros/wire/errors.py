@@ -1,4 +1,5 @@
-""":class:`BagError`: the one exception of the scene bag layer (every module of ``bags`` raises it).
+""":class:`BagError`: the one exception of the scene bag layer (every module of ``core/data/bags`` raises it)
+and of the wire room's message definitions (``msgtypes.py``: none found, none usable).
 
 Every problem raises a :class:`BagError` (a ``ValueError``) naming the bag path and the problem: a missing
 path or ``metadata.yaml``, a corrupt or truncated file, a topic holding an unexpected type, a

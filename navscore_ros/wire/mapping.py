@@ -1,19 +1,29 @@
 """The one field mapping between the core dataclasses and ``navscore_msgs`` messages, for any message kind.
 
-``Scene`` / ``CandidatePool`` / ``Selection`` / trajectories (``navscore_ros.core.scene``) <-> ``navscore_msgs/msg/Scene``,
-``CandidatePool``, ``Selection``, ``Trajectory`` and the messages they nest. Building goes through a
-:data:`MessageFactory` (``make(type_name, **fields) -> message``): ``msgtypes.rosbags_factory`` builds
-rosbags messages for bags, ``navscore_ros.ros.convert.rclpy_factory`` rclpy messages for topics, so a
-scene becomes the same message either way. Reading (``msg_to_*``) works on rosbags and rclpy messages
-alike and validates: a bad value or shape raises SceneValidationError naming the scene token and field.
+``Scene`` / ``CandidatePool`` / ``Selection`` / trajectories (``navscore_ros.core.scene``) and sub-scores <->
+``navscore_msgs/msg/Scene``, ``CandidatePool``, ``Selection``, ``Trajectory``, ``SubScores`` and the messages
+they nest. Building goes through a :data:`MessageFactory` (``make(type_name, **fields) -> message``):
+``msgtypes.rosbags_factory`` builds rosbags messages for bags, ``navscore_ros.ros.messages.rclpy_factory``
+rclpy messages for topics, so a scene becomes the same message either way. Reading (``msg_to_*``) works on
+rosbags and rclpy messages alike and validates: a bad value or shape raises SceneValidationError naming the
+scene token and field.
 
-Arrays are flat and row-major in the messages (e.g. ``Trajectory.poses``: 8 x (x, y, heading)); every
+Arrays are flat and row-major in the messages (e.g. ``Trajectory.poses``: 8 x (x, y, heading)), variable-length
+sequences whose shape is checked here on receipt (rclpy does not check a fixed-size array's length); every
 header carries the scene's t0 and frame ``ego_t0``.
+
+    msg = scene_to_msg(scene, make)                  # navscore_msgs/msg/Scene
+    scene = msg_to_scene(msg)                        # validated Scene (SceneValidationError on bad input)
+    pool_msg = pool_to_msg(pool, make, timestamp_us=scene.timestamp_us)
+    selection = msg_to_selection(sel_msg)
+    msgs = trajectories_to_msgs(make, trajectories)  # (N, 8, 3) -> N Trajectory
+    sub = subscores_to_msg(values, make)             # dict/sequence of the nine sub-scores [+ epdms, pdms]
+    values = msg_to_subscores(sub)                   # {"NC": .., ..., "EC": .., "epdms": .., "pdms": ..}
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -32,7 +42,7 @@ from navscore_ros.core.scene import (
     Selection,
     TrafficLight,
 )
-from navscore_ros.names import (
+from navscore_ros.wire.names import (
     AGENT_TRACK_TYPE,
     EGO_STATUS_TYPE,
     FRAME_ID,
@@ -46,7 +56,7 @@ from navscore_ros.names import (
 )
 
 #: A message factory: ``make(type_name, **fields) -> message``. One for rosbags (``msgtypes.py``) and one
-#: for rclpy (``navscore_ros.ros.convert``) let the same mapping code build both kinds of message.
+#: for rclpy (``navscore_ros.ros.messages``) let the same mapping code build both kinds of message.
 MessageFactory = Callable[..., Any]
 
 
@@ -261,9 +271,36 @@ def msg_to_pool(msg) -> CandidatePool:
     )
 
 
-
-#: ``SubScores`` fields of the nine sub-scores, NAVSIM order (the Selection's prediction columns).
+#: ``SubScores`` fields of the nine sub-scores, NAVSIM order (the metric's ``SUBSCORES``, lower-cased; the
+#: Selection's prediction columns).
 SUBSCORE_FIELDS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
+
+
+def subscores_to_msg(values: Mapping[str, float] | Sequence[float], make: MessageFactory, metric_version: str = ""):
+    """Sub-scores -> ``navscore_msgs/msg/SubScores``.
+
+    ``values``: a mapping with keys NC..EC (any case) plus optional ``epdms``/``pdms``, or a sequence of
+    the nine sub-scores in NAVSIM order (NC DAC DDC TLC EP TTC LK HC EC) optionally followed by epdms,
+    pdms. Missing entries are NaN (undefined).
+    """
+    names = (*SUBSCORE_FIELDS, "epdms", "pdms")
+    if isinstance(values, Mapping):
+        lower = {str(k).lower(): float(v) for k, v in values.items()}
+        fields = {n: lower.get(n, float("nan")) for n in names}
+    else:
+        seq = [float(v) for v in values]
+        if len(seq) not in (9, 11):
+            raise ValueError(f"sub-scores: expected 9 or 11 values (NC..EC [, epdms, pdms]), got {len(seq)}")
+        fields = {n: (seq[i] if i < len(seq) else float("nan")) for i, n in enumerate(names)}
+    return make(SUBSCORES_TYPE, metric_version=metric_version, **fields)
+
+
+def msg_to_subscores(msg) -> dict[str, float]:
+    """``SubScores`` -> ``{"NC": .., ..., "EC": .., "epdms": .., "pdms": ..}`` (NaN kept)."""
+    out = {n.upper(): float(getattr(msg, n)) for n in SUBSCORE_FIELDS}
+    out["epdms"] = float(msg.epdms)
+    out["pdms"] = float(msg.pdms)
+    return out
 
 
 def selection_to_msg(selection: Selection, make: MessageFactory, timestamp_us: int = 0):

@@ -1,4 +1,5 @@
-"""The rosbags typestore of ``navscore_msgs``: where the ``.msg`` files are, the typestore, CDR decoding.
+"""Our ``.msg`` definitions for rosbags: where the ``.msg`` files are, the typestore of ``navscore_msgs``, CDR
+decoding, the rosbags message factory.
 
 The typestore is built from the ``.msg`` files of ``msg_defs/msg/`` (the same text colcon compiles into
 ``navscore_msgs``); ``std_msgs``, ``builtin_interfaces`` come from rosbags' ``Stores.ROS2_KILTED``. Its
@@ -21,10 +22,10 @@ from rosbags.interfaces import Nodetype
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from navscore_ros.core.data.bags.errors import BagError
-from navscore_ros.core.data.bags.mapping import MessageFactory
 from navscore_ros.foundation.paths import CHECKOUT
-from navscore_ros.names import MSG_PACKAGE
+from navscore_ros.wire.errors import BagError
+from navscore_ros.wire.mapping import MessageFactory
+from navscore_ros.wire.names import MSG_PACKAGE
 
 #: ``share/<package>/msg`` below a prefix of ``$AMENT_PREFIX_PATH`` (an installed ``navscore_msgs``).
 _SHARE_MSG = Path("share") / MSG_PACKAGE / "msg"

@@ -1,7 +1,8 @@
 """The ROS graph names of navscore, defined once: packages, frame, message and service types, topics, services.
 
-Plain strings, no ROS import: the ROS-free core (scene bags, ``navscore_ros.core.data.bags``) and the rclpy
-nodes (``navscore_ros.ros``) both take their names from here, so a bag's topics and the live topics agree.
+Plain strings, no import: the wire mapping (``mapping.py``), the ROS-free core (scene bags,
+``navscore_ros.core.data.bags``) and the rclpy nodes (``navscore_ros.ros``) all take their names from here,
+so a bag's topics and the live topics agree.
 
 Topics (QoS: see docs/ARCHITECTURE.md "QoS per topic"; data topics RELIABLE, VOLATILE, KEEP_LAST 10)::
 

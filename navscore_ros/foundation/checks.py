@@ -1,6 +1,6 @@
 """Check first: what a long command writes at its end is tested before its work starts.
 
-``navscore eval`` labelled a whole bag (68 s on nuScenes) before it found that ``--csv`` pointed into a
+``navscore eval`` labelled a whole bag before it found that ``--csv`` pointed into a
 read-only directory; a long command calls :func:`check_output_file` / :func:`check_output_dir` on each
 output path first, so a path it cannot write is one error line before anything is computed. The test is
 real, not a permission guess (``os.access`` says yes to root on a read-only directory, and knows nothing of
