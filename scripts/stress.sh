@@ -9,13 +9,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 COUNT=${STRESS_COUNT:-10}
 BURNERS=${STRESS_BURNERS:-4}
-TESTS=${STRESS_TESTS:-"tests/test_ros_scoring.py::test_pipeline_counts_are_exact
-tests/test_ros_scoring.py::test_two_pipelines_at_once_do_not_cross_talk
-tests/test_ros_pipeline.py::test_live_pipeline_summary_matches_the_core
-tests/test_ros_reliability.py::test_a_subscriber_queue_overflow_is_counted_and_warned
-tests/test_ros_reliability.py::test_scenes_sent_before_the_counter_matched_are_counted_and_warned
-tests/test_ros_reliability.py::test_readme_manual_pipeline_loses_nothing
-tests/test_ros_load.py"}
+TESTS=${STRESS_TESTS:-"tests/ros/test_ros_scoring.py::test_pipeline_counts_are_exact
+tests/ros/test_ros_scoring.py::test_two_pipelines_at_once_do_not_cross_talk
+tests/ros/test_ros_pipeline.py::test_live_pipeline_summary_matches_the_core
+tests/ros/test_ros_reliability.py::test_a_subscriber_queue_overflow_is_counted_and_warned
+tests/ros/test_ros_reliability.py::test_scenes_sent_before_the_counter_matched_are_counted_and_warned
+tests/ros/test_ros_reliability.py::test_readme_manual_pipeline_loses_nothing
+tests/ros/test_ros_slow_machine.py"}
 PY=.venv/bin/python
 OUT=runs/stress
 rm -rf "$OUT" && mkdir -p "$OUT"

@@ -1,4 +1,4 @@
-"""Helper of tests/test_float_contract.py, run as a script in a subprocess (under the environment's float kernels):
+"""Helper of tests/core/data/test_float_contract.py, run as a script in a subprocess (under the environment's float kernels):
 ``python tests/kernel_outputs.py OUT SCENARIONET_FILE...`` writes, through the real entry points,
 
 - ``OUT/sample_tiny``: ``make_sample_tiny`` (the synthetic scenes and pools of ``make sample-tiny``);

@@ -1,4 +1,4 @@
-# A tiny run of the experiment runner for CI (tests/test_scorer_train.py::test_experiment_smoke): one planner,
+# A tiny run of the experiment runner for CI (tests/core/scorer/test_scorer_train.py::test_experiment_smoke): one planner,
 # four variants (two trained as the paper's, one deployed with exact components, one learning NC/TTC/TLC/EP only), two short logs, 20 test scenes, one epoch. Its numbers mean nothing; it checks that every step runs.
 experiment:
   name: smoke

@@ -2,8 +2,8 @@
 
 The simulator (``sim.simulate_poses``), the per-step ego areas, the NC/TTC contact pass, LK's segment
 grid, EP's projection and the reference planner's IDM unroll and corridor occupancy
-(``reference.plan_reference``; ``tests/test_reference.py``) each have two implementations that return the same bits (``core.kernels``
-says how; ``tests/test_labeling_dense.py`` checks whole label sets of dense pools on every shipped
+(``reference.plan_reference``; ``tests/core/test_reference.py``) each have two implementations that return the same bits (``core.kernels``
+says how; ``tests/core/test_labeling_dense.py`` checks whole label sets of dense pools on every shipped
 bag and the golden cases in one process):
 
 - ``"numpy"``: the batched numpy path the project had first, kept as the named baseline (and the

@@ -42,7 +42,7 @@ ENGINE_ENV = "NAVSCORE_ENGINE"
 GRAPH_VERSION = 1
 OPSET = 18
 #: How far a graph's outputs may be from torch's on the probe inputs (relative to the largest output, at
-#: least 1). Real inputs agree within 1e-5 (tests/test_inference_engine.py); this catches a wrong graph.
+#: least 1). Real inputs agree within 1e-5 (tests/core/test_inference_engine.py); this catches a wrong graph.
 PROBE_TOLERANCE = 1e-4
 
 

@@ -20,7 +20,7 @@ plain Scene builds its context for the one call. :func:`score_states` scores sta
 
 ``backend="numba"`` (default) runs the simulator's step and the metric's hot loops as numba kernels;
 ``backend="numpy"`` is the batched numpy baseline. The labels are the same bits (``core.backend``,
-``tests/test_labeling_dense.py``); ``navscore bench labeling`` times both in one run.
+``tests/core/test_labeling_dense.py``); ``navscore bench labeling`` times both in one run.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 A re-implementation of NAVSIM v2.2's ``PDMSimulator`` (batch LQR tracker + batch kinematic bicycle, a
 batch port of nuPlan's ``TwoStageController``) from ``spec/epdms_navsim.md`` §1-2. Everything is in
 the **ego frame at t0** (rear axle origin, x forward, y left). It reproduces NAVSIM's own simulated
-states on every golden case to 1e-6 (the rounding of those files; ``tests/test_sim.py``).
+states on every golden case to 1e-6 (the rounding of those files; ``tests/core/test_sim.py``).
 
 Pipeline (``simulate`` = ``reference_poses`` then ``simulate_poses``):
 
@@ -45,7 +45,7 @@ Lateral LQR. nuPlan composes the 10 per-step Euler matrices (x_N = A x_0 + B u +
 u* = -BᵀQ(A x_0 + g) / (BᵀQB + R). With speeds v_k = v + k dt a linear in k, every entry of A, B and g is
 a polynomial in the current speed whose coefficients depend only on the reference; they are computed
 for all 40 steps before the loop (``_lateral_polynomials``) and evaluated at the simulated speed in it.
-``tests/test_sim.py`` checks the whole simulator against a plain step-by-step implementation with
+``tests/core/test_sim.py`` checks the whole simulator against a plain step-by-step implementation with
 explicit matrices (1e-9).
 
 Two backends (``backend=``, ``core.backend``): ``"numba"`` (default) runs the element-wise steps of the
@@ -300,7 +300,7 @@ def _solve_curvature_normal(tail_v2: np.ndarray, rhs: np.ndarray, weight: np.nda
         (Δ + U⁻¹ D U⁻ᵀ) z = U⁻¹ (rhs / w),   D = diag(p / w²),
     with diagonal δ_c + D_c + D_{c+1} (D_M = 0) and off-diagonal -D_{c+1}. It is diagonally dominant
     (strictly in row 0, where D_0 > 0), so the Thomas algorithm needs no pivoting and is stable: the
-    same minimiser as a dense LU solve (``tests/test_sim.py`` checks the explicit least squares and
+    same minimiser as a dense LU solve (``tests/core/test_sim.py`` checks the explicit least squares and
     NAVSIM's states), at 2 x 40 vectorised substitution steps instead of B dense 40 x 40 solves.
     """
     m = tail_v2.shape[1]

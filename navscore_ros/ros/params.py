@@ -10,7 +10,7 @@ one call and reads typed values::
 
     self.params = params.declare_all(self, CounterParams)   # then self.params.timeout_s
 
-README.md's Executables table lists them; ``tests/test_ros_params_readme.py`` checks that it names every field
+README.md's Executables table lists them; ``tests/ros/test_ros_params_readme.py`` checks that it names every field
 and prints its default as :func:`default_text` does (``python -m navscore_ros.ros.params`` prints each node's
 list in the README's form).
 

@@ -3,8 +3,8 @@
 Written again from ``spec/epdms_navsim.md`` §1-5 with per-candidate and per-step Python loops,
 shapely Polygon / Point / LineString objects and explicit matrices, plus a random scene / pool
 generator. It is slow on purpose: it is the reference the fast path is checked against
-(``tests/test_oracle_epdms.py``, ``tests/test_fastpath_exactness.py``, the rung margins in
-``tests/test_rung_margins_oracle.py``) and the baseline of ``navscore bench labeling``.
+(``tests/core/metric/test_oracle_epdms.py``, ``tests/core/test_fastpath_exactness.py``, the rung margins in
+``tests/core/rungs/test_rung_margins_oracle.py``) and the baseline of ``navscore bench labeling``.
 
 Independence is the point of it: it shares **no code** with the fast path (``navscore_ros.core.sim``,
 ``metric``, ``labeling``, ``reference``, ``rungs``, ``geometry``) and imports none of it; the only

@@ -14,7 +14,7 @@ NC, TTC and TLC need other agents' futures and future light states: they stay pr
 What the runtime knows is :func:`t0_view` of a scene: the agents present at t0 forecast at constant
 velocity (as PDM-Closed forecasts them), the traffic lights held at their t0 state, no human trajectory.
 Every exact component is computed from that view only, so no logged future can leak into it
-(``tests/test_scorer_exact.py`` replaces every future with garbage and compares).
+(``tests/core/scorer/test_scorer_exact.py`` replaces every future with garbage and compares).
 
 EP: NAVSIM normalises a candidate's progress by max(its own masked progress, the reference's masked
 progress), the mask being the product NC*DAC*DDC*TLC. The candidate's own mask only matters when it

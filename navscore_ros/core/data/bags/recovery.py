@@ -4,7 +4,7 @@ If the process dies hard (SIGKILL, power loss), the bag directory holds a ``.mca
 footer and no ``metadata.yaml``. rosbags cannot open that file (it requires the footer: "File end magic is
 invalid"), so :func:`recover` streams it with the ``mcap`` library's record reader and rewrites every
 message of the complete chunks into a new bag. Messages still buffered in the unfinished chunk (rosbags
-closes a chunk at 1 MiB) are lost. Both behaviours are tested in ``tests/test_bags.py``.
+closes a chunk at 1 MiB) are lost. Both behaviours are tested in ``tests/core/data/test_bags.py``.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ import pytest
 from navscore_ros.core.scorer.folds import bootstrap_logs, make_folds
 from navscore_ros.core.scorer.report import FAILING
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def test_folds_hold_whole_logs_out_and_validate_on_one_of_the_rest():

@@ -22,7 +22,7 @@ import pytest
 from navscore_ros.core.data.bags import BagError, BagWriter, EmptyBagError, read_scenes, write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 NAVSCORE = [sys.executable, "-m", "navscore_ros"]
 
 

@@ -94,7 +94,7 @@ def test_typestore_hashes_match_rosidl_when_built(repo):
     """Our rosbags typestore and rosidl (colcon) hash the .msg files the same way (if install/ exists)."""
     share = repo / "install" / "navscore_msgs" / "share" / "navscore_msgs" / "msg"
     if not share.is_dir():
-        pytest.skip("workspace not built (make setup); covered again by tests/test_msgs.py")
+        pytest.skip("workspace not built (make setup); covered again by tests/wire/test_msgs.py")
     for msg in sorted(msgtypes.msg_dir().glob("*.msg")):
         desc = json.loads((share / f"{msg.stem}.json").read_text())
         rosidl_hash = next(h["hash_string"] for h in desc["type_hashes"] if h["type_name"] == f"navscore_msgs/msg/{msg.stem}")

@@ -23,7 +23,7 @@ import pytest
 from navscore_ros.cli import main
 from navscore_ros.cli.scorer import load_train_config
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 # ------------------------------------------------------------------------------------ bags recover

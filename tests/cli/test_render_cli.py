@@ -10,7 +10,7 @@ from PIL import Image
 from navscore_ros.cli import main
 from navscore_ros.core.data.bags import read_scenes
 
-BAG = Path(__file__).resolve().parents[1] / "bags" / "procedural_test"
+BAG = Path(__file__).resolve().parents[2] / "bags" / "procedural_test"
 
 
 def _colours(png: Path) -> int:

@@ -25,7 +25,7 @@ from navscore_ros.core.geometry import local_to_global, wrap_angle
 from navscore_ros.core.scene import MapType, SceneValidationError
 from tests.cliutil import last_json
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 SHORT = ScenesConfig().replace(log={"duration_s": [20.0, 20.0]})
 NO_STARTS = {"standstill_prob": 0.0, "stop_and_go_prob": 0.0, "creep_prob": 0.0}
 EGO_FRONT, EGO_REAR, EGO_HALF_WIDTH = 4.049, 1.127, 1.1485

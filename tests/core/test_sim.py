@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from navscore_ros.core import sim
+from navscore_ros.core import oracle, sim
 from navscore_ros.core.geometry import wrap_angle
 from navscore_ros.core.scene import SceneValidationError
 from tests.golden import load_all
@@ -33,18 +33,6 @@ def arc(speed: float, radius: float, n: int = 8, interval: float = 0.5) -> np.nd
         return np.stack([s, np.zeros(n), np.zeros(n)], axis=-1)
     th = s / radius
     return np.stack([radius * np.sin(th), radius * (1 - np.cos(th)), th], axis=-1)
-
-
-def plain_reference(traj: np.ndarray, interval: float = 0.5) -> np.ndarray:
-    """Prepend the origin, unwrap, np.interp at 0.1 s (clipped = hold), wrap: one candidate (41, 3)."""
-    knots = np.vstack([np.zeros(3), traj])
-    times = interval * np.arange(len(knots))
-    query = np.arange(41) * DT
-    heading = np.unwrap(knots[:, 2])
-    out = np.stack([np.interp(query, times, knots[:, 0]), np.interp(query, times, knots[:, 1]),
-                    np.interp(query, times, heading)], axis=-1)
-    out[:, 2] = wrap_angle(out[:, 2])
-    return out
 
 
 def plain_profiles(ref: np.ndarray, penalty: str = "navsim") -> tuple[np.ndarray, np.ndarray]:
@@ -77,60 +65,6 @@ def plain_profiles(ref: np.ndarray, penalty: str = "navsim") -> tuple[np.ndarray
     sol = np.linalg.lstsq(np.vstack([ak, prior]), np.concatenate([dtheta, np.zeros(m)]), rcond=None)[0]
     curvature = sol[0] + DT * np.concatenate([[0.0], np.cumsum(sol[1:])])
     return velocity, curvature
-
-
-def plain_simulate(traj: np.ndarray, velocity, acceleration, interval: float = 0.5,
-                   penalty: str = "navsim") -> np.ndarray:
-    """One candidate, step by step, as spec §2 describes it (Python floats, 3x3 matrices)."""
-    veh = sim.PACIFICA
-    ref = plain_reference(traj, interval)
-    vprof, kprof = plain_profiles(ref, penalty)
-    last = len(vprof) - 1
-    st = np.zeros((41, 11))
-    st[0, 3:5] = velocity
-    st[0, 5:7] = acceleration
-    for i in range(40):
-        x, y, h, v, _, a, _, delta, _, omega, _ = st[i]
-        rx, ry, rh = ref[i]
-        dx, dy = x - rx, y - ry
-        x0 = np.array([-dx * np.sin(rh) + dy * np.cos(rh), np.arctan2(np.sin(h - rh), np.cos(h - rh)), delta])
-        v_ref = vprof[min(i + 10, last)]
-        kappa = [kprof[min(i + k, last)] for k in range(10)]
-        if v_ref <= 0.2 and v <= 0.2:
-            a_cmd, rate_cmd = -0.5 * (v - v_ref), 0.0
-        else:
-            b_lon = 10 * DT
-            a_cmd = -(10.0 * b_lon * (v - v_ref)) / (10.0 * b_lon * b_lon + 1.0)
-            big_a, big_b, g = np.eye(3), np.zeros(3), np.zeros(3)
-            for k in range(10):
-                vk = v + k * DT * a_cmd
-                ak = np.eye(3)
-                ak[0, 1] = vk * DT
-                ak[1, 2] = vk * DT / veh.wheel_base
-                big_a = ak @ big_a
-                big_b = ak @ big_b + np.array([0.0, 0.0, DT])
-                g = ak @ g + np.array([0.0, -vk * kappa[k] * DT, 0.0])
-            err = big_a @ x0 + g
-            err[1:] = np.arctan2(np.sin(err[1:]), np.cos(err[1:]))
-            q = np.diag([1.0, 10.0, 0.0])
-            rate_cmd = -(big_b @ q @ err) / (big_b @ q @ big_b + 1.0)
-        a_new = a + DT / (DT + 0.2) * (a_cmd - a)
-        ideal = delta + DT * rate_cmd
-        filtered = delta + DT / (DT + 0.05) * (ideal - delta)
-        rate = (filtered - delta) / DT
-        nxt = np.zeros(11)
-        nxt[0] = x + v * np.cos(h) * DT
-        nxt[1] = y + v * np.sin(h) * DT
-        head = h + v * np.tan(delta) / veh.wheel_base * DT
-        nxt[2] = np.arctan2(np.sin(head), np.cos(head))
-        nxt[3] = v + a_new * DT
-        nxt[5] = a_new
-        nxt[7] = np.clip(delta + rate * DT, -np.pi / 3, np.pi / 3)
-        nxt[8] = rate
-        nxt[9] = nxt[3] * np.tan(nxt[7]) / veh.wheel_base
-        nxt[10] = (nxt[9] - omega) / DT
-        st[i + 1] = nxt
-    return st
 
 
 def assert_states_close(got: np.ndarray, want: np.ndarray, atol: float) -> float:
@@ -217,7 +151,8 @@ def test_matches_plain_step_by_step_implementation():
     acc = np.concatenate([acc, special_acc])
     fast = sim.simulate(trajs, vel, acc)
     for i in range(len(trajs)):
-        assert_states_close(fast[i], plain_simulate(trajs[i], vel[i], acc[i]), 1e-9)
+        # the oracle's tracker: one candidate, step by step, as spec §2 describes it (Python floats, 3x3 matrices)
+        assert_states_close(fast[i], oracle.simulate_one(oracle.resample(trajs[i]), vel[i], acc[i]), 1e-9)
     assert np.abs(fast[len(trajs) - 4, :, sim.STEERING_ANGLE]).max() == pytest.approx(np.pi / 3)  # clip reached
 
 

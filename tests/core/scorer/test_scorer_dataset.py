@@ -26,7 +26,7 @@ from navscore_ros.foundation.compute import cpu_threads
 from tests.cliutil import last_json
 from tests.raycluster import require_ray
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 EC = SUBSCORES.index("EC")
 # windows of bags/procedural_test with lateral and longitudinal rungs (mf8 pools): log -> scene slice
 WINDOWS = {"proc-test-s0-00001": slice(16, 22), "proc-test-s0-00005": slice(47, 53)}

@@ -28,8 +28,8 @@ from navscore_ros.core.data.bags import read_scenes
 from navscore_ros.core.metric.areas import ego_areas
 from navscore_ros.core.metric.contacts import box_contacts, first_contacts, first_of
 from navscore_ros.core.scene import TrafficLight
+from tests.core.test_geometry import _boundary_points, _polygons
 from tests.golden import load_all
-from tests.test_geometry import _boundary_points, _polygons
 
 DENSE = 4096
 BAG_SCENES = {"bags/sample_tiny": (0, 5), "bags/procedural_test": (0, 150), "bags/nuscenes_mini": (0, 150)}

@@ -1,7 +1,7 @@
 """Physical bounds of the scene model (issue 22, item 15): headings, coordinates, speeds and accelerations
 of scenes, trajectories and simulated states beyond their documented bounds are a SceneValidationError
 naming the field, in the core validators every entry shares (bags, services, CLI). The ROS side (the
-labeler and rung services answering success=false) is in tests/test_ros_labeler.py and tests/test_rungs_ros.py."""
+labeler and rung services answering success=false) is in tests/ros/test_ros_labeler.py and tests/ros/test_rungs_ros.py."""
 
 from __future__ import annotations
 

@@ -48,7 +48,7 @@ from navscore_ros.core import labeling, oracle, rungs
 from navscore_ros.core.data.bags import read_scenes
 from navscore_ros.core.scene import MapType, Scene
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 # Scene indices per bag (see the module docstring): lead vehicles (nuscenes 5-13, 19; procedural 48-59), a
 # random longitudinal rung whose lead box is in the band behind the rear axle at some step (procedural 70),
 # car parks that carry the lateral margin (procedural 252-256).

@@ -28,7 +28,7 @@ from navscore_ros.cli import main
 from navscore_ros.core.data.bags import read_scenes, read_selections
 from tests.cliutil import NAVSCORE, navscore
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE_TINY = REPO / "bags" / "sample_tiny"
 PROCEDURAL = REPO / "bags" / "procedural_test"
 SCORERS = REPO / "checkpoints" / "scorers"

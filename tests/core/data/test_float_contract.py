@@ -32,7 +32,7 @@ from navscore_ros.core.data.bags import (
 from navscore_ros.wire.names import SCENE_TOPIC
 from tests.cliutil import NAVSCORE, last_json
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 SCENARIONET = REPO.parent / "shared" / "data" / "scenarionet_nuscenes_mini"
 LOGS = ("scene-0061", "scene-0757")  # two of the ten; both move in the last bits when OpenBLAS switches kernels
 FILES = [SCENARIONET / f"sd_nuscenes_v1.0-mini_{log}.pkl" for log in LOGS]
@@ -42,7 +42,7 @@ FILES = [SCENARIONET / f"sd_nuscenes_v1.0-mini_{log}.pkl" for log in LOGS]
 OPENBLAS_OLDEST = {"x86_64": "Prescott", "aarch64": "ARMV8"}
 # NAVSCORE_ENGINE=torch: the planner's runtime engine is ONNX Runtime, which has no switch for its kernels;
 # its torch path (what training and CUDA run) is the one these levers reach. ONNX Runtime against torch is
-# tests/test_inference_engine.py's contract.
+# tests/core/test_inference_engine.py's contract.
 LEVERS = {"ATEN_CPU_CAPABILITY": "default", "NAVSCORE_ENGINE": "torch",
           **({"OPENBLAS_CORETYPE": OPENBLAS_OLDEST[platform.machine()]} if platform.machine() in OPENBLAS_OLDEST
              else {})}

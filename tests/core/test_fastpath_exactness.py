@@ -18,7 +18,7 @@ from navscore_ros.core import geometry, labeling, metric, oracle, sim
 from navscore_ros.core.context import SceneContext
 from navscore_ros.core.metric.areas import ego_areas
 from navscore_ros.core.metric.contacts import box_contacts
-from tests.test_geometry import points_around_line
+from tests.core.test_geometry import points_around_line
 
 
 def _scene_maps(seed: int, n_agents: int = 30):

@@ -75,7 +75,7 @@ def test_oracle_imports_nothing_of_the_fast_path():
     # in a fresh interpreter: which navscore_ros modules the oracle pulls in (only the scene model may be shared)
     code = ("import sys; from navscore_ros.core import oracle; oracle.label, oracle.random_scene, oracle.simulate_one; "
             "print(' '.join(sorted(m for m in sys.modules if m.startswith('navscore_ros'))))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[3], capture_output=True,
                          text=True, check=True).stdout.split()
     assert set(out) == {"navscore_ros", "navscore_ros.core", "navscore_ros.core.scene", "navscore_ros.core.oracle",
                         "navscore_ros.core.oracle.sim", "navscore_ros.core.oracle.metric",

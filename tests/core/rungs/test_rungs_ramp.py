@@ -1,7 +1,7 @@
 """Per-design ramp scale (``lateral.ramp_s0`` / ``longitudinal.ramp_s0``, ``ramp_scale: fixed | speed``) and
 rung statistics over the real planners' pools (``navscore rungs stats --planner dd20|mf8``).
 
-Scenes come from tests/test_rungs.py (a straight road with a curb, a human at constant speed, an optional
+Scenes come from tests/core/rungs/test_rungs.py (a straight road with a curb, a human at constant speed, an optional
 same-speed lead car at a known bumper gap).
 """
 
@@ -17,10 +17,10 @@ import pytest
 from navscore_ros.cli import main
 from navscore_ros.core import rungs
 from tests.cliutil import last_json
+from tests.core.rungs.test_rungs import TOL, by_design
 from tests.factories import pool_for, straight_scene
-from tests.test_rungs import TOL, by_design
 
-PROCEDURAL = Path(__file__).resolve().parents[1] / "bags" / "procedural_test"
+PROCEDURAL = Path(__file__).resolve().parents[3] / "bags" / "procedural_test"
 
 
 def lon_config(**changes) -> rungs.RungConfig:

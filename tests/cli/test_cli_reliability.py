@@ -29,7 +29,7 @@ from navscore_ros.core.data.bags import write_scenes
 from navscore_ros.core.data.make_sample_tiny import sample_scenes, synthetic_scene
 from tests.cliutil import NAVSCORE, last_json, strict_json
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE_TINY = REPO / "bags" / "sample_tiny"
 PROCEDURAL_TEST = REPO / "bags" / "procedural_test"
 SCENARIONET_FILE = REPO.parent / "shared" / "data" / "scenarionet_nuscenes_mini" / "sd_nuscenes_v1.0-mini_scene-0757.pkl"
@@ -58,7 +58,7 @@ def test_regenerated_sample_tiny_equals_the_shipped_bag(tmp_path):
     item 1): ``navscore bags diff`` with its default tolerance (tokens, counts, types, shapes, integers exact;
     floats within 1e-5 + 1e-5 * max(|a|, |b|)) finds no difference. Bytes are not compared: on another CPU the
     floats (numpy's SIMD arctan2 of the pool headings, here) differ in the last bits, and the .mcap with them
-    (tests/test_float_contract.py runs this under other kernels)."""
+    (tests/core/data/test_float_contract.py runs this under other kernels)."""
     out = tmp_path / "sample_tiny"
     gen = subprocess.run([sys.executable, "-m", "navscore_ros.core.data.make_sample_tiny", str(out)],
                          cwd=REPO, capture_output=True, text=True, timeout=120)

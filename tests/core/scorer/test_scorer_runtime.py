@@ -1,7 +1,7 @@
 """The scorer at deployment, ROS-free: Selection messages in bags, PoolScorer, live == offline inference,
 recorded runs evaluated from the bag alone (core/scorer/runtime.py, core/scorer/recorded.py).
 
-The ROS side (scorer_node, selection_recorder_node, run-pipeline) is tests/test_ros_scoring.py.
+The ROS side (scorer_node, selection_recorder_node, run-pipeline) is tests/ros/test_ros_scoring.py.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def planner():
 @pytest.fixture(scope="module")
 def scorer():
     """The paper's plain scorer (all nine heads learned): it scores a pool alone (the default needs the scene:
-    tests/test_scorer_exact.py)."""
+    tests/core/scorer/test_scorer_exact.py)."""
     return PoolScorer.load(shipped_scorer("dd20", "plain"))
 
 

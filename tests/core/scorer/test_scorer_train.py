@@ -23,7 +23,7 @@ from navscore_ros.core.scorer.model import load_scorer
 from navscore_ros.core.scorer.train import SceneBatches, TrainConfig, train_scorer, validate
 from tests.cliutil import last_json
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 TINY = {"width": 16, "heads": 2, "ffn": 32, "layers": 1}
 
 

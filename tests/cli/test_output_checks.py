@@ -18,7 +18,7 @@ import pytest
 
 from navscore_ros.cli import main
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE_TINY = REPO / "bags" / "sample_tiny"
 SCORERS = REPO / "checkpoints" / "scorers"
 
