@@ -347,21 +347,27 @@ def test_cli_propose_and_logged_replay(tmp_path, scene_bag, saved):
                  "--out", str(tmp_path / "x")]) == 1  # wrong profile: a clear error, not a traceback
 
 
-def test_cli_bench_planner_prints_json_last(tmp_path, scene_bag, scenes, capsys):
+def test_cli_bench_planner_prints_json_last(tmp_path, scene_bag, scenes, capsys, monkeypatch):
     import json
 
+    from threadpoolctl import threadpool_info
+
     from navscore_ros.cli import main
+    from navscore_ros.core.planners import bench
 
     for profile in ("dd20", "mf8"):
         planner = untrained(profile, scenes)
         save_checkpoint(tmp_path / f"{profile}.pt", planner.model, planner.cfg, {})
-    threads = torch.get_num_threads()
-    try:
-        assert main(["bench", "planner", "--scenes", str(scene_bag), "--seconds", "0.05", "--batch-size", "8",
-                     "--checkpoint-dir", str(tmp_path)]) == 0
-        assert torch.get_num_threads() == 1  # measured on one core
-    finally:
-        torch.set_num_threads(threads)
+    threads, blas = torch.get_num_threads(), [p["num_threads"] for p in threadpool_info()]
+    seen = []  # the thread counts each engine was built and timed with (the real builder runs)
+    build = bench.bench_planner
+    monkeypatch.setattr(bench, "bench_planner", lambda *a, **k: seen.append(
+        (torch.get_num_threads(), {p["num_threads"] for p in threadpool_info()})) or build(*a, **k))
+    assert main(["bench", "planner", "--scenes", str(scene_bag), "--seconds", "0.05", "--batch-size", "8",
+                 "--checkpoint-dir", str(tmp_path)]) == 0
+    assert seen and all(s == (1, {1}) for s in seen), seen  # measured on one core: torch and BLAS
+    assert torch.get_num_threads() == threads  # and the process is left as it was
+    assert [p["num_threads"] for p in threadpool_info()] == blas
     lines = capsys.readouterr().out.strip().splitlines()
     last = json.loads(lines[-1])
     rates = {f"{p}_{k}": last[f"{p}_{k}"] for p in ("dd20", "mf8")
