@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from navscore_ros.core.metric import SUBSCORES
+from navscore_ros.core.rungs.designs import DESIGNS, RANDOM_DESIGNS
 from navscore_ros.core.scorer.evaluate import evaluate, fold_rows, gap_closed, merge_out_of_fold, write_scene_csv
 from navscore_ros.core.scorer.exact import EXACT_COMPONENTS
 from navscore_ros.core.scorer.executors import make_executor
@@ -61,8 +62,8 @@ class Variant:
     same_scorer_as: str | None = None
 
 
-_RANDOM = ("random_lateral", "random_longitudinal")
-_DESIGN = ("lateral", "longitudinal")
+_RANDOM = RANDOM_DESIGNS  # the rung registry's names (core/rungs/designs.py)
+_DESIGN = DESIGNS
 #: learned only where other agents' futures decide (NC, TTC, TLC) and EP; the rest computed exactly
 AGENT_HEADS = ("NC", "TLC", "EP", "TTC")
 MAP_AND_MEMORY = ("DAC", "DDC", "LK", "HC", "EC")

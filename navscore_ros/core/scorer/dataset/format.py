@@ -19,11 +19,16 @@ import numpy as np
 
 from navscore_ros.core.reference import REFERENCE_VERSION, scene_checksum
 from navscore_ros.core.rungs import RungConfig
+from navscore_ros.core.rungs import designs as rung_designs
 from navscore_ros.core.scene import Scene
 from navscore_ros.foundation.files import write_atomic
 
 FORMAT = "navscore-scorer-dataset/2"  # /2: pool_exact
+#: The extra-row sources, in the order their index is stored in a shard (``extra_source``): append a new
+#: design's names, never reorder (the rung registry's names must all be here: checked below).
 SOURCES = ("lateral", "longitudinal", "random_lateral", "random_longitudinal")
+if missing := [n for n in (*rung_designs.DESIGNS, *rung_designs.RANDOM_DESIGNS) if n not in SOURCES]:
+    raise ImportError(f"dataset SOURCES lacks the rung design(s) {missing}: append them to SOURCES")
 DESIGN_SOURCES: dict[str, tuple[str, ...]] = {
     "none": (),
     "lateral": ("lateral",),

@@ -11,6 +11,7 @@ import numpy as np
 from navscore_ros.core.metric import DEFAULT_CONFIG, SUBSCORES
 from navscore_ros.core.reference import REFERENCE_VERSION
 from navscore_ros.core.rungs import load_config as load_rung_config
+from navscore_ros.core.rungs.designs import is_random
 from navscore_ros.core.scorer.dataset.builder import group_by_log, read_bags
 from navscore_ros.core.scorer.dataset.data import ScorerData, arrays_to_data, read_verified_shards
 from navscore_ros.core.scorer.dataset.format import SOURCES, file_sha256, log_key, rung_config_sha256
@@ -103,7 +104,7 @@ def _extra_stats(data: ScorerData) -> tuple[dict[str, int], dict[str, dict], dic
         m = data.extra_source == SOURCES.index(s)
         extra_rows[s] = int(m.sum())
         extra_rates[s] = label_rates(data.extra_labels[m])
-        if not s.startswith("random_"):
+        if not is_random(s):
             err = np.abs(data.extra_achieved[m].astype(np.float64) - data.extra_target[m])
             rung_error[s] = float(np.nanmean(err)) if m.any() else float("nan")
     return extra_rows, extra_rates, rung_error
