@@ -70,6 +70,25 @@ def init_worker() -> None:
     _worker_ready = True
 
 
+@contextlib.contextmanager
+def _importable_in_local_workers(local: bool):
+    """A local Ray instance's processes inherit this environment when ``ray.init`` starts them: the checkout
+    joins ``$PYTHONPATH`` for that call only, so navscore_ros imports there and this process's environment is
+    left as it was (a child started later, e.g. from another install, must not see this checkout)."""
+    path = os.environ.get("PYTHONPATH")
+    if not local or _PACKAGE_ROOT in (path or "").split(os.pathsep):
+        yield
+        return
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (_PACKAGE_ROOT, path) if p)
+    try:
+        yield
+    finally:
+        if path is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = path
+
+
 class LocalExecutor:
     """``workers`` == 1: in this process; > 1: a spawn-context process pool of that many workers."""
 
@@ -167,15 +186,11 @@ class RayExecutor:
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if address:
                 kwargs["address"] = address
-            else:
-                if num_cpus is not None:
-                    kwargs["num_cpus"] = int(num_cpus)
-                # a local instance's workers inherit this environment: make navscore_ros importable there
-                path = os.environ.get("PYTHONPATH", "")
-                if _PACKAGE_ROOT not in path.split(os.pathsep):
-                    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (_PACKAGE_ROOT, path) if p)
+            elif num_cpus is not None:
+                kwargs["num_cpus"] = int(num_cpus)
             try:
-                ray.init(**kwargs)
+                with _importable_in_local_workers(not address):
+                    ray.init(**kwargs)
             except Exception as exc:  # ConnectionError, AuthenticationError, RuntimeError, ValueError, ...
                 first = (str(exc).strip().splitlines() or [""])[0]
                 where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import secrets
 import shutil
 from pathlib import Path
@@ -318,9 +319,11 @@ def test_ray_executor(built, bag, tmp_path, monkeypatch):
     token.write_text(secrets.token_hex(32))
     monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
     # one log, one local Ray CPU: what matters is that a Ray worker gives the in-process arrays bit for bit
+    path = os.environ.get("PYTHONPATH")
     r = ds.build_dataset([bag], "mf8", tmp_path / "ray", design="both", executor="ray", workers=1,
                          max_scenes=6, progress=False)
     assert r.shards_built == 1
+    assert os.environ.get("PYTHONPATH") == path  # the workers found the checkout; this process's env is unchanged
     log = list(WINDOWS)[0]
     _arrays_equal(_shard(tmp_path / "ray", log), _shard(built[0], log))
 
