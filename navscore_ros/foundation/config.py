@@ -8,6 +8,7 @@ that dataclass, recursively.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -81,7 +82,7 @@ def apply_overrides(data: Mapping, items: Iterable[str], error: type[Exception] 
     """``data`` (a nested mapping, copied) with ``--set KEY=VALUE`` overrides applied: KEY is dotted for a
     nested section (``longitudinal.ramp_s0``), VALUE is read as YAML (numbers, strings, [lists]). A new key
     is allowed here; the config it builds (:func:`from_dict`) refuses one no field has."""
-    out = _copy(data)
+    out = copy.deepcopy(dict(data))
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key:
@@ -94,7 +95,3 @@ def apply_overrides(data: Mapping, items: Iterable[str], error: type[Exception] 
                 raise error(f"--set {item!r}: {part!r} is not a config section")
         node[leaf] = yaml.safe_load(raw)
     return out
-
-
-def _copy(data: Mapping) -> dict:
-    return {k: _copy(v) if isinstance(v, Mapping) else v for k, v in data.items()}

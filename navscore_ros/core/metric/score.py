@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import functools
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,13 +84,8 @@ def proposal_metrics(maps: SceneMaps, states: np.ndarray, backend: Backend = DEF
 def epdms_parts(cols):
     """(product of the multipliers, weighted sum of the terms without EC) of EPDMS, in the metric's order of
     operations (numpy arrays or torch tensors alike)."""
-    mult = cols[MULTIPLIERS[0]]
-    for k in MULTIPLIERS[1:]:
-        mult = mult * cols[k]
-    base = None
-    for k, w in WEIGHTED.items():
-        if k != "EC":
-            base = w * cols[k] if base is None else base + w * cols[k]
+    mult = functools.reduce(operator.mul, (cols[k] for k in MULTIPLIERS))
+    base = sum(w * cols[k] for k, w in WEIGHTED.items() if k != "EC")  # 0 + x is x (a zero's sign aside)
     return mult, base
 
 
