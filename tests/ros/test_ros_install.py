@@ -105,8 +105,10 @@ def test_every_node_runs_from_the_plain_install(plain_install, install_env, tmp_
             procs[name] = _start(plain_install, name, install_env, tmp_path, *params)
         for name, (_, line) in ready.items():
             _wait_line(procs[name][1], line, procs[name][0], 180)
+        # the first scene waits for all five scene subscribers (planner, scorer with exact components, recorder,
+        # counter, inspector): with four, a late-matched counter missed the first scenes on a loaded machine
         procs["scene_replay_node"] = _start(plain_install, "scene_replay_node", install_env, tmp_path,
-                                            f"bag:={SAMPLE_TINY}", "wait_for_subscribers:=4", "wait_for_scorer:=true",
+                                            f"bag:={SAMPLE_TINY}", "wait_for_subscribers:=5", "wait_for_scorer:=true",
                                             "candidates_subscribers:=3", "selection_subscribers:=1")
         codes = {}
         for name in ("scene_replay_node", "selection_recorder_node", "scene_counter_node", "pool_inspector_node"):
